@@ -1,0 +1,17 @@
+# Speed-benchmark scene (performance issue): 13 x 7 rotating squares at 15 degrees.
+grid: {n_cols: 13, n_rows: 7}
+design: {type: rotating_squares, angle_deg: 15, spacing_mm: 15, hinge_ratio: 0.15}
+material:
+  stiffness: {k_stretch: 120.0, k_shear: 1.19, k_rot: 1.5}   # N/mm, N/mm, N*mm/rad
+  areal_density: 6.18e-9                                      # Mg/mm^2
+effects:
+  - hinges
+  - {type: ground_damping, zeta: 0.0186}
+  - contact
+clamps: [bottom_left, bottom_right]
+drives:
+  - block: bottom_middle
+    direction_deg: 90
+    signal: {type: raised_cosine, frequency_hz: 30.0, amplitude_mm: 3.75}
+endeffector: top_right
+simulation: {n_periods: 5, n_out: 250, solver: verlet, dtype: float64}

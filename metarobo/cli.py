@@ -1,0 +1,46 @@
+"""The ``metarobo`` command: a thin layer over the library. Each verb lives in
+``metarobo/commands/<verb>.py`` with a ``register(subparsers)`` function."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+COMMAND_MODULES = [
+    "metarobo.commands.simulate",
+    "metarobo.commands.bench",
+    "metarobo.commands.export",
+    "metarobo.commands.replay",
+    "metarobo.commands.log",
+]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="metarobo", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+    for name in COMMAND_MODULES:
+        importlib.import_module(name).register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+    except Exception as exc:  # user-facing errors: one clear line, no traceback unless asked
+        from metarobo.errors import UserError
+
+        if isinstance(exc, UserError) and not getattr(args, "traceback", False):
+            print(f"metarobo {args.command}: error: {exc}", file=sys.stderr)
+            return 2
+        raise
+
+
+if __name__ == "__main__":
+    sys.exit(main())

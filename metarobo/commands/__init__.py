@@ -1,0 +1,1 @@
+"""CLI verbs: each module registers one verb (or a group) on the ``metarobo`` parser."""

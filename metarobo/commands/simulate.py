@@ -1,0 +1,63 @@
+"""``metarobo simulate CONFIG --out DIR``: one simulation with result.json, trajectory.npz, plot, animation."""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+from pathlib import Path
+
+import numpy as np
+
+from metarobo.outputs import prepare_out_dir, write_json
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("simulate", help="simulate a scene config and write trajectory, metrics and plots")
+    p.add_argument("config", help="experiment config (YAML/TOML)")
+    p.add_argument("--out", required=True, help="output folder (refused if it exists, unless --force)")
+    p.add_argument("--force", action="store_true", help="overwrite an existing output folder")
+    p.add_argument("--solver", help="override simulation.solver (verlet, euler, dopri5, rk4, ...)")
+    p.add_argument("--dtype", choices=["float64", "float32"], help="override simulation.dtype")
+    p.add_argument("--no-animation", action="store_true", help="skip the GIF (saves a few seconds)")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from metarobo.render import animate, plot_simulation
+    from metarobo.scene import load_config, scene_from_config
+    from metarobo.simulate import simulate, simulation_options
+
+    cfg = load_config(args.config)
+    if args.solver:
+        cfg.setdefault("simulation", {})["solver"] = args.solver
+    if args.dtype:
+        cfg.setdefault("simulation", {})["dtype"] = args.dtype
+    scene = scene_from_config(cfg)
+    opts = simulation_options(cfg, scene)
+    out = prepare_out_dir(args.out, force=args.force)
+    shutil.copy(args.config, out / ("config" + Path(args.config).suffix))
+    traj = simulate(scene, **opts)
+    d = traj.diagnostics
+    np.savez(
+        out / "trajectory.npz",
+        t=traj.t.cpu().numpy(),
+        q=traj.q[0].cpu().numpy(),
+        qdot=traj.qdot[0].cpu().numpy(),
+        **{f"energy_{k}": v[0].cpu().numpy() for k, v in traj.energies.items()},
+    )
+    result = {k: d[k] for k in ("wall_s", "n_force_evals", "n_steps", "energy_balance_rel_error", "solver", "dtype", "dt_s", "omega_max_rad_s")}
+    result["t_end_s"] = opts["t_end"]
+    result["n_blocks"] = scene.design.n_blocks
+    if "max_contact_violation_deg" in d:
+        result["max_contact_violation_deg"] = d["max_contact_violation_deg"]
+    if scene.endeffector is not None:
+        p = traj.endeffector_path()[0]
+        result["endeffector"] = scene.endeffector
+        result["endeffector_range_mm"] = (p.amax(0) - p.amin(0)).tolist()
+    write_json(out / "result.json", result)
+    plot_simulation(traj, scene, out / "simulation.png")
+    if not args.no_animation:
+        animate(traj, scene, out / "animation.gif")
+    print(f"simulated {opts['t_end']:.4g} s with {d['solver']} in {d['wall_s']:.2f} s ({d['n_force_evals']} force evaluations,"
+          f" energy balance error {d.get('energy_balance_rel_error', float('nan')):.2e}); outputs in {out}")
+    return 0

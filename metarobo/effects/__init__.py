@@ -1,0 +1,12 @@
+"""Physical effects: a scene simulates exactly the effects it lists."""
+
+from metarobo.effects.base import Effect, Term
+from metarobo.effects.contact import Contact
+from metarobo.effects.ground_damping import GroundDamping
+from metarobo.effects.hinges import STIFFNESS_SETS, Hinges
+from metarobo.effects.relative_damping import RelativeDamping
+
+#: config name -> effect class
+EFFECTS: dict[str, type[Effect]] = {cls.name: cls for cls in (Hinges, GroundDamping, RelativeDamping, Contact)}
+
+__all__ = ["Effect", "Term", "Hinges", "GroundDamping", "RelativeDamping", "Contact", "EFFECTS", "STIFFNESS_SETS"]

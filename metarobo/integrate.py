@@ -1,0 +1,185 @@
+"""Time integrators behind one interface.
+
+State: integrated coordinates z (B, n_z), canonical momenta p = m_z(t) zdot, and two energy
+accumulators (dissipated energy D and actuator work W, mJ). Solvers:
+
+* ``verlet``: velocity Verlet (kick-drift-kick), one force evaluation per step, symplectic for the
+  conservative part; damping uses the half-step velocity. Stable for dt * omega_max < 2.
+* ``euler``: semi-implicit (symplectic) Euler, one force evaluation per step, first order.
+* any torchdiffeq method (``dopri5``, ``dopri8``, ``bosh3``, ``rk4``, ``euler_explicit`` = torchdiffeq's
+  ``euler``, ...), adaptive or fixed step, with ``odeint`` or the continuous adjoint ``odeint_adjoint``.
+
+Gradients: ``verlet``/``euler`` by autograd through the steps (exact gradients of the discrete
+solution; optional checkpointing per output interval bounds memory); torchdiffeq methods by autograd
+(exact for the discrete solver) or the continuous adjoint (exact as tolerances go to zero).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import torch
+from torch.utils.checkpoint import checkpoint as torch_checkpoint
+
+from metarobo.errors import SimulationError
+
+__all__ = ["SYMPLECTIC", "integrate", "IntegrationResult", "is_symplectic"]
+
+SYMPLECTIC = ("verlet", "euler")
+TORCHDIFFEQ_ALIASES = {"euler_explicit": "euler"}
+
+
+def is_symplectic(solver: str) -> bool:
+    return solver in SYMPLECTIC
+
+
+@dataclass
+class IntegrationResult:
+    """States at the output times: z, p (n_out, B, n_z); D, W (n_out, B)."""
+
+    z: torch.Tensor
+    p: torch.Tensor
+    dissipated: torch.Tensor
+    work: torch.Tensor
+    n_steps: int
+    n_force_evals: int
+    extra: dict = field(default_factory=dict)
+
+
+def _check_finite(system, z, p, t_value: float) -> None:
+    ok = torch.isfinite(z).all(-1) & torch.isfinite(p).all(-1)
+    if bool(ok.all()):
+        return
+    bad_b = int((~ok).nonzero()[0])
+    bad = (~(torch.isfinite(z[bad_b]) & torch.isfinite(p[bad_b]))).nonzero()
+    k = int(bad[0])
+    block, coord = system.dofs.block_of_z(k)
+    raise SimulationError(
+        f"non-finite state at t = {t_value:.6g} s (batch element {bad_b}, block {block}, {coord});"
+        " likely cause: a step too large for the stiffest mode (lower dt or use an adaptive solver),"
+        " an inverted block or contact violation at large rotations, or unbounded resonant growth"
+    )
+
+
+def _fixed_step(system, z0, p0, t_out, dt_target, solver, powers, checkpoint):
+    """Symplectic fixed-step loop; dt divides each output interval evenly."""
+    dtype = z0.dtype
+    n_out = t_out.numel()
+    B = z0.shape[0]
+    z, p = z0, p0
+    D = z0.new_zeros(B)
+    W = z0.new_zeros(B)
+    zs, ps, Ds, Ws = [z], [p], [D], [W]
+    n_steps = 0
+    evals = 0
+    t_host = t_out.detach().cpu().tolist()
+    carry = None  # (force, power) at the current state for verlet
+    for k in range(n_out - 1):
+        interval = t_host[k + 1] - t_host[k]
+        m_steps = max(1, int(-(-interval // dt_target)))
+        if interval / m_steps > dt_target * (1 + 1e-9):
+            m_steps += 1
+        h = interval / m_steps
+        ts = t_out[k] + torch.arange(m_steps + 1, dtype=dtype, device=z0.device) * h
+
+        def chunk(z, p, D, W, carry_f, carry_pw, ts=ts, h=h, m_steps=m_steps):
+            f_prev, pw_prev = carry_f, carry_pw
+            for j in range(m_steps):
+                if solver == "euler":
+                    _, pdot, m, pw = system.rhs(ts[j], z, p, powers)
+                    p = p + h * pdot
+                    z = z + h * p / m
+                    if powers:
+                        D = D + h * pw[0]
+                        W = W + h * pw[1]
+                else:  # verlet
+                    if f_prev is None:
+                        _, f_prev, _, pw_prev = system.rhs(ts[j], z, p, powers)
+                    p_half = p + 0.5 * h * f_prev
+                    sv_m = system.dofs.mass_z(system.dofs.signal_values(ts[j] + 0.5 * h, z.shape[0])) if system.dofs.struts else system.dofs.mass_z(None)
+                    z = z + h * p_half / sv_m
+                    _, f_new, _, pw_new = system.rhs(ts[j + 1], z, p_half, powers)
+                    p = p_half + 0.5 * h * f_new
+                    if powers:
+                        D = D + 0.5 * h * (pw_prev[0] + pw_new[0])
+                        W = W + 0.5 * h * (pw_prev[1] + pw_new[1])
+                    f_prev, pw_prev = f_new, pw_new
+            return z, p, D, W, f_prev, pw_prev
+
+        first_eval = solver == "verlet" and carry is None
+        cf, cpw = (None, None) if carry is None else carry
+        if checkpoint and torch.is_grad_enabled():
+            # checkpointing recomputes the chunk: the carried force is recomputed inside
+            z, p, D, W, cf, cpw = torch_checkpoint(lambda *a: chunk(*a, None, None), z, p, D, W, use_reentrant=False)
+            evals += m_steps + (1 if solver == "verlet" else 0)
+            carry = None
+        else:
+            z, p, D, W, cf, cpw = chunk(z, p, D, W, cf, cpw)
+            evals += m_steps + (1 if first_eval else 0)
+            carry = (cf, cpw) if solver == "verlet" else None
+        n_steps += m_steps
+        _check_finite(system, z, p, t_host[k + 1])
+        zs.append(z)
+        ps.append(p)
+        Ds.append(D)
+        Ws.append(W)
+    return IntegrationResult(torch.stack(zs), torch.stack(ps), torch.stack(Ds), torch.stack(Ws), n_steps, evals)
+
+
+class _ODEFunc(torch.nn.Module):
+    def __init__(self, system, nz: int, powers: bool):
+        super().__init__()
+        self.system, self.nz, self.powers = system, nz, powers
+        self.n_evals = 0
+
+    def forward(self, t, y):
+        self.n_evals += 1
+        nz = self.nz
+        z, p = y[:, :nz], y[:, nz : 2 * nz]
+        zd, pdot, _, pw = self.system.rhs(t, z, p, self.powers)
+        parts = [zd, pdot]
+        if self.powers:
+            parts += [pw[0].unsqueeze(-1), pw[1].unsqueeze(-1)]
+        return torch.cat(parts, dim=-1)
+
+
+def _torchdiffeq(system, z0, p0, t_out, solver, dt, rtol, atol, adjoint, powers, options):
+    import torchdiffeq
+
+    method = TORCHDIFFEQ_ALIASES.get(solver, solver)
+    nz = z0.shape[1]
+    func = _ODEFunc(system, nz, powers)
+    parts = [z0, p0] + ([z0.new_zeros(z0.shape[0], 2)] if powers else [])
+    y0 = torch.cat(parts, dim=-1)
+    opts = dict(options or {})
+    if dt is not None and method in ("rk4", "euler", "midpoint", "explicit_adams", "implicit_adams", "heun3", "rk3"):
+        opts.setdefault("step_size", dt)
+    kwargs = dict(rtol=rtol, atol=atol, method=method, options=opts)
+    if adjoint:
+        params = tuple(system.tensors_requiring_grad())
+        y = torchdiffeq.odeint_adjoint(func, y0, t_out, adjoint_params=params, **kwargs)
+    else:
+        y = torchdiffeq.odeint(func, y0, t_out, **kwargs)
+    z, p = y[..., :nz], y[..., nz : 2 * nz]
+    zero = torch.zeros_like(y[..., 0])
+    D = y[..., 2 * nz] if powers else zero
+    W = y[..., 2 * nz + 1] if powers else zero
+    for k in range(t_out.numel()):
+        if not bool(torch.isfinite(y[k]).all()):
+            _check_finite(system, z[k], p[k], float(t_out[k]))
+    return IntegrationResult(z, p, D, W, n_steps=-1, n_force_evals=func.n_evals)
+
+
+def integrate(system, z0, p0, t_out, solver="verlet", dt=None, rtol=1e-7, atol=1e-9, adjoint=False, powers=True, checkpoint=False, options=None) -> IntegrationResult:
+    """Integrate from (z0, p0) at t_out[0] and return the states at every time in ``t_out`` (s)."""
+    if t_out.dim() != 1 or t_out.numel() < 2:
+        raise ValueError("t_out must be a 1-D tensor of at least two output times")
+    if not bool((torch.diff(t_out) > 0).all()):
+        raise ValueError("output times must be strictly increasing")
+    if is_symplectic(solver):
+        if adjoint:
+            raise ValueError(f"solver {solver!r} differentiates by autograd through the steps; adjoint=True needs a torchdiffeq method")
+        if dt is None:
+            raise ValueError(f"solver {solver!r} needs a step dt")
+        return _fixed_step(system, z0, p0, t_out, float(dt), solver, powers, checkpoint)
+    return _torchdiffeq(system, z0, p0, t_out, solver, dt, rtol, atol, adjoint, powers, options)

@@ -1,0 +1,169 @@
+"""Actuation signals s(t) in mm with analytic first and second derivatives.
+
+Every signal maps a time tensor ``t`` (s) to position (mm), velocity (mm/s) and acceleration
+(mm/s^2). Frequency and amplitude may be tensors with a batch shape ``(B,)`` (and carry gradients),
+so one call drives a batch of actuation values.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+__all__ = ["Signal", "RaisedCosine", "Sine", "Triangle", "Sampled", "make_signal", "SIGNALS"]
+
+Tensorish = float | torch.Tensor
+
+
+def _t(x: Tensorish, like: torch.Tensor | None = None) -> torch.Tensor:
+    if isinstance(x, torch.Tensor):
+        return x
+    if like is not None:
+        return torch.as_tensor(x, dtype=like.dtype, device=like.device)
+    return torch.as_tensor(x, dtype=torch.float64)
+
+
+class Signal:
+    """Base class: subclasses implement :meth:`evaluate` returning (s, s_dot, s_ddot)."""
+
+    #: drive period in s, or None for non-periodic signals
+    period: Tensorish | None = None
+
+    def evaluate(self, t: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        raise NotImplementedError
+
+    def __call__(self, t: torch.Tensor) -> torch.Tensor:
+        return self.evaluate(t)[0]
+
+    def parameters(self) -> dict[str, torch.Tensor]:
+        """Tensors of this signal (for batching, dtype moves and adjoint parameters)."""
+        return {}
+
+    def to(self, dtype: torch.dtype, device: torch.device | str | None = None) -> "Signal":
+        return self
+
+    @property
+    def batch_shape(self) -> tuple[int, ...]:
+        shapes = [tuple(v.shape) for v in self.parameters().values() if isinstance(v, torch.Tensor)]
+        return tuple(torch.broadcast_shapes(*shapes)) if shapes else ()
+
+
+@dataclass
+class _Periodic(Signal):
+    """Periodic signal with frequency (Hz) and amplitude (mm)."""
+
+    frequency_hz: Tensorish
+    amplitude_mm: Tensorish
+
+    def __post_init__(self) -> None:
+        f = self.frequency_hz
+        if not isinstance(f, torch.Tensor) and not (f > 0 and math.isfinite(f)):
+            raise ValueError(f"frequency_hz must be positive and finite, got {f}")
+        if not isinstance(self.amplitude_mm, torch.Tensor) and not math.isfinite(self.amplitude_mm):
+            raise ValueError(f"amplitude_mm must be finite, got {self.amplitude_mm}")
+
+    @property
+    def period(self) -> Tensorish:  # type: ignore[override]
+        return 1.0 / self.frequency_hz
+
+    def parameters(self) -> dict[str, torch.Tensor]:
+        return {k: v for k, v in (("frequency_hz", self.frequency_hz), ("amplitude_mm", self.amplitude_mm)) if isinstance(v, torch.Tensor)}
+
+    def to(self, dtype: torch.dtype, device: torch.device | str | None = None) -> "_Periodic":
+        conv = lambda v: v.to(dtype=dtype, device=device) if isinstance(v, torch.Tensor) else v  # noqa: E731
+        return type(self)(conv(self.frequency_hz), conv(self.amplitude_mm))
+
+    def _fa(self, t: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        return _t(self.frequency_hz, t), _t(self.amplitude_mm, t)
+
+
+class RaisedCosine(_Periodic):
+    """s = A/2 (1 - cos 2 pi f t): starts at rest and moves between 0 and A (thesis/DifFlexMM drive)."""
+
+    def evaluate(self, t):
+        f, a = self._fa(t)
+        w = 2 * math.pi * f
+        c, s = torch.cos(w * t), torch.sin(w * t)
+        return 0.5 * a * (1 - c), 0.5 * a * w * s, 0.5 * a * w * w * c
+
+
+class Sine(_Periodic):
+    """Zero-mean sine s = A sin 2 pi f t."""
+
+    def evaluate(self, t):
+        f, a = self._fa(t)
+        w = 2 * math.pi * f
+        c, s = torch.cos(w * t), torch.sin(w * t)
+        return a * s, a * w * c, -a * w * w * s
+
+
+class Triangle(_Periodic):
+    """Zero-mean triangle between -A and +A starting at 0 upwards, speed 4 A f: what the Xeryon stage
+    produces when alternately sent to +/-A at constant speed (corners have unbounded acceleration)."""
+
+    def evaluate(self, t):
+        f, a = self._fa(t)
+        u = f * t + 0.25
+        w = u - torch.floor(u) - 0.5
+        slope = -4.0 * torch.sign(w)
+        return a * (1 - 4 * w.abs()), a * f * slope, torch.zeros_like(w * a)
+
+
+@dataclass
+class Sampled(Signal):
+    """Piecewise-linear interpolation of sampled positions (mm) at times (s), e.g. from a stage log
+    or tracked video. Held constant outside the sampled range."""
+
+    times_s: torch.Tensor
+    positions_mm: torch.Tensor
+
+    def __post_init__(self) -> None:
+        self.times_s = torch.as_tensor(np.asarray(self.times_s) if not isinstance(self.times_s, torch.Tensor) else self.times_s, dtype=torch.float64)
+        pos = self.positions_mm
+        self.positions_mm = torch.as_tensor(np.asarray(pos) if not isinstance(pos, torch.Tensor) else pos, dtype=self.times_s.dtype)
+        if self.times_s.dim() != 1 or self.times_s.numel() < 2:
+            raise ValueError("Sampled signal needs at least two sample times")
+        if self.positions_mm.shape[-1] != self.times_s.numel():
+            raise ValueError(f"Sampled signal: {self.times_s.numel()} times but {self.positions_mm.shape[-1]} positions")
+        if not bool((torch.diff(self.times_s) > 0).all()):
+            raise ValueError("Sampled signal: times must be strictly increasing")
+        if not bool(torch.isfinite(self.positions_mm).all()):
+            raise ValueError("Sampled signal: positions contain NaN or inf")
+
+    def parameters(self) -> dict[str, torch.Tensor]:
+        return {}
+
+    def to(self, dtype: torch.dtype, device: torch.device | str | None = None) -> "Sampled":
+        return Sampled(self.times_s.to(dtype=dtype, device=device), self.positions_mm.to(dtype=dtype, device=device))
+
+    def evaluate(self, t):
+        ts, xs = self.times_s.to(t), self.positions_mm.to(t)
+        tc = t.clamp(ts[0], ts[-1])
+        i = torch.searchsorted(ts, tc.detach().reshape(-1), right=True).clamp(1, ts.numel() - 1).reshape(tc.shape)
+        t0, t1 = ts[i - 1], ts[i]
+        x0, x1 = xs[..., i - 1], xs[..., i]
+        slope = (x1 - x0) / (t1 - t0)
+        inside = ((t >= ts[0]) & (t <= ts[-1])).to(t.dtype)
+        return x0 + slope * (tc - t0), slope * inside, torch.zeros_like(slope)
+
+
+SIGNALS: dict[str, type[Signal]] = {"raised_cosine": RaisedCosine, "sine": Sine, "triangle": Triangle, "sampled": Sampled}
+
+
+def make_signal(spec: dict) -> Signal:
+    """Build a signal from a config mapping ``{type: raised_cosine|sine|triangle, frequency_hz, amplitude_mm}``
+    or ``{type: sampled, times_s: [...], positions_mm: [...]}`` / ``{type: sampled, file: x.npz}``."""
+    spec = dict(spec)
+    kind = spec.pop("type", "raised_cosine")
+    if kind not in SIGNALS:
+        raise ValueError(f"unknown signal type {kind!r}; choose one of {sorted(SIGNALS)}")
+    if kind == "sampled" and "file" in spec:
+        data = np.load(spec.pop("file"))
+        spec = {"times_s": data["t_s"], "positions_mm": data["position_mm"]}
+    try:
+        return SIGNALS[kind](**spec)
+    except TypeError as exc:
+        raise ValueError(f"signal {kind!r}: {exc}") from exc

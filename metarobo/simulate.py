@@ -1,0 +1,209 @@
+"""``simulate(scene, t_end, ...)``: the one entry point from a scene to a trajectory with diagnostics."""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import torch
+
+from metarobo.errors import SimulationError
+from metarobo.integrate import integrate, is_symplectic
+from metarobo.scene import Scene
+from metarobo.system import System
+
+__all__ = ["simulate", "Trajectory", "stable_step", "DEFAULT_SOLVER", "DEFAULT_CFL"]
+
+DEFAULT_SOLVER = "verlet"
+#: default dt * omega_max for the fixed-step schemes (stability limit: 2)
+DEFAULT_CFL = 0.5
+
+
+@dataclass
+class Trajectory:
+    """Result of a simulation (batch B always leading, B = 1 for a single scene).
+
+    t: (n_t,) s. q, qdot: (B, n_t, n_blocks, 3) as u_x mm, u_y mm, theta rad (and rates).
+    energies: kinetic, stored, dissipated, work (B, n_t) in mJ (N mm).
+    diagnostics: solver, dt_s, omega_max_rad_s, n_steps, n_force_evals, wall_s,
+    energy_balance_rel_error, max_contact_violation_deg (if contact is on).
+    """
+
+    t: torch.Tensor
+    q: torch.Tensor
+    qdot: torch.Tensor
+    energies: dict[str, torch.Tensor]
+    diagnostics: dict = field(default_factory=dict)
+    endeffector: int | None = None
+
+    def endeffector_path(self, block: int | None = None) -> torch.Tensor:
+        """Centroid displacement (B, n_t, 2) mm of ``block`` (default: the scene's endeffector)."""
+        b = self.endeffector if block is None else block
+        if b is None:
+            raise ValueError("the scene has no endeffector; pass a block id")
+        return self.q[:, :, b, :2]
+
+
+def stable_step(system: System, cfl: float = DEFAULT_CFL) -> tuple[float, float]:
+    """(dt s, omega_max rad/s) with dt * omega_max = cfl."""
+    w = system.omega_max()
+    if w <= 0:
+        raise SimulationError("the linearised system has no stiffness (omega_max = 0): nothing sets a step")
+    return cfl / w, w
+
+
+def simulate(
+    scene: Scene,
+    t_end: float,
+    n_out: int = 250,
+    solver: str = DEFAULT_SOLVER,
+    dt: float | None = None,
+    cfl: float = DEFAULT_CFL,
+    rtol: float = 1e-7,
+    atol: float = 1e-9,
+    adjoint: bool = False,
+    t_out: torch.Tensor | None = None,
+    dtype: torch.dtype = torch.float64,
+    device: torch.device | str = "cpu",
+    energy: bool = True,
+    checkpoint: bool = False,
+    allow_unstable: bool = False,
+    options: dict | None = None,
+    q0: torch.Tensor | None = None,
+    qdot0: torch.Tensor | None = None,
+) -> Trajectory:
+    """Simulate ``scene`` from rest for ``t_end`` seconds.
+
+    Args:
+        t_end: duration (s); outputs at ``n_out`` equally spaced times from 0 (or at ``t_out``).
+        solver: ``verlet`` (default), ``euler`` or a torchdiffeq method (``dopri5``, ``rk4``, ...).
+        dt: fixed step (s); default ``cfl / omega_max`` for fixed-step solvers. A step with
+            dt * omega_max >= 2 is refused (unstable) unless ``allow_unstable``.
+        rtol, atol: tolerances of adaptive torchdiffeq methods.
+        adjoint: continuous adjoint gradients (torchdiffeq methods only).
+        energy: integrate dissipated energy and actuator work for the energy balance diagnostic.
+        checkpoint: recompute each output interval in the backward pass (fixed-step solvers),
+            trading time for memory on long or batched gradient runs.
+        q0, qdot0: optional initial full DOFs (n, 3) or (B, n, 3) (mm, rad and rates); only the
+            free DOFs are taken (driven, clamped and strut-driven DOFs follow their constraints).
+    """
+    if not t_end > 0:
+        raise ValueError(f"t_end must be positive, got {t_end}")
+    start = time.perf_counter()
+    system = System(scene, dtype=dtype, device=device)
+    B = system.batch_size
+    if t_out is None:
+        t_out = torch.linspace(0.0, float(t_end), int(n_out), dtype=dtype, device=system.device)
+    else:
+        t_out = torch.as_tensor(t_out, dtype=dtype, device=system.device)
+    omega = None
+    if is_symplectic(solver) or dt is not None:
+        omega = system.omega_max()
+        if dt is None:
+            dt = cfl / omega
+        elif dt * omega >= 2.0 and not allow_unstable:
+            raise SimulationError(
+                f"step dt = {dt:.3g} s is beyond the stability limit: dt * omega_max = {dt * omega:.3g} >= 2"
+                f" (omega_max = {omega:.4g} rad/s); use dt <= {2 / omega:.3g} s or an adaptive solver"
+            )
+    nz = system.dofs.n_z
+    z0 = torch.zeros(B, nz, dtype=dtype, device=system.device)
+    p0 = torch.zeros_like(z0)
+    nf, free = system.dofs.n_free, system.dofs.free_idx
+    m_free = system.mass_full.reshape(system.mass_full.shape[0], -1)[:, free]
+    if q0 is not None:
+        z0 = z0.clone()
+        z0[:, :nf] = torch.as_tensor(q0, dtype=dtype, device=system.device).reshape(-1, system.n_blocks * 3)[:, free]
+    if qdot0 is not None:
+        p0 = p0.clone()
+        p0[:, :nf] = m_free * torch.as_tensor(qdot0, dtype=dtype, device=system.device).reshape(-1, system.n_blocks * 3)[:, free]
+    res = integrate(system, z0, p0, t_out, solver=solver, dt=dt, rtol=rtol, atol=atol, adjoint=adjoint, powers=energy, checkpoint=checkpoint, options=options)
+    q, qd, kinetic, stored = [], [], [], []
+    for k in range(t_out.numel()):
+        ke, pe, ex = system.energies(t_out[k], res.z[k], res.p[k])
+        q.append(ex.q)
+        qd.append(ex.qd)
+        kinetic.append(ke)
+        stored.append(pe)
+    q, qd = torch.stack(q, 1), torch.stack(qd, 1)
+    energies = {
+        "kinetic": torch.stack(kinetic, 1),
+        "stored": torch.stack(stored, 1),
+        "dissipated": res.dissipated.transpose(0, 1),
+        "work": res.work.transpose(0, 1),
+    }
+    wall = time.perf_counter() - start
+    diag = {
+        "solver": solver,
+        "adjoint": adjoint,
+        "dtype": str(dtype).replace("torch.", ""),
+        "batch_size": B,
+        "dt_s": dt,
+        "omega_max_rad_s": omega,
+        "n_steps": res.n_steps,
+        "n_force_evals": res.n_force_evals,
+        "wall_s": wall,
+    }
+    if energy:
+        diag["energy_balance_rel_error"] = energy_balance_error(energies)
+    contact = next((t for t in system.terms if t.name == "contact"), None)
+    if contact is not None:
+        with torch.no_grad():
+            worst = -math.inf
+            for k in range(t_out.numel()):
+                a1, a2 = contact.angles(_KinView(q[:, k]))
+                worst = max(worst, float((contact.m - torch.minimum(a1, a2)).max()))
+        diag["max_contact_violation_deg"] = max(0.0, math.degrees(worst))
+    return Trajectory(t=t_out, q=q, qdot=qd, energies=energies, diagnostics=diag, endeffector=scene.endeffector)
+
+
+@dataclass
+class _KinView:
+    q: torch.Tensor
+
+
+def energy_balance_error(energies: dict[str, torch.Tensor]) -> float:
+    """max over time of |E_kin + E_stored + D - W - E_0| relative to the largest energy scale."""
+    e = energies
+    total = e["kinetic"] + e["stored"] + e["dissipated"] - e["work"]
+    resid = (total - total[:, :1]).abs().amax(1)
+    scale = torch.stack([e["kinetic"].abs().amax(1), e["stored"].abs().amax(1), e["work"].abs().amax(1), e["dissipated"].abs().amax(1)]).amax(0)
+    return float((resid / scale.clamp_min(1e-300)).max().detach())
+
+
+def simulation_options(cfg: dict, scene: Scene) -> dict:
+    """Keyword arguments of :func:`simulate` from a config's ``simulation:`` mapping.
+
+    Keys: t_end_s or n_periods (of the drive), n_out, solver, dt_s, cfl, rtol, atol, adjoint,
+    dtype (float64|float32), device, checkpoint."""
+    from metarobo.errors import ConfigError
+
+    sim = dict(cfg.get("simulation", {}))
+    known = {"t_end_s", "n_periods", "n_out", "solver", "dt_s", "cfl", "rtol", "atol", "adjoint", "dtype", "device", "checkpoint"}
+    unknown = set(sim) - known
+    if unknown:
+        raise ConfigError(f"simulation: unknown keys {sorted(unknown)}; known: {sorted(known)}")
+    if "t_end_s" in sim:
+        t_end = float(sim["t_end_s"])
+    else:
+        period = scene.drive_period
+        if period is None:
+            raise ConfigError("simulation: give t_end_s (the scene has no periodic drive to count n_periods)")
+        t_end = float(sim.get("n_periods", 5)) * float(torch.as_tensor(period).max())
+    dtypes = {"float64": torch.float64, "float32": torch.float32}
+    if sim.get("dtype", "float64") not in dtypes:
+        raise ConfigError(f"simulation.dtype must be float64 or float32, got {sim['dtype']!r}")
+    return {
+        "t_end": t_end,
+        "n_out": int(sim.get("n_out", 250)),
+        "solver": sim.get("solver", DEFAULT_SOLVER),
+        "dt": sim.get("dt_s"),
+        "cfl": float(sim.get("cfl", DEFAULT_CFL)),
+        "rtol": float(sim.get("rtol", 1e-7)),
+        "atol": float(sim.get("atol", 1e-9)),
+        "adjoint": bool(sim.get("adjoint", False)),
+        "dtype": dtypes[sim.get("dtype", "float64")],
+        "device": sim.get("device", "cpu"),
+        "checkpoint": bool(sim.get("checkpoint", False)),
+    }

@@ -1,0 +1,193 @@
+"""A scene compiled to tensors: the right-hand side of the equations of motion.
+
+``System`` is built once per simulate call from an immutable :class:`~metarobo.scene.Scene`; it
+holds reference geometry, masses, the DOF map and the bound effect terms, and evaluates generalised
+forces for a batch of states in one call (no Python loops over blocks or hinges).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import torch
+
+from metarobo.dofs import DofMap, Expanded
+from metarobo.effects.base import Term
+from metarobo.effects.hinges import HingeTerm
+from metarobo.geometry import mass_properties
+from metarobo.kinematics import Kinematics, compute_kinematics
+
+__all__ = ["System"]
+
+
+class System:
+    """Tensors of one scene (batch B) on one dtype/device."""
+
+    def __init__(self, scene, dtype: torch.dtype = torch.float64, device: torch.device | str = "cpu") -> None:
+        self.scene = scene
+        self.dtype, self.device = dtype, torch.device(device)
+        design = scene.design
+        corners = design.corners.to(dtype=dtype, device=self.device)
+        self.corners = corners if corners.dim() == 4 else corners.unsqueeze(0)
+        self.n_blocks = design.n_blocks
+        self.areal_density = torch.as_tensor(scene.areal_density, dtype=dtype, device=self.device)
+        mp = mass_properties(self.corners, self.areal_density)
+        self.area = mp.area
+        self.centroids = mp.centroid
+        self.arms0 = self.corners - mp.centroid.unsqueeze(-2)
+        mass, inertia = mp.mass, mp.inertia
+        extra = torch.zeros(self.n_blocks, dtype=dtype, device=self.device)
+        for blk, m in scene.added_mass.items():
+            extra[int(blk)] += m
+        for st in scene.struts:
+            extra[st.block_a] += 0.5 * st.actuator_mass
+            extra[st.block_b] += 0.5 * st.actuator_mass
+        mass = mass + extra
+        self.mass_full = torch.stack([mass, mass, inertia], dim=-1)
+        self.hinges = design.hinges.to(self.device)
+        h = self.hinges
+        self.v0 = self.corners[:, h[:, 2], h[:, 3]] - self.corners[:, h[:, 0], h[:, 1]]
+        self.l0 = self.v0.norm(dim=-1)
+        conv = lambda a: dataclasses.replace(a, signal=a.signal.to(dtype, self.device))  # noqa: E731
+        self.dofs = DofMap(
+            self.n_blocks,
+            list(scene.clamps),
+            [conv(d) for d in scene.drives],
+            [conv(s) for s in scene.struts],
+            self.centroids,
+            self.mass_full,
+        )
+        # Hinges bind first (damping and contact read their stiffness); evaluation keeps scene order.
+        self._hinge_term: HingeTerm | None = None
+        bound: dict[int, Term] = {}
+        order = sorted(range(len(scene.effects)), key=lambda i: scene.effects[i].name != "hinges")
+        for i in order:
+            term = scene.effects[i].bind(self)
+            if isinstance(term, HingeTerm):
+                self._hinge_term = term
+            bound[i] = term
+        self.terms: list[Term] = [bound[i] for i in range(len(scene.effects))]
+        self.need_velocities = any(t.needs_velocities for t in self.terms)
+        self.batch_size = self._infer_batch()
+
+    def hinge_term(self) -> HingeTerm | None:
+        return self._hinge_term
+
+    def _infer_batch(self) -> int:
+        sizes = {self.corners.shape[0]}
+        for sig in self.dofs.signals:
+            sizes.add(int(torch.Size(sig.batch_shape).numel()) if sig.batch_shape else 1)
+        for term in self.terms:
+            for v in vars(term).values():
+                if isinstance(v, torch.Tensor) and v.dim() >= 2 and v.is_floating_point():
+                    sizes.add(v.shape[0])
+        sizes.discard(1)
+        if len(sizes) > 1:
+            raise ValueError(f"inconsistent batch sizes in the scene: {sorted(sizes)} (each batched quantity needs the same B)")
+        return sizes.pop() if sizes else 1
+
+    def tensors_requiring_grad(self) -> list[torch.Tensor]:
+        """Every tensor the right-hand side reads that carries a gradient (adjoint parameters)."""
+        found: dict[int, torch.Tensor] = {}
+
+        def walk(obj) -> None:
+            for v in vars(obj).values():
+                if isinstance(v, torch.Tensor) and v.requires_grad:
+                    found[id(v)] = v
+
+        walk(self)
+        walk(self.dofs)
+        for t in self.terms:
+            walk(t)
+        for s in self.dofs.signals:
+            for v in s.parameters().values():
+                if v.requires_grad:
+                    found[id(v)] = v
+        return list(found.values())
+
+    # ------------------------------------------------------------------ evaluation
+    def kinematics(self, t: torch.Tensor, ex: Expanded) -> Kinematics:
+        return compute_kinematics(t, ex.q, ex.qd, self.centroids, self.arms0, self.need_velocities)
+
+    def rhs(self, t: torch.Tensor, z: torch.Tensor, p: torch.Tensor, powers: bool = False):
+        """Return (zdot, pdot, mass_z, (dissipated power, actuator power) or None)."""
+        sv = self.dofs.signal_values(t, z.shape[0])
+        m = self.dofs.mass_z(sv)
+        zd = p / m
+        ex = self.dofs.expand(z, zd, sv)
+        kin = self.kinematics(t, ex)
+        Q = z.new_zeros(z.shape[0], self.n_blocks, 3)
+        if powers:
+            Qd = z.new_zeros(z.shape[0], self.n_blocks, 3)
+            for term in self.terms:
+                term.force(kin, Qd if term.dissipative else Q)
+            p_diss = -(Qd * kin.qd).sum((-1, -2))
+            Q = Q + Qd
+            return zd, self.dofs.reduce(Q, ex), m, (p_diss, self.dofs.actuator_power(Q, ex))
+        for term in self.terms:
+            term.force(kin, Q)
+        return zd, self.dofs.reduce(Q, ex), m, None
+
+    def state_at(self, t: torch.Tensor, z: torch.Tensor, p: torch.Tensor) -> Expanded:
+        sv = self.dofs.signal_values(t, z.shape[0])
+        return self.dofs.expand(z, p / self.dofs.mass_z(sv), sv)
+
+    def energies(self, t: torch.Tensor, z: torch.Tensor, p: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, Expanded]:
+        """Kinetic and stored energy (mJ = N mm), each (B,), and the expanded state."""
+        ex = self.state_at(t, z, p)
+        kin = self.kinematics(t, ex)
+        kinetic = 0.5 * (self.mass_full * ex.qd * ex.qd).sum((-1, -2))
+        return kinetic, self.stored_energy(kin).expand_as(kinetic), ex
+
+    def stored_energy(self, kin: Kinematics) -> torch.Tensor:
+        """Sum of the conservative terms' energies (mJ), (B,) or (Bd,)."""
+        total = kin.q.new_zeros(1)
+        for term in self.terms:
+            e = term.energy(kin)
+            if e is not None:
+                total = total + e
+        return total
+
+    def potential(self, q: torch.Tensor, t: torch.Tensor | None = None) -> torch.Tensor:
+        """Stored energy (B,) of full DOFs q (B, n, 3) (mm, rad)."""
+        t = torch.zeros((), dtype=self.dtype, device=self.device) if t is None else t
+        kin = compute_kinematics(t, q, torch.zeros_like(q), self.centroids, self.arms0, False)
+        return self.stored_energy(kin).expand(q.shape[0])
+
+    def omega_max(self) -> float:
+        """Largest angular eigenfrequency (rad/s) of the linearised free system at rest:
+        sqrt of the top eigenvalue of M^-1/2 K M^-1/2, K the Hessian of the stored energy over the
+        DOFs that move (free and strut-driven), lever-arm terms included."""
+        n3 = self.n_blocks * 3
+        moving = (self.dofs.damped_mask.reshape(-1) > 0).nonzero().squeeze(-1)
+        worst = 0.0
+        with torch.no_grad():
+            for i in range(self.corners.shape[0]):
+                sub = _SingleDesign(self, i)
+
+                def energy(x: torch.Tensor) -> torch.Tensor:
+                    q = torch.zeros(n3, dtype=self.dtype, device=self.device).index_copy(0, moving, x)
+                    return sub.potential(q.reshape(1, -1, 3)).sum()
+
+                with torch.enable_grad():
+                    K = torch.autograd.functional.hessian(energy, torch.zeros(moving.numel(), dtype=self.dtype, device=self.device))
+                m = self.mass_full[min(i, self.mass_full.shape[0] - 1)].reshape(-1)[moving]
+                s = m.rsqrt()
+                lam = torch.linalg.eigvalsh(s[:, None] * K * s[None, :])
+                worst = max(worst, float(lam.max().clamp_min(0).sqrt()))
+        return worst
+
+
+class _SingleDesign:
+    """View of design i of a batched system for the Hessian (batch-1 parameters)."""
+
+    def __init__(self, system: System, i: int) -> None:
+        self.system, self.i = system, i
+
+    def potential(self, q: torch.Tensor) -> torch.Tensor:
+        s = self.system
+        i = min(self.i, s.corners.shape[0] - 1)
+        t = torch.zeros((), dtype=s.dtype, device=s.device)
+        kin = compute_kinematics(t, q, torch.zeros_like(q), s.centroids[i : i + 1], s.arms0[i : i + 1], False)
+        e = s.stored_energy(kin)
+        return e[min(self.i, e.shape[0] - 1)]

@@ -1,0 +1,137 @@
+"""Physics invariants of the integrated dynamics."""
+
+import math
+
+import pytest
+import torch
+
+from conftest import Contact, GroundDamping, Hinges, small_scene
+from metarobo.actuation import Clamp, PrescribedMotion
+from metarobo.geometry import Design
+from metarobo.scene import Scene
+from metarobo.signals import RaisedCosine
+from metarobo.simulate import simulate
+from metarobo.system import System
+
+
+def test_rest_state_stays_at_rest():
+    sc = small_scene(drive=False)
+    tr = simulate(sc, 0.05, n_out=20)
+    assert tr.q.abs().max() < 1e-12
+
+
+def _perturbed(scene, amp=0.2, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    n = scene.design.n_blocks
+    q0 = (torch.rand(n, 3, generator=g, dtype=torch.float64) - 0.5) * amp
+    q0[:, 2] *= 0.2
+    return q0
+
+
+def test_undamped_energy_conserved_adaptive():
+    sc = small_scene(n_cols=3, n_rows=2, effects=(Hinges(), Contact()), drive=False)
+    tr = simulate(sc, 0.01, n_out=10, solver="dopri5", rtol=1e-10, atol=1e-12, q0=_perturbed(sc))
+    e = tr.energies["kinetic"] + tr.energies["stored"]
+    assert float((e - e[:, :1]).abs().max() / e[0, 0]) < 1e-7
+
+
+def test_undamped_energy_bounded_symplectic_200_periods():
+    sc = small_scene(n_cols=3, n_rows=2, effects=(Hinges(),), drive=False)
+    sys_ = System(sc)
+    w = sys_.omega_max()
+    period = 2 * math.pi / w
+    q0 = _perturbed(sc, 0.3)
+    # 200 periods of the fastest mode at dt * omega_max = 0.5
+    tr = simulate(sc, 200 * period, n_out=201, q0=q0, energy=False)
+    e = (tr.energies["kinetic"] + tr.energies["stored"])[0]
+    rel = (e - e[0]).abs() / e[0]
+    assert rel.max() < 5e-2  # shadow-energy oscillation O((omega dt)^2)
+    first, last = rel[:100].max(), rel[100:].max()
+    assert last < 2 * first + 1e-6  # bounded oscillation, no drift
+
+
+def test_free_structure_conserves_momentum():
+    sc = small_scene(effects=(Hinges(), Contact()), drive=False, clamps=False)
+    sys_ = System(sc)
+    g = torch.Generator().manual_seed(1)
+    qd0 = (torch.rand(sc.design.n_blocks, 3, generator=g, dtype=torch.float64) - 0.5) * 20
+    tr = simulate(sc, 0.03, n_out=10, q0=_perturbed(sc), qdot0=qd0)
+    m, inertia = sys_.mass_full[0, :, 0], sys_.mass_full[0, :, 2]
+    X = sys_.centroids[0]
+    pos = X + tr.q[0, :, :, :2]
+    vel = tr.qdot[0, :, :, :2]
+    lin = (m[:, None] * vel).sum(1)
+    ang = (m * (pos[..., 0] * vel[..., 1] - pos[..., 1] * vel[..., 0]) + inertia * tr.qdot[0, :, :, 2]).sum(1)
+    assert torch.allclose(lin, lin[:1].expand_as(lin), atol=1e-9 * lin.abs().max() + 1e-14)
+    assert torch.allclose(ang, ang[:1].expand_as(ang), rtol=1e-9, atol=1e-12)
+
+
+def _rotate(x, beta):
+    c, s = math.cos(beta), math.sin(beta)
+    return torch.stack([c * x[..., 0] - s * x[..., 1], s * x[..., 0] + c * x[..., 1]], -1)
+
+
+def test_rigid_motion_invariance():
+    base = small_scene()
+    beta = 0.7
+    shift = torch.tensor([31.0, -12.0], dtype=torch.float64)
+    moved = Design(_rotate(base.design.corners, beta) + shift, base.design.n_cols, base.design.n_rows)
+    drive = base.drives[0]
+    rot_drive = PrescribedMotion(drive.block, drive.signal, direction_deg=90 + math.degrees(beta))
+    sc2 = base.replace(design=moved, drives=(rot_drive,))
+    a = simulate(base, 0.04, n_out=9)
+    b = simulate(sc2, 0.04, n_out=9)
+    assert torch.allclose(_rotate(a.q[..., :2], beta), b.q[..., :2], atol=1e-9)
+    assert torch.allclose(a.q[..., 2], b.q[..., 2], atol=1e-11)
+
+
+def test_small_amplitude_frequency_matches_eigenfrequency():
+    sc = small_scene(n_cols=3, n_rows=3, effects=(Hinges(),), drive=False)
+    sys_ = System(sc)
+    moving = (sys_.dofs.damped_mask.reshape(-1) > 0).nonzero().squeeze(-1)
+    n3 = sys_.n_blocks * 3
+
+    def energy(x):
+        q = torch.zeros(n3, dtype=torch.float64).index_copy(0, moving, x)
+        return sys_.potential(q.reshape(1, -1, 3)).sum()
+
+    K = torch.autograd.functional.hessian(energy, torch.zeros(moving.numel(), dtype=torch.float64))
+    m = sys_.mass_full[0].reshape(-1)[moving]
+    s = m.rsqrt()
+    lam, vec = torch.linalg.eigh(s[:, None] * K * s[None, :])
+    k = 0  # lowest mode
+    omega = float(lam[k].sqrt())
+    mode = s * vec[:, k]
+    q0 = torch.zeros(n3, dtype=torch.float64).index_copy(0, moving, 1e-4 * mode / mode.abs().max()).reshape(-1, 3)
+    period = 2 * math.pi / omega
+    tr = simulate(sc, 2 * period, n_out=81, q0=q0, solver="dopri5", rtol=1e-10, atol=1e-14)
+    amp = (tr.q[0].reshape(81, -1)[:, moving] * (m * mode)).sum(-1) / (m * mode * mode).sum()
+    expected = 1e-4 / mode.abs().max() * torch.cos(omega * tr.t)
+    assert torch.allclose(amp, expected, atol=2e-3 * float(expected.abs().max()))
+    assert omega < sys_.omega_max() + 1e-6
+
+
+def test_energy_balance_with_damping_and_drive():
+    sc = small_scene(n_cols=3, n_rows=2)
+    tr = simulate(sc, 0.03, n_out=20, solver="dopri5", rtol=1e-9, atol=1e-12)
+    assert tr.diagnostics["energy_balance_rel_error"] < 1e-6
+    tr = simulate(sc, 0.03, n_out=20)
+    assert tr.diagnostics["energy_balance_rel_error"] < 1e-2
+
+
+def test_driven_block_follows_signal():
+    sc = small_scene()
+    tr = simulate(sc, 0.05, n_out=11)
+    s = sc.drives[0].signal(tr.t)
+    assert torch.allclose(tr.q[0, :, 2, 1], s)
+    assert tr.q[0, :, 2, 0].abs().max() == 0  # lateral fixed
+    assert tr.q[0, :, 0].abs().max() == 0  # clamped
+
+
+@pytest.mark.parametrize("solver", ["verlet", "euler", "rk4", "dopri5"])
+def test_solvers_agree(solver):
+    sc = small_scene(n_cols=3, n_rows=2)
+    ref = simulate(sc, 0.02, n_out=11, solver="dopri5", rtol=1e-11, atol=1e-13)
+    tr = simulate(sc, 0.02, n_out=11, solver=solver, cfl=0.2 if solver == "euler" else 0.5, dt=None if solver != "rk4" else 2e-5)
+    tol = 5e-2 if solver == "euler" else 2e-3
+    assert (tr.q - ref.q).abs().max() < tol
