@@ -143,6 +143,41 @@ class _ODEFunc(torch.nn.Module):
         return torch.cat(parts, dim=-1)
 
 
+def _with_tensors(slots, leaves, fn):
+    """Run ``fn`` with every slot's tensor replaced by its independent leaf, then restore."""
+    for group, leaf in zip(slots, leaves):
+        for obj, name, _ in group:
+            setattr(obj, name, leaf)
+    try:
+        return fn()
+    finally:
+        for group in slots:
+            for obj, name, original in group:
+                setattr(obj, name, original)
+
+
+class _AdjointSolve(torch.autograd.Function):
+    """Continuous adjoint with the scene's derived tensors (l0, masses, damping, ...) as independent
+    inputs: torchdiffeq takes the partial derivative with respect to each adjoint parameter, which is
+    only right when no parameter is computed from another; here each derived tensor gets its direct
+    partial and autograd then carries it back along its own graph to corners, stiffness, f and A."""
+
+    @staticmethod
+    def forward(ctx, slots, solve, *params):
+        with torch.enable_grad():
+            leaves = [p.detach().requires_grad_(True) for p in params]
+            y = _with_tensors(slots, leaves, lambda: solve(leaves))
+        ctx.y, ctx.leaves, ctx.slots = y, leaves, slots
+        return y.detach()
+
+    @staticmethod
+    def backward(ctx, grad_y):
+        # the adjoint re-evaluates the dynamics: it must see the same independent leaves
+        with torch.enable_grad():
+            grads = _with_tensors(ctx.slots, ctx.leaves, lambda: torch.autograd.grad(ctx.y, ctx.leaves, grad_y, allow_unused=True))
+        return (None, None, *grads)
+
+
 def _torchdiffeq(system, z0, p0, t_out, solver, dt, rtol, atol, adjoint, powers, options):
     import torchdiffeq
 
@@ -156,8 +191,9 @@ def _torchdiffeq(system, z0, p0, t_out, solver, dt, rtol, atol, adjoint, powers,
         opts.setdefault("step_size", dt)
     kwargs = dict(rtol=rtol, atol=atol, method=method, options=opts)
     if adjoint:
-        params = tuple(system.tensors_requiring_grad())
-        y = torchdiffeq.odeint_adjoint(func, y0, t_out, adjoint_params=params, **kwargs)
+        slots = system.grad_slots()
+        solve = lambda leaves: torchdiffeq.odeint_adjoint(func, y0, t_out, adjoint_params=tuple(leaves), **kwargs)  # noqa: E731
+        y = _AdjointSolve.apply(slots, solve, *[group[0][2] for group in slots])
     else:
         y = torchdiffeq.odeint(func, y0, t_out, **kwargs)
     z, p = y[..., :nz], y[..., nz : 2 * nz]

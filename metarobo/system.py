@@ -86,24 +86,16 @@ class System:
             raise ValueError(f"inconsistent batch sizes in the scene: {sorted(sizes)} (each batched quantity needs the same B)")
         return sizes.pop() if sizes else 1
 
-    def tensors_requiring_grad(self) -> list[torch.Tensor]:
-        """Every tensor the right-hand side reads that carries a gradient (adjoint parameters)."""
-        found: dict[int, torch.Tensor] = {}
-
-        def walk(obj) -> None:
-            for v in vars(obj).values():
+    def grad_slots(self) -> list[list[tuple[object, str, torch.Tensor]]]:
+        """Every tensor the right-hand side reads that carries a gradient, as groups of
+        (owner, attribute, tensor) sharing one tensor (the adjoint's parameters)."""
+        groups: dict[int, list] = {}
+        owners = [self, self.dofs, *self.terms, *self.dofs.signals]
+        for obj in owners:
+            for name, v in vars(obj).items():
                 if isinstance(v, torch.Tensor) and v.requires_grad:
-                    found[id(v)] = v
-
-        walk(self)
-        walk(self.dofs)
-        for t in self.terms:
-            walk(t)
-        for s in self.dofs.signals:
-            for v in s.parameters().values():
-                if v.requires_grad:
-                    found[id(v)] = v
-        return list(found.values())
+                    groups.setdefault(id(v), []).append((obj, name, v))
+        return list(groups.values())
 
     # ------------------------------------------------------------------ evaluation
     def kinematics(self, t: torch.Tensor, ex: Expanded) -> Kinematics:

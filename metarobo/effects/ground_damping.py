@@ -53,7 +53,7 @@ class GroundDampingTerm(Term):
             zeta = as_param(effect.zeta, system, 1, "ground damping zeta", positive=False)
             k_sh = (hinges.ksh_l2 / hinges.l0**2).mean(-1, keepdim=True)
             c_xy, c_th = reference_damping(zeta, effect.spacing, system.areal_density, k_sh, hinges.kr.mean(-1, keepdim=True))
-            c_xy, c_th = c_xy.expand(-1, n), c_th.expand(-1, n)
+            c_xy, c_th = (c.expand(-1, n) for c in torch.broadcast_tensors(c_xy, c_th))
         else:
             c_xy = as_param(effect.c_xy, system, n, "c_xy (N s/mm)", positive=False).expand(-1, n)
             c_th = as_param(effect.c_theta, system, n, "c_theta (N mm s/rad)", positive=False).expand(-1, n)

@@ -1,0 +1,78 @@
+"""Gradients (autograd through Verlet, continuous adjoint) against central finite differences."""
+
+import pytest
+import torch
+
+from conftest import Contact, GroundDamping, Hinges, small_scene
+from metarobo.actuation import PrescribedMotion
+from metarobo.signals import RaisedCosine
+from metarobo.simulate import simulate
+
+T_END = 0.012
+
+
+def _cost(corners, f, a, k_shear, solver="verlet", adjoint=False, dt=None):
+    base = small_scene(n_cols=3, n_rows=2)
+    design = base.design.with_corners(corners)
+    sc = base.replace(
+        design=design,
+        effects=(Hinges(19.48, k_shear, 2.64), GroundDamping(), Contact()),
+        drives=(PrescribedMotion(1, RaisedCosine(f, a)),),
+    )
+    kw = dict(solver=solver, adjoint=adjoint, energy=False)
+    if solver == "verlet":
+        kw["dt"] = dt
+    else:
+        kw.update(rtol=1e-8, atol=1e-10)
+    tr = simulate(sc, T_END, n_out=7, **kw)
+    p = tr.endeffector_path()
+    return (p**2).sum() + tr.q[..., 2].sum()
+
+
+def _params():
+    base = small_scene(n_cols=3, n_rows=2)
+    return [base.design.corners.clone(), torch.tensor(40.0, dtype=torch.float64), torch.tensor(2.0, dtype=torch.float64), torch.tensor(3.683, dtype=torch.float64)]
+
+
+def _fd(fun, params, which, index, h):
+    plus = [p.clone() for p in params]
+    minus = [p.clone() for p in params]
+    plus[which].view(-1)[index] += h
+    minus[which].view(-1)[index] -= h
+    return (fun(*plus) - fun(*minus)) / (2 * h)
+
+
+def test_verlet_gradients_match_finite_differences():
+    dt = 2e-5
+    fun = lambda *p: _cost(*p, dt=dt)  # noqa: E731
+    params = [p.requires_grad_(True) for p in _params()]
+    fun(*params).backward()
+    grads = [p.grad.clone() for p in params]
+    params = [p.detach() for p in params]
+    for which, idx, h in [(0, 3 * 8 + 1, 1e-4), (0, 5 * 8 + 6, 1e-4), (1, 0, 1e-3), (2, 0, 1e-4), (3, 0, 1e-4)]:
+        fd = _fd(fun, params, which, idx, h)
+        g = grads[which].view(-1)[idx]
+        assert torch.allclose(g, fd, rtol=1e-5, atol=1e-9), (which, idx, float(g), float(fd))
+
+
+def test_adjoint_matches_autograd_through_solver():
+    grads = {}
+    for adjoint in (False, True):
+        params = [p.requires_grad_(True) for p in _params()]
+        _cost(*params, solver="dopri5", adjoint=adjoint).backward()
+        grads[adjoint] = torch.cat([p.grad.reshape(-1) for p in params])
+    assert torch.allclose(grads[True], grads[False], rtol=1e-4, atol=1e-5 * grads[False].abs().max())
+
+
+def test_batch_equals_single_runs():
+    base = small_scene(n_cols=3, n_rows=2)
+    freqs = torch.tensor([20.0, 35.0, 50.0], dtype=torch.float64)
+    g = torch.Generator().manual_seed(0)
+    corners = base.design.corners + 0.2 * (torch.rand(3, 6, 4, 2, generator=g, dtype=torch.float64) - 0.5)
+    batched = base.replace(design=base.design.with_corners(corners), drives=(PrescribedMotion(1, RaisedCosine(freqs, 2.0)),))
+    tb = simulate(batched, 0.01, n_out=6, dt=2e-5)
+    assert tb.q.shape[0] == 3
+    for i in range(3):
+        single = base.replace(design=base.design.with_corners(corners[i]), drives=(PrescribedMotion(1, RaisedCosine(float(freqs[i]), 2.0)),))
+        ts = simulate(single, 0.01, n_out=6, dt=2e-5)
+        assert torch.allclose(tb.q[i], ts.q[0], atol=1e-12)
