@@ -46,16 +46,21 @@ class IntegrationResult:
     extra: dict = field(default_factory=dict)
 
 
+#: |coordinate| (mm or rad) beyond which a run counts as diverged: no physical motion of a
+#: millimetre-scale metamaterial comes near it, an unstable integration reaches it within a few steps
+DIVERGENCE_BOUND = 1e6
+
+
 def _check_finite(system, z, p, t_value: float) -> None:
-    ok = torch.isfinite(z).all(-1) & torch.isfinite(p).all(-1)
+    good = torch.isfinite(z) & torch.isfinite(p) & (z.abs() < DIVERGENCE_BOUND)
+    ok = good.all(-1)
     if bool(ok.all()):
         return
     bad_b = int((~ok).nonzero()[0])
-    bad = (~(torch.isfinite(z[bad_b]) & torch.isfinite(p[bad_b]))).nonzero()
-    k = int(bad[0])
+    k = int((~good[bad_b]).nonzero()[0])
     block, coord = system.dofs.block_of_z(k)
     raise SimulationError(
-        f"non-finite state at t = {t_value:.6g} s (batch element {bad_b}, block {block}, {coord});"
+        f"non-finite or diverging state at t = {t_value:.6g} s (batch element {bad_b}, block {block}, {coord});"
         " likely cause: a step too large for the stiffest mode (lower dt or use an adaptive solver),"
         " an inverted block or contact violation at large rotations, or unbounded resonant growth"
     )

@@ -72,6 +72,7 @@ def simulate(
     options: dict | None = None,
     q0: torch.Tensor | None = None,
     qdot0: torch.Tensor | None = None,
+    max_energy_error: float | None = 0.05,
 ) -> Trajectory:
     """Simulate ``scene`` from rest for ``t_end`` seconds.
 
@@ -85,6 +86,8 @@ def simulate(
         energy: integrate dissipated energy and actuator work for the energy balance diagnostic.
         checkpoint: recompute each output interval in the backward pass (fixed-step solvers),
             trading time for memory on long or batched gradient runs.
+        max_energy_error: raise :class:`SimulationError` when the energy balance is off by more than
+            this fraction, or when blocks were pushed through the contact barrier (None: only report).
         q0, qdot0: optional initial full DOFs (n, 3) or (B, n, 3) (mm, rad and rates); only the
             free DOFs are taken (driven, clamped and strut-driven DOFs follow their constraints).
     """
@@ -155,7 +158,26 @@ def simulate(
                 a1, a2 = contact.angles(_KinView(q[:, k]))
                 worst = max(worst, float((contact.m - torch.minimum(a1, a2)).max()))
         diag["max_contact_violation_deg"] = max(0.0, math.degrees(worst))
+    if max_energy_error is not None:
+        _check_physical(diag, max_energy_error)
     return Trajectory(t=t_out, q=q, qdot=qd, energies=energies, diagnostics=diag, endeffector=scene.endeffector)
+
+
+def _check_physical(diag: dict, max_energy_error: float) -> None:
+    """Refuse to return a trajectory that broke energy conservation or interpenetrated."""
+    err = diag.get("energy_balance_rel_error")
+    if err is not None and err > max_energy_error:
+        raise SimulationError(
+            f"energy balance violated by {100 * err:.3g} % (limit {100 * max_energy_error:.3g} %) with solver"
+            f" {diag['solver']} (dt = {diag['dt_s']}): the step is too large for the stiffening at large deformation"
+            " (contact barrier, stretched hinges); lower cfl/dt or use an adaptive solver (dopri5)"
+        )
+    violation = diag.get("max_contact_violation_deg", 0.0)
+    if violation > 0:
+        raise SimulationError(
+            f"blocks were pushed {violation:.3g} degrees past the contact barrier's minimum angle (interpenetration);"
+            " lower cfl/dt, use an adaptive solver, or raise the contact stiffness"
+        )
 
 
 @dataclass

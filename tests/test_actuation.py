@@ -1,0 +1,80 @@
+"""Struts (body-mounted actuators), prescribed directions, signals."""
+
+import math
+
+import pytest
+import torch
+
+from conftest import GroundDamping, Hinges
+from metarobo.actuation import Clamp, PrescribedMotion, Strut
+from metarobo.geometry import rotating_squares
+from metarobo.scene import Scene
+from metarobo.signals import RaisedCosine, Sampled, Sine, Triangle
+from metarobo.simulate import simulate
+from metarobo.system import System
+
+
+@pytest.mark.parametrize("pinned", [False, True])
+def test_strut_length_follows_signal(pinned):
+    d = rotating_squares(3, 3)
+    sig = Triangle(40.0, 1.0)
+    sc = Scene(d, (Hinges(), GroundDamping()), struts=(Strut(1, 7, sig, pinned_midpoint=pinned, actuator_mass=2e-6),), endeffector=2)
+    tr = simulate(sc, 0.03, n_out=16)
+    sys_ = System(sc)
+    X = sys_.centroids[0]
+    pa, pb = X[1] + tr.q[0, :, 1, :2], X[7] + tr.q[0, :, 7, :2]
+    L0 = (X[7] - X[1]).norm()
+    assert torch.allclose((pb - pa).norm(dim=-1), L0 + sig(tr.t), atol=1e-10)
+    if pinned:
+        mid = 0.5 * (pa + pb)
+        assert torch.allclose(mid, (0.5 * (X[1] + X[7])).expand_as(mid), atol=1e-10)
+    assert tr.diagnostics["energy_balance_rel_error"] < 1e-2
+
+
+def test_free_strut_conserves_momentum_without_damping():
+    d = rotating_squares(3, 3)
+    sc = Scene(d, (Hinges(),), struts=(Strut(1, 7, Sine(40.0, 0.5)),))
+    tr = simulate(sc, 0.02, n_out=6, solver="dopri5", rtol=1e-10, atol=1e-12)
+    sys_ = System(sc)
+    m = sys_.mass_full[0, :, 0]
+    lin = (m[:, None] * tr.qdot[0, :, :, :2]).sum(1)
+    assert lin.abs().max() < 1e-12
+
+
+def test_diagonal_drive_direction():
+    d = rotating_squares(3, 3)
+    sc = Scene(d, (Hinges(),), clamps=(Clamp(4),), drives=(PrescribedMotion(8, RaisedCosine(20.0, 2.0), direction_deg=45),))
+    tr = simulate(sc, 0.02, n_out=5)
+    s = RaisedCosine(20.0, 2.0)(tr.t) / math.sqrt(2)
+    assert torch.allclose(tr.q[0, :, 8, 0], s) and torch.allclose(tr.q[0, :, 8, 1], s)
+
+
+def test_signal_derivatives():
+    t = torch.linspace(0.013, 0.2, 50, dtype=torch.float64, requires_grad=True)
+    for sig in (RaisedCosine(13.0, 2.0), Sine(7.0, 1.5), Triangle(9.0, 1.0)):
+        s, v, a = sig.evaluate(t)
+        (ds,) = torch.autograd.grad(s.sum(), t, create_graph=True)
+        assert torch.allclose(ds, v, atol=1e-9)
+    tri = Triangle(10.0, 2.0)
+    assert torch.allclose(tri(torch.tensor([0.0, 0.025, 0.05, 0.075], dtype=torch.float64)), torch.tensor([0.0, 2.0, 0.0, -2.0], dtype=torch.float64))
+    smp = Sampled([0.0, 1.0, 2.0], [0.0, 2.0, 0.0])
+    s, v, _ = smp.evaluate(torch.tensor([0.5, 1.5, 3.0], dtype=torch.float64))
+    assert torch.allclose(s, torch.tensor([1.0, 1.0, 0.0], dtype=torch.float64))
+    assert torch.allclose(v, torch.tensor([2.0, -2.0, 0.0], dtype=torch.float64))
+
+
+def test_bad_inputs():
+    d = rotating_squares(3, 3)
+    from metarobo.geometry import DesignError
+    from metarobo.errors import ConfigError
+
+    with pytest.raises(DesignError, match="unknown clamped block id 12"):
+        Scene(d, (Hinges(),), clamps=(Clamp(12),))
+    with pytest.raises(ConfigError, match="endeffector block 4 is clamped"):
+        Scene(d, (Hinges(),), clamps=(Clamp(4),), endeffector=4)
+    with pytest.raises(ConfigError, match="driven block"):
+        Scene(d, (Hinges(),), drives=(PrescribedMotion(4, Sine(1.0, 1.0)),), endeffector=4)
+    with pytest.raises(ValueError, match="already constrained"):
+        System(Scene(d, (Hinges(),), clamps=(Clamp(4),), drives=(PrescribedMotion(4, Sine(1.0, 1.0)),)))
+    with pytest.raises(ValueError, match="frequency_hz must be positive"):
+        Sine(-1.0, 1.0)

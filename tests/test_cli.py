@@ -1,0 +1,44 @@
+import json
+
+import numpy as np
+import pytest
+
+from metarobo.cli import main
+
+CONFIG = """
+grid: {n_cols: 3, n_rows: 2}
+design: {type: rotating_squares, angle_deg: 15}
+material: {stiffness: dynamic}
+effects: [hinges, ground_damping, contact]
+clamps: [bottom_left, bottom_right]
+drives:
+  - block: bottom_middle
+    signal: {type: raised_cosine, frequency_hz: 40.0, amplitude_mm: 1.0}
+endeffector: top_right
+simulation: {n_periods: 1, n_out: 30}
+"""
+
+
+def test_simulate_writes_outputs_and_protects_them(tmp_path, capsys):
+    cfg = tmp_path / "scene.yaml"
+    cfg.write_text(CONFIG)
+    out = tmp_path / "out"
+    assert main(["simulate", str(cfg), "--out", str(out), "--no-animation"]) == 0
+    res = json.loads((out / "result.json").read_text())
+    for key in ("wall_s", "n_force_evals", "n_steps", "energy_balance_rel_error"):
+        assert key in res
+    data = np.load(out / "trajectory.npz")
+    assert data["q"].shape == (30, 6, 3) and data["t"].shape == (30,) and data["qdot"].shape == (30, 6, 3)
+    assert (out / "simulation.png").stat().st_size > 1000
+    before = (out / "result.json").read_text()
+    assert main(["simulate", str(cfg), "--out", str(out)]) == 2
+    assert "already exists" in capsys.readouterr().err
+    assert (out / "result.json").read_text() == before
+
+
+def test_bad_config_is_one_clear_line(tmp_path, capsys):
+    cfg = tmp_path / "bad.yaml"
+    cfg.write_text(CONFIG.replace("endeffector: top_right", "endeffector: 99"))
+    assert main(["simulate", str(cfg), "--out", str(tmp_path / "o")]) == 2
+    assert "unknown block id 99" in capsys.readouterr().err
+    assert main(["simulate", str(tmp_path / "missing.yaml"), "--out", str(tmp_path / "o2")]) == 2
