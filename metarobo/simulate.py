@@ -73,6 +73,7 @@ def simulate(
     q0: torch.Tensor | None = None,
     qdot0: torch.Tensor | None = None,
     max_energy_error: float | None = 0.05,
+    compile: bool = False,
 ) -> Trajectory:
     """Simulate ``scene`` from rest for ``t_end`` seconds.
 
@@ -86,6 +87,8 @@ def simulate(
         energy: integrate dissipated energy and actuator work for the energy balance diagnostic.
         checkpoint: recompute each output interval in the backward pass (fixed-step solvers),
             trading time for memory on long or batched gradient runs.
+        compile: evaluate forces through ``torch.compile`` (several times faster per step after a
+            one-off compile of tens of seconds; worth it for long runs and optimisation loops).
         max_energy_error: raise :class:`SimulationError` when the energy balance is off by more than
             this fraction, or when blocks were pushed through the contact barrier (None: only report).
         q0, qdot0: optional initial full DOFs (n, 3) or (B, n, 3) (mm, rad and rates); only the
@@ -95,6 +98,8 @@ def simulate(
         raise ValueError(f"t_end must be positive, got {t_end}")
     start = time.perf_counter()
     system = System(scene, dtype=dtype, device=device)
+    if compile:
+        system.compile()
     B = system.batch_size
     if t_out is None:
         t_out = torch.linspace(0.0, float(t_end), int(n_out), dtype=dtype, device=system.device)

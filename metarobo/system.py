@@ -69,6 +69,7 @@ class System:
         self.terms: list[Term] = [bound[i] for i in range(len(scene.effects))]
         self.need_velocities = any(t.needs_velocities for t in self.terms)
         self.batch_size = self._infer_batch()
+        self._rhs_impl = self._rhs
 
     def hinge_term(self) -> HingeTerm | None:
         return self._hinge_term
@@ -101,8 +102,16 @@ class System:
     def kinematics(self, t: torch.Tensor, ex: Expanded) -> Kinematics:
         return compute_kinematics(t, ex.q, ex.qd, self.centroids, self.arms0, self.need_velocities)
 
+    def compile(self) -> None:
+        """Use ``torch.compile`` for the right-hand side (one graph per batch size, dtype and grad
+        mode; the first call pays the compile, about 25 s on 2 CPU cores for 13 x 7)."""
+        self._rhs_impl = torch.compile(self._rhs, dynamic=False)
+
     def rhs(self, t: torch.Tensor, z: torch.Tensor, p: torch.Tensor, powers: bool = False):
         """Return (zdot, pdot, mass_z, (dissipated power, actuator power) or None)."""
+        return self._rhs_impl(t, z, p, powers)
+
+    def _rhs(self, t: torch.Tensor, z: torch.Tensor, p: torch.Tensor, powers: bool = False):
         sv = self.dofs.signal_values(t, z.shape[0])
         m = self.dofs.mass_z(sv)
         zd = p / m
