@@ -11,6 +11,7 @@ COMMAND_MODULES = [
     "metarobo.commands.simulate",
     "metarobo.commands.bench",
     "metarobo.commands.export",
+    "metarobo.commands.optimize",
     "metarobo.commands.replay",
     "metarobo.commands.log",
 ]

@@ -11,7 +11,7 @@ corner into the block interior. Between the blocks the TPU is the bare hinge; in
 a slit (the strip footprint grown by ``clearance``) cut through the bottom ``hinge_thickness +
 clearance`` of the plate (both bodies sit on the bed at z = 0).
 
-Outputs: ``design.svg`` / ``design.dxf`` (blocks, strips, holes, clamp tabs, optional labels),
+Outputs: ``layout.svg`` / ``layout.dxf`` (blocks, strips, holes, clamp tabs, optional labels),
 ``pla.stl`` / ``tpu.stl`` and ``design.3mf`` (two named objects, PLA and TPU, one filament each),
 ``report.json`` (manufacturability) and ``layout.png``. :func:`read_layout` reads the SVG or DXF
 block outlines back into a :class:`~metarobo.geometry.Design`.
@@ -67,8 +67,8 @@ __all__ = [
 
 #: export formats and the files each one writes
 FORMATS: dict[str, tuple[str, ...]] = {
-    "svg": ("design.svg",),
-    "dxf": ("design.dxf",),
+    "svg": ("layout.svg",),
+    "dxf": ("layout.dxf",),
     "stl": ("pla.stl", "tpu.stl"),
     "3mf": ("design.3mf",),
 }
@@ -804,8 +804,8 @@ def export(
     report = manufacturability_report(layout, bodies)
     out = prepare_out_dir(out_dir, force)
     writers = {
-        "svg": lambda: write_svg(layout, out / "design.svg", labels),
-        "dxf": lambda: write_dxf(layout, out / "design.dxf", labels),
+        "svg": lambda: write_svg(layout, out / "layout.svg", labels),
+        "dxf": lambda: write_dxf(layout, out / "layout.dxf", labels),
         "stl": lambda: write_stl(bodies, out),
         "3mf": lambda: write_3mf(bodies, out / "design.3mf"),
     }

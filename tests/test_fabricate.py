@@ -153,7 +153,7 @@ def test_run_folder_input(tmp_path, small: Design) -> None:
 
 def test_export_writes_requested_formats_only(tmp_path, small: Design) -> None:
     result = export(small, tmp_path / "out", formats=("svg",))
-    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["design.svg", "layout.png", "report.json"]
+    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["layout.png", "layout.svg", "report.json"]
     assert result.report["pla_volume_mm3"] > 0
 
 
@@ -167,7 +167,7 @@ def test_cli_end_to_end(tmp_path, monkeypatch, capsys, small: Design) -> None:
     out = tmp_path / "export"
     argv = ["export", str(run), "--out", str(out), "--actuated", "5,6", "--clamp-tab", "0", "--labels"]
     assert cli.main(argv) == 0
-    names = {"design.svg", "design.dxf", "pla.stl", "tpu.stl", "design.3mf", "report.json", "layout.png"}
+    names = {"layout.svg", "layout.dxf", "pla.stl", "tpu.stl", "design.3mf", "report.json", "layout.png"}
     assert {p.name for p in out.iterdir()} == names
     report = json.loads((out / "report.json").read_text())
     assert report["pin_holes"] == [{"block": 5, "diameter_mm": 1.6}, {"block": 6, "diameter_mm": 2.0}]

@@ -1,0 +1,35 @@
+# Thesis vertical-ellipse case (Results, Fig. 5 A3-D3): 13 x 7 rotating squares, driven at 45 degrees (to the
+# horizontal) at the top-right block, lower-middle block clamped, endeffector the lower-right block.
+# Target: x = ra cos t, y = rb sin t with ra/rb = 5/10 mm (a vertical ellipse, Eq. 6), 51 points, ccw.
+# Start (f, A) = (20 Hz, 7.5 mm); thesis optimum (18.68 Hz, 15.50 mm), cost ~5 mm.
+grid: {n_cols: 13, n_rows: 7}
+design: {type: rotating_squares, angle_deg: 15, spacing_mm: 15, hinge_ratio: 0.15}
+material: {stiffness: dynamic}          # thesis SI Table 2 dynamic set
+effects:
+  - hinges
+  - {type: ground_damping, zeta: 0.0186}
+  - contact
+clamps: [lower_middle]
+drives:
+  - block: top_right
+    direction_deg: 45
+    signal: {type: raised_cosine, frequency_hz: 20.0, amplitude_mm: 7.5}   # A = peak-to-peak travel
+endeffector: lower_right
+target: {type: ellipse, ra_mm: 5.0, rb_mm: 10.0, direction: ccw, n_points: 51, phase0: 0.0}
+simulation: {n_periods: 10, solver: verlet, cfl: 0.5, dtype: float64}
+optimizer:
+  maxeval: 200
+  ftol_rel: 1.0e-6
+  xtol_rel: 1.0e-6
+  parametrisation: free_corners      # or bond_shifts
+  max_shift_mm: 3.0
+  optimize_frequency: true
+  optimize_amplitude: true
+  bounds: {frequency_hz: [10.0, 40.0], amplitude_mm: [2.0, 20.0]}
+  cost: l2                           # l2 (thesis Eq. 1) | phase_free | fourier
+  constraints:
+    min_corner_angle_deg: 30.0
+    min_gap_angle_deg: 0.0
+    min_edge_mm: 3.0
+    hinge_length_ratio: [0.5, 2.0]
+    actuator: false                  # true: Xeryon XLA-5 limits (400 mm/s, 840 m/s^2); the thesis optimum exceeds 400 mm/s

@@ -1,0 +1,606 @@
+"""Path-generating design optimisation: design vector <-> design, NLopt MMA driver, constraints.
+
+The design vector ``x`` is scaled so every entry is O(1):
+
+* geometry: ``(theta - theta_0) / length_scale_mm`` where ``theta`` is the parametrisation's vector
+  in mm (:class:`~metarobo.geometry.FreeCorners`: every corner coordinate; or
+  :class:`~metarobo.geometry.BondShifts`), bounded by ``+-max_shift_mm / length_scale_mm``;
+* per condition, optionally ``f / f_0`` and ``A / A_0`` (start values), bounded by the configured ranges.
+
+The objective is the weighted sum over the conditions ``(f, A, target, weight)`` of the path cost
+(mm) of the last simulated period; all conditions are simulated in one batched call and the
+gradient comes from autograd through the simulation. Manufacturability constraints act on the
+undeformed design, each group as one MMA inequality ``g <= 0`` (the exact maximum over the group,
+normalised by its limit). See docs/optimization.md.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from metarobo.effects.contact import void_angles_ref
+from metarobo.errors import ConfigError
+from metarobo.geometry import BondShifts, Design, DesignError, FreeCorners
+from metarobo.paths import COSTS, PhaseSamples, Target, periodicity, simulate_phases, target_from_config
+from metarobo.scene import Scene
+from metarobo.signals import RaisedCosine, Sine
+from metarobo.simulate import stable_step
+from metarobo.system import System
+
+__all__ = [
+    "Condition",
+    "SimSettings",
+    "OptimizerSettings",
+    "ConstraintSettings",
+    "PathProblem",
+    "Evaluation",
+    "OptimizationResult",
+    "optimize",
+    "load_history",
+    "problem_from_config",
+    "actuator_peaks",
+]
+
+PARAMETRISATIONS = {"free_corners": FreeCorners, "bond_shifts": BondShifts}
+_DTYPES = {"float64": torch.float64, "float32": torch.float32}
+#: simulation keys of the ``simulate`` command that the optimiser does not use (it sets its own output times)
+_SIMULATE_ONLY = {"n_out"}
+#: constraint scale for angles whose limit may be 0 (degrees)
+_ANGLE_SCALE_DEG = 30.0
+
+
+@dataclass(frozen=True)
+class Condition:
+    """One actuation condition with its own target: drive frequency (Hz), amplitude (mm), weight."""
+
+    frequency_hz: float
+    amplitude_mm: float
+    target: Target
+    weight: float = 1.0
+
+
+@dataclass(frozen=True)
+class SimSettings:
+    """How each evaluation simulates: ``n_periods`` drive periods from rest with a fixed-step
+    solver; the step is ``cfl / omega_max`` of the start design unless ``dt_s`` (s) is given, and
+    stays fixed during the optimisation (the simulator refuses a step beyond its stability limit)."""
+
+    n_periods: int = 10
+    solver: str = "verlet"
+    cfl: float = 0.5
+    dt_s: float | None = None
+    dtype: str = "float64"
+    checkpoint: bool = False
+
+    def __post_init__(self) -> None:
+        if self.n_periods < 2:
+            raise ConfigError(f"simulation.n_periods must be at least 2 (periodicity compares the last two), got {self.n_periods}")
+        if self.dtype not in _DTYPES:
+            raise ConfigError(f"simulation.dtype must be one of {sorted(_DTYPES)}, got {self.dtype!r}")
+
+    def kwargs(self, dt: float | None) -> dict:
+        return {"solver": self.solver, "dt": dt, "cfl": self.cfl, "dtype": _DTYPES[self.dtype], "energy": False, "checkpoint": self.checkpoint}
+
+
+@dataclass(frozen=True)
+class ConstraintSettings:
+    """Manufacturability limits on the undeformed design (None switches a group off) and the
+    optional actuator limits (Xeryon XLA-5: 400 mm/s, 840 m/s^2)."""
+
+    min_corner_angle_deg: float | None = 30.0
+    min_gap_angle_deg: float | None = 0.0
+    min_edge_mm: float | None = 3.0
+    hinge_length_ratio: tuple[float, float] | None = (0.5, 2.0)
+    actuator: bool = False
+    max_speed_mm_s: float = 400.0
+    max_accel_mm_s2: float = 840_000.0
+    tol: float = 1e-6
+
+
+@dataclass(frozen=True)
+class OptimizerSettings:
+    """NLopt LD_MMA settings, variables and bounds (mm, Hz)."""
+
+    maxeval: int = 100
+    ftol_rel: float = 1e-6
+    xtol_rel: float = 1e-6
+    parametrisation: str = "free_corners"
+    max_shift_mm: float = 3.0
+    length_scale_mm: float | None = None
+    optimize_frequency: bool = True
+    optimize_amplitude: bool = True
+    frequency_bounds_hz: tuple[float, float] | None = None
+    amplitude_bounds_mm: tuple[float, float] | None = None
+    cost: str = "l2"
+    cost_options: dict = field(default_factory=dict)
+    constraints: ConstraintSettings = ConstraintSettings()
+
+    def __post_init__(self) -> None:
+        if self.maxeval < 1:
+            raise ConfigError(f"optimizer.maxeval must be at least 1, got {self.maxeval}")
+        if self.parametrisation not in PARAMETRISATIONS:
+            raise ConfigError(f"optimizer.parametrisation must be one of {sorted(PARAMETRISATIONS)}, got {self.parametrisation!r}")
+        if not self.max_shift_mm > 0:
+            raise ConfigError(f"optimizer.max_shift_mm must be positive, got {self.max_shift_mm}")
+        if self.cost not in COSTS:
+            raise ConfigError(f"optimizer.cost must be one of {sorted(COSTS)}, got {self.cost!r}")
+
+    @property
+    def scale_mm(self) -> float:
+        return float(self.length_scale_mm or self.max_shift_mm)
+
+
+def actuator_peaks(signal_type: type, frequency_hz: torch.Tensor, amplitude_mm: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Peak speed (mm/s) and acceleration (mm/s^2) of a drive: raised cosine (A peak-to-peak)
+    ``pi f A`` and ``2 pi^2 f^2 A``; sine (A = half travel) ``2 pi f A`` and ``4 pi^2 f^2 A``."""
+    if signal_type not in (RaisedCosine, Sine):
+        raise ConfigError(f"the actuator constraint knows raised_cosine and sine drives, not {signal_type.__name__}")
+    w = 2 * math.pi * frequency_hz
+    k = 0.5 if signal_type is RaisedCosine else 1.0
+    return k * w * amplitude_mm.abs(), k * w * w * amplitude_mm.abs()
+
+
+# ---------------------------------------------------------------------------- geometry measures
+def corner_angles_deg(corners: torch.Tensor) -> torch.Tensor:
+    """Interior angle (degrees) at every corner of CCW blocks ``(..., n, 4, 2) -> (..., n, 4)``."""
+    to_next = torch.roll(corners, -1, -2) - corners
+    to_prev = torch.roll(corners, 1, -2) - corners
+    cross = to_next[..., 0] * to_prev[..., 1] - to_next[..., 1] * to_prev[..., 0]
+    return torch.rad2deg(torch.atan2(cross, (to_next * to_prev).sum(-1)))
+
+
+def edge_lengths(corners: torch.Tensor) -> torch.Tensor:
+    """Block edge lengths (mm) ``(..., n, 4)``, edge k from corner k to corner k + 1."""
+    return (torch.roll(corners, -1, -2) - corners).norm(dim=-1)
+
+
+def gap_angles_deg(design: Design) -> torch.Tensor:
+    """Both void angles (degrees) at every hinge ``(..., 2 n_hinges)`` (see effects/contact.py)."""
+    v1, v2 = void_angles_ref(design.corners, design.hinges.to(design.corners.device))
+    return torch.rad2deg(torch.cat([v1, v2], -1))
+
+
+# ---------------------------------------------------------------------------- the problem
+@dataclass
+class Evaluation:
+    """One objective evaluation: total cost (mm), per-condition costs (mm), periodicity, samples."""
+
+    cost_mm: float
+    costs_mm: list[float]
+    periodicity: list[float]
+    grad: np.ndarray | None
+    phases: PhaseSamples
+    wall_s: float
+
+
+class PathProblem:
+    """A scene, its conditions and the settings, with the scaled design vector and its bounds."""
+
+    def __init__(self, scene: Scene, conditions: list[Condition], opt: OptimizerSettings, sim: SimSettings) -> None:
+        if not conditions:
+            raise ConfigError("no optimisation condition (f, A, target) given")
+        if len({c.target.n_points for c in conditions}) != 1:
+            raise ConfigError("all conditions need targets with the same number of points")
+        if scene.endeffector is None:
+            raise ConfigError("the scene has no endeffector: set 'endeffector' in the config")
+        self.scene, self.conditions, self.opt, self.sim = scene, list(conditions), opt, sim
+        self.base = scene.design.to(dtype=torch.float64)
+        self.param = PARAMETRISATIONS[opt.parametrisation](self.base)
+        self.theta0 = self.param.to_vector().detach().reshape(-1).clone()
+        self.f0 = torch.tensor([c.frequency_hz for c in conditions], dtype=torch.float64)
+        self.a0 = torch.tensor([c.amplitude_mm for c in conditions], dtype=torch.float64)
+        self.targets = torch.stack([c.target.points for c in conditions])
+        self.weights = torch.tensor([c.weight for c in conditions], dtype=torch.float64)
+        self.signal_type = type((scene.drives or scene.struts)[0].signal) if (scene.drives or scene.struts) else None
+        self.hinge_l0 = self.base.hinge_vectors().norm(dim=-1).detach()
+        self.lower, self.upper = self._bounds()
+        self.x0 = np.concatenate([np.zeros(self.theta0.numel()), np.ones(self.n_freq + self.n_amp)])
+        self.dt = sim.dt_s
+        self.constraint_names = self._constraint_names()
+
+    # --- vector layout
+    @property
+    def n_geom(self) -> int:
+        return self.theta0.numel()
+
+    @property
+    def n_freq(self) -> int:
+        return len(self.conditions) if self.opt.optimize_frequency else 0
+
+    @property
+    def n_amp(self) -> int:
+        return len(self.conditions) if self.opt.optimize_amplitude else 0
+
+    @property
+    def size(self) -> int:
+        return self.n_geom + self.n_freq + self.n_amp
+
+    def _range(self, bounds: tuple[float, float] | None, start: torch.Tensor, name: str, unit: str) -> tuple[np.ndarray, np.ndarray]:
+        lo, hi = (0.5, 2.0) if bounds is None else (bounds[0] / start, bounds[1] / start)
+        lo, hi = np.broadcast_to(np.asarray(lo, dtype=float), start.shape), np.broadcast_to(np.asarray(hi, dtype=float), start.shape)
+        for s, l, h in zip(start.tolist(), lo, hi):
+            if not (l <= 1.0 <= h) or not l > 0:
+                raise ConfigError(f"optimizer bounds for {name} [{l * s:g}, {h * s:g}] {unit} exclude (or are not above 0 at) the start value {s:g} {unit}")
+        return lo.copy(), hi.copy()
+
+    def _bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        g = self.opt.max_shift_mm / self.opt.scale_mm
+        lo, hi = [np.full(self.n_geom, -g)], [np.full(self.n_geom, g)]
+        if self.opt.optimize_frequency:
+            l, h = self._range(self.opt.frequency_bounds_hz, self.f0, "frequency_hz", "Hz")
+            lo.append(l)
+            hi.append(h)
+        if self.opt.optimize_amplitude:
+            l, h = self._range(self.opt.amplitude_bounds_mm, self.a0, "amplitude_mm", "mm")
+            lo.append(l)
+            hi.append(h)
+        return np.concatenate(lo), np.concatenate(hi)
+
+    def unpack(self, x: torch.Tensor) -> tuple[Design, torch.Tensor, torch.Tensor]:
+        """Design, frequencies (C,) Hz and amplitudes (C,) mm of a scaled vector ``x``."""
+        theta = self.theta0 + x[: self.n_geom] * self.opt.scale_mm
+        design = self.param.to_design(theta)
+        i = self.n_geom
+        f = self.f0 * x[i : i + self.n_freq] if self.n_freq else self.f0
+        i += self.n_freq
+        a = self.a0 * x[i : i + self.n_amp] if self.n_amp else self.a0
+        return design, f, a
+
+    def step(self) -> float:
+        """The fixed simulation step (s), set once from the start design."""
+        if self.dt is None:
+            self.dt = stable_step(System(self.scene, dtype=_DTYPES[self.sim.dtype]), self.sim.cfl)[0]
+        return self.dt
+
+    # --- objective
+    def simulate(self, x: torch.Tensor) -> PhaseSamples:
+        design, f, a = self.unpack(x)
+        design.validate()
+        n = self.conditions[0].target.n_points
+        return simulate_phases(self.scene.replace(design=design), f, a, n, self.sim.n_periods, **self.sim.kwargs(self.step()))
+
+    def costs(self, phases: PhaseSamples) -> torch.Tensor:
+        """Per-condition cost (C,) in mm of the last period."""
+        last = phases.last.to(torch.float64)
+        return COSTS[self.opt.cost](last, self.targets, **self.opt.cost_options)
+
+    def evaluate(self, x: np.ndarray, gradient: bool = True) -> Evaluation:
+        """Cost (mm) and, if asked, its gradient w.r.t. the scaled vector."""
+        start = time.perf_counter()
+        xt = torch.tensor(np.asarray(x, dtype=float)).requires_grad_(gradient)
+        with torch.set_grad_enabled(gradient):
+            phases = self.simulate(xt)
+            costs = self.costs(phases)
+            total = (self.weights * costs).sum()
+        grad = None
+        if gradient:
+            (g,) = torch.autograd.grad(total, xt)
+            grad = g.numpy().copy()
+            if not np.isfinite(grad).all():
+                raise FloatingPointError("the cost gradient is not finite (NaN or inf): check the design and the simulation settings")
+        per = [float(periodicity(phases.samples[c].detach(), c_.target.size_mm)) for c, c_ in enumerate(self.conditions)]
+        return Evaluation(float(total.detach()), costs.detach().tolist(), per, grad, phases, time.perf_counter() - start)
+
+    # --- constraints
+    def _constraint_names(self) -> list[str]:
+        c = self.opt.constraints
+        names = []
+        if c.min_corner_angle_deg is not None:
+            names.append("corner_angle")
+        if c.min_gap_angle_deg is not None:
+            names.append("gap_angle")
+        if c.min_edge_mm is not None:
+            names.append("edge_length")
+        if c.hinge_length_ratio is not None:
+            names += ["hinge_short", "hinge_long"]
+        if c.actuator:
+            names += ["actuator_speed", "actuator_accel"]
+        return names
+
+    def constraint_values(self, x: torch.Tensor) -> torch.Tensor:
+        """Normalised constraint values ``g (m,)``, feasible where ``g <= 0`` (see :attr:`constraint_names`)."""
+        c = self.opt.constraints
+        design, f, a = self.unpack(x)
+        out = []
+        if c.min_corner_angle_deg is not None:
+            out.append(((c.min_corner_angle_deg - corner_angles_deg(design.corners)) / c.min_corner_angle_deg).max())
+        if c.min_gap_angle_deg is not None:
+            out.append(((c.min_gap_angle_deg - gap_angles_deg(design)) / _ANGLE_SCALE_DEG).max())
+        if c.min_edge_mm is not None:
+            out.append(((c.min_edge_mm - edge_lengths(design.corners)) / c.min_edge_mm).max())
+        if c.hinge_length_ratio is not None:
+            lo, hi = c.hinge_length_ratio
+            ratio = design.hinge_vectors().norm(dim=-1) / self.hinge_l0
+            out += [((lo - ratio) / lo).max(), ((ratio - hi) / hi).max()]
+        if c.actuator:
+            speed, accel = actuator_peaks(self.signal_type, f, a)
+            out += [(speed / c.max_speed_mm_s - 1).max(), (accel / c.max_accel_mm_s2 - 1).max()]
+        return torch.stack(out) if out else torch.zeros(0, dtype=torch.float64)
+
+    def constraints(self, x: np.ndarray, gradient: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
+        """Constraint values (m,) and Jacobian (m, n) w.r.t. the scaled vector."""
+        xt = torch.tensor(np.asarray(x, dtype=float))
+        g = self.constraint_values(xt).detach().numpy()
+        jac = torch.autograd.functional.jacobian(self.constraint_values, xt).numpy() if gradient and g.size else None
+        return g, jac
+
+    def measures(self, x: np.ndarray) -> dict:
+        """Raw manufacturability and actuator measures of ``x`` (degrees, mm, mm/s, mm/s^2)."""
+        design, f, a = self.unpack(torch.as_tensor(np.asarray(x, dtype=float)))
+        with torch.no_grad():
+            ratio = design.hinge_vectors().norm(dim=-1) / self.hinge_l0
+            speed, accel = actuator_peaks(self.signal_type, f, a) if self.signal_type in (RaisedCosine, Sine) else (f * math.nan, f * math.nan)
+            return {
+                "min_corner_angle_deg": float(corner_angles_deg(design.corners).min()),
+                "min_gap_angle_deg": float(gap_angles_deg(design).min()),
+                "min_edge_mm": float(edge_lengths(design.corners).min()),
+                "hinge_length_ratio_min": float(ratio.min()),
+                "hinge_length_ratio_max": float(ratio.max()),
+                "peak_speed_mm_s": speed.tolist(),
+                "peak_accel_mm_s2": accel.tolist(),
+            }
+
+    def check_feasible_start(self) -> None:
+        """Refuse, before any simulation, constraints the start (or, for the actuator limits, the
+        whole f-A box) cannot meet."""
+        g, _ = self.constraints(self.x0, gradient=False)
+        tol = self.opt.constraints.tol
+        for name, value in zip(self.constraint_names, g):
+            if name.startswith("actuator"):
+                continue
+            if value > tol:
+                raise ConfigError(f"constraint {name} is violated by the start design ({self._explain(name)}); relax optimizer.constraints or change the design")
+        if self.opt.constraints.actuator:
+            corner = self.lower.copy()
+            corner[: self.n_geom] = 0.0
+            ga, _ = self.constraints(corner, gradient=False)
+            for name, value in zip(self.constraint_names, ga):
+                if name.startswith("actuator") and value > tol:
+                    raise ConfigError(f"constraint {name} cannot be met anywhere in the f-A bounds ({self._explain(name, corner)}); lower the bounds or raise the limit")
+
+    def _explain(self, name: str, x: np.ndarray | None = None) -> str:
+        m = self.measures(self.x0 if x is None else x)
+        c = self.opt.constraints
+        return {
+            "corner_angle": f"smallest corner angle {m['min_corner_angle_deg']:.3g} deg < {c.min_corner_angle_deg} deg",
+            "gap_angle": f"smallest gap angle {m['min_gap_angle_deg']:.3g} deg < {c.min_gap_angle_deg} deg",
+            "edge_length": f"shortest block edge {m['min_edge_mm']:.3g} mm < {c.min_edge_mm} mm",
+            "hinge_short": f"hinge length ratio {m['hinge_length_ratio_min']:.3g} < {c.hinge_length_ratio and c.hinge_length_ratio[0]}",
+            "hinge_long": f"hinge length ratio {m['hinge_length_ratio_max']:.3g} > {c.hinge_length_ratio and c.hinge_length_ratio[1]}",
+            "actuator_speed": f"peak speed {max(m['peak_speed_mm_s']):.4g} mm/s > {c.max_speed_mm_s} mm/s",
+            "actuator_accel": f"peak acceleration {max(m['peak_accel_mm_s2']):.4g} mm/s^2 > {c.max_accel_mm_s2} mm/s^2",
+        }[name]
+
+    def violation(self, x: np.ndarray) -> float:
+        """Largest normalised constraint violation (0 if feasible)."""
+        g, _ = self.constraints(x, gradient=False)
+        return float(max(0.0, g.max())) if g.size else 0.0
+
+
+# ---------------------------------------------------------------------------- history
+def load_history(path: str | Path) -> list[dict]:
+    """Evaluation records of a history file (JSON lines); a torn last line (crash) is dropped."""
+    path = Path(path)
+    if not path.exists():
+        return []
+    records = []
+    for line in path.read_text().splitlines():
+        try:
+            records.append(json.loads(line))
+        except json.JSONDecodeError:
+            break
+    return records
+
+
+def _best(records: list[dict], tol: float) -> dict:
+    feasible = [r for r in records if r["violation"] <= tol]
+    if feasible:
+        return min(feasible, key=lambda r: r["cost_mm"])
+    return min(records, key=lambda r: (r["violation"], r["cost_mm"]))
+
+
+@dataclass
+class OptimizationResult:
+    """Best design vector, its cost and the run's bookkeeping."""
+
+    x_best: np.ndarray
+    cost_initial_mm: float
+    cost_best_mm: float
+    n_evaluations: int
+    wall_s: float
+    stop_reason: str
+    history: list[dict]
+
+
+def optimize(
+    problem: PathProblem,
+    history_path: str | Path,
+    resume: bool = False,
+    progress: bool = True,
+    callback: Callable[[int, Evaluation], None] | None = None,
+) -> OptimizationResult:
+    """Run NLopt LD_MMA on ``problem`` until ``maxeval`` evaluations (counted over resumed runs),
+    ``ftol_rel`` or ``xtol_rel``. Every evaluation is appended to ``history_path`` (JSON lines);
+    ``resume`` continues from the best recorded design. Ctrl-C stops cleanly (the best design so
+    far is returned), and so does an invalid design proposed by MMA (a DesignError after the first
+    evaluation, named in ``stop_reason``); any other exception raised in an evaluation reaches the
+    caller unchanged."""
+    import nlopt
+    from tqdm import tqdm
+
+    problem.check_feasible_start()
+    history_path = Path(history_path)
+    records = load_history(history_path) if resume else []
+    if not resume:
+        history_path.write_text("")
+    tol = problem.opt.constraints.tol
+    x_start = np.asarray(_best(records, tol)["x"], dtype=float) if records else problem.x0.copy()
+    if x_start.size != problem.size:
+        raise ConfigError(f"{history_path}: recorded design vectors have {x_start.size} entries but this problem has {problem.size}")
+    x_start = np.clip(x_start, problem.lower, problem.upper)
+    remaining = problem.opt.maxeval - len(records)
+    state: dict = {"error": None, "wall": sum(r["wall_s"] for r in records)}
+    if remaining <= 0:
+        return _result(records, state["wall"], "maxeval reached (resumed run had nothing left to do)", problem)
+
+    opt = nlopt.opt(nlopt.LD_MMA, problem.size)
+    opt.set_lower_bounds(problem.lower)
+    opt.set_upper_bounds(problem.upper)
+    opt.set_maxeval(remaining)
+    opt.set_ftol_rel(problem.opt.ftol_rel)
+    opt.set_xtol_rel(problem.opt.xtol_rel)
+    bar = tqdm(total=remaining, desc="optimize", unit="eval", disable=not progress, dynamic_ncols=True)
+
+    def objective(x: np.ndarray, grad: np.ndarray) -> float:
+        if state["error"] is not None:
+            return math.inf
+        try:
+            ev = problem.evaluate(x, gradient=grad.size > 0)
+            if grad.size:
+                grad[:] = ev.grad
+            viol = problem.violation(x)
+            rec = {"eval": len(records), "cost_mm": ev.cost_mm, "costs_mm": ev.costs_mm, "violation": viol,
+                   "periodicity": ev.periodicity, "wall_s": ev.wall_s, "x": x.tolist()}
+            records.append(rec)
+            with history_path.open("a") as fh:
+                fh.write(json.dumps(rec) + "\n")
+            state["wall"] += ev.wall_s
+            bar.set_postfix(cost_mm=f"{ev.cost_mm:.4g}", viol=f"{viol:.2g}", s_per_eval=f"{ev.wall_s:.2f}")
+            bar.update(1)
+            if callback is not None:
+                callback(rec["eval"], ev)
+            return ev.cost_mm
+        except BaseException as exc:  # NLopt would turn it into a generic failure: keep it
+            state["error"] = exc
+            opt.force_stop()
+            return math.inf
+
+    def constraints(result: np.ndarray, x: np.ndarray, grad: np.ndarray) -> None:
+        g, jac = problem.constraints(x, gradient=grad.size > 0)
+        result[:] = g
+        if grad.size:
+            grad[:] = jac
+
+    opt.set_min_objective(objective)
+    if problem.constraint_names:
+        opt.add_inequality_mconstraint(constraints, [tol] * len(problem.constraint_names))
+    reason = "forced stop"
+    try:
+        opt.optimize(x_start)
+        reason = _REASONS.get(opt.last_optimize_result(), str(opt.last_optimize_result()))
+    except nlopt.ForcedStop:
+        pass
+    except KeyboardInterrupt as exc:  # Ctrl-C outside the objective (in NLopt or a constraint)
+        state["error"] = state["error"] or exc
+    except Exception:
+        if state["error"] is None:
+            raise
+    finally:
+        bar.close()
+    err = state["error"]
+    if isinstance(err, KeyboardInterrupt):
+        reason = "interrupted (Ctrl-C)"
+    elif isinstance(err, DesignError) and records:
+        reason = f"stopped: MMA proposed an invalid design ({err})"
+    elif err is not None:
+        raise err
+    if not records:
+        raise RuntimeError(f"NLopt stopped before any evaluation ({reason})")
+    return _result(records, state["wall"], reason, problem)
+
+
+_REASONS = {1: "success", 2: "stopval reached", 3: "ftol_rel reached", 4: "xtol_rel reached", 5: "maxeval reached", 6: "maxtime reached"}
+
+
+def _result(records: list[dict], wall: float, reason: str, problem: PathProblem) -> OptimizationResult:
+    best = _best(records, problem.opt.constraints.tol)
+    return OptimizationResult(np.asarray(best["x"]), records[0]["cost_mm"], best["cost_mm"], len(records), wall, reason, records)
+
+
+# ---------------------------------------------------------------------------- configs
+def _pair(value, key: str) -> tuple[float, float] | None:
+    if value is None:
+        return None
+    try:
+        lo, hi = (float(v) for v in value)
+    except (TypeError, ValueError):
+        raise ConfigError(f"{key} must be a pair [low, high], got {value!r}") from None
+    if not lo <= hi:
+        raise ConfigError(f"{key}: low {lo} is above high {hi}")
+    return lo, hi
+
+
+def _settings(cls, spec: dict, key: str, **extra):
+    known = set(cls.__dataclass_fields__)
+    unknown = set(spec) - known
+    if unknown:
+        raise ConfigError(f"{key}: unknown keys {sorted(unknown)}; known: {sorted(known)}")
+    try:
+        return cls(**{**spec, **extra})
+    except TypeError as exc:
+        raise ConfigError(f"{key}: {exc}") from exc
+
+
+def _constraints_from_config(spec: dict) -> ConstraintSettings:
+    spec = dict(spec or {})
+    if "hinge_length_ratio" in spec:
+        spec["hinge_length_ratio"] = _pair(spec["hinge_length_ratio"], "optimizer.constraints.hinge_length_ratio")
+    return _settings(ConstraintSettings, spec, "optimizer.constraints")
+
+
+def _optimizer_from_config(spec: dict, maxeval: int | None) -> OptimizerSettings:
+    spec = dict(spec or {})
+    bounds = spec.pop("bounds", {}) or {}
+    unknown = set(bounds) - {"frequency_hz", "amplitude_mm"}
+    if unknown:
+        raise ConfigError(f"optimizer.bounds: unknown keys {sorted(unknown)} (use frequency_hz, amplitude_mm)")
+    constraints = _constraints_from_config(spec.pop("constraints", {}))
+    if maxeval is not None:
+        spec["maxeval"] = int(maxeval)
+    return _settings(
+        OptimizerSettings, spec, "optimizer",
+        frequency_bounds_hz=_pair(bounds.get("frequency_hz"), "optimizer.bounds.frequency_hz"),
+        amplitude_bounds_mm=_pair(bounds.get("amplitude_mm"), "optimizer.bounds.amplitude_mm"),
+        constraints=constraints,
+    )
+
+
+def conditions_from_config(cfg: dict) -> list[Condition]:
+    """``conditions: [{frequency_hz, amplitude_mm, target: {...}, weight}]``, or one condition from
+    the first drive's signal and the top-level ``target``."""
+    base_dir = cfg.get("_base_dir", ".")
+    if "conditions" in cfg:
+        out = []
+        for i, c in enumerate(cfg["conditions"]):
+            try:
+                out.append(Condition(float(c["frequency_hz"]), float(c["amplitude_mm"]), target_from_config(c.get("target", cfg.get("target", {})), base_dir), float(c.get("weight", 1.0))))
+            except KeyError as exc:
+                raise ConfigError(f"conditions[{i}]: missing key {exc}") from exc
+        return out
+    actuators = cfg.get("drives") or cfg.get("struts") or []
+    if not actuators:
+        raise ConfigError("the config has no drives (or struts): nothing shakes the structure")
+    sig = actuators[0].get("signal", {})
+    if "frequency_hz" not in sig or "amplitude_mm" not in sig:
+        raise ConfigError("the first drive's signal needs frequency_hz and amplitude_mm (or give 'conditions')")
+    if "target" not in cfg:
+        raise ConfigError("the config has no 'target' (type figure8|ellipse|file, ra_mm, rb_mm, direction, n_points)")
+    return [Condition(float(sig["frequency_hz"]), float(sig["amplitude_mm"]), target_from_config(cfg["target"], base_dir))]
+
+
+def problem_from_config(cfg: dict, maxeval: int | None = None) -> PathProblem:
+    """Build the optimisation problem of an experiment config (keys: see docs/optimization.md)."""
+    from metarobo.scene import scene_from_config
+
+    scene = scene_from_config(cfg)
+    sim_spec = {k: v for k, v in (cfg.get("simulation", {}) or {}).items() if k not in _SIMULATE_ONLY}
+    sim = _settings(SimSettings, sim_spec, "simulation")
+    return PathProblem(scene, conditions_from_config(cfg), _optimizer_from_config(cfg.get("optimizer", {}), maxeval), sim)

@@ -1,0 +1,224 @@
+"""Matplotlib figures (Agg backend) of designs, paths and studies (thesis Fig. 5 style), and a gif of
+a structure in motion. Lengths in mm, times in s, frequencies in Hz."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from matplotlib.collections import PolyCollection  # noqa: E402
+
+__all__ = ["plot_geometry", "plot_trajectory", "plot_history", "plot_sweep", "plot_robustness", "animate", "deformed_corners"]
+
+_INITIAL, _FINAL, _PATH, _TARGET = "#1f77b4", "#2ca02c", "#1f4fb4", "k"
+
+
+def _blocks(ax, corners: np.ndarray, color: str, alpha: float = 0.35, outline: bool = False) -> None:
+    kw = dict(facecolors="none", edgecolors=color, linewidths=0.8) if outline else dict(facecolors=color, edgecolors=color, alpha=alpha, linewidths=0.5)
+    ax.add_collection(PolyCollection(list(corners), **kw))
+
+
+def _marks(ax, corners: np.ndarray, scene) -> None:
+    """Clamped blocks hatched black, driven blocks with a red arrow, the endeffector a blue dot."""
+    cen = corners.mean(1)
+    span = np.ptp(corners.reshape(-1, 2), axis=0).max()
+    for c in scene.clamps:
+        ax.add_collection(PolyCollection([corners[c.block]], facecolors="0.2", edgecolors="k", hatch="///", alpha=0.8))
+    for d in scene.drives:
+        dx, dy = d.direction
+        ax.annotate("", xy=cen[d.block] + 0.08 * span * np.array([dx, dy]), xytext=cen[d.block] - 0.08 * span * np.array([dx, dy]),
+                    arrowprops=dict(arrowstyle="<->", color="r", lw=2))
+    if scene.endeffector is not None:
+        ax.plot(*cen[scene.endeffector], "o", color=_PATH, ms=7, mec="w")
+
+
+def _frame(ax, title: str) -> None:
+    ax.set_aspect("equal")
+    ax.autoscale_view()
+    ax.set_xlabel("x (mm)")
+    ax.set_ylabel("y (mm)")
+    ax.set_title(title)
+
+
+def plot_geometry(path: str | Path, initial: np.ndarray, final: np.ndarray, scene) -> None:
+    """Initial (outline) and optimised (filled) geometry (n, 4, 2) mm with clamps, drive and endeffector."""
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    _blocks(ax, final, _FINAL)
+    _blocks(ax, initial, _INITIAL, outline=True)
+    _marks(ax, final, scene)
+    _frame(ax, "geometry: initial (outline) and optimised (filled)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def _path_axes(ax, samples: np.ndarray, target: np.ndarray, title: str) -> None:
+    """Every period of ``samples`` (P, n, 2) with fading alpha (last opaque) against the target points."""
+    P = samples.shape[0]
+    for k in range(P):
+        loop = np.vstack([samples[k], samples[k, :1]]) if k == P - 1 else samples[k]
+        ax.plot(loop[:, 0], loop[:, 1], "-", color=_PATH, alpha=0.1 + 0.9 * ((k + 1) / P) ** 2, lw=1.5 if k == P - 1 else 1.0)
+    ax.plot(target[:, 0], target[:, 1], "o", color=_TARGET, ms=3, label="target")
+    ax.plot(*target[0], "s", color="r", ms=6, label="phase 0")
+    ax.set_aspect("equal")
+    ax.set_xlabel("u_x (mm)")
+    ax.set_ylabel("u_y (mm)")
+    ax.set_title(title)
+
+
+def plot_trajectory(path: str | Path, samples: np.ndarray, target: np.ndarray, title: str = "endeffector path", initial: np.ndarray | None = None) -> None:
+    """Endeffector phase samples over all periods (P, n, 2) mm against the target (n, 2) mm;
+    optionally the initial design's samples in a second panel."""
+    panels = [(samples, title)] + ([(initial, "initial design")] if initial is not None else [])
+    fig, axes = plt.subplots(1, len(panels), figsize=(5 * len(panels), 4.5), squeeze=False)
+    for ax, (s, t) in zip(axes[0], panels[::-1]):
+        _path_axes(ax, s, target, t)
+    axes[0, -1].legend(loc="best", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def plot_history(path: str | Path, records: list[dict]) -> None:
+    """Cost (mm) and constraint violation per evaluation."""
+    ev = [r["eval"] for r in records]
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    cost = np.array([r["cost_mm"] for r in records])
+    ax.semilogy(ev, cost, "o-", ms=3, label="cost")
+    ax.semilogy(ev, np.minimum.accumulate(cost), "k--", lw=1, label="best so far")
+    ax.legend(fontsize=8, loc="upper right")
+    ax.set_xlabel("evaluation")
+    ax.set_ylabel("cost (mm)")
+    ax2 = ax.twinx()
+    ax2.plot(ev, [r["violation"] for r in records], "r.", ms=3)
+    ax2.set_ylabel("constraint violation (relative)", color="r")
+    ax.set_title("optimisation history")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def plot_sweep(path: str | Path, sweep, target: np.ndarray, n_samples: int = 9, seed: int = 0) -> None:
+    """Greyscale cost map over (f, A) with the last-period paths of a random selection of points
+    drawn in their cells (scaled to fit), the optimum marked."""
+    fs, amps, cost = sweep.frequencies_hz, sweep.amplitudes_mm, sweep.costs_mm
+    df, da = (fs[1] - fs[0] if fs.size > 1 else 1.0), (amps[1] - amps[0] if amps.size > 1 else 1.0)
+    fig, ax = plt.subplots(figsize=(7, 5.5))
+    im = ax.imshow(cost, origin="lower", cmap="Greys", aspect="auto",
+                   extent=(fs[0] - df / 2, fs[-1] + df / 2, amps[0] - da / 2, amps[-1] + da / 2))
+    fig.colorbar(im, ax=ax, label="cost (mm)")
+    rng = np.random.default_rng(seed)
+    picks = rng.choice(cost.size, size=min(n_samples, cost.size), replace=False)
+    reach = max(np.abs(sweep.paths_mm).max(), np.abs(target).max(), 1e-12)
+    for flat in picks:
+        i, j = np.unravel_index(flat, cost.shape)
+        p = sweep.paths_mm[i, j]
+        sx, sy = 0.45 * df / reach, 0.45 * da / reach
+        ax.plot(fs[j] + sx * target[:, 0], amps[i] + sy * target[:, 1], ".", color="orange", ms=1)
+        ax.plot(fs[j] + sx * np.append(p[:, 0], p[0, 0]), amps[i] + sy * np.append(p[:, 1], p[0, 1]), "-", color=_PATH, lw=1)
+    c = (cost.shape[0] // 2, cost.shape[1] // 2)
+    ax.plot(fs[c[1]], amps[c[0]], "r+", ms=12, mew=2)
+    ax.set_xlabel("frequency (Hz)")
+    ax.set_ylabel("amplitude (mm)")
+    ax.set_title("f-A sensitivity (paths: blue, target: orange)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def plot_robustness(path: str | Path, result, design: np.ndarray) -> None:
+    """Cost vs error factor (mean, min-max band, every sample) and the perturbed geometry of the
+    largest error factor with a valid sample over the unperturbed one."""
+    stats = result.stats()
+    e = np.array([s["error_factor"] for s in stats])
+    mean = np.array([np.nan if s["mean_cost_mm"] is None else s["mean_cost_mm"] for s in stats])
+    lo = np.array([np.nan if s["min_cost_mm"] is None else s["min_cost_mm"] for s in stats])
+    hi = np.array([np.nan if s["max_cost_mm"] is None else s["max_cost_mm"] for s in stats])
+    fig, (ax, ax2) = plt.subplots(1, 2, figsize=(11, 4.5))
+    ax.fill_between(e, lo, hi, color=_INITIAL, alpha=0.2, label="min-max")
+    ax.plot(e, mean, "o-", color=_INITIAL, label="mean")
+    for ef, c in zip(result.error_factors, result.costs_mm):
+        ax.plot(np.full(c.size, ef), c, ".", color="0.4", ms=3)
+    for s in stats:
+        if s["n_invalid"]:
+            ax.annotate(f"{s['n_invalid']} invalid", (s["error_factor"], ax.get_ylim()[0]), fontsize=7, rotation=90, va="bottom")
+    ax.set_xlabel(f"error factor e_f ({result.mode})")
+    ax.set_ylabel("cost (mm)")
+    ax.legend(fontsize=8)
+    ax.set_title("manufacturing-error robustness")
+    k = max((i for i, c in enumerate(result.example_corners) if c is not None), default=None)
+    _blocks(ax2, design, _INITIAL, outline=True)
+    if k is not None:
+        _blocks(ax2, result.example_corners[k], _FINAL)
+    _frame(ax2, f"perturbed geometry (e_f = {result.error_factors[k]:g})" if k is not None else "no valid perturbed design")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def _centroids(corners: np.ndarray) -> np.ndarray:
+    """Polygon centroids (n, 2) mm of blocks (n, 4, 2)."""
+    x, y = corners[..., 0], corners[..., 1]
+    x1, y1 = np.roll(x, -1, -1), np.roll(y, -1, -1)
+    cr = x * y1 - x1 * y
+    area = 0.5 * cr.sum(-1)
+    return np.stack([((x + x1) * cr).sum(-1), ((y + y1) * cr).sum(-1)], -1) / (6 * area[..., None])
+
+
+def deformed_corners(corners: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """Current corners (..., n, 4, 2) mm of reference ``corners`` (n, 4, 2) at DOFs ``q`` (..., n, 3)."""
+    cen = _centroids(corners)
+    arm = corners - cen[:, None, :]
+    c, s = np.cos(q[..., 2])[..., None], np.sin(q[..., 2])[..., None]
+    rot = np.stack([c * arm[..., 0] - s * arm[..., 1], s * arm[..., 0] + c * arm[..., 1]], -1)
+    return cen[:, None, :] + q[..., None, :2] + rot
+
+
+def _magnification(corners: np.ndarray, displacement: np.ndarray, visible: float = 0.15) -> float:
+    """Factor (>= 1) that makes the largest ``displacement`` (..., 2) mm ``visible`` x the block size."""
+    size = float(np.sqrt(np.abs(0.5 * (corners[..., 0] * np.roll(corners[..., 1], -1, -1) - np.roll(corners[..., 0], -1, -1) * corners[..., 1]).sum(-1))).mean())
+    peak = float(np.abs(displacement).max()) if displacement.size else 0.0
+    return max(1.0, visible * size / peak) if peak > 0 else 1.0
+
+
+def animate(path: str | Path, corners: np.ndarray, q: np.ndarray, scene, trail: np.ndarray | None = None, fps: int = 20) -> None:
+    """Gif (PillowWriter) of the structure at the frames ``q`` (n_frames, n, 3), with the
+    endeffector's ``trail`` (n_frames, 2) displacement (mm) drawn from its rest position. Small
+    motions (of the endeffector, else of any block) are magnified: displacements and rotations
+    x k >= 1, shown in the title."""
+    from matplotlib.animation import FuncAnimation, PillowWriter
+
+    k_mag = _magnification(corners, q[..., :2] if trail is None else trail)
+    q = q * k_mag
+    trail = None if trail is None else trail * k_mag
+    frames = deformed_corners(corners, q)
+    fig, ax = plt.subplots(figsize=(5, 3.4))
+    ax.set_title(f"displacements x {k_mag:.3g}" if k_mag > 1 else "", fontsize=8)
+    lo, hi = frames.reshape(-1, 2).min(0), frames.reshape(-1, 2).max(0)
+    pad = 0.05 * (hi - lo).max()
+    ax.set_xlim(lo[0] - pad, hi[0] + pad)
+    ax.set_ylim(lo[1] - pad, hi[1] + pad)
+    ax.set_aspect("equal")
+    ax.set_axis_off()
+    colours = np.array([_FINAL] * corners.shape[0], dtype=object)
+    colours[[c.block for c in scene.clamps]] = "0.25"
+    colours[[d.block for d in scene.drives]] = "r"
+    coll = PolyCollection(list(frames[0]), facecolors=list(colours), edgecolors="k", linewidths=0.3, alpha=0.7)
+    ax.add_collection(coll)
+    ee = scene.endeffector
+    rest = _centroids(corners)[ee] if ee is not None else None
+    (line,) = ax.plot([], [], "-", color=_PATH, lw=1.2)
+
+    def update(k: int):
+        coll.set_verts(list(frames[k]))
+        if trail is not None and rest is not None:
+            line.set_data(rest[0] + trail[: k + 1, 0], rest[1] + trail[: k + 1, 1])
+        return coll, line
+
+    anim = FuncAnimation(fig, update, frames=frames.shape[0], blit=False)
+    anim.save(str(path), writer=PillowWriter(fps=fps), dpi=70)
+    plt.close(fig)

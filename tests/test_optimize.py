@@ -1,0 +1,234 @@
+"""Design optimisation and batched studies on a tiny, short problem (float64)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from metarobo.commands import optimize as cmd
+from metarobo.errors import ConfigError
+from metarobo.geometry import DesignError
+from metarobo.optimize import Evaluation, load_history, optimize, problem_from_config
+from metarobo.paths import l2_cost, simulate_phases
+from metarobo.studies import fa_sweep, perturb, robustness
+
+
+def tiny_config(**changes) -> dict:
+    """4 x 3 grid at 80 Hz: two periods are ~700 steps."""
+    cfg = {
+        "grid": {"n_cols": 4, "n_rows": 3},
+        "design": {"type": "rotating_squares", "angle_deg": 15},
+        "effects": ["hinges", {"type": "ground_damping", "zeta": 0.1}],
+        "clamps": ["top_right"],
+        "drives": [{"block": "top_left", "signal": {"type": "raised_cosine", "frequency_hz": 80.0, "amplitude_mm": 2.0}}],
+        "endeffector": "lower_right",
+        "target": {"type": "ellipse", "ra_mm": 0.5, "rb_mm": 0.25, "n_points": 11},
+        "simulation": {"n_periods": 2, "cfl": 0.5},
+        "optimizer": {"maxeval": 3, "max_shift_mm": 1.0},
+    }
+    for key, value in changes.items():
+        cfg[key] = {**cfg[key], **value} if isinstance(value, dict) and isinstance(cfg.get(key), dict) else value
+    return cfg
+
+
+@pytest.fixture(scope="module")
+def problem():
+    return problem_from_config(tiny_config())
+
+
+def _costs(problem, corners=None, f=None, a=None) -> np.ndarray:
+    """Cost (mm) of a batch of corners and/or amplitudes at the problem's fixed step."""
+    design, f0, a0 = problem.unpack(torch.as_tensor(problem.x0))
+    scene = problem.scene.replace(design=design if corners is None else design.with_corners(corners))
+    ph = simulate_phases(scene, f0 if f is None else f, a0 if a is None else a, 11, problem.sim.n_periods, **problem.sim.kwargs(problem.step()))
+    return l2_cost(ph.last, problem.targets[0]).numpy()
+
+
+def test_gradient_matches_finite_differences(problem):
+    ev = problem.evaluate(problem.x0)
+    g = ev.grad
+    h = 1e-5  # scaled units: 1e-5 mm with max_shift 1 mm
+    comps = [5, 40, 77]
+    corners = problem.base.corners.reshape(-1).repeat(2 * len(comps), 1)
+    for k, i in enumerate(comps):
+        corners[2 * k, i] += h * problem.opt.scale_mm
+        corners[2 * k + 1, i] -= h * problem.opt.scale_mm
+    c = _costs(problem, corners=corners.reshape(-1, problem.base.n_blocks, 4, 2))
+    for k, i in enumerate(comps):
+        fd = (c[2 * k] - c[2 * k + 1]) / (2 * h)
+        assert g[i] == pytest.approx(fd, rel=1e-4), f"corner component {i}"
+    ia = problem.n_geom + problem.n_freq
+    ca = _costs(problem, a=problem.a0 * torch.tensor([1 + h, 1 - h], dtype=torch.float64))
+    assert g[ia] == pytest.approx((ca[0] - ca[1]) / (2 * h), rel=1e-4)
+    # frequency: the sample times move with f; the simulator's step lengths are not differentiated,
+    # so autograd + the time-shift correction matches FD up to the discretisation (O(cfl^2)) level
+    i_f = problem.n_geom
+    cf = [_costs(problem, f=problem.f0 * (1 + s * h))[0] for s in (1, -1)]
+    assert g[i_f] == pytest.approx((cf[0] - cf[1]) / (2 * h), rel=2e-2)
+
+
+def test_constraint_values_and_gradients(problem):
+    x = problem.x0 + np.random.default_rng(0).uniform(-0.3, 0.3, problem.size)
+    g, jac = problem.constraints(x)
+    assert g.shape == (len(problem.constraint_names),) and jac.shape == (g.size, problem.size)
+    h = 1e-6
+    rng = np.random.default_rng(1)
+    for i in rng.choice(problem.size, 6, replace=False):
+        xp, xm = x.copy(), x.copy()
+        xp[i] += h
+        xm[i] -= h
+        fd = (problem.constraints(xp, False)[0] - problem.constraints(xm, False)[0]) / (2 * h)
+        assert np.allclose(jac[:, i], fd, rtol=1e-5, atol=1e-7)
+    m = problem.measures(problem.x0)
+    assert m["min_corner_angle_deg"] == pytest.approx(90.0)
+    assert m["min_gap_angle_deg"] == pytest.approx(60.0)
+    assert g.size == 5 and (problem.constraints(problem.x0, False)[0] < 0).all()
+
+
+def test_short_run_keeps_constraints_and_resume_counts(tmp_path):
+    cfg = tiny_config(optimizer={"maxeval": 2, "max_shift_mm": 1.0, "constraints": {"hinge_length_ratio": [0.9, 1.1], "actuator": True}})
+    hist = tmp_path / "history.jsonl"
+    first = optimize(problem_from_config(cfg), hist, progress=False)
+    assert first.n_evaluations == 2
+    pb = problem_from_config(cfg, maxeval=3)
+    second = optimize(pb, hist, resume=True, progress=False)
+    records = load_history(hist)
+    assert [r["eval"] for r in records] == [0, 1, 2] and second.n_evaluations == 3
+    assert second.cost_initial_mm == records[0]["cost_mm"]
+    assert pb.violation(second.x_best) <= pb.opt.constraints.tol
+
+
+def _fake_eval(problem, cost=1.0):
+    return Evaluation(cost, [cost], [0.0], np.zeros(problem.size), None, 0.0)
+
+
+def test_objective_exception_reaches_user(problem, tmp_path, monkeypatch):
+    def boom(x, gradient=True):
+        raise ValueError("hinge table exploded at evaluation 0")
+
+    monkeypatch.setattr(problem, "evaluate", boom)
+    with pytest.raises(ValueError, match="hinge table exploded"):
+        optimize(problem, tmp_path / "h.jsonl", progress=False)
+
+
+def test_ctrl_c_stops_cleanly_with_best_design(problem, tmp_path, monkeypatch):
+    calls = []
+
+    def interrupt_second(x, gradient=True):
+        calls.append(1)
+        if len(calls) > 1:
+            raise KeyboardInterrupt
+        return _fake_eval(problem)
+
+    monkeypatch.setattr(problem, "evaluate", interrupt_second)
+    res = optimize(problem, tmp_path / "h.jsonl", progress=False)
+    assert res.stop_reason.startswith("interrupted") and res.n_evaluations == 1
+    assert np.allclose(res.x_best, problem.x0)
+
+
+def test_invalid_proposed_design_stops_cleanly(problem, tmp_path, monkeypatch):
+    calls = []
+
+    def invalid_second(x, gradient=True):
+        calls.append(1)
+        if len(calls) > 1:
+            raise DesignError("block 5 overlaps its neighbour block 6")
+        return _fake_eval(problem)
+
+    monkeypatch.setattr(problem, "evaluate", invalid_second)
+    res = optimize(problem, tmp_path / "h.jsonl", progress=False)
+    assert "invalid design" in res.stop_reason and "block 5 overlaps" in res.stop_reason
+    assert res.n_evaluations == 1
+
+
+@pytest.mark.parametrize(
+    "changes, message",
+    [
+        ({"clamps": [99]}, "unknown block id 99"),
+        ({"endeffector": "top_right"}, "is clamped"),
+        ({"endeffector": "top_left"}, "driven block"),
+        ({"target": {"n_points": 2}}, "at least 3 points"),
+        ({"optimizer": {"bounds": {"frequency_hz": [90.0, 120.0]}}}, "exclude"),
+        ({"optimizer": {"bounds": {"amplitude_mm": [0.1, 1.0]}}}, "exclude"),
+        ({"optimizer": {"maxeval": 0}}, "maxeval"),
+        ({"simulation": {"n_periods": 1}}, "n_periods"),
+        ({"optimizer": {"colour": "red"}}, "unknown keys"),
+    ],
+)
+def test_bad_input_clear_errors(changes, message):
+    with pytest.raises(ConfigError, match=message):
+        problem_from_config(tiny_config(**changes))
+
+
+@pytest.mark.parametrize(
+    "constraints, message",
+    [
+        ({"min_edge_mm": 50.0}, "edge_length"),
+        ({"min_corner_angle_deg": 95.0}, "corner_angle"),
+        ({"actuator": True, "max_speed_mm_s": 10.0}, "actuator_speed"),
+    ],
+)
+def test_infeasible_constraints_reported_before_start(tmp_path, constraints, message):
+    pb = problem_from_config(tiny_config(optimizer={"constraints": constraints}))
+    pb.evaluate = lambda *a, **k: pytest.fail("simulated despite infeasible constraints")
+    with pytest.raises(ConfigError, match=message):
+        optimize(pb, tmp_path / "h.jsonl", progress=False)
+
+
+def test_batched_sweep_equals_single_runs(problem):
+    sc = problem.scene
+    tgt = problem.conditions[0].target
+    kw = problem.sim.kwargs(None)
+    sw = fa_sweep(sc, tgt, 80.0, 2.0, n=11, step=0.1, n_periods=2, **kw)
+    assert sw.costs_mm.shape == (11, 11) and sw.paths_mm.shape == (11, 11, 11, 2)
+    assert np.allclose(sw.frequencies_hz[[0, 5, 10]], [40.0, 80.0, 120.0])
+    for i, j in [(5, 5), (0, 10), (9, 2)]:
+        ph = simulate_phases(sc, sw.frequencies_hz[j], sw.amplitudes_mm[i], 11, 2, **kw)
+        single = float(l2_cost(ph.last, tgt.points))
+        assert sw.costs_mm[i, j] == pytest.approx(single, rel=1e-3, abs=1e-6)
+
+
+def test_robustness_counts_invalid_designs(problem):
+    sc = problem.scene
+    tgt = problem.conditions[0].target
+    res = robustness(sc, tgt, 80.0, 2.0, error_factors=[0.0, 3.0], n_seeds=2, mode="thesis", n_periods=2, **problem.sim.kwargs(None))
+    stats = res.stats()
+    assert stats[0]["n_valid"] == 2 and stats[0]["std_cost_mm"] == pytest.approx(0.0, abs=1e-9)
+    assert stats[1]["n_invalid"] == 2 and stats[1]["mean_cost_mm"] is None
+    block = perturb(sc.design.corners, 0.1, 3, mode="block")
+    assert (block - sc.design.corners).abs().max() <= 0.1 * 12.0
+
+
+def _cli(*argv: str) -> int:
+    parser = argparse.ArgumentParser()
+    cmd.register(parser.add_subparsers())
+    args = parser.parse_args(list(argv))
+    return args.func(args)
+
+
+def test_cli_end_to_end(tmp_path):
+    import yaml
+
+    cfg_path = tmp_path / "tiny.yaml"
+    cfg_path.write_text(yaml.safe_dump(tiny_config()))
+    out = tmp_path / "run"
+    assert _cli("optimize", str(cfg_path), "--out", str(out), "--maxeval", "1", "--quiet") == 0
+    result = json.loads((out / "result.json").read_text())
+    for key in ("cost_initial_mm", "cost_final_mm", "n_points", "frequency_hz", "amplitude_mm", "n_evaluations", "wall_s",
+                "constraint_violation_max", "periodicity"):
+        assert key in result
+    for name in ("config.yaml", "design.npy", "design_optimized.yaml", "history.jsonl", "geometry.png", "trajectory.png", "history.png", "animation.gif"):
+        assert (out / name).exists(), name
+    assert np.load(out / "design.npy").shape == (3, 4, 4, 2)
+    with pytest.raises(FileExistsError):
+        _cli("optimize", str(cfg_path), "--out", str(out), "--maxeval", "1", "--quiet")
+    assert _cli("sweep", str(out), "--n", "3") == 0
+    assert (out / "sweep" / "sweep.png").exists()
+    with pytest.raises(FileExistsError):
+        _cli("sweep", str(out), "--n", "3")
+    assert _cli("robustness", str(out), "--seeds", "2", "--n-errors", "2", "--max-error", "0.05", "--mode", "block") == 0
+    assert (out / "robustness" / "robustness.png").exists()
