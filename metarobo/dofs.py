@@ -87,6 +87,7 @@ class DofMap:
         self.struts = struts
         self._init_struts(struts, centroids, mass_full, dtype, device)
         self.n_z = self.n_free + self.n_strut_coords
+        self.m_free = mass_full.reshape(mass_full.shape[0], -1)[:, self.free_idx]
 
     # ------------------------------------------------------------------ struts
     def _init_struts(self, struts, centroids, mass_full, dtype, device) -> None:
@@ -141,10 +142,9 @@ class DofMap:
 
     def mass_z(self, sv) -> torch.Tensor:
         """Masses of the integrated coordinates (B or Bd, n_z): Mg and Mg mm^2."""
-        m_free = self.mass_full.reshape(self.mass_full.shape[0], -1)[:, self.free_idx]
         if not self.struts:
-            return m_free
-        parts = [m_free]
+            return self.m_free
+        parts = [self.m_free]
         for k, (off, pinned) in enumerate(zip(self.s_off, self.s_pinned)):
             L = self.s_L0[:, k] + sv[self.s_sig[k]][0]
             if not pinned:

@@ -79,6 +79,7 @@ def _fixed_step(system, z0, p0, t_out, dt_target, solver, powers, checkpoint):
     evals = 0
     t_host = t_out.detach().cpu().tolist()
     carry = None  # (force, power) at the current state for verlet
+    m_const = None if system.dofs.struts else system.dofs.mass_z(None)  # masses only vary with struts
     for k in range(n_out - 1):
         interval = t_host[k + 1] - t_host[k]
         m_steps = max(1, int(-(-interval // dt_target)))
@@ -101,8 +102,8 @@ def _fixed_step(system, z0, p0, t_out, dt_target, solver, powers, checkpoint):
                     if f_prev is None:
                         _, f_prev, _, pw_prev = system.rhs(ts[j], z, p, powers)
                     p_half = p + 0.5 * h * f_prev
-                    sv_m = system.dofs.mass_z(system.dofs.signal_values(ts[j] + 0.5 * h, z.shape[0])) if system.dofs.struts else system.dofs.mass_z(None)
-                    z = z + h * p_half / sv_m
+                    m_mid = system.dofs.mass_z(system.dofs.signal_values(ts[j] + 0.5 * h, z.shape[0])) if system.dofs.struts else m_const
+                    z = z + h * p_half / m_mid
                     _, f_new, _, pw_new = system.rhs(ts[j + 1], z, p_half, powers)
                     p = p_half + 0.5 * h * f_new
                     if powers:

@@ -119,13 +119,12 @@ def simulate(
     z0 = torch.zeros(B, nz, dtype=dtype, device=system.device)
     p0 = torch.zeros_like(z0)
     nf, free = system.dofs.n_free, system.dofs.free_idx
-    m_free = system.mass_full.reshape(system.mass_full.shape[0], -1)[:, free]
     if q0 is not None:
         z0 = z0.clone()
         z0[:, :nf] = torch.as_tensor(q0, dtype=dtype, device=system.device).reshape(-1, system.n_blocks * 3)[:, free]
     if qdot0 is not None:
         p0 = p0.clone()
-        p0[:, :nf] = m_free * torch.as_tensor(qdot0, dtype=dtype, device=system.device).reshape(-1, system.n_blocks * 3)[:, free]
+        p0[:, :nf] = system.dofs.m_free * torch.as_tensor(qdot0, dtype=dtype, device=system.device).reshape(-1, system.n_blocks * 3)[:, free]
     res = integrate(system, z0, p0, t_out, solver=solver, dt=dt, rtol=rtol, atol=atol, adjoint=adjoint, powers=energy, checkpoint=checkpoint, options=options)
     q, qd, kinetic, stored = [], [], [], []
     for k in range(t_out.numel()):

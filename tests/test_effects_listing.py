@@ -1,7 +1,6 @@
 """A scene simulates only the effects it lists."""
 
 import pytest
-import torch
 
 from conftest import Contact, GroundDamping, Hinges, RelativeDamping, small_scene
 from metarobo.effects.contact import ContactTerm

@@ -1,6 +1,5 @@
 """Gradients (autograd through Verlet, continuous adjoint) against central finite differences."""
 
-import pytest
 import torch
 
 from conftest import Contact, GroundDamping, Hinges, small_scene

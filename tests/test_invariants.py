@@ -5,11 +5,9 @@ import math
 import pytest
 import torch
 
-from conftest import Contact, GroundDamping, Hinges, small_scene
-from metarobo.actuation import Clamp, PrescribedMotion
+from conftest import Contact, Hinges, small_scene
+from metarobo.actuation import PrescribedMotion
 from metarobo.geometry import Design
-from metarobo.scene import Scene
-from metarobo.signals import RaisedCosine
 from metarobo.simulate import simulate
 from metarobo.system import System
 

@@ -10,7 +10,7 @@ from metarobo.actuation import Clamp, PrescribedMotion
 from metarobo.errors import SimulationError
 from metarobo.geometry import Design
 from metarobo.scene import Scene
-from metarobo.signals import RaisedCosine, Sine
+from metarobo.signals import Sine
 from metarobo.simulate import simulate
 from metarobo.system import System
 
