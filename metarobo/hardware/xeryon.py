@@ -243,7 +243,9 @@ class XeryonStage:
             try:
                 self._serial.write(line)
             except (serial.SerialException, OSError) as exc:
-                raise ConnectionLostError(f"writing {tag} to {self.port_name} failed: {exc}") from None
+                raise ConnectionLostError(
+                    f"connection to {self.port_name} lost at t = {self.now_s():.2f} s: writing {tag} failed: {exc}"
+                ) from None
         if self.on_command is not None:
             self.on_command(self.now_s(), tag, str(value))
 
@@ -255,10 +257,14 @@ class XeryonStage:
             try:
                 self._serial.write(query(tag))
             except (serial.SerialException, OSError) as exc:
-                raise ConnectionLostError(f"writing {tag}=? to {self.port_name} failed: {exc}") from None
+                raise ConnectionLostError(
+                    f"connection to {self.port_name} lost at t = {self.now_s():.2f} s: writing {tag}=? failed: {exc}"
+                ) from None
         with self._cond:
             if not self._cond.wait_for(lambda: tag in self._replies or self._link_error, timeout=timeout_s):
-                raise ConnectionLostError(f"no answer to {tag}=? from {self.port_name} within {timeout_s:g} s")
+                raise ConnectionLostError(
+                    f"connection to {self.port_name} lost: no answer to {tag}=? within {timeout_s:g} s"
+                )
             self.check_health()
             return self._replies[tag]
 
