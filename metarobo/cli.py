@@ -1,27 +1,26 @@
 """The ``metarobo`` command: a thin layer over the library. Each verb lives in
-``metarobo/commands/<verb>.py`` with a ``register(subparsers)`` function."""
+``metarobo/commands/<verb>.py`` with a ``register(subparsers)`` function; modules there are found
+automatically."""
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import pkgutil
 import sys
 
-COMMAND_MODULES = [
-    "metarobo.commands.simulate",
-    "metarobo.commands.bench",
-    "metarobo.commands.export",
-    "metarobo.commands.optimize",
-    "metarobo.commands.replay",
-    "metarobo.commands.log",
-]
+def command_modules() -> list[str]:
+    """Every module in :mod:`metarobo.commands` is a verb (sorted, so ``--help`` is stable)."""
+    import metarobo.commands as commands
+
+    return sorted(f"metarobo.commands.{m.name}" for m in pkgutil.iter_modules(commands.__path__) if not m.name.startswith("_"))
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="metarobo", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="metarobo", description="metarobo: dynamic path-generating metamaterials and the robots built from them")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
-    for name in COMMAND_MODULES:
+    for name in command_modules():
         importlib.import_module(name).register(sub)
     return parser
 

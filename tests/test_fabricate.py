@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import math
 import xml.etree.ElementTree as ET
@@ -158,9 +157,7 @@ def test_export_writes_requested_formats_only(tmp_path, small: Design) -> None:
 
 
 def test_cli_end_to_end(tmp_path, monkeypatch, capsys, small: Design) -> None:
-    available = [m for m in cli.COMMAND_MODULES if importlib.util.find_spec(m) is not None]
-    assert "metarobo.commands.export" in available
-    monkeypatch.setattr(cli, "COMMAND_MODULES", available)  # verbs other engineers have not landed yet
+    assert "metarobo.commands.export" in cli.command_modules()
     run = tmp_path / "run"
     run.mkdir()
     small.save(run / "design.npy")

@@ -46,7 +46,6 @@ def received(emulator) -> list[str]:
 
 
 def run_cli(monkeypatch, *argv: str) -> int:
-    monkeypatch.setattr(cli, "COMMAND_MODULES", ["metarobo.commands.replay", "metarobo.commands.log"])
     return cli.main(list(argv))
 
 
