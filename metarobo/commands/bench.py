@@ -1,4 +1,4 @@
-"""``metarobo bench effects|speed``: benchmarks that write tables, never timed tests."""
+"""``metarobo bench effects|speed|env``: benchmarks that write tables, never timed tests."""
 
 from __future__ import annotations
 
@@ -21,6 +21,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--repeats", type=int, default=3)
     s.add_argument("--json", action="store_true", help="print one JSON object")
     s.set_defaults(func=run_speed)
+    v = bsub.add_parser("env", help="walker env steps per second, single env and batched vector env")
+    v.add_argument("--n-envs", type=int, default=64, help="parallel envs in the vector env")
+    v.add_argument("--steps", type=int, default=200, help="env steps timed per measurement")
+    v.add_argument("--control-period-s", type=float, default=0.02, help="simulated time per env step (s)")
+    v.add_argument("--json", action="store_true", help="print one JSON object")
+    v.set_defaults(func=run_env)
 
 
 def run_effects(args: argparse.Namespace) -> int:
@@ -40,5 +46,13 @@ def run_speed(args: argparse.Namespace) -> int:
     from metarobo.benchmarks import speed
 
     res = speed(args.config, repeats=args.repeats)
+    print(json.dumps(res) if args.json else "\n".join(f"{k}: {v}" for k, v in res.items()))
+    return 0
+
+
+def run_env(args: argparse.Namespace) -> int:
+    from envs.bench import bench_env
+
+    res = bench_env(n_envs=args.n_envs, n_steps=args.steps, control_period_s=args.control_period_s)
     print(json.dumps(res) if args.json else "\n".join(f"{k}: {v}" for k, v in res.items()))
     return 0

@@ -1,0 +1,1 @@
+"""Training code: surrogate datasets and models (``training.surrogate*``), RL policies (``training.policy``)."""
