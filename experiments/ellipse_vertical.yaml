@@ -16,7 +16,11 @@ drives:
     signal: {type: raised_cosine, frequency_hz: 20.0, amplitude_mm: 7.5}   # A = peak-to-peak travel
 endeffector: lower_right
 target: {type: ellipse, ra_mm: 5.0, rb_mm: 10.0, direction: ccw, n_points: 51, phase0: 0.0}
-simulation: {n_periods: 10, solver: verlet, cfl: 0.5, dtype: float64}
+# 5 periods: from rest the start design's last-period samples settle to 0.0003 mm (of C) by period 4
+# (measured over 30 periods); the history records each evaluation's periodicity to check this holds.
+# cfl 1.0 (stability limit 2) moves the start design's last period by 0.0003 mm against cfl 0.5.
+# compile: torch.compile of the forces, ~1.5x per evaluation after a one-off ~60 s compile.
+simulation: {n_periods: 5, solver: verlet, cfl: 1.0, dtype: float64, compile: true}
 optimizer:
   maxeval: 200
   ftol_rel: 1.0e-6

@@ -104,7 +104,10 @@ def _fixed_step(system, z0, p0, t_out, dt_target, solver, powers, checkpoint):
                     p_half = p + 0.5 * h * f_prev
                     m_mid = system.dofs.mass_z(system.dofs.signal_values(ts[j] + 0.5 * h, z.shape[0])) if system.dofs.struts else m_const
                     z = z + h * p_half / m_mid
-                    _, f_new, _, pw_new = system.rhs(ts[j + 1], z, p_half, powers)
+                    # velocity-dependent forces see the predicted end-of-step momentum
+                    # p_half + h/2 f_prev (error O(h^2)), keeping the scheme second order
+                    p_pred = p_half + 0.5 * h * f_prev if system.velocity_dependent else p_half
+                    _, f_new, _, pw_new = system.rhs(ts[j + 1], z, p_pred, powers)
                     p = p_half + 0.5 * h * f_new
                     if powers:
                         D = D + 0.5 * h * (pw_prev[0] + pw_new[0])

@@ -27,8 +27,8 @@ import numpy as np
 import torch
 
 from metarobo.effects.contact import void_angles_ref
-from metarobo.errors import ConfigError
-from metarobo.geometry import BondShifts, Design, DesignError, FreeCorners
+from metarobo.errors import ConfigError, SimulationError
+from metarobo.geometry import BondShifts, Design, DesignError, FreeCorners, _neighbour_pairs
 from metarobo.paths import COSTS, PhaseSamples, Target, periodicity, simulate_phases, target_from_config
 from metarobo.scene import Scene
 from metarobo.signals import RaisedCosine, Sine
@@ -53,8 +53,12 @@ PARAMETRISATIONS = {"free_corners": FreeCorners, "bond_shifts": BondShifts}
 _DTYPES = {"float64": torch.float64, "float32": torch.float32}
 #: simulation keys of the ``simulate`` command that the optimiser does not use (it sets its own output times)
 _SIMULATE_ONLY = {"n_out"}
+#: a failed trial simulation reports this factor times the largest recorded cost
+_FAILED_COST_FACTOR = 10.0
 #: constraint scale for angles whose limit may be 0 (degrees)
 _ANGLE_SCALE_DEG = 30.0
+#: constraint scale for the block separation, whose limit may be 0 (mm)
+_SEPARATION_SCALE_MM = 1.0
 
 
 @dataclass(frozen=True)
@@ -79,6 +83,7 @@ class SimSettings:
     dt_s: float | None = None
     dtype: str = "float64"
     checkpoint: bool = False
+    compile: bool = False
 
     def __post_init__(self) -> None:
         if self.n_periods < 2:
@@ -87,16 +92,19 @@ class SimSettings:
             raise ConfigError(f"simulation.dtype must be one of {sorted(_DTYPES)}, got {self.dtype!r}")
 
     def kwargs(self, dt: float | None) -> dict:
-        return {"solver": self.solver, "dt": dt, "cfl": self.cfl, "dtype": _DTYPES[self.dtype], "energy": False, "checkpoint": self.checkpoint}
+        return {"solver": self.solver, "dt": dt, "cfl": self.cfl, "dtype": _DTYPES[self.dtype], "energy": False, "checkpoint": self.checkpoint, "compile": self.compile}
 
 
 @dataclass(frozen=True)
 class ConstraintSettings:
     """Manufacturability limits on the undeformed design (None switches a group off) and the
-    optional actuator limits (Xeryon XLA-5: 400 mm/s, 840 m/s^2)."""
+    optional actuator limits (Xeryon XLA-5: 400 mm/s, 840 m/s^2). ``min_separation_mm`` keeps
+    neighbouring blocks (hinged and diagonal) apart: the gap angles alone do not, since they depend
+    only on edge directions and stay unchanged when a block is moved into its neighbour."""
 
     min_corner_angle_deg: float | None = 30.0
     min_gap_angle_deg: float | None = 0.0
+    min_separation_mm: float | None = 0.0
     min_edge_mm: float | None = 3.0
     hinge_length_ratio: tuple[float, float] | None = (0.5, 2.0)
     actuator: bool = False
@@ -160,6 +168,22 @@ def corner_angles_deg(corners: torch.Tensor) -> torch.Tensor:
 def edge_lengths(corners: torch.Tensor) -> torch.Tensor:
     """Block edge lengths (mm) ``(..., n, 4)``, edge k from corner k to corner k + 1."""
     return (torch.roll(corners, -1, -2) - corners).norm(dim=-1)
+
+
+def separations_mm(design: Design) -> torch.Tensor:
+    """Signed separation (mm) of every pair of neighbouring blocks (hinged and diagonal, as checked
+    by :meth:`Design.validate`), ``(..., n_pairs)``: the largest gap between the two convex blocks'
+    projections over the edge normals of both (separating-axis theorem); positive iff the blocks are
+    disjoint (then a lower bound on their distance), negative when they overlap."""
+    pairs = _neighbour_pairs(design.n_cols, design.n_rows).to(design.corners.device)
+    pa, pb = design.corners[..., pairs[:, 0], :, :], design.corners[..., pairs[:, 1], :, :]
+    edges = torch.cat([torch.roll(pa, -1, -2) - pa, torch.roll(pb, -1, -2) - pb], -2)  # (..., P, 8, 2)
+    normals = torch.stack([edges[..., 1], -edges[..., 0]], -1)
+    normals = normals / normals.norm(dim=-1, keepdim=True)
+    proj_a = normals @ pa.transpose(-1, -2)  # (..., P, 8 axes, 4 corners)
+    proj_b = normals @ pb.transpose(-1, -2)
+    gap = torch.maximum(proj_b.amin(-1) - proj_a.amax(-1), proj_a.amin(-1) - proj_b.amax(-1))
+    return gap.amax(-1)
 
 
 def gap_angles_deg(design: Design) -> torch.Tensor:
@@ -262,8 +286,13 @@ class PathProblem:
 
     # --- objective
     def simulate(self, x: torch.Tensor) -> PhaseSamples:
+        """Phase samples of ``x``. A design within the constraints must pass
+        :meth:`Design.validate` (else :class:`DesignError`: a constraint group that would cover the
+        defect is switched off); one outside them is simulated as it is, since MMA evaluates trial
+        points beyond the constraints and rejects them on the constraint values."""
         design, f, a = self.unpack(x)
-        design.validate()
+        if self.violation(x.detach().numpy()) <= self.opt.constraints.tol:
+            design.validate()
         n = self.conditions[0].target.n_points
         return simulate_phases(self.scene.replace(design=design), f, a, n, self.sim.n_periods, **self.sim.kwargs(self.step()))
 
@@ -297,6 +326,8 @@ class PathProblem:
             names.append("corner_angle")
         if c.min_gap_angle_deg is not None:
             names.append("gap_angle")
+        if c.min_separation_mm is not None:
+            names.append("separation")
         if c.min_edge_mm is not None:
             names.append("edge_length")
         if c.hinge_length_ratio is not None:
@@ -314,6 +345,8 @@ class PathProblem:
             out.append(((c.min_corner_angle_deg - corner_angles_deg(design.corners)) / c.min_corner_angle_deg).max())
         if c.min_gap_angle_deg is not None:
             out.append(((c.min_gap_angle_deg - gap_angles_deg(design)) / _ANGLE_SCALE_DEG).max())
+        if c.min_separation_mm is not None:
+            out.append(((c.min_separation_mm - separations_mm(design)) / _SEPARATION_SCALE_MM).max())
         if c.min_edge_mm is not None:
             out.append(((c.min_edge_mm - edge_lengths(design.corners)) / c.min_edge_mm).max())
         if c.hinge_length_ratio is not None:
@@ -341,6 +374,7 @@ class PathProblem:
             return {
                 "min_corner_angle_deg": float(corner_angles_deg(design.corners).min()),
                 "min_gap_angle_deg": float(gap_angles_deg(design).min()),
+                "min_separation_mm": float(separations_mm(design).min()),
                 "min_edge_mm": float(edge_lengths(design.corners).min()),
                 "hinge_length_ratio_min": float(ratio.min()),
                 "hinge_length_ratio_max": float(ratio.max()),
@@ -372,6 +406,7 @@ class PathProblem:
         return {
             "corner_angle": f"smallest corner angle {m['min_corner_angle_deg']:.3g} deg < {c.min_corner_angle_deg} deg",
             "gap_angle": f"smallest gap angle {m['min_gap_angle_deg']:.3g} deg < {c.min_gap_angle_deg} deg",
+            "separation": f"neighbouring blocks overlap or are closer than allowed (separation {m['min_separation_mm']:.3g} mm < {c.min_separation_mm} mm)",
             "edge_length": f"shortest block edge {m['min_edge_mm']:.3g} mm < {c.min_edge_mm} mm",
             "hinge_short": f"hinge length ratio {m['hinge_length_ratio_min']:.3g} < {c.hinge_length_ratio and c.hinge_length_ratio[0]}",
             "hinge_long": f"hinge length ratio {m['hinge_length_ratio_max']:.3g} > {c.hinge_length_ratio and c.hinge_length_ratio[1]}",
@@ -401,6 +436,8 @@ def load_history(path: str | Path) -> list[dict]:
 
 
 def _best(records: list[dict], tol: float) -> dict:
+    """Feasible record of lowest cost, else the least infeasible one; failed simulations never count."""
+    records = [r for r in records if r["cost_mm"] is not None]
     feasible = [r for r in records if r["violation"] <= tol]
     if feasible:
         return min(feasible, key=lambda r: r["cost_mm"])
@@ -430,9 +467,11 @@ def optimize(
     """Run NLopt LD_MMA on ``problem`` until ``maxeval`` evaluations (counted over resumed runs),
     ``ftol_rel`` or ``xtol_rel``. Every evaluation is appended to ``history_path`` (JSON lines);
     ``resume`` continues from the best recorded design. Ctrl-C stops cleanly (the best design so
-    far is returned), and so does an invalid design proposed by MMA (a DesignError after the first
-    evaluation, named in ``stop_reason``); any other exception raised in an evaluation reaches the
-    caller unchanged."""
+    far is returned), and so does an invalid design proposed by MMA within the constraints (a
+    DesignError, named in ``stop_reason``). A trial point whose simulation fails (SimulationError,
+    after a successful first evaluation) is recorded with ``cost_mm: null`` and its message and
+    reported to MMA as ``_FAILED_COST_FACTOR`` x the largest recorded cost, which makes MMA
+    shorten the step; any other exception raised in an evaluation reaches the caller unchanged."""
     import nlopt
     from tqdm import tqdm
 
@@ -459,22 +498,44 @@ def optimize(
     opt.set_xtol_rel(problem.opt.xtol_rel)
     bar = tqdm(total=remaining, desc="optimize", unit="eval", disable=not progress, dynamic_ncols=True)
 
+    def record(rec: dict) -> None:
+        records.append(rec)
+        with history_path.open("a") as fh:
+            fh.write(json.dumps(rec) + "\n")
+        state["wall"] += rec["wall_s"]
+        bar.update(1)
+
     def objective(x: np.ndarray, grad: np.ndarray) -> float:
         if state["error"] is not None:
             return math.inf
+        start = time.perf_counter()
         try:
             ev = problem.evaluate(x, gradient=grad.size > 0)
+        except SimulationError as exc:
+            if not any(r["cost_mm"] is not None for r in records):
+                state["error"] = exc
+                opt.force_stop()
+                return math.inf
+            # a trial step into a physically invalid region (e.g. blocks pushed through the contact
+            # barrier at a large amplitude): report a cost above every recorded one, so MMA's
+            # conservative inner iteration rejects the point and shortens the step
+            if grad.size:
+                grad[:] = 0.0
+            record({"eval": len(records), "cost_mm": None, "costs_mm": None, "violation": problem.violation(x), "periodicity": None,
+                    "wall_s": time.perf_counter() - start, "x": x.tolist(), "failed": str(exc)})
+            return _FAILED_COST_FACTOR * max(r["cost_mm"] for r in records if r["cost_mm"] is not None)
+        except BaseException as exc:  # NLopt would turn it into a generic failure: keep it
+            state["error"] = exc
+            opt.force_stop()
+            return math.inf
+        try:
             if grad.size:
                 grad[:] = ev.grad
             viol = problem.violation(x)
             rec = {"eval": len(records), "cost_mm": ev.cost_mm, "costs_mm": ev.costs_mm, "violation": viol,
                    "periodicity": ev.periodicity, "wall_s": ev.wall_s, "x": x.tolist()}
-            records.append(rec)
-            with history_path.open("a") as fh:
-                fh.write(json.dumps(rec) + "\n")
-            state["wall"] += ev.wall_s
+            record(rec)
             bar.set_postfix(cost_mm=f"{ev.cost_mm:.4g}", viol=f"{viol:.2g}", s_per_eval=f"{ev.wall_s:.2f}")
-            bar.update(1)
             if callback is not None:
                 callback(rec["eval"], ev)
             return ev.cost_mm

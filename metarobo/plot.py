@@ -84,12 +84,16 @@ def plot_trajectory(path: str | Path, samples: np.ndarray, target: np.ndarray, t
 
 
 def plot_history(path: str | Path, records: list[dict]) -> None:
-    """Cost (mm) and constraint violation per evaluation."""
-    ev = [r["eval"] for r in records]
+    """Cost (mm) and constraint violation per evaluation; failed trial simulations (cost None)
+    are marked at the bottom."""
+    ev = np.array([r["eval"] for r in records])
     fig, ax = plt.subplots(figsize=(6, 3.5))
-    cost = np.array([r["cost_mm"] for r in records])
+    cost = np.array([np.nan if r["cost_mm"] is None else r["cost_mm"] for r in records], dtype=float)
     ax.semilogy(ev, cost, "o-", ms=3, label="cost")
-    ax.semilogy(ev, np.minimum.accumulate(cost), "k--", lw=1, label="best so far")
+    ax.semilogy(ev, np.fmin.accumulate(cost), "k--", lw=1, label="best so far")
+    failed = np.isnan(cost)
+    if failed.any():
+        ax.semilogy(ev[failed], np.full(failed.sum(), np.nanmin(cost)), "rx", ms=5, label="failed simulation")
     ax.legend(fontsize=8, loc="upper right")
     ax.set_xlabel("evaluation")
     ax.set_ylabel("cost (mm)")

@@ -216,7 +216,7 @@ def simulation_options(cfg: dict, scene: Scene) -> dict:
         period = scene.drive_period
         if period is None:
             raise ConfigError("simulation: give t_end_s (the scene has no periodic drive to count n_periods)")
-        t_end = float(sim.get("n_periods", 5)) * float(torch.as_tensor(period).max())
+        t_end = float(sim.get("n_periods", 5)) * float(torch.as_tensor(period, dtype=torch.float64).max())
     dtypes = {"float64": torch.float64, "float32": torch.float32}
     if sim.get("dtype", "float64") not in dtypes:
         raise ConfigError(f"simulation.dtype must be float64 or float32, got {sim['dtype']!r}")

@@ -68,6 +68,8 @@ class System:
             bound[i] = term
         self.terms: list[Term] = [bound[i] for i in range(len(scene.effects))]
         self.need_velocities = any(t.needs_velocities for t in self.terms)
+        #: forces read velocities (damping, friction): the integrator then predicts them
+        self.velocity_dependent = any(t.needs_velocities or t.dissipative for t in self.terms)
         self.batch_size = self._infer_batch()
         self._rhs_impl = self._rhs
 

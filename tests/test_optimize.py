@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from metarobo.commands import optimize as cmd
-from metarobo.errors import ConfigError
+from metarobo.errors import ConfigError, SimulationError
 from metarobo.geometry import DesignError
 from metarobo.optimize import Evaluation, load_history, optimize, problem_from_config
 from metarobo.paths import l2_cost, simulate_phases
@@ -86,7 +86,36 @@ def test_constraint_values_and_gradients(problem):
     m = problem.measures(problem.x0)
     assert m["min_corner_angle_deg"] == pytest.approx(90.0)
     assert m["min_gap_angle_deg"] == pytest.approx(60.0)
-    assert g.size == 5 and (problem.constraints(problem.x0, False)[0] < 0).all()
+    assert m["min_separation_mm"] > 0
+    assert g.size == 6 and (problem.constraints(problem.x0, False)[0] < 0).all()
+
+
+def _push_together(problem, shift_mm: float) -> np.ndarray:
+    """Design vector moving block (1, 1) right and block (2, 1) left by ``shift_mm`` each (whole blocks)."""
+    d = problem.base
+    x = problem.x0.copy()
+    theta = x[: problem.n_geom].reshape(d.n_blocks, 4, 2)
+    a = d.block_id(1, 1)
+    theta[a, :, 0] += shift_mm / problem.opt.scale_mm
+    theta[a + 1, :, 0] -= shift_mm / problem.opt.scale_mm
+    return x
+
+
+def test_separation_constraint_catches_overlap_the_gap_angles_miss():
+    # translating whole blocks leaves every edge direction, hence every gap angle, unchanged
+    pb = problem_from_config(tiny_config(optimizer={"max_shift_mm": 2.0, "constraints": {"hinge_length_ratio": [0.1, 3.0]}}))
+    x = _push_together(pb, 1.5)
+    design, _, _ = pb.unpack(torch.as_tensor(x))
+    with pytest.raises(DesignError, match="overlaps its neighbour"):
+        design.validate()
+    g = dict(zip(pb.constraint_names, pb.constraints(x, False)[0]))
+    assert g["gap_angle"] < 0 and g["corner_angle"] < 0 and g["edge_length"] < 0 and g["hinge_short"] < 0
+    assert g["separation"] > 0.5, "the overlap must violate the separation constraint"
+    # an MMA trial point beyond the constraints is simulated, not a stop
+    assert np.isfinite(pb.evaluate(x, gradient=False).cost_mm)
+    pb_off = problem_from_config(tiny_config(optimizer={"max_shift_mm": 2.0, "constraints": {"hinge_length_ratio": [0.1, 3.0], "min_separation_mm": None}}))
+    with pytest.raises(DesignError, match="overlaps"):
+        pb_off.evaluate(x, gradient=False)
 
 
 def test_short_run_keeps_constraints_and_resume_counts(tmp_path):
@@ -145,6 +174,25 @@ def test_invalid_proposed_design_stops_cleanly(problem, tmp_path, monkeypatch):
     assert res.n_evaluations == 1
 
 
+def test_failed_trial_simulation_is_rejected_not_fatal(problem, tmp_path, monkeypatch):
+    real = problem.evaluate
+    calls = []
+
+    def fail_second(x, gradient=True):
+        calls.append(1)
+        if len(calls) == 2:
+            raise SimulationError("blocks were pushed 165 degrees past the contact barrier")
+        return real(x, gradient)
+
+    monkeypatch.setattr(problem, "evaluate", fail_second)
+    res = optimize(problem, tmp_path / "h.jsonl", progress=False)
+    records = load_history(tmp_path / "h.jsonl")
+    assert res.n_evaluations == problem.opt.maxeval == len(records) == 3
+    assert records[1]["cost_mm"] is None and "contact barrier" in records[1]["failed"]
+    assert res.cost_best_mm == min(r["cost_mm"] for r in records if r["cost_mm"] is not None)
+    cmd.plot.plot_history(tmp_path / "history.png", records)
+
+
 @pytest.mark.parametrize(
     "changes, message",
     [
@@ -169,6 +217,7 @@ def test_bad_input_clear_errors(changes, message):
     [
         ({"min_edge_mm": 50.0}, "edge_length"),
         ({"min_corner_angle_deg": 95.0}, "corner_angle"),
+        ({"min_separation_mm": 5.0}, "separation"),
         ({"actuator": True, "max_speed_mm_s": 10.0}, "actuator_speed"),
     ],
 )

@@ -2,11 +2,13 @@
 
 from metarobo.effects.base import Effect, Term
 from metarobo.effects.contact import Contact
+from metarobo.effects.floor import Floor, FloorFriction
+from metarobo.effects.gravity import Gravity
 from metarobo.effects.ground_damping import GroundDamping
 from metarobo.effects.hinges import STIFFNESS_SETS, Hinges
 from metarobo.effects.relative_damping import RelativeDamping
 
 #: config name -> effect class
-EFFECTS: dict[str, type[Effect]] = {cls.name: cls for cls in (Hinges, GroundDamping, RelativeDamping, Contact)}
+EFFECTS: dict[str, type[Effect]] = {cls.name: cls for cls in (Hinges, GroundDamping, RelativeDamping, Contact, Gravity, Floor, FloorFriction)}
 
-__all__ = ["Effect", "Term", "Hinges", "GroundDamping", "RelativeDamping", "Contact", "EFFECTS", "STIFFNESS_SETS"]
+__all__ = ["EFFECTS", "STIFFNESS_SETS", "Contact", "Effect", "Floor", "FloorFriction", "Gravity", "GroundDamping", "Hinges", "RelativeDamping", "Term"]
