@@ -14,4 +14,6 @@ drives:
     direction_deg: 90
     signal: {type: raised_cosine, frequency_hz: 30.0, amplitude_mm: 3.75}
 endeffector: top_right
-simulation: {n_periods: 5, n_out: 250, solver: verlet, dtype: float64}
+# cfl 1.9 (Verlet is stable below 2): endeffector error 3.3e-4 mm vs a dopri8 reference at
+# rtol 1e-11, energy balance 4e-5; the default cfl (1.0) keeps more margin for hard contact cases
+simulation: {n_periods: 5, n_out: 250, solver: verlet, cfl: 1.9, dtype: float64}

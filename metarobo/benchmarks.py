@@ -2,8 +2,12 @@
 
 from __future__ import annotations
 
+import dataclasses
+import hashlib
+import os
 import statistics
 import time
+from pathlib import Path
 
 import torch
 
@@ -11,7 +15,7 @@ from metarobo.scene import load_config, scene_from_config
 from metarobo.simulate import simulate, simulation_options
 from metarobo.system import System
 
-__all__ = ["effect_costs", "speed", "time_call"]
+__all__ = ["effect_costs", "reference_path", "speed", "time_call"]
 
 
 def time_call(fn, repeats: int = 5, warmup: int = 1) -> list[float]:
@@ -52,36 +56,96 @@ def effect_costs(config: str, batch: int = 1, n_calls: int = 300) -> dict[str, f
     return rows
 
 
-def speed(config: str, repeats: int = 3) -> dict:
-    """Forward and value+gradient time (median of ``repeats``) of a config's simulation, gradient of
-    the endeffector's mean squared displacement w.r.t. all corners, f and A."""
+def reference_path(config: str, scene, opts: dict) -> torch.Tensor:
+    """Endeffector path (B, n_t, 2) mm of the config's scene solved by float64 dopri8 at
+    rtol = atol = 1e-11, cached under ``$XDG_CACHE_HOME/metarobo`` (keyed by the config text and
+    the package version) since it takes about a minute."""
+    from metarobo import __version__
+
+    text = Path(config).read_text()
+    key = hashlib.sha256(f"{__version__}\n{text}\n{opts['t_end']}\n{opts['n_out']}".encode()).hexdigest()[:16]
+    cache = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "metarobo" / f"reference_{key}.pt"
+    if cache.exists():
+        return torch.load(cache)
+    ref_opts = {**opts, "solver": "dopri8", "rtol": 1e-11, "atol": 1e-11, "dtype": torch.float64, "compile": False}
+    path = simulate(scene, **ref_opts).endeffector_path().detach()
+    cache.parent.mkdir(parents=True, exist_ok=True)
+    tmp = cache.with_suffix(".tmp")
+    torch.save(path, tmp)
+    tmp.replace(cache)
+    return path
+
+
+def _with_actuation_leaves(scene, dtype):
+    """The scene with its corners and first drive's f, A as gradient leaves (returned too)."""
+    corners = scene.design.corners.to(dtype).clone().requires_grad_(True)
+    drive = scene.drives[0]
+    sig = drive.signal
+    f = torch.tensor(float(sig.frequency_hz), dtype=dtype, requires_grad=True)
+    a = torch.tensor(float(sig.amplitude_mm), dtype=dtype, requires_grad=True)
+    sc = scene.replace(design=scene.design.with_corners(corners), drives=(dataclasses.replace(drive, signal=type(sig)(f, a)), *scene.drives[1:]))
+    return sc, (corners, f, a)
+
+
+def _perturbed(scene, n: int, jitter_mm: float = 0.1, seed: int = 0):
+    """``n`` designs: the scene's with every corner moved by U[-jitter, jitter] mm."""
+    g = torch.Generator().manual_seed(seed)
+    c = scene.design.corners
+    noise = (torch.rand((n, *c.shape), generator=g, dtype=c.dtype) * 2 - 1) * jitter_mm
+    return scene.replace(design=scene.design.with_corners(c.unsqueeze(0) + noise))
+
+
+def speed(config: str, repeats: int = 5, compile: bool = True, batch: int = 64) -> dict:
+    """Forward and value+gradient wall time (median of ``repeats`` after the first call, which is
+    reported separately as it pays any compilation) of a config's simulation; the gradient is of
+    the endeffector's mean squared displacement w.r.t. all corners, f and A. Also the endeffector
+    error (mm) against :func:`reference_path`, and the cost of ``batch`` designs in one call over
+    one design, in float64 and float32."""
     cfg = load_config(config)
     scene = scene_from_config(cfg)
-    opts = simulation_options(cfg, scene)
-    opts["energy"] = False
-    first = time.perf_counter()
-    ref = simulate(scene, **opts)
-    first = time.perf_counter() - first
-    fwd = time_call(lambda: simulate(scene, **opts), repeats=repeats, warmup=0)
+    opts = {**simulation_options(cfg, scene), "energy": False, "compile": compile, "max_energy_error": None}
 
-    def grad_run():
-        corners = scene.design.corners.clone().requires_grad_(True)
-        sig = scene.drives[0].signal
-        f = torch.tensor(float(sig.frequency_hz), dtype=torch.float64, requires_grad=True)
-        a = torch.tensor(float(sig.amplitude_mm), dtype=torch.float64, requires_grad=True)
-        sc = scene.replace(design=scene.design.with_corners(corners), drives=(scene.drives[0].__class__(scene.drives[0].block, type(sig)(f, a), scene.drives[0].direction_deg),))
-        tr = simulate(sc, **opts)
-        (tr.endeffector_path() ** 2).mean().backward()
-        return corners.grad, f.grad, a.grad
+    def median_after_first(fn) -> tuple[float, float]:
+        times = time_call(fn, repeats=repeats + 1, warmup=0)
+        return times[0], statistics.median(times[1:])
 
-    grad = time_call(grad_run, repeats=repeats, warmup=0)
-    d = ref.diagnostics
+    def forward(sc, dtype=torch.float64):
+        return lambda: simulate(sc, **{**opts, "dtype": dtype})
+
+    def gradient(dtype=torch.float64):
+        def run():
+            sc, leaves = _with_actuation_leaves(scene, dtype)
+            (simulate(sc, **{**opts, "dtype": dtype}).endeffector_path() ** 2).mean().backward()
+            return [x.grad for x in leaves]
+
+        return run
+
+    first_fwd, fwd = median_after_first(forward(scene))
+    traj = simulate(scene, **opts)
+    err = float((traj.endeffector_path() - reference_path(config, scene, opts)).norm(dim=-1).max())
+    first_grad, grad = median_after_first(gradient())
+    many = _perturbed(scene, batch)
+    ratios = {}
+    for name, dtype in (("", torch.float64), ("_float32", torch.float32)):
+        single = median_after_first(forward(scene, dtype))[1] if dtype != torch.float64 else fwd
+        batched = median_after_first(forward(many, dtype))[1]
+        ratios[f"batch{batch}_over_single{name}"] = batched / single
+        ratios[f"forward{name}_s" if name else "forward_float64_s"] = single
+        ratios[f"forward_batch{batch}{name or '_float64'}_s"] = batched
+    d = traj.diagnostics
     return {
         "solver": d["solver"],
+        "cfl": opts["cfl"],
         "dt_s": d["dt_s"],
+        "omega_max_rad_s": d["omega_max_rad_s"],
         "n_force_evals": d["n_force_evals"],
-        "first_call_s": first,
-        "forward_s": statistics.median(fwd),
-        "gradient_s": statistics.median(grad),
+        "compile": compile,
+        "forward_s": fwd,
+        "gradient_s": grad,
+        "error_mm": err,
+        "first_call_s": first_fwd,
+        "first_call_gradient_s": first_grad,
+        **ratios,
+        "repeats": repeats,
         "threads": torch.get_num_threads(),
     }

@@ -4,18 +4,20 @@ State: integrated coordinates z (B, n_z), canonical momenta p = m_z(t) zdot, and
 accumulators (dissipated energy D and actuator work W, mJ). Solvers:
 
 * ``verlet``: velocity Verlet (kick-drift-kick), one force evaluation per step, symplectic for the
-  conservative part; damping uses the half-step velocity. Stable for dt * omega_max < 2.
+  conservative part; velocity-dependent forces see the predicted end-of-step velocity, so the
+  scheme stays second order with damping. Stable for dt * omega_max < 2.
 * ``euler``: semi-implicit (symplectic) Euler, one force evaluation per step, first order.
 * any torchdiffeq method (``dopri5``, ``dopri8``, ``bosh3``, ``rk4``, ``euler_explicit`` = torchdiffeq's
   ``euler``, ...), adaptive or fixed step, with ``odeint`` or the continuous adjoint ``odeint_adjoint``.
 
 Gradients: ``verlet``/``euler`` by autograd through the steps (exact gradients of the discrete
-solution; optional checkpointing per output interval bounds memory); torchdiffeq methods by autograd
+solution; optional checkpointing per run of at most 16 steps bounds memory); torchdiffeq methods by autograd
 (exact for the discrete solver) or the continuous adjoint (exact as tolerances go to zero).
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import torch
@@ -66,67 +68,89 @@ def _check_finite(system, z, p, t_value: float) -> None:
     )
 
 
-def _fixed_step(system, z0, p0, t_out, dt_target, solver, powers, checkpoint):
-    """Symplectic fixed-step loop; dt divides each output interval evenly."""
-    dtype = z0.dtype
-    n_out = t_out.numel()
+#: most fixed steps traced into one compiled graph (longer graphs compile for minutes; fewer pay
+#: the graph's call overhead more often)
+UNROLL = 16
+
+
+def _steps(system, solver: str, m_const, z, p, D, W, f, pw, t0, h, n_steps: int, powers: bool):
+    """``n_steps`` fixed steps of size ``h`` from ``t0`` (0-d tensors, s); returns the new
+    (z, p, D, W) and, for Verlet, the force and powers at the end state. Every tensor it reads comes
+    through its arguments (the system included), so one ``torch.compile`` trace serves all systems
+    of the same shapes, and the eager path runs exactly the same code."""
+    predict = system.velocity_dependent
+    struts = bool(system.dofs.struts)
+    for j in range(n_steps):
+        t = t0 + j * h
+        if solver == "euler":
+            _, pdot, m, pw = system._rhs(t, z, p, powers)
+            p = p + h * pdot
+            z = z + h * p / m
+            if powers:
+                D = D + h * pw[0]
+                W = W + h * pw[1]
+            continue
+        p_half = p + 0.5 * h * f
+        m_mid = system.dofs.mass_z(system.dofs.signal_values(t + 0.5 * h, z.shape[0])) if struts else m_const
+        z = z + h * p_half / m_mid
+        # velocity-dependent forces (damping, friction) see the predicted end-of-step momentum
+        # p_half + h/2 f (error O(h^2)), which keeps the scheme second order
+        p_pred = p_half + 0.5 * h * f if predict else p_half
+        _, f_new, _, pw_new = system._rhs(t + h, z, p_pred, powers)
+        p = p_half + 0.5 * h * f_new
+        if powers:
+            D = D + 0.5 * h * (pw[0] + pw_new[0])
+            W = W + 0.5 * h * (pw[1] + pw_new[1])
+        f, pw = f_new, pw_new
+    return z, p, D, W, f, pw
+
+
+_compiled_steps = None
+
+
+def compiled_steps():
+    """:func:`_steps` under ``torch.compile`` (built on first use; one graph per batch size, dtype,
+    grad mode and number of steps; the first call of each pays the compile)."""
+    global _compiled_steps
+    if _compiled_steps is None:
+        import torch._dynamo
+
+        torch._dynamo.config.cache_size_limit = max(torch._dynamo.config.cache_size_limit, 64)
+        _compiled_steps = torch.compile(_steps, dynamic=False)
+    return _compiled_steps
+
+
+def _fixed_step(system, z0, p0, t_out, dt_target, solver, powers, checkpoint, compile=False):
+    """Symplectic fixed-step loop; dt divides each output interval evenly (within 1e-9)."""
+    step_fn = compiled_steps() if compile else _steps
     B = z0.shape[0]
     z, p = z0, p0
-    D = z0.new_zeros(B)
-    W = z0.new_zeros(B)
+    D, W = z0.new_zeros(B), z0.new_zeros(B)
     zs, ps, Ds, Ws = [z], [p], [D], [W]
-    n_steps = 0
-    evals = 0
+    n_steps = evals = 0
     t_host = t_out.detach().cpu().tolist()
-    carry = None  # (force, power) at the current state for verlet
     m_const = None if system.dofs.struts else system.dofs.mass_z(None)  # masses only vary with struts
-    for k in range(n_out - 1):
+    f = pw = None
+    if solver == "verlet":
+        _, f, _, pw = system.rhs(t_out[0], z, p, powers)
+        evals += 1
+    for k in range(len(t_host) - 1):
         interval = t_host[k + 1] - t_host[k]
-        m_steps = max(1, int(-(-interval // dt_target)))
-        if interval / m_steps > dt_target * (1 + 1e-9):
-            m_steps += 1
-        h = interval / m_steps
-        ts = t_out[k] + torch.arange(m_steps + 1, dtype=dtype, device=z0.device) * h
-
-        def chunk(z, p, D, W, carry_f, carry_pw, ts=ts, h=h, m_steps=m_steps):
-            f_prev, pw_prev = carry_f, carry_pw
-            for j in range(m_steps):
-                if solver == "euler":
-                    _, pdot, m, pw = system.rhs(ts[j], z, p, powers)
-                    p = p + h * pdot
-                    z = z + h * p / m
-                    if powers:
-                        D = D + h * pw[0]
-                        W = W + h * pw[1]
-                else:  # verlet
-                    if f_prev is None:
-                        _, f_prev, _, pw_prev = system.rhs(ts[j], z, p, powers)
-                    p_half = p + 0.5 * h * f_prev
-                    m_mid = system.dofs.mass_z(system.dofs.signal_values(ts[j] + 0.5 * h, z.shape[0])) if system.dofs.struts else m_const
-                    z = z + h * p_half / m_mid
-                    # velocity-dependent forces see the predicted end-of-step momentum
-                    # p_half + h/2 f_prev (error O(h^2)), keeping the scheme second order
-                    p_pred = p_half + 0.5 * h * f_prev if system.velocity_dependent else p_half
-                    _, f_new, _, pw_new = system.rhs(ts[j + 1], z, p_pred, powers)
-                    p = p_half + 0.5 * h * f_new
-                    if powers:
-                        D = D + 0.5 * h * (pw_prev[0] + pw_new[0])
-                        W = W + 0.5 * h * (pw_prev[1] + pw_new[1])
-                    f_prev, pw_prev = f_new, pw_new
-            return z, p, D, W, f_prev, pw_prev
-
-        first_eval = solver == "verlet" and carry is None
-        cf, cpw = (None, None) if carry is None else carry
-        if checkpoint and torch.is_grad_enabled():
-            # checkpointing recomputes the chunk: the carried force is recomputed inside
-            z, p, D, W, cf, cpw = torch_checkpoint(lambda *a: chunk(*a, None, None), z, p, D, W, use_reentrant=False)
-            evals += m_steps + (1 if solver == "verlet" else 0)
-            carry = None
-        else:
-            z, p, D, W, cf, cpw = chunk(z, p, D, W, cf, cpw)
-            evals += m_steps + (1 if first_eval else 0)
-            carry = (cf, cpw) if solver == "verlet" else None
+        m_steps = max(1, math.ceil(interval / dt_target * (1 - 1e-9)))
+        h = torch.tensor(interval / m_steps, dtype=z0.dtype, device=z0.device)
+        n_chunks = -(-m_steps // UNROLL)  # equal chunks: one graph size per interval length
+        done = 0
+        for c in range(n_chunks):
+            n = (m_steps * (c + 1)) // n_chunks - done
+            t0 = t_out[k] + done * h
+            args = (system, solver, m_const, z, p, D, W, f, pw, t0, h, n, powers)
+            if checkpoint and torch.is_grad_enabled():
+                z, p, D, W, f, pw = torch_checkpoint(step_fn, *args, use_reentrant=False)
+            else:
+                z, p, D, W, f, pw = step_fn(*args)
+            done += n
         n_steps += m_steps
+        evals += m_steps
         _check_finite(system, z, p, t_host[k + 1])
         zs.append(z)
         ps.append(p)
@@ -215,8 +239,9 @@ def _torchdiffeq(system, z0, p0, t_out, solver, dt, rtol, atol, adjoint, powers,
     return IntegrationResult(z, p, D, W, n_steps=-1, n_force_evals=func.n_evals)
 
 
-def integrate(system, z0, p0, t_out, solver="verlet", dt=None, rtol=1e-7, atol=1e-9, adjoint=False, powers=True, checkpoint=False, options=None) -> IntegrationResult:
-    """Integrate from (z0, p0) at t_out[0] and return the states at every time in ``t_out`` (s)."""
+def integrate(system, z0, p0, t_out, solver="verlet", dt=None, rtol=1e-7, atol=1e-9, adjoint=False, powers=True, checkpoint=False, options=None, compile=False) -> IntegrationResult:
+    """Integrate from (z0, p0) at t_out[0] and return the states at every time in ``t_out`` (s).
+    ``compile``: run the fixed-step solvers' steps through ``torch.compile`` (:func:`compiled_steps`)."""
     if t_out.dim() != 1 or t_out.numel() < 2:
         raise ValueError("t_out must be a 1-D tensor of at least two output times")
     if not bool((torch.diff(t_out) > 0).all()):
@@ -226,5 +251,5 @@ def integrate(system, z0, p0, t_out, solver="verlet", dt=None, rtol=1e-7, atol=1
             raise ValueError(f"solver {solver!r} differentiates by autograd through the steps; adjoint=True needs a torchdiffeq method")
         if dt is None:
             raise ValueError(f"solver {solver!r} needs a step dt")
-        return _fixed_step(system, z0, p0, t_out, float(dt), solver, powers, checkpoint)
+        return _fixed_step(system, z0, p0, t_out, float(dt), solver, powers, checkpoint, compile)
     return _torchdiffeq(system, z0, p0, t_out, solver, dt, rtol, atol, adjoint, powers, options)

@@ -16,8 +16,11 @@ from metarobo.system import System
 __all__ = ["simulate", "Trajectory", "stable_step", "DEFAULT_SOLVER", "DEFAULT_CFL"]
 
 DEFAULT_SOLVER = "verlet"
-#: default dt * omega_max for the fixed-step schemes (stability limit: 2)
-DEFAULT_CFL = 0.5
+#: default dt * omega_max for the fixed-step schemes (linear stability limit: 2). 1.0 keeps a margin
+#: for the stiffening of contact at large rotations (the 3 x 3 hard case at 18 mm stroke breaks
+#: between 1.0 and 1.25); on the 13 x 7 benchmark scene it gives an endeffector error of 1e-4 mm
+#: against a tight dopri8 reference, 1.9 gives 3.3e-4 mm (``metarobo bench accuracy``)
+DEFAULT_CFL = 1.0
 
 
 @dataclass
@@ -25,7 +28,8 @@ class Trajectory:
     """Result of a simulation (batch B always leading, B = 1 for a single scene).
 
     t: (n_t,) s. q, qdot: (B, n_t, n_blocks, 3) as u_x mm, u_y mm, theta rad (and rates).
-    energies: kinetic, stored, dissipated, work (B, n_t) in mJ (N mm).
+    energies: kinetic, stored, dissipated, work (B, n_t) in mJ (N mm); empty when simulated with
+    ``energy=False``.
     diagnostics: solver, dt_s, omega_max_rad_s, n_steps, n_force_evals, wall_s,
     energy_balance_rel_error, max_contact_violation_deg (if contact is on).
     """
@@ -84,11 +88,14 @@ def simulate(
             dt * omega_max >= 2 is refused (unstable) unless ``allow_unstable``.
         rtol, atol: tolerances of adaptive torchdiffeq methods.
         adjoint: continuous adjoint gradients (torchdiffeq methods only).
-        energy: integrate dissipated energy and actuator work for the energy balance diagnostic.
-        checkpoint: recompute each output interval in the backward pass (fixed-step solvers),
+        energy: integrate dissipated energy and actuator work and record all energies for the
+            energy balance diagnostic (False: faster, ``Trajectory.energies`` is empty).
+        checkpoint: recompute each run of at most 16 steps in the backward pass (fixed-step solvers),
             trading time for memory on long or batched gradient runs.
-        compile: evaluate forces through ``torch.compile`` (several times faster per step after a
-            one-off compile of tens of seconds; worth it for long runs and optimisation loops).
+        compile: run through ``torch.compile`` (fixed-step solvers: several steps per compiled
+            graph; others: the force evaluation). Several times faster per step after a one-off
+            compile per shape and grad mode (tens of seconds to minutes, cached on disk by torch);
+            worth it for long runs, sweeps and optimisation loops.
         max_energy_error: raise :class:`SimulationError` when the energy balance is off by more than
             this fraction, or when blocks were pushed through the contact barrier (None: only report).
         q0, qdot0: optional initial full DOFs (n, 3) or (B, n, 3) (mm, rad and rates); only the
@@ -98,7 +105,7 @@ def simulate(
         raise ValueError(f"t_end must be positive, got {t_end}")
     start = time.perf_counter()
     system = System(scene, dtype=dtype, device=device)
-    if compile:
+    if compile and not is_symplectic(solver):
         system.compile()
     B = system.batch_size
     if t_out is None:
@@ -125,21 +132,26 @@ def simulate(
     if qdot0 is not None:
         p0 = p0.clone()
         p0[:, :nf] = system.dofs.m_free * torch.as_tensor(qdot0, dtype=dtype, device=system.device).reshape(-1, system.n_blocks * 3)[:, free]
-    res = integrate(system, z0, p0, t_out, solver=solver, dt=dt, rtol=rtol, atol=atol, adjoint=adjoint, powers=energy, checkpoint=checkpoint, options=options)
+    res = integrate(system, z0, p0, t_out, solver=solver, dt=dt, rtol=rtol, atol=atol, adjoint=adjoint, powers=energy, checkpoint=checkpoint, options=options, compile=compile)
     q, qd, kinetic, stored = [], [], [], []
     for k in range(t_out.numel()):
-        ke, pe, ex = system.energies(t_out[k], res.z[k], res.p[k])
+        if energy:
+            ke, pe, ex = system.energies(t_out[k], res.z[k], res.p[k])
+            kinetic.append(ke)
+            stored.append(pe)
+        else:
+            ex = system.state_at(t_out[k], res.z[k], res.p[k])
         q.append(ex.q)
         qd.append(ex.qd)
-        kinetic.append(ke)
-        stored.append(pe)
     q, qd = torch.stack(q, 1), torch.stack(qd, 1)
-    energies = {
-        "kinetic": torch.stack(kinetic, 1),
-        "stored": torch.stack(stored, 1),
-        "dissipated": res.dissipated.transpose(0, 1),
-        "work": res.work.transpose(0, 1),
-    }
+    energies = {}
+    if energy:
+        energies = {
+            "kinetic": torch.stack(kinetic, 1),
+            "stored": torch.stack(stored, 1),
+            "dissipated": res.dissipated.transpose(0, 1),
+            "work": res.work.transpose(0, 1),
+        }
     wall = time.perf_counter() - start
     diag = {
         "solver": solver,
@@ -157,10 +169,8 @@ def simulate(
     contact = next((t for t in system.terms if t.name == "contact"), None)
     if contact is not None:
         with torch.no_grad():
-            worst = -math.inf
-            for k in range(t_out.numel()):
-                a1, a2 = contact.angles(_KinView(q[:, k]))
-                worst = max(worst, float((contact.m - torch.minimum(a1, a2)).max()))
+            a1, a2 = contact.angles(_KinView(q.reshape(-1, *q.shape[2:])))
+            worst = float((contact.m - torch.minimum(a1, a2)).max())
         diag["max_contact_violation_deg"] = max(0.0, math.degrees(worst))
     if max_energy_error is not None:
         _check_physical(diag, max_energy_error)
@@ -202,11 +212,11 @@ def simulation_options(cfg: dict, scene: Scene) -> dict:
     """Keyword arguments of :func:`simulate` from a config's ``simulation:`` mapping.
 
     Keys: t_end_s or n_periods (of the drive), n_out, solver, dt_s, cfl, rtol, atol, adjoint,
-    dtype (float64|float32), device, checkpoint."""
+    dtype (float64|float32), device, checkpoint, compile."""
     from metarobo.errors import ConfigError
 
     sim = dict(cfg.get("simulation", {}))
-    known = {"t_end_s", "n_periods", "n_out", "solver", "dt_s", "cfl", "rtol", "atol", "adjoint", "dtype", "device", "checkpoint"}
+    known = {"t_end_s", "n_periods", "n_out", "solver", "dt_s", "cfl", "rtol", "atol", "adjoint", "dtype", "device", "checkpoint", "compile"}
     unknown = set(sim) - known
     if unknown:
         raise ConfigError(f"simulation: unknown keys {sorted(unknown)}; known: {sorted(known)}")
@@ -232,4 +242,5 @@ def simulation_options(cfg: dict, scene: Scene) -> dict:
         "dtype": dtypes[sim.get("dtype", "float64")],
         "device": sim.get("device", "cpu"),
         "checkpoint": bool(sim.get("checkpoint", False)),
+        "compile": bool(sim.get("compile", False)),
     }

@@ -19,6 +19,8 @@ from metarobo.kinematics import Kinematics, compute_kinematics
 
 __all__ = ["System"]
 
+_compiled_rhs = None  # System._rhs under torch.compile, built on first use
+
 
 class System:
     """Tensors of one scene (batch B) on one dtype/device."""
@@ -105,9 +107,15 @@ class System:
         return compute_kinematics(t, ex.q, ex.qd, self.centroids, self.arms0, self.need_velocities)
 
     def compile(self) -> None:
-        """Use ``torch.compile`` for the right-hand side (one graph per batch size, dtype and grad
-        mode; the first call pays the compile, about 25 s on 2 CPU cores for 13 x 7)."""
-        self._rhs_impl = torch.compile(self._rhs, dynamic=False)
+        """Evaluate the right-hand side through ``torch.compile`` (used by the torchdiffeq solvers;
+        the fixed-step solvers compile whole runs of steps instead, see
+        :func:`metarobo.integrate.compiled_steps`). The system is an argument of the compiled
+        function, so every system of the same shapes reuses one graph."""
+        global _compiled_rhs
+        if _compiled_rhs is None:
+            _compiled_rhs = torch.compile(System._rhs, dynamic=False)
+        fn = _compiled_rhs
+        self._rhs_impl = lambda t, z, p, powers=False: fn(self, t, z, p, powers)
 
     def rhs(self, t: torch.Tensor, z: torch.Tensor, p: torch.Tensor, powers: bool = False):
         """Return (zdot, pdot, mass_z, (dissipated power, actuator power) or None)."""
@@ -158,39 +166,38 @@ class System:
         return self.stored_energy(kin).expand(q.shape[0])
 
     def omega_max(self) -> float:
-        """Largest angular eigenfrequency (rad/s) of the linearised free system at rest:
-        sqrt of the top eigenvalue of M^-1/2 K M^-1/2, K the Hessian of the stored energy over the
-        DOFs that move (free and strut-driven), lever-arm terms included."""
+        """Largest angular eigenfrequency (rad/s) of the linearised free system at rest, over the
+        batch: sqrt of the top eigenvalue of M^-1/2 K M^-1/2, K the Hessian of the stored energy over
+        the DOFs that move (free and strut-driven), lever-arm terms included. One vectorised
+        Hessian for all designs (the designs are independent, so each basis vector probes all)."""
         n3 = self.n_blocks * 3
         moving = (self.dofs.damped_mask.reshape(-1) > 0).nonzero().squeeze(-1)
-        worst = 0.0
+        nm = moving.numel()
+        if nm == 0:
+            return 0.0
+        B = self._param_batch()
+        t = torch.zeros((), dtype=self.dtype, device=self.device)
+
+        def energy(x: torch.Tensor) -> torch.Tensor:
+            q = x.new_zeros(B, n3).index_copy(1, moving, x).reshape(B, -1, 3)
+            kin = compute_kinematics(t, q, torch.zeros_like(q), self.centroids, self.arms0, False)
+            return self.stored_energy(kin).sum()
+
         with torch.no_grad():
-            for i in range(self.corners.shape[0]):
-                sub = _SingleDesign(self, i)
+            x0 = torch.zeros(B, nm, dtype=self.dtype, device=self.device)
+            _, hvp = torch.func.vjp(torch.func.grad(energy), x0)
+            basis = torch.eye(nm, dtype=self.dtype, device=self.device).unsqueeze(1).expand(nm, B, nm)
+            K = torch.func.vmap(hvp)(basis)[0].transpose(0, 1)  # (B, nm, nm)
+            m = self.mass_full.reshape(self.mass_full.shape[0], -1)[:, moving].expand(B, nm)
+            s = m.rsqrt()
+            lam = torch.linalg.eigvalsh(s.unsqueeze(-1) * K * s.unsqueeze(-2))
+        return float(lam.max().clamp_min(0).sqrt())
 
-                def energy(x: torch.Tensor) -> torch.Tensor:
-                    q = torch.zeros(n3, dtype=self.dtype, device=self.device).index_copy(0, moving, x)
-                    return sub.potential(q.reshape(1, -1, 3)).sum()
-
-                with torch.enable_grad():
-                    K = torch.autograd.functional.hessian(energy, torch.zeros(moving.numel(), dtype=self.dtype, device=self.device))
-                m = self.mass_full[min(i, self.mass_full.shape[0] - 1)].reshape(-1)[moving]
-                s = m.rsqrt()
-                lam = torch.linalg.eigvalsh(s[:, None] * K * s[None, :])
-                worst = max(worst, float(lam.max().clamp_min(0).sqrt()))
-        return worst
-
-
-class _SingleDesign:
-    """View of design i of a batched system for the Hessian (batch-1 parameters)."""
-
-    def __init__(self, system: System, i: int) -> None:
-        self.system, self.i = system, i
-
-    def potential(self, q: torch.Tensor) -> torch.Tensor:
-        s = self.system
-        i = min(self.i, s.corners.shape[0] - 1)
-        t = torch.zeros((), dtype=s.dtype, device=s.device)
-        kin = compute_kinematics(t, q, torch.zeros_like(q), s.centroids[i : i + 1], s.arms0[i : i + 1], False)
-        e = s.stored_energy(kin)
-        return e[min(self.i, e.shape[0] - 1)]
+    def _param_batch(self) -> int:
+        """Number of distinct designs/materials in the batch (batched drive signals excluded)."""
+        sizes = {self.corners.shape[0], self.mass_full.shape[0]}
+        for term in self.terms:
+            for v in vars(term).values():
+                if isinstance(v, torch.Tensor) and v.dim() >= 2 and v.is_floating_point():
+                    sizes.add(v.shape[0])
+        return max(sizes)
