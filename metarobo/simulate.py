@@ -16,11 +16,12 @@ from metarobo.system import System
 __all__ = ["simulate", "Trajectory", "stable_step", "DEFAULT_SOLVER", "DEFAULT_CFL"]
 
 DEFAULT_SOLVER = "verlet"
-#: default dt * omega_max for the fixed-step schemes (linear stability limit: 2). 1.0 keeps a margin
-#: for the stiffening of contact at large rotations (the 3 x 3 hard case at 18 mm stroke breaks
-#: between 1.0 and 1.25); on the 13 x 7 benchmark scene it gives an endeffector error of 1e-4 mm
-#: against a tight dopri8 reference, 1.9 gives 3.3e-4 mm (``metarobo bench accuracy``)
-DEFAULT_CFL = 1.0
+#: default dt * omega_max for the fixed-step schemes (linear stability limit: 2). 0.5 keeps a wide
+#: margin for the stiffening of contact at large rotations and for fast initial velocities (the hard
+#: cases in tests/test_stability.py and test_invariants.py break between 1.0 and 1.25); scenes
+#: whose energy balance has been checked run faster at larger values, e.g. the 13 x 7 benchmark at
+#: 1.9 (endeffector error 3.3e-4 mm against a tight dopri8 reference; ``metarobo bench accuracy``)
+DEFAULT_CFL = 0.5
 
 
 @dataclass
@@ -169,7 +170,7 @@ def simulate(
     contact = next((t for t in system.terms if t.name == "contact"), None)
     if contact is not None:
         with torch.no_grad():
-            a1, a2 = contact.angles(_KinView(q.reshape(-1, *q.shape[2:])))
+            a1, a2 = contact.angles(_KinView(q))
             worst = float((contact.m - torch.minimum(a1, a2)).max())
         diag["max_contact_violation_deg"] = max(0.0, math.degrees(worst))
     if max_energy_error is not None:

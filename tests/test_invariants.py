@@ -40,7 +40,7 @@ def test_undamped_energy_bounded_symplectic_200_periods():
     period = 2 * math.pi / w
     q0 = _perturbed(sc, 0.3)
     # 200 periods of the fastest mode at dt * omega_max = 0.5
-    tr = simulate(sc, 200 * period, n_out=201, q0=q0, energy=False)
+    tr = simulate(sc, 200 * period, n_out=201, q0=q0, cfl=0.5)
     e = (tr.energies["kinetic"] + tr.energies["stored"])[0]
     rel = (e - e[0]).abs() / e[0]
     assert rel.max() < 5e-2  # shadow-energy oscillation O((omega dt)^2)

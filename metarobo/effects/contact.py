@@ -77,8 +77,11 @@ class ContactTerm(Term):
         self.x_min = -1.0 + effect.delta
 
     def angles(self, kin) -> tuple[torch.Tensor, torch.Tensor]:
-        dth = kin.q[:, self.a, 2] - kin.q[:, self.b, 2]
-        return wrap_angle(self.void1 + dth), wrap_angle(self.void2 - dth)
+        """The two void angles (rad) of every pair; ``kin.q`` is (B, n, 3) or, for a whole
+        trajectory, (B, n_t, n, 3)."""
+        dth = kin.q[..., self.a, 2] - kin.q[..., self.b, 2]
+        v1, v2 = (self.void1, self.void2) if dth.dim() == 2 else (self.void1.unsqueeze(1), self.void2.unsqueeze(1))
+        return wrap_angle(v1 + dth), wrap_angle(v2 - dth)
 
     def _barrier(self, ang: torch.Tensor, energy: bool) -> torch.Tensor:
         w = self.c - self.m
