@@ -1,0 +1,327 @@
+"""``metarobo/Walker-v0``: the metamaterial walker on a floor, steered by its actuator's (f, A).
+
+Reduced model (documented in docs/walker.md): the full floor model (metarobo.walker: 11 x 5 blocks,
+hinges, gravity, penalty floor, regularised friction; thousands of force evaluations per 20 ms) is
+tabulated once per design and floor as a *gait map*: for a grid of drive frequencies and
+amplitudes, the steady body velocity, the body tilt (mean and oscillation) and the foot's path
+relative to the body over the drive phase. The env integrates, per control period and for all
+sub-envs in one batched torch call,
+
+* the drive phase: phi += 2 pi f dt (continuous across changes of f),
+* the body velocity as a first-order lag towards the map's steady velocity at the current (f, A),
+  v' = v_ss + (v - v_ss) exp(-dt / tau) (tau fitted to the full model's spin-ups), and x += mean v dt,
+* tilt = tilt_mean + tilt_amp sin(phi) and the foot from the map's Fourier series at phi.
+
+Action (float32 Box(-1, 1), shape (2,)): a0 -> frequency f = f_min + (a0 + 1)/2 (f_max - f_min) (Hz);
+a1 -> amplitude fraction u = (a1 + 1)/2 and A = A_min + u (A_lim(f) - A_min) (mm), A_lim(f) the
+Xeryon envelope (2 pi f A <= 400 mm/s, half travel, triangle-corner acceleration for the moving mass),
+so every action is a feasible stage command. Out-of-range actions are clipped and counted
+(``info["n_clipped_actions"]``), non-finite entries replaced by 0 and counted.
+
+Observation (float32, shape (9,)), all from quantities a user can measure on the robot:
+0 forward body velocity / 10 mm/s; 1 body tilt / 0.01 rad; 2, 3 sin and cos of the drive phase;
+4 actuator stroke s / A_cap (s in mm, triangle wave); 5 frequency, 6 amplitude fraction, both
+rescaled to [-1, 1] as the action; 7, 8 foot displacement from the body's rest offset, x and y in mm.
+
+Reward (per step): forward velocity (mm/s, mean over the control period) minus
+``smoothness_penalty`` * |a - a_prev|^2 (mm/s per unit action change squared) minus
+``fall_penalty`` (mm/s) on the step that terminates by falling. Termination: the map marks the
+current actuation as falling (|tilt| > 60 deg in the full model) or a non-finite state.
+Truncation: after ``episode_time_s``.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+from typing import ClassVar
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+from metarobo.errors import ConfigError
+from metarobo.walker import (
+    GaitMap,
+    amplitude_limit_mm,
+    build_gait_map,
+    design_hash,
+    floor_params,
+)
+
+__all__ = ["DEFAULT_CONFIG", "DEFAULT_MAP", "OBS_DIM", "WalkerBatch", "WalkerEnv", "WalkerSettings", "clip_actions", "load_gait_map", "make_spaces", "render_frame"]
+
+_ROOT = Path(__file__).resolve().parents[1]
+#: the walker design the env uses by default (the path-optimised design on the floor)
+DEFAULT_CONFIG = _ROOT / "experiments" / "walker_floor.yaml"
+#: the shipped gait map of DEFAULT_CONFIG with the default floor
+DEFAULT_MAP = Path(__file__).resolve().parent / "data" / "walker_gait_map.npz"
+OBS_DIM = 9
+#: observations are clipped to +-OBS_BOUND (a walker 1000 units out has long been terminated)
+OBS_BOUND = 1000.0
+#: grid of the gait map built for a new design or floor: frequencies (Hz) and amplitude fractions
+MAP_FREQUENCIES_HZ = np.arange(6.0, 30.01, 3.0)
+MAP_AMP_FRACTIONS = np.linspace(0.0, 1.0, 5)
+
+
+@dataclass(frozen=True)
+class WalkerSettings:
+    """Env parameters: control period (s), episode length (s), forward direction (-1 left, +1
+    right), reward weights (mm/s), action ranges (Hz, mm) and the stage's moving mass (g)."""
+
+    control_period_s: float = 0.02
+    episode_time_s: float = 5.0
+    forward: float = 1.0
+    smoothness_penalty: float = 1.0
+    fall_penalty: float = 100.0
+    frequency_range_hz: tuple[float, float] = (6.0, 30.0)
+    amplitude_min_mm: float = 0.2
+    amplitude_cap_mm: float = 3.0
+    moving_mass_g: float = 40.0
+
+    def __post_init__(self) -> None:
+        if not self.control_period_s > 0:
+            raise ConfigError(f"control_period_s must be positive, got {self.control_period_s}")
+        if not self.episode_time_s >= self.control_period_s:
+            raise ConfigError(f"episode_time_s ({self.episode_time_s}) must cover at least one control period ({self.control_period_s})")
+        if self.forward not in (-1.0, 1.0):
+            raise ConfigError(f"forward must be -1 (walk left) or +1 (walk right), got {self.forward}")
+        lo, hi = self.frequency_range_hz
+        if not 0 < lo < hi:
+            raise ConfigError(f"frequency_range_hz must be 0 < low < high, got {self.frequency_range_hz}")
+
+    @property
+    def max_steps(self) -> int:
+        return round(self.episode_time_s / self.control_period_s)
+
+
+def load_gait_map(config: str | Path | None = None, floor: dict | None = None, settings: WalkerSettings = WalkerSettings(),
+                  cache_dir: str | Path | None = None) -> tuple[GaitMap, object]:
+    """The gait map (and scene) of a walker config and floor: the shipped map when it matches the
+    design, floor and actuator settings; else a cached one; else built with the full model (several
+    minutes on 2 CPU cores) and cached in ``cache_dir`` (default ~/.cache/metarobo)."""
+    from metarobo.scene import load_config, scene_from_config
+
+    scene = scene_from_config(load_config(config or DEFAULT_CONFIG))
+    if not scene.struts:
+        raise ConfigError(f"{config}: the walker config needs a strut (body-mounted actuator)")
+    floor = {**floor_params(scene), **(floor or {})}
+    key = design_hash(scene, floor)
+    wanted = {"moving_mass_g": settings.moving_mass_g, "amplitude_min_mm": settings.amplitude_min_mm, "amplitude_cap_mm": settings.amplitude_cap_mm}
+    cache = Path(cache_dir) if cache_dir is not None else Path.home() / ".cache" / "metarobo"
+    for path in (DEFAULT_MAP, cache / f"walker_gait_map_{key}.npz"):
+        if path.exists():
+            gmap = GaitMap.load(path)
+            if gmap.meta.get("design_hash") == key and all(gmap.meta.get(k) == v for k, v in wanted.items()):
+                _check_covers(gmap, settings)
+                return gmap, scene
+    warnings.warn(f"no gait map for this walker design/floor/actuator (hash {key}) in {DEFAULT_MAP} or {cache}: building it with the"
+                  f" full floor model ({len(MAP_FREQUENCIES_HZ) * len(MAP_AMP_FRACTIONS)} actuations, several minutes)", stacklevel=2)
+    gmap = build_gait_map(scene, MAP_FREQUENCIES_HZ, MAP_AMP_FRACTIONS, settings.amplitude_min_mm, settings.amplitude_cap_mm,
+                          settings.moving_mass_g, floor=floor)
+    cache.mkdir(parents=True, exist_ok=True)
+    gmap.save(cache / f"walker_gait_map_{key}.npz")
+    _check_covers(gmap, settings)
+    return gmap, scene
+
+
+def _check_covers(gmap: GaitMap, settings: WalkerSettings) -> None:
+    lo, hi = settings.frequency_range_hz
+    if lo < gmap.frequency_hz[0] - 1e-9 or hi > gmap.frequency_hz[-1] + 1e-9:
+        raise ConfigError(f"frequency_range_hz {settings.frequency_range_hz} is outside the gait map's {gmap.frequency_hz[0]:g}..{gmap.frequency_hz[-1]:g} Hz")
+
+
+class WalkerBatch:
+    """Batched reduced-model state of B walkers (torch float32, CPU): one call steps all of them."""
+
+    def __init__(self, gmap: GaitMap, settings: WalkerSettings, n: int) -> None:
+        self.s, self.n = settings, n
+        f, u = gmap.frequency_hz, gmap.amp_fraction
+        if np.any(np.abs(np.diff(f) - (f[1] - f[0])) > 1e-9) or np.any(np.abs(np.diff(u) - (u[1] - u[0])) > 1e-9):
+            raise ConfigError("the gait map needs uniform frequency and amplitude grids")
+        self.f0, self.df, self.u0, self.du = float(f[0]), float(f[1] - f[0]), float(u[0]), float(u[1] - u[0])
+        self.nf, self.nu = len(f), len(u)
+        n_coef = gmap.foot.shape[-1]
+        self.n_harm = (n_coef - 1) // 2
+        foot = gmap.foot.copy()
+        foot[..., 0] -= gmap.foot[..., 0].mean((0, 1))  # the foot's mean offset from the body, removed from the observation
+        chans = [gmap.velocity_mm_s[..., None], gmap.tilt_mean_rad[..., None], gmap.tilt_amp_rad[..., None],
+                 gmap.fallen[..., None].astype(float), foot.reshape(self.nf, self.nu, -1)]
+        self.table = torch.tensor(np.concatenate(chans, -1), dtype=torch.float32)
+        self.tau = max(float(gmap.tau_s), 1e-6)
+        self.decay = math.exp(-settings.control_period_s / self.tau)
+        self.mean_gain = self.tau / settings.control_period_s * (1 - self.decay)
+        self.harm = torch.arange(1, self.n_harm + 1, dtype=torch.float32)
+        self.x = torch.zeros(n)
+        self.v = torch.zeros(n)
+        self.phase = torch.zeros(n)
+        self.a_prev = torch.zeros(n, 2)
+        self.steps = torch.zeros(n, dtype=torch.int64)
+        self.lut = self._sample(torch.zeros(n), torch.zeros(n))
+        self.f_hz, self.amp_mm, self.u = torch.zeros(n), torch.zeros(n), torch.zeros(n)
+        f_lo, f_hi = settings.frequency_range_hz
+        self.f_lo, self.f_span = float(f_lo), float(f_hi - f_lo)
+
+    # --- map lookup
+    def _sample(self, f: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        """Bilinear interpolation of the map channels at (f Hz, u) (B,) -> (B, C)."""
+        fi = ((f - self.f0) / self.df).clamp(0, self.nf - 1 - 1e-4)
+        ui = ((u - self.u0) / self.du).clamp(0, self.nu - 1 - 1e-4)
+        i, j = fi.floor().long(), ui.floor().long()
+        wf, wu = (fi - i).unsqueeze(-1), (ui - j).unsqueeze(-1)
+        t = self.table
+        return (t[i, j] * (1 - wf) + t[i + 1, j] * wf) * (1 - wu) + (t[i, j + 1] * (1 - wf) + t[i + 1, j + 1] * wf) * wu
+
+    def _actuation(self, a: torch.Tensor) -> None:
+        self.f_hz = self.f_lo + 0.5 * (a[:, 0] + 1) * self.f_span
+        self.u = 0.5 * (a[:, 1] + 1)
+        a_lim = amplitude_limit_mm(self.f_hz, self.s.moving_mass_g, self.s.amplitude_cap_mm)
+        self.amp_mm = self.s.amplitude_min_mm + self.u * (a_lim - self.s.amplitude_min_mm)
+
+    # --- state
+    def reset(self, idx: torch.Tensor, phase: torch.Tensor, action: torch.Tensor) -> None:
+        """Reset walkers ``idx`` at rest with drive phase ``phase`` (rad) and actuation ``action``."""
+        self.x[idx], self.v[idx], self.phase[idx], self.steps[idx] = 0.0, 0.0, phase, 0
+        self.a_prev[idx] = action
+        a = self.a_prev.clone()
+        self._actuation(a)
+        self.lut = self._sample(self.f_hz, self.u)
+
+    def observe(self) -> torch.Tensor:
+        lut, ph = self.lut, self.phase
+        tilt = lut[:, 1] + lut[:, 2] * torch.sin(ph)
+        tri = 1 - 4 * torch.abs(torch.remainder(ph / (2 * math.pi) + 0.25, 1.0) - 0.5)
+        k = ph.unsqueeze(-1) * self.harm
+        basis = torch.cat([torch.ones_like(ph).unsqueeze(-1), torch.cos(k), torch.sin(k)], -1)  # (B, 2K+1)
+        foot = (lut[:, 4:].reshape(-1, 2, basis.shape[-1]) * basis.unsqueeze(1)).sum(-1)
+        obs = torch.stack([
+            self.s.forward * self.v / 10.0, tilt / 0.01, torch.sin(ph), torch.cos(ph), self.amp_mm * tri / self.s.amplitude_cap_mm,
+            self.a_prev[:, 0], self.a_prev[:, 1], foot[:, 0], foot[:, 1],
+        ], -1)
+        return torch.nan_to_num(obs, nan=0.0).clamp(-OBS_BOUND, OBS_BOUND)
+
+    def step(self, a: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Advance all walkers one control period under actions ``a`` (B, 2) in [-1, 1]; return
+        (reward (B,), forward velocity mm/s (B,), terminated (B,), truncated (B,))."""
+        self._actuation(a)
+        self.lut = self._sample(self.f_hz, self.u)
+        v_ss = self.lut[:, 0]
+        v_mean = v_ss + (self.v - v_ss) * self.mean_gain
+        self.v = v_ss + (self.v - v_ss) * self.decay
+        dt = self.s.control_period_s
+        self.x = self.x + v_mean * dt
+        self.phase = torch.remainder(self.phase + 2 * math.pi * self.f_hz * dt, 2 * math.pi)
+        self.steps += 1
+        fwd = self.s.forward * v_mean
+        fallen = (self.lut[:, 3] > 0.5) | ~torch.isfinite(self.x) | ~torch.isfinite(self.v)
+        reward = fwd - self.s.smoothness_penalty * ((a - self.a_prev) ** 2).sum(-1) - self.s.fall_penalty * fallen.float()
+        self.a_prev = a.clone()
+        return reward, fwd, fallen, self.steps >= self.s.max_steps
+
+
+def clip_actions(actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Clip actions to [-1, 1] (non-finite entries become 0); return them (float32) and the number
+    of entries changed per row."""
+    a = np.asarray(actions, dtype=np.float64)
+    bad = ~np.isfinite(a)
+    clipped = np.clip(np.where(bad, 0.0, a), -1.0, 1.0)
+    changed = (bad | (clipped != a)).reshape(a.shape[0] if a.ndim > 1 else 1, -1).sum(-1)
+    return clipped.astype(np.float32), changed
+
+
+def make_spaces() -> tuple[gym.spaces.Box, gym.spaces.Box]:
+    """(observation space, action space) of one walker."""
+    return (gym.spaces.Box(-OBS_BOUND, OBS_BOUND, (OBS_DIM,), np.float32), gym.spaces.Box(-1.0, 1.0, (2,), np.float32))
+
+
+class WalkerEnv(gym.Env):
+    """One walker (see the module docstring for action, observation, reward and termination).
+
+    Args:
+        render_mode: None or "rgb_array" (frames of the design moved with the body, the foot marker
+            and the floor).
+        config: walker experiment config (YAML/TOML) with the design and strut; default
+            experiments/walker_floor.yaml.
+        floor: floor parameters overriding the config's (stiffness_n_mm, delta_mm, mu,
+            slip_velocity_mm_s, damping_n_s_mm); a new design or floor builds its gait map with
+            the full model once (minutes) and caches it.
+        cache_dir: where built gait maps are cached (default ~/.cache/metarobo).
+        **settings: fields of :class:`WalkerSettings` (control_period_s, episode_time_s, ...).
+    """
+
+    metadata: ClassVar[dict] = {"render_modes": ["rgb_array"], "render_fps": 50}
+
+    def __init__(self, render_mode: str | None = None, config: str | Path | None = None, floor: dict | None = None,
+                 cache_dir: str | Path | None = None, **settings) -> None:
+        if render_mode not in (None, "rgb_array"):
+            raise ConfigError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        self.settings = WalkerSettings(**settings)
+        self.gait_map, self.scene = load_gait_map(config, floor, self.settings, cache_dir)
+        self.render_mode = render_mode
+        self.observation_space, self.action_space = make_spaces()
+        self.batch = WalkerBatch(self.gait_map, self.settings, 1)
+        self.n_clipped = 0
+        self.metadata = {**self.metadata, "render_fps": round(1 / self.settings.control_period_s)}
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        phase = float(self.np_random.uniform(0.0, 2 * math.pi))
+        start = np.asarray((options or {}).get("action", self.np_random.uniform(-1.0, 1.0, 2)), dtype=np.float32)
+        self.batch.reset(torch.tensor([0]), torch.tensor([phase]), torch.as_tensor(clip_actions(start[None])[0]))
+        self.n_clipped = 0
+        return self.batch.observe()[0].numpy(), self._info(torch.zeros(1))
+
+    def step(self, action):
+        a, changed = clip_actions(np.asarray(action).reshape(1, -1))
+        self.n_clipped += int(changed.sum())
+        reward, fwd, term, trunc = self.batch.step(torch.from_numpy(a))
+        obs = self.batch.observe()[0].numpy()
+        return obs, float(reward[0]), bool(term[0]), bool(trunc[0] and not term[0]), self._info(fwd)
+
+    def _info(self, fwd: torch.Tensor) -> dict:
+        b = self.batch
+        return {"x_mm": float(b.x[0]), "forward_velocity_mm_s": float(fwd[0]), "frequency_hz": float(b.f_hz[0]),
+                "amplitude_mm": float(b.amp_mm[0]), "n_clipped_actions": self.n_clipped}
+
+    def render(self):
+        if self.render_mode != "rgb_array":
+            return None
+        return render_frame(self.scene, self.batch, 0)
+
+
+def render_frame(scene, batch: WalkerBatch, i: int, size: tuple[int, int] = (480, 240)) -> np.ndarray:
+    """RGB frame (H, W, 3) uint8 of walker ``i``: the reference design moved by the body's x and
+    tilt (a rigid schematic, not the deformed blocks), the foot marker and the floor."""
+    from PIL import Image, ImageDraw
+
+    w, h = size
+    corners = scene.design.corners.detach().cpu().numpy().reshape(-1, 4, 2)
+    st = scene.struts[0]
+    centre = 0.5 * (corners[st.block_a].mean(0) + corners[st.block_b].mean(0))
+    tilt = float(batch.observe()[i, 1]) * 0.01
+    c, s = math.cos(tilt), math.sin(tilt)
+    rot = np.array([[c, -s], [s, c]])
+    pts = (corners - centre) @ rot.T + centre
+    y0 = corners[..., 1].min()
+    scale = 0.8 * w / (np.ptp(corners[..., 0]) + 1e-9)
+    x_body = float(batch.x[i])
+
+    def px(p: np.ndarray) -> list[tuple[float, float]]:
+        return [(w / 2 + (q[0] - centre[0]) * scale, h - 20 - (q[1] - y0) * scale) for q in p]
+
+    img = Image.new("RGB", (w, h), (250, 250, 250))
+    draw = ImageDraw.Draw(img)
+    draw.line([(0, h - 20), (w, h - 20)], fill=(60, 60, 60), width=2)
+    for k in range(-6, 7):  # floor ticks every 10 mm, moving with the camera
+        xt = w / 2 + (k * 10.0 - (x_body % 10.0)) * scale
+        draw.line([(xt, h - 20), (xt - 6, h - 10)], fill=(120, 120, 120))
+    for blk in pts:
+        draw.polygon(px(blk), fill=(200, 210, 230), outline=(40, 60, 120))
+    foot = corners[scene.endeffector].mean(0) + batch.observe()[i, 7:9].numpy()
+    fx, fy = px(foot[None])[0]
+    draw.ellipse([fx - 4, fy - 4, fx + 4, fy + 4], fill=(220, 40, 40))
+    draw.text((6, 6), f"x = {x_body:+.1f} mm  f = {float(batch.f_hz[i]):.1f} Hz  A = {float(batch.amp_mm[i]):.2f} mm", fill=(0, 0, 0))
+    return np.asarray(img, dtype=np.uint8)
+
