@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 import torch
@@ -31,6 +32,9 @@ class Signal:
 
     #: drive period in s, or None for non-periodic signals
     period: Tensorish | None = None
+    #: False for signals whose velocity jumps (their acceleration is a delta the integrator cannot
+    #: see, so the actuator work, and with it the energy balance, is not exact)
+    smooth: ClassVar[bool] = True
 
     def evaluate(self, t: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         raise NotImplementedError
@@ -104,6 +108,8 @@ class Triangle(_Periodic):
     """Zero-mean triangle between -A and +A starting at 0 upwards, speed 4 A f: what the Xeryon stage
     produces when alternately sent to +/-A at constant speed (corners have unbounded acceleration)."""
 
+    smooth = False
+
     def evaluate(self, t):
         f, a = self._fa(t)
         u = f * t + 0.25
@@ -119,6 +125,7 @@ class Sampled(Signal):
 
     times_s: torch.Tensor
     positions_mm: torch.Tensor
+    smooth = False
 
     def __post_init__(self) -> None:
         self.times_s = torch.as_tensor(np.asarray(self.times_s) if not isinstance(self.times_s, torch.Tensor) else self.times_s, dtype=torch.float64)

@@ -167,6 +167,10 @@ def simulate(
     }
     if energy:
         diag["energy_balance_rel_error"] = energy_balance_error(energies)
+        rough = [type(sig).__name__ for sig in system.dofs.signals if not sig.smooth]
+        if rough:  # velocity jumps: the actuator's impulsive work is not in the books
+            diag["energy_balance_checked"] = False
+            diag["energy_balance_note"] = f"not checked: the {', '.join(sorted(set(rough)))} drive has velocity jumps"
     contact = next((t for t in system.terms if t.name == "contact"), None)
     if contact is not None:
         with torch.no_grad():
@@ -180,7 +184,7 @@ def simulate(
 
 def _check_physical(diag: dict, max_energy_error: float) -> None:
     """Refuse to return a trajectory that broke energy conservation or interpenetrated."""
-    err = diag.get("energy_balance_rel_error")
+    err = diag.get("energy_balance_rel_error") if diag.get("energy_balance_checked", True) else None
     if err is not None and err > max_energy_error:
         raise SimulationError(
             f"energy balance violated by {100 * err:.3g} % (limit {100 * max_energy_error:.3g} %) with solver"
