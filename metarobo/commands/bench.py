@@ -1,4 +1,4 @@
-"""``metarobo bench effects|speed|env``: benchmarks that write tables, never timed tests."""
+"""``metarobo bench effects|speed|env|accuracy|scaling|memory``: benchmarks that write tables, never timed tests."""
 
 from __future__ import annotations
 
@@ -18,7 +18,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     e.set_defaults(func=run_effects)
     s = bsub.add_parser("speed", help="forward and gradient time of the speed-benchmark scene")
     s.add_argument("--config", default=str(Path(__file__).resolve().parents[2] / "experiments" / "bench_13x7.yaml"))
-    s.add_argument("--repeats", type=int, default=3)
+    s.add_argument("--repeats", type=int, default=5, help="timed calls after the first (medians reported)")
+    s.add_argument("--eager", action="store_true", help="without torch.compile (no compile cost, slower steps)")
+    s.add_argument("--batch", type=int, default=64, help="designs in the batched runs")
     s.add_argument("--json", action="store_true", help="print one JSON object")
     s.set_defaults(func=run_speed)
     v = bsub.add_parser("env", help="walker env steps per second, single env and batched vector env")
@@ -27,6 +29,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     v.add_argument("--control-period-s", type=float, default=0.02, help="simulated time per env step (s)")
     v.add_argument("--json", action="store_true", help="print one JSON object")
     v.set_defaults(func=run_env)
+    register_harnesses(bsub)
 
 
 def run_effects(args: argparse.Namespace) -> int:
@@ -45,7 +48,7 @@ def run_effects(args: argparse.Namespace) -> int:
 def run_speed(args: argparse.Namespace) -> int:
     from metarobo.benchmarks import speed
 
-    res = speed(args.config, repeats=args.repeats)
+    res = speed(args.config, repeats=args.repeats, compile=not args.eager, batch=args.batch)
     print(json.dumps(res) if args.json else "\n".join(f"{k}: {v}" for k, v in res.items()))
     return 0
 
@@ -56,3 +59,107 @@ def run_env(args: argparse.Namespace) -> int:
     res = bench_env(n_envs=args.n_envs, n_steps=args.steps, control_period_s=args.control_period_s)
     print(json.dumps(res) if args.json else "\n".join(f"{k}: {v}" for k, v in res.items()))
     return 0
+
+
+def _grid(text: str) -> tuple[int, int]:
+    """``13x7`` -> (13, 7)."""
+    try:
+        cols, rows = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"grid must look like 13x7, got {text!r}") from None
+    return cols, rows
+
+
+def _harness_parser(bsub: argparse._SubParsersAction, name: str, help_text: str, func, config: bool = True) -> argparse.ArgumentParser:
+    """A harness verb with the options they all share: --out (required), --force, --quick, --threads, --config."""
+    p = bsub.add_parser(name, help=help_text)
+    p.add_argument("--out", required=True, help="output folder (refused if it exists and is not empty, unless --force)")
+    p.add_argument("--force", action="store_true", help="empty an existing output folder first")
+    p.add_argument("--quick", action="store_true", help="fewer, shorter cases")
+    p.add_argument("--threads", type=int, default=1, help="torch threads per case (default 1)")
+    if config:
+        p.add_argument("--config", default=str(Path(__file__).resolve().parents[2] / "experiments" / "bench_13x7.yaml"))
+    p.set_defaults(func=func)
+    return p
+
+
+def register_harnesses(bsub: argparse._SubParsersAction) -> None:
+    """``bench accuracy|scaling|memory``: work-precision, cost vs size and gradient memory reports."""
+    a = _harness_parser(bsub, "accuracy", "work-precision report: error vs time and memory of every solver (CSV, PNG)", run_accuracy)
+    a.add_argument("--t-end", type=float, help="horizon (s) instead of the config's (--quick: half a drive period)")
+    a.add_argument("--n-out", type=int, help="number of outputs instead of the config's")
+    a.add_argument("--reference", help="reference.npz of an earlier run of the same scene and horizon to reuse")
+    a.add_argument("--solvers", nargs="+", help="only the rows of these solvers (verlet, euler, rk4, dopri5, bosh3, dopri8)")
+    a.add_argument("--in-process", action="store_true", help="run every case in this process (faster; no peak memory)")
+    s = _harness_parser(bsub, "scaling", "cost per force evaluation, per period and per block vs grid and batch size (CSV, PNG)", run_scaling)
+    s.add_argument("--grids", nargs="+", type=_grid, help="grids as COLSxROWS (default 4x4 8x8 13x7 20x20 30x30 40x40)")
+    s.add_argument("--batches", nargs="+", type=int, help="batch sizes on 13x7 (default 1 4 16 64 256)")
+    s.add_argument("--periods", type=float, default=0.25, help="drive periods simulated per case")
+    m = _harness_parser(bsub, "memory", "gradient memory and time: autograd vs checkpoint vs adjoint over horizons (CSV, PNG)", run_memory)
+    m.add_argument("--grid", type=_grid, default=(4, 4), help="grid replacing the config's (default 4x4)")
+    m.add_argument("--periods", nargs="+", type=float, help="horizons in drive periods (default 5 50 500)")
+    m.add_argument("--max-mem-mb", type=float, default=6000.0, help="skip cases projected above this peak memory (MB)")
+    m.add_argument("--max-case-s", type=float, default=900.0, help="skip cases projected above this wall time (s)")
+
+
+def _finish(out: Path, summary: dict, started: float, csv_name: str) -> int:
+    """Write metrics.json (with the total wall time) and print where the report is."""
+    import time
+
+    from metarobo.outputs import write_json
+
+    summary["total_wall_s"] = time.perf_counter() - started
+    write_json(out / "metrics.json", summary)
+    print(f"wrote {out / csv_name}, {out / csv_name.replace('.csv', '.png')} and {out / 'metrics.json'} in {summary['total_wall_s']:.0f} s")
+    return 0
+
+
+def run_accuracy(args: argparse.Namespace) -> int:
+    import time
+
+    from metarobo.bench_accuracy import work_precision, work_precision_cases
+    from metarobo.errors import ConfigError
+    from metarobo.outputs import prepare_out_dir
+
+    started = time.perf_counter()
+    cases = [c for c in work_precision_cases(args.quick) if not args.solvers or c.solver in args.solvers]
+    if not cases:
+        raise ConfigError(f"--solvers {' '.join(args.solvers)}: no such rows (use verlet, euler, rk4, dopri5, bosh3, dopri8)")
+    out = prepare_out_dir(args.out, force=args.force)
+    rows, summary = work_precision(
+        args.config, out, quick=args.quick, t_end=args.t_end, n_out=args.n_out, cases=cases, reference=args.reference,
+        threads=args.threads, isolate=not args.in_process,
+    )
+    summary.update(quick=args.quick, config=args.config, n_rows=len(rows))
+    return _finish(out, summary, started, "work_precision.csv")
+
+
+def run_scaling(args: argparse.Namespace) -> int:
+    import time
+
+    from metarobo.bench_scaling import BATCHES, GRIDS, scaling
+    from metarobo.outputs import prepare_out_dir
+
+    started = time.perf_counter()
+    out = prepare_out_dir(args.out, force=args.force)
+    grids = tuple(args.grids) if args.grids else ((4, 4), (8, 8), (13, 7)) if args.quick else GRIDS
+    batches = tuple(args.batches) if args.batches else (1, 4, 16) if args.quick else BATCHES
+    periods = min(args.periods, 0.05) if args.quick else args.periods
+    _, summary = scaling(out, args.config, grids=grids, batches=batches, periods=periods, threads=args.threads)
+    summary.update(quick=args.quick, config=args.config)
+    return _finish(out, summary, started, "scaling.csv")
+
+
+def run_memory(args: argparse.Namespace) -> int:
+    import time
+
+    from metarobo.bench_memory import PERIODS, gradient_memory
+    from metarobo.outputs import prepare_out_dir
+
+    started = time.perf_counter()
+    out = prepare_out_dir(args.out, force=args.force)
+    periods = tuple(args.periods) if args.periods else (0.05, 0.1, 0.2) if args.quick else PERIODS
+    _, summary = gradient_memory(out, args.config, grid=args.grid, periods=periods, max_mem_mb=args.max_mem_mb, max_case_s=args.max_case_s, threads=args.threads)
+    summary.update(quick=args.quick, config=args.config)
+    print(summary["recommendation"])
+    return _finish(out, summary, started, "memory.csv")

@@ -1,0 +1,380 @@
+"""Work-precision benchmark behind ``metarobo bench accuracy``: trajectory and gradient error of
+every solver against a tight float64 reference, with wall time, force evaluations and peak memory.
+
+Each case runs in a fresh ``spawn`` subprocess (:func:`run_isolated`) so that its peak memory
+is its own: peak resident set size (``resource.getrusage(RUSAGE_SELF).ru_maxrss``, the process's
+high-water mark) after the run minus the high-water mark after imports, scene building and a
+warm-up run over the first output interval (which also keeps first-call costs, such as lazy
+imports, out of the timings). torch has no CPU allocator statistics, so RSS it is; it counts what
+the run allocated on top of the baseline (autograd graph, solver buffers), in MB (2**20 bytes),
+short by at most the warm-up interval's share (1 / (n_out - 1)).
+
+The same subprocess runner, the differentiable scene and the CSV writer serve
+:mod:`metarobo.bench_scaling` and :mod:`metarobo.bench_memory`.
+"""
+
+from __future__ import annotations
+
+import copy
+import csv
+import dataclasses
+import math
+import multiprocessing
+import resource
+import statistics
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from metarobo.errors import ConfigError, SimulationError
+from metarobo.scene import Scene, load_config, scene_from_config
+from metarobo.simulate import DEFAULT_CFL, DEFAULT_SOLVER, simulate, simulation_options
+
+__all__ = [
+    "DEFAULT_CONFIG",
+    "REFERENCE",
+    "REFERENCE_CHECK",
+    "Case",
+    "config_mapping",
+    "differentiable_scene",
+    "measure",
+    "peak_rss_mb",
+    "plot_work_precision",
+    "run_isolated",
+    "work_precision",
+    "work_precision_cases",
+    "write_csv",
+]
+
+DEFAULT_CONFIG = Path(__file__).resolve().parents[1] / "experiments" / "bench_13x7.yaml"
+#: atol = ATOL_PER_RTOL * rtol for the adaptive methods (the ratio of simulate()'s defaults)
+ATOL_PER_RTOL = 1e-2
+#: the continuous reference: float64 dopri8, continuous adjoint for the gradient
+REFERENCE = {"solver": "dopri8", "rtol": 1e-11, "atol": 1e-11 * ATOL_PER_RTOL, "adjoint": True}
+FIXED_STEP = ("verlet", "euler", "rk4")
+CSV_COLUMNS = [
+    "solver", "setting", "dtype", "gradient_mode", "error_mm", "grad_rel_error", "wall_s",
+    "wall_forward_s", "n_force_evals", "peak_mem_mb", "dt_s", "note",
+]
+
+
+@dataclasses.dataclass(frozen=True)
+class Case:
+    """One row of the work-precision table.
+
+    setting: dt * omega_max (cfl) for the fixed-step solvers (verlet, euler, torchdiffeq rk4),
+    rtol for the adaptive ones (atol = ATOL_PER_RTOL * rtol). gradient_mode: autograd (through
+    the solver's steps), checkpoint (autograd, recomputing each output interval), adjoint
+    (continuous adjoint), none (forward only)."""
+
+    solver: str
+    setting: float
+    dtype: str = "float64"
+    gradient_mode: str = "autograd"
+
+    def simulate_kwargs(self, omega_max: float) -> dict[str, Any]:
+        """Keywords of :func:`simulate` for this case (``omega_max`` in rad/s sets rk4's step)."""
+        dtypes = {"float64": torch.float64, "float32": torch.float32}
+        if self.dtype not in dtypes:
+            raise ConfigError(f"dtype must be float64 or float32, got {self.dtype!r}")
+        kw: dict[str, Any] = {"solver": self.solver, "dtype": dtypes[self.dtype]}
+        if self.solver in ("verlet", "euler"):
+            kw["cfl"] = self.setting
+        elif self.solver in FIXED_STEP:
+            kw["dt"] = self.setting / omega_max
+        else:
+            kw.update(rtol=self.setting, atol=self.setting * ATOL_PER_RTOL)
+        if self.gradient_mode == "checkpoint":
+            kw["checkpoint"] = True
+        if self.gradient_mode == "adjoint":
+            kw["adjoint"] = True
+        return kw
+
+    @property
+    def is_default(self) -> bool:
+        """The solver simulate() uses by default, at its default step, in float64."""
+        return self.solver == DEFAULT_SOLVER and self.setting == DEFAULT_CFL and self.dtype == "float64"
+
+
+#: independent check of the reference: autograd through fine-step Verlet, whose (discrete) gradient
+#: converges to the continuous one as O(dt^2); checkpointed on the full horizon to bound memory
+REFERENCE_CHECK = {"full": Case("verlet", 0.1, gradient_mode="checkpoint"), "quick": Case("verlet", 0.1)}
+
+
+def work_precision_cases(quick: bool = False) -> list[Case]:
+    """The rows of the report: fixed-step solvers over cfl, adaptive ones over rtol."""
+    cfls = sorted({0.25, 0.5, 1.0, 1.9, DEFAULT_CFL})
+    if quick:
+        return [
+            *(Case("verlet", c) for c in cfls),
+            *(Case("verlet", c, "float32") for c in (DEFAULT_CFL, 1.9)),
+            *(Case("euler", c) for c in (0.5, 1.9)),
+            *(Case("dopri5", r, gradient_mode="adjoint") for r in (1e-3, 1e-6)),
+        ]
+    # most telling rows first, so that an interrupted run (the CSV is rewritten per row) keeps them
+    return [
+        *(Case("verlet", c) for c in sorted(cfls, key=lambda c: c != DEFAULT_CFL)),
+        *(Case("dopri5", r, gradient_mode="adjoint") for r in (1e-3, 1e-5)),
+        *(Case("verlet", c, "float32") for c in (0.5, 1.9, 0.25)),
+        *(Case("euler", c) for c in (0.5, 1.9, 0.25)),
+        Case("verlet", 1.5),
+        *(Case("rk4", c) for c in (0.5, 1.9)),
+        Case("dopri5", 1e-7, gradient_mode="adjoint"),
+        Case("dopri5", 1e-3),
+        *(Case("bosh3", r, gradient_mode="adjoint") for r in (1e-3, 1e-6)),
+        Case("dopri8", 1e-6, gradient_mode="adjoint"),
+        Case("verlet", DEFAULT_CFL, gradient_mode="checkpoint"),
+    ]
+
+
+def differentiable_scene(scene: Scene, batch: int = 1) -> tuple[Scene, list[torch.Tensor]]:
+    """``scene`` with its corners (mm) and its first drive's frequency (Hz) and amplitude (mm) as
+    fresh leaf tensors (float64) that require gradients; with ``batch`` > 1 the amplitudes are
+    spread over +-20 % so that the batch elements differ (shape (batch,))."""
+    if not scene.drives:
+        raise ConfigError("the benchmark scene needs a drive (its frequency and amplitude are differentiated)")
+    drive = scene.drives[0]
+    sig = drive.signal
+    corners = scene.design.corners.detach().clone().requires_grad_(True)
+    f0, a0 = float(sig.frequency_hz), float(sig.amplitude_mm)
+    if batch == 1:
+        f = torch.tensor(f0, dtype=torch.float64)
+        a = torch.tensor(a0, dtype=torch.float64)
+    else:
+        f = torch.full((batch,), f0, dtype=torch.float64)
+        a = a0 * torch.linspace(0.8, 1.2, batch, dtype=torch.float64)
+    f.requires_grad_(True)
+    a.requires_grad_(True)
+    sc = scene.replace(design=scene.design.with_corners(corners), drives=(dataclasses.replace(drive, signal=type(sig)(f, a)), *scene.drives[1:]))
+    return sc, [corners, f, a]
+
+
+def peak_rss_mb() -> float:
+    """High-water resident set size of this process (MB; Linux reports ru_maxrss in KiB)."""
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def _run(base: Scene, sim: dict[str, Any], gradient: bool, batch: int) -> tuple[Any, np.ndarray | None, float, float]:
+    """One simulation (and backward pass): (trajectory, flat gradient, forward s, total s)."""
+    scene, leaves = differentiable_scene(base, batch)
+    t0 = time.perf_counter()
+    with torch.set_grad_enabled(gradient):
+        traj = simulate(scene, energy=False, max_energy_error=None, **sim)
+    forward = time.perf_counter() - t0
+    grad = None
+    if gradient:
+        (traj.endeffector_path() ** 2).mean().backward()
+        grad = torch.cat([p.grad.reshape(-1) for p in leaves]).double().numpy()
+    return traj, grad, forward, time.perf_counter() - t0
+
+
+def measure(cfg: dict, sim: dict[str, Any], gradient: bool, batch: int = 1, threads: int = 1, repeats: int = 1) -> dict[str, Any]:
+    """Simulate ``cfg``'s scene with ``simulate(**sim)`` (``sim`` holds t_end s and n_out) and, if
+    ``gradient``, backpropagate the mean squared endeffector displacement (mm^2), ``repeats``
+    times after one untimed warm-up over the first output interval (first-call costs: lazy
+    imports, allocator growth). Returns median wall times (s), force evaluations, the endeffector
+    path of batch element 0 (n_out, 2) mm, the gradient w.r.t. corners, f and A (one flat float64
+    array), and the peak memory above the high-water mark after the warm-up (MB)."""
+    import torchdiffeq  # noqa: F401  (loaded before the memory baseline)
+
+    torch.set_num_threads(threads)
+    base = scene_from_config(cfg)
+    warm_t = float(sim["t_end"]) / (int(sim.get("n_out", 250)) - 1)
+    _run(base, {**sim, "t_end": warm_t, "n_out": 2}, gradient, batch)
+    baseline = peak_rss_mb()
+    runs = [_run(base, sim, gradient, batch) for _ in range(repeats)]
+    traj, grad = runs[-1][:2]
+    d = traj.diagnostics
+    return {
+        "path": traj.endeffector_path()[0].detach().double().numpy(),
+        "grad": grad,
+        "wall_s": statistics.median(r[3] for r in runs),
+        "wall_forward_s": statistics.median(r[2] for r in runs),
+        "n_force_evals": d["n_force_evals"],
+        "n_steps": d["n_steps"],
+        "dt_s": d["dt_s"],
+        "n_blocks": base.design.n_blocks,
+        "peak_mem_mb": max(0.0, peak_rss_mb() - baseline),
+    }
+
+
+def run_isolated(fn: Callable[..., Any], *args: Any, **kwargs: Any) -> Any:
+    """``fn(*args, **kwargs)`` in a fresh spawned process (its own memory high-water mark, no
+    state left over from earlier cases); exceptions are re-raised here."""
+    ctx = multiprocessing.get_context("spawn")
+    with ctx.Pool(1, maxtasksperchild=1) as pool:
+        return pool.apply(fn, args, kwargs)
+
+
+def write_csv(path: Path, rows: list[dict], columns: list[str], comment: str) -> None:
+    """``rows`` as CSV with the given columns, after ``#``-prefixed comment lines (units, method)."""
+    with open(path, "w", newline="") as fh:
+        fh.writelines(f"# {line}\n" for line in comment.strip().splitlines())
+        w = csv.DictWriter(fh, fieldnames=columns, extrasaction="ignore")
+        w.writeheader()
+        w.writerows(rows)
+
+
+def config_mapping(config: str | Path | dict) -> dict:
+    """A private copy of a config mapping, or the mapping loaded from a config file."""
+    return copy.deepcopy(config) if isinstance(config, dict) else load_config(config)
+
+
+def _config(config: str | Path | dict, t_end: float | None, n_out: int | None) -> tuple[dict, float, int]:
+    """(config mapping, horizon s, outputs): the config's simulation horizon unless overridden."""
+    cfg = config_mapping(config)
+    opts = simulation_options(cfg, scene_from_config(cfg))
+    return cfg, float(t_end or opts["t_end"]), int(n_out or opts["n_out"])
+
+
+def _measure_case(isolate: bool, *args: Any, **kwargs: Any) -> dict[str, Any]:
+    """:func:`measure` in a fresh process, or in this one (then without a peak memory)."""
+    if isolate:
+        return run_isolated(measure, *args, **kwargs)
+    return {**measure(*args, **kwargs), "peak_mem_mb": math.nan}
+
+
+def _reference(cfg: dict, t_end: float, n_out: int, check: Case, out_dir: Path, cached: Path | None, threads: int, isolate: bool) -> dict:
+    """Reference path (n_out, 2) mm and gradient, and the same from the ``check`` case; cached as
+    ``out_dir/reference.npz`` (``cached``: reuse an earlier run's file if it matches)."""
+    key = {"t_end": t_end, "n_out": n_out, "n_blocks": scene_from_config(cfg).design.n_blocks, "reference": repr(REFERENCE), "check": repr(check)}
+    if cached is not None:
+        data = np.load(cached, allow_pickle=False)
+        stored = {k: data[k].item() if k in data.files else None for k in key}
+        if stored != key:
+            raise ConfigError(f"reference {cached} was computed for {stored}, this run needs {key}")
+        ref = {k: data[k] for k in data.files if k not in key}
+    else:
+        from metarobo.system import System
+
+        omega = System(scene_from_config(cfg)).omega_max()
+        horizon = {"t_end": t_end, "n_out": n_out}
+        ref, chk = (
+            _measure_case(isolate, cfg, {**sim, **horizon}, True, threads=threads)
+            for sim in tqdm((REFERENCE, check.simulate_kwargs(omega)), desc="reference and its check", leave=False)
+        )
+        ref = {
+            "path": ref["path"], "grad": ref["grad"], "wall_s": ref["wall_s"], "n_force_evals": ref["n_force_evals"],
+            "check_path": chk["path"], "check_grad": chk["grad"], "check_wall_s": chk["wall_s"],
+        }
+    np.savez(out_dir / "reference.npz", **ref, **key)
+    return ref
+
+
+def _errors(path: np.ndarray, grad: np.ndarray | None, ref: dict) -> tuple[float, float]:
+    """(max endeffector deviation mm over the outputs, relative L2 gradient error)."""
+    err = float(np.max(np.linalg.norm(path - ref["path"], axis=-1)))
+    gerr = math.nan if grad is None else float(np.linalg.norm(grad - ref["grad"]) / np.linalg.norm(ref["grad"]))
+    return err, gerr
+
+
+def work_precision(
+    config: str | Path | dict = DEFAULT_CONFIG,
+    out_dir: str | Path = "out/bench_accuracy",
+    quick: bool = False,
+    t_end: float | None = None,
+    n_out: int | None = None,
+    cases: list[Case] | None = None,
+    reference: str | Path | None = None,
+    threads: int = 1,
+    isolate: bool = True,
+) -> tuple[list[dict], dict]:
+    """Write ``out_dir/work_precision.csv`` (rewritten after every row, so that an interrupted run
+    keeps its rows) and ``work_precision.png``; return the rows and a summary.
+
+    Args:
+        config: the scene (default the 13 x 7 bench scene, 5 periods, 250 outputs).
+        out_dir: an existing folder (see :func:`metarobo.outputs.prepare_out_dir`).
+        quick: fewer rows and half a drive period (same output spacing) instead of the config's horizon.
+        t_end, n_out: override the horizon (s) and the number of outputs.
+        cases: override the rows (default :func:`work_precision_cases`).
+        reference: a ``reference.npz`` of an earlier run of the same scene and horizon to reuse.
+        threads: torch threads per case.
+        isolate: one fresh process per case (False: all in this one, faster for tiny checks, but
+            then peak_mem_mb is not measured and left empty).
+    """
+    from metarobo.system import System
+
+    out = Path(out_dir)
+    cfg, t_horizon, n = _config(config, t_end, n_out)
+    scene = scene_from_config(cfg)
+    if quick and t_end is None:
+        period = float(torch.as_tensor(scene.drive_period).max())
+        n = max(2, round((n - 1) * 0.5 * period / t_horizon) + 1)
+        t_horizon = 0.5 * period
+    check = REFERENCE_CHECK["quick" if quick else "full"]
+    ref = _reference(cfg, t_horizon, n, check, out, None if reference is None else Path(reference), threads, isolate)
+    check_err, check_gerr = _errors(ref["check_path"], ref["check_grad"], ref)
+    omega = System(scene).omega_max()
+    comment = f"""work-precision on {n} outputs over {t_horizon:.6g} s, scene {scene.design.n_cols} x {scene.design.n_rows}
+reference: float64 {REFERENCE['solver']} rtol {REFERENCE['rtol']:g} atol {REFERENCE['atol']:g}, gradient by continuous adjoint
+reference check ({check.solver} cfl {check.setting} {check.gradient_mode}): error_mm {check_err:.3g}, grad_rel_error {check_gerr:.3g}
+setting: dt * omega_max (verlet, euler, rk4; omega_max = {omega:.6g} rad/s) or rtol (atol = {ATOL_PER_RTOL:g} rtol)
+error_mm: max over outputs of the endeffector deviation from the reference (mm)
+grad_rel_error: |g - g_ref| / |g_ref| of d mean(|u_endeffector|^2) / d (corners, f, A)
+wall_s: forward + backward (s); wall_forward_s: forward with the graph recorded (s); {threads} torch thread(s) per case
+peak_mem_mb: peak RSS (ru_maxrss) of the case's own subprocess minus its high-water mark after imports, scene building and a warm-up over one output interval (MB)"""
+    rows = []
+    for case in tqdm(cases or work_precision_cases(quick), desc="work-precision", unit="case"):
+        row: dict[str, Any] = dataclasses.asdict(case)
+        try:
+            m = _measure_case(isolate, cfg, {**case.simulate_kwargs(omega), "t_end": t_horizon, "n_out": n}, case.gradient_mode != "none", threads=threads)
+        except SimulationError as exc:
+            row.update(error_mm=math.nan, grad_rel_error=math.nan, note=f"failed: {exc}")
+        else:
+            row["error_mm"], row["grad_rel_error"] = _errors(m["path"], m["grad"], ref)
+            row.update({k: m[k] for k in ("wall_s", "wall_forward_s", "n_force_evals", "peak_mem_mb", "dt_s")})
+            row["note"] = "default" if case.is_default else ""
+        rows.append(row)
+        write_csv(out / "work_precision.csv", rows, CSV_COLUMNS, comment)
+    plot_work_precision(rows, out / "work_precision.png", title=f"work-precision, {scene.design.n_cols} x {scene.design.n_rows}, {t_horizon:.4g} s")
+    summary = {
+        "t_end_s": t_horizon, "n_out": n, "n_blocks": scene.design.n_blocks, "omega_max_rad_s": omega, "threads": threads,
+        "reference": {**REFERENCE, "wall_s": float(ref["wall_s"]), "n_force_evals": int(ref["n_force_evals"])},
+        "reference_check": {**dataclasses.asdict(check), "error_mm": check_err, "grad_rel_error": check_gerr, "wall_s": float(ref["check_wall_s"])},
+        "default": next((r for r in rows if r.get("note") == "default"), None),
+    }
+    return rows, summary
+
+
+def plot_work_precision(rows: list[dict], path: Path, title: str = "") -> None:
+    """Two log-log panels, trajectory error vs forward time and gradient error vs forward + backward
+    time; one colour and marker per solver, float32 hollow, the default solver ringed."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    solvers = sorted({r["solver"] for r in rows})
+    markers = dict(zip(solvers, "osD^vP*Xh"))
+    colours = {s: plt.cm.tab10(i % 10) for i, s in enumerate(solvers)}
+    fig, axes = plt.subplots(1, 2, figsize=(12, 5))
+    panels = ((axes[0], "wall_forward_s", "error_mm", "endeffector error (mm)"), (axes[1], "wall_s", "grad_rel_error", "gradient relative error"))
+    for ax, xkey, ykey, ylabel in panels:
+        groups: dict[tuple, list[dict]] = {}
+        for r in rows:
+            if r.get(xkey) is not None and np.isfinite(r.get(ykey, math.nan)) and r[ykey] > 0:
+                groups.setdefault((r["solver"], r["dtype"], r["gradient_mode"]), []).append(r)
+        for (solver, dtype, mode), rs in sorted(groups.items()):
+            rs = sorted(rs, key=lambda r: r[xkey])
+            face = "none" if dtype == "float32" else colours[solver]
+            ax.plot([r[xkey] for r in rs], [r[ykey] for r in rs], marker=markers[solver], color=colours[solver], mfc=face,
+                    ls="--" if mode == "adjoint" else "-", label=f"{solver} {dtype} {mode}")
+            for r in rs:
+                if r["note"] == "default":
+                    ax.plot(r[xkey], r[ykey], "o", ms=18, mfc="none", mec="k", mew=2, label=f"default ({DEFAULT_SOLVER}, cfl {DEFAULT_CFL})")
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_xlabel(f"{xkey} (s)")
+        ax.set_ylabel(ylabel)
+        ax.grid(True, which="both", alpha=0.3)
+    axes[0].legend(fontsize=7)
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)

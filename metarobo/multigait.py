@@ -1,0 +1,303 @@
+"""Multi-gait search: one design, two drive conditions, two paths (thesis Outlook, SI sections 7-8).
+
+The problem is the multi-condition :class:`~metarobo.optimize.PathProblem` of a config such as
+``experiments/multigait.yaml`` (a CW ellipse at 14 Hz and a CCW ellipse at 18 Hz, A = 2 mm, the
+manufacturability constraints of the path tools; only the corners vary). Two searches start from
+the same design:
+
+* :func:`simulator_only`: NLopt MMA on the simulator's autograd gradients (``optimize``).
+* :func:`surrogate_assisted`: (1) screen ``n_screen`` feasible candidates drawn like the surrogate's
+  training designs and rank them by the surrogate's multi-gait cost; (2) from the best
+  ``n_starts``, run MMA on the surrogate (its gradients, the same constraints) over the amplitudes
+  of the smooth corner-offset modes the training designs are drawn from, each within ``trust_mm``
+  (so the designs stay in the family the surrogate knows); (3) verify the
+  ``n_verify`` best surrogate optima with the simulator (both conditions batched per design); (4) refine the best verified design
+  with ``refine_maxeval`` simulator-gradient MMA evaluations (``optimize`` resumed from a history
+  that holds the verified design). Costs reported are always the simulator's.
+
+Wall times count everything a search does after its inputs exist; the surrogate's one-off dataset
+generation and training are reported apart (they are reused by every later search on this scene).
+The surrogate part imports :mod:`training.surrogate` lazily (training sits on top of metarobo).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from metarobo.errors import ConfigError
+from metarobo.optimize import PathProblem, optimize
+from metarobo.paths import signed_area
+
+__all__ = [
+    "SearchResult",
+    "SurrogateSearchSettings",
+    "directions_ok",
+    "search_settings",
+    "simulator_only",
+    "smooth_basis",
+    "surrogate_assisted",
+    "surrogate_costs",
+    "verify",
+]
+
+
+@dataclass
+class SearchResult:
+    """Outcome of one search: the simulator-verified costs (mm) per condition, signed areas (mm^2,
+    positive = CCW), whether every condition's path turns the target's way, the design vector,
+    wall and CPU time (s), simulator evaluations, a log of stages and the verified last-period
+    paths ``(C, n, 2)`` mm."""
+
+    x: np.ndarray
+    costs_mm: list[float]
+    signed_area_mm2: list[float]
+    direction_ok: bool
+    wall_s: float
+    cpu_s: float
+    n_simulations: int
+    stages: list[dict] = field(default_factory=list)
+    paths_mm: np.ndarray | None = None
+
+    def summary(self, problem: PathProblem) -> dict:
+        names = [c.target.name + f"_{'cw' if _target_sign(problem, i) < 0 else 'ccw'}" for i, c in enumerate(problem.conditions)]
+        out = {"cost_total_mm": float(np.dot(problem.weights.numpy(), self.costs_mm)), "costs_mm": dict(zip(names, self.costs_mm)),
+               "signed_area_mm2": dict(zip(names, self.signed_area_mm2)), "direction_ok": self.direction_ok,
+               "wall_s": self.wall_s, "cpu_s": self.cpu_s, "n_simulations": self.n_simulations, "stages": self.stages,
+               "constraint_violation": problem.violation(self.x)}
+        for i in range(len(self.costs_mm)):
+            key = "cost_cw_mm" if _target_sign(problem, i) < 0 else "cost_ccw_mm"
+            out.setdefault(key, self.costs_mm[i])
+        return out
+
+
+@dataclass(frozen=True)
+class SurrogateSearchSettings:
+    """``search.surrogate_assisted`` keys: checkpoint (path), surrogate_config (path), n_screen,
+    n_starts, surrogate_maxeval (MMA evaluations per start), trust_mm (bound on each smooth-mode
+    amplitude around a start, mm), smooth_modes (modes per grid axis), n_verify, refine_maxeval
+    (simulator MMA evaluations after verification), seed (of the screened candidates)."""
+
+    checkpoint: str
+    surrogate_config: str
+    n_screen: int = 2048
+    n_starts: int = 4
+    surrogate_maxeval: int = 100
+    trust_mm: float = 0.4
+    n_verify: int = 4
+    refine_maxeval: int = 3
+    seed: int = 1
+    smooth_modes: int = 3
+
+
+def search_settings(cfg: dict) -> tuple[int, SurrogateSearchSettings]:
+    """(simulator-only MMA evaluations, surrogate-assisted settings) from a config's ``search:``."""
+    spec = dict(cfg.get("search", {}) or {})
+    if set(spec) - {"simulator_only", "surrogate_assisted"}:
+        raise ConfigError(f"search: unknown keys {sorted(set(spec) - {'simulator_only', 'surrogate_assisted'})}")
+    sim = dict(spec.get("simulator_only", {}) or {})
+    sur = dict(spec.get("surrogate_assisted", {}) or {})
+    if "checkpoint" not in sur or "surrogate_config" not in sur:
+        raise ConfigError("search.surrogate_assisted needs 'checkpoint' and 'surrogate_config'")
+    base = Path(cfg.get("_base_dir", "."))
+    for key in ("checkpoint", "surrogate_config"):
+        p = Path(sur[key])
+        sur[key] = str(p if p.is_absolute() else base / p)
+    unknown = set(sur) - set(SurrogateSearchSettings.__dataclass_fields__)
+    if unknown:
+        raise ConfigError(f"search.surrogate_assisted: unknown keys {sorted(unknown)}")
+    return int(sim.get("maxeval", 10)), SurrogateSearchSettings(**sur)
+
+
+def _target_sign(problem: PathProblem, i: int) -> float:
+    return float(torch.sign(signed_area(problem.targets[i])))
+
+
+def directions_ok(problem: PathProblem, areas: list[float]) -> bool:
+    """Every condition's path turns the way its target does (signed areas, mm^2)."""
+    return all(a * _target_sign(problem, i) > 0 for i, a in enumerate(areas))
+
+
+def verify(problem: PathProblem, xs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Simulator costs ``(K, C)`` mm, signed areas ``(K, C)`` mm^2 and last-period paths
+    ``(K, C, n, 2)`` mm of K design vectors: one simulation per design with all C conditions
+    batched (float64, the problem's step)."""
+    costs, areas, paths = [], [], []
+    for x in xs:
+        with torch.no_grad():
+            ph = problem.simulate(torch.as_tensor(x, dtype=torch.float64))
+        last = ph.last.to(torch.float64)
+        costs.append(_costs(problem, last))
+        areas.append(signed_area(last))
+        paths.append(last)
+    return torch.stack(costs).numpy(), torch.stack(areas).numpy(), torch.stack(paths).numpy()
+
+
+def _costs(problem: PathProblem, last: torch.Tensor) -> torch.Tensor:
+    from metarobo.paths import COSTS
+
+    return COSTS[problem.opt.cost](last, problem.targets.to(last), **problem.opt.cost_options)
+
+
+def _clock() -> tuple[float, float]:
+    return time.perf_counter(), time.process_time()
+
+
+def simulator_only(problem: PathProblem, out: Path, progress: bool = True) -> SearchResult:
+    """MMA on simulator gradients from the problem's start; the final design re-verified."""
+    t0, c0 = _clock()
+    res = optimize(problem, out / "history.jsonl", progress=progress)
+    costs, areas, paths = verify(problem, res.x_best[None])
+    t1, c1 = _clock()
+    stages = [{"stage": "simulator MMA", "evaluations": res.n_evaluations, "stop_reason": res.stop_reason, "wall_s": res.wall_s}]
+    return SearchResult(res.x_best, costs[0].tolist(), areas[0].tolist(), directions_ok(problem, areas[0].tolist()), t1 - t0, c1 - c0,
+                        res.n_evaluations + 1, stages, paths[0])
+
+
+def surrogate_costs(module, problem: PathProblem, corners: torch.Tensor) -> torch.Tensor:
+    """Surrogate costs ``(K, C)`` mm of designs ``(K, n, 4, 2)`` at the problem's conditions."""
+    K, C = corners.shape[0], len(problem.conditions)
+    f = problem.f0.to(torch.float32).repeat(K)
+    a = problem.a0.to(torch.float32).repeat(K)
+    pred = module.predict_mm(corners.to(torch.float32).repeat_interleave(C, 0), f, a).reshape(K, C, -1, 2).double()
+    return _costs(problem, pred)
+
+
+def _objective(module, problem: PathProblem, corners: torch.Tensor) -> torch.Tensor:
+    """Weighted surrogate multi-gait cost ``(K,)`` mm of designs ``(K, n, 4, 2)``."""
+    return (problem.weights * surrogate_costs(module, problem, corners)).sum(-1)
+
+
+def _screen(module, problem: PathProblem, s: SurrogateSearchSettings) -> np.ndarray:
+    """Design vectors of the ``n_starts`` best of ``n_screen`` candidates (those meeting the
+    problem's constraints) by surrogate cost."""
+    from training.dataset import draw_candidates, feasible, load_experiment
+
+    corners = torch.as_tensor(draw_candidates(load_experiment(s.surrogate_config), s.n_screen, s.seed))
+    corners = corners[feasible(problem.base.with_corners(corners), problem.base, problem.opt.constraints)]
+    with torch.no_grad():
+        total = _objective(module, problem, corners)
+    x = ((corners.reshape(len(corners), -1) - problem.theta0) / problem.opt.scale_mm).numpy()
+    inside = ((x >= problem.lower[: problem.n_geom]) & (x <= problem.upper[: problem.n_geom])).all(1)
+    order = [i for i in torch.argsort(total).tolist() if inside[i]][: s.n_starts]
+    return np.concatenate([x[order], np.broadcast_to(problem.x0[problem.n_geom :], (len(order), problem.size - problem.n_geom))], 1)
+
+
+def smooth_basis(problem: PathProblem, n_modes: int) -> np.ndarray:
+    """``(n_geom, 8 n_modes^2)`` map from smooth-mode amplitudes (mm) to the scaled design vector:
+    cosine modes ``cos(pi p x) cos(pi q y)`` (p, q < n_modes) over the grid, one per corner
+    coordinate channel, each with peak 1 mm (the modes the training designs are drawn from)."""
+    from training.dataset import cosine_modes
+
+    modes = cosine_modes(problem.base.n_cols, problem.base.n_rows, n_modes)  # (M, n_blocks)
+    return np.einsum("mb,ck->bcmk", modes, np.eye(8)).reshape(problem.base.n_blocks * 8, -1) / problem.opt.scale_mm
+
+
+def _surrogate_mma(module, problem: PathProblem, x0: np.ndarray, s: SurrogateSearchSettings) -> tuple[np.ndarray, float]:
+    """MMA on the surrogate objective from ``x0`` over the smooth-mode amplitudes (``smooth_basis``,
+    each within ``+-trust_mm``), so the designs stay in the family the surrogate was trained on;
+    constraints and bounds of the problem as in the simulator search. Returns (best x, surrogate cost)."""
+    import nlopt
+
+    n = problem.n_geom
+    basis = smooth_basis(problem, s.smooth_modes)
+    tail = problem.x0[n:]
+    best = {"x": x0[:n].copy(), "f": math.inf}
+
+    def full(c: np.ndarray) -> np.ndarray:
+        return np.concatenate([x0[:n] + basis @ c, tail])
+
+    def objective(c: np.ndarray, grad: np.ndarray) -> float:
+        xt = torch.tensor(full(c), requires_grad=True)
+        design, _, _ = problem.unpack(xt)
+        total = _objective(module, problem, design.corners[None])[0]
+        if grad.size:
+            (g,) = torch.autograd.grad(total, xt)
+            grad[:] = basis.T @ g.numpy()[:n]
+        value = float(total.detach())
+        x = full(c)
+        inside = bool(((x >= problem.lower - 1e-12) & (x <= problem.upper + 1e-12)).all())
+        if value < best["f"] and inside and problem.violation(x) <= problem.opt.constraints.tol:
+            best.update(x=x[:n].copy(), f=value)
+        return value
+
+    def constraints(result: np.ndarray, c: np.ndarray, grad: np.ndarray) -> None:
+        g, jac = problem.constraints(full(c), gradient=grad.size > 0)
+        result[:] = g
+        if grad.size:
+            grad[:] = jac[:, :n] @ basis
+
+    opt = nlopt.opt(nlopt.LD_MMA, basis.shape[1])
+    opt.set_lower_bounds(np.full(basis.shape[1], -s.trust_mm))
+    opt.set_upper_bounds(np.full(basis.shape[1], s.trust_mm))
+    opt.set_maxeval(s.surrogate_maxeval)
+    opt.set_ftol_rel(1e-8)
+    opt.set_min_objective(objective)
+    if problem.constraint_names:
+        opt.add_inequality_mconstraint(constraints, [problem.opt.constraints.tol] * len(problem.constraint_names))
+    try:
+        opt.optimize(np.zeros(basis.shape[1]))
+    except (nlopt.RoundoffLimited, RuntimeError):
+        pass  # keep the best feasible point found so far
+    return np.concatenate([best["x"], tail]), best["f"]
+
+
+def _refine(problem: PathProblem, x: np.ndarray, cost: float, violation: float, out: Path, maxeval: int, progress: bool):
+    """``refine_maxeval`` new designs from simulator MMA steps from ``x``: ``optimize`` resumed
+    from a history whose only record is the verified design (so MMA starts there; its first
+    evaluation re-evaluates ``x`` with the gradient, hence ``refine_maxeval + 1`` evaluations)."""
+    import dataclasses
+
+    history = out / "history.jsonl"
+    history.write_text(json.dumps({"eval": 0, "cost_mm": cost, "costs_mm": [], "violation": violation, "periodicity": [], "wall_s": 0.0,
+                                   "x": np.asarray(x).tolist()}) + "\n")
+    refine = PathProblem(problem.scene, problem.conditions, dataclasses.replace(problem.opt, maxeval=maxeval + 2), problem.sim)
+    refine.dt = problem.step()
+    return optimize(refine, history, resume=True, progress=progress)
+
+
+def surrogate_assisted(problem: PathProblem, s: SurrogateSearchSettings, out: Path, progress: bool = True) -> SearchResult:
+    """Screen on the surrogate, optimise on the surrogate, verify in one simulator batch, refine
+    with the simulator (see the module docstring)."""
+    from training.surrogate import FeatureLayout, load_surrogate
+
+    t0, c0 = _clock()
+    n = problem.conditions[0].target.n_points
+    expected = FeatureLayout(problem.base.n_cols, problem.base.n_rows, n, (0.0, 0.0), (0.0, 0.0))
+    module = load_surrogate(s.checkpoint, expected)
+    stages = []
+
+    def stage(name: str, **info) -> None:
+        stages.append({"stage": name, "wall_s": time.perf_counter() - t0, **info})
+
+    starts = np.concatenate([problem.x0[None], _screen(module, problem, s)])
+    stage("screen", candidates=s.n_screen)
+    optima = [_surrogate_mma(module, problem, x, s) for x in starts]
+    optima.sort(key=lambda r: r[1])
+    stage("surrogate MMA", starts=len(starts), surrogate_cost_best_mm=optima[0][1])
+    xs = np.stack([x for x, _ in optima[: s.n_verify]])
+    costs, areas, paths = verify(problem, xs)
+    totals = costs @ problem.weights.numpy()
+    ok = np.array([directions_ok(problem, a.tolist()) for a in areas])
+    pick = int(np.argmin(np.where(ok, totals, totals + 1e6)))
+    stage("simulator verification", designs=len(xs), costs_total_mm=totals.tolist(), directions_ok=ok.tolist())
+    n_sims = len(xs)
+    x_best, best_costs, best_areas, best_paths = xs[pick], costs[pick], areas[pick], paths[pick]
+    if s.refine_maxeval > 0:
+        res = _refine(problem, x_best, float(totals[pick]), problem.violation(x_best), out, s.refine_maxeval, progress)
+        n_sims += res.n_evaluations - 1
+        if res.cost_best_mm < totals[pick]:
+            rc, ra, rp = verify(problem, res.x_best[None])
+            n_sims += 1
+            if directions_ok(problem, ra[0].tolist()) or not ok[pick]:
+                x_best, best_costs, best_areas, best_paths = res.x_best, rc[0], ra[0], rp[0]
+        stage("simulator refinement", evaluations=res.n_evaluations - 1, stop_reason=res.stop_reason)
+    t1, c1 = _clock()
+    return SearchResult(x_best, best_costs.tolist(), best_areas.tolist(), directions_ok(problem, best_areas.tolist()), t1 - t0, c1 - c0, n_sims,
+                        stages, best_paths)

@@ -1,0 +1,132 @@
+"""The measurement harnesses behind ``metarobo bench accuracy|scaling|memory`` on a tiny scene."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+
+import pytest
+import yaml
+
+from metarobo import bench_accuracy
+from metarobo.bench_accuracy import Case, work_precision
+from metarobo.bench_memory import recommendation
+from metarobo.cli import main
+from metarobo.outputs import OutputExistsError
+
+TINY = {
+    "grid": {"n_cols": 4, "n_rows": 4},
+    "design": {"type": "rotating_squares", "angle_deg": 15, "spacing_mm": 15, "hinge_ratio": 0.15},
+    "material": {"stiffness": {"k_stretch": 120.0, "k_shear": 1.19, "k_rot": 1.5}, "areal_density": 6.18e-9},
+    "effects": ["hinges", {"type": "ground_damping", "zeta": 0.0186}, "contact"],
+    "clamps": ["bottom_left", "bottom_right"],
+    "drives": [{"block": "bottom_middle", "direction_deg": 90, "signal": {"type": "raised_cosine", "frequency_hz": 30.0, "amplitude_mm": 3.75}}],
+    "endeffector": "top_right",
+    "simulation": {"t_end_s": 0.001, "n_out": 3},
+}
+#: cheaper than the real reference (dopri8 1e-11 adjoint) and check (Verlet cfl 0.1), still far
+#: tighter than the rows
+CHEAP_REFERENCE = {"solver": "dopri5", "rtol": 1e-10, "atol": 1e-12, "adjoint": False}
+CHEAP_CHECK = {"full": Case("verlet", 0.2), "quick": Case("verlet", 0.2)}
+
+
+def _read(path):
+    with open(path) as fh:
+        return list(csv.DictReader(line for line in fh if not line.startswith("#")))
+
+
+@pytest.fixture
+def tiny(tmp_path, monkeypatch):
+    monkeypatch.setattr(bench_accuracy, "REFERENCE", CHEAP_REFERENCE)
+    monkeypatch.setattr(bench_accuracy, "REFERENCE_CHECK", CHEAP_CHECK)
+    path = tmp_path / "tiny.yaml"
+    path.write_text(yaml.safe_dump(TINY))
+    return path
+
+
+def test_work_precision_errors_shrink_with_the_step(tiny, tmp_path):
+    out = tmp_path / "wp"
+    out.mkdir()
+    cases = [Case("verlet", 1.6), Case("verlet", 0.4), Case("euler", 1.6), Case("euler", 0.4)]
+    rows, summary = work_precision(tiny, out, cases=cases, isolate=False)
+    table = _read(out / "work_precision.csv")
+    assert set(bench_accuracy.CSV_COLUMNS) <= set(table[0])
+    assert (out / "work_precision.png").stat().st_size > 0 and (out / "reference.npz").exists()
+    by = {(r["solver"], r["setting"]): r for r in rows}
+    for solver in ("verlet", "euler"):
+        coarse, fine = by[(solver, 1.6)], by[(solver, 0.4)]
+        assert fine["error_mm"] < 0.5 * coarse["error_mm"], solver
+        assert fine["grad_rel_error"] < 0.5 * coarse["grad_rel_error"], solver
+        assert fine["n_force_evals"] > coarse["n_force_evals"]
+    # Verlet is second order: 4x smaller steps, about 16x smaller error (first-order Euler: about 4x)
+    assert by[("verlet", 0.4)]["error_mm"] < by[("verlet", 1.6)]["error_mm"] / 8
+    # the fine-step check agrees with the reference far better than any row
+    assert summary["reference_check"]["grad_rel_error"] < by[("verlet", 0.4)]["grad_rel_error"]
+
+
+def test_reference_is_reused_and_checked(tiny, tmp_path):
+    first, second, other = (tmp_path / n for n in ("a", "b", "c"))
+    for d in (first, second, other):
+        d.mkdir()
+    cases = [Case("verlet", 1.0)]
+    rows_a, _ = work_precision(tiny, first, cases=cases, isolate=False)
+    rows_b, _ = work_precision(tiny, second, cases=cases, reference=first / "reference.npz", isolate=False)
+    assert rows_a[0]["error_mm"] == pytest.approx(rows_b[0]["error_mm"], rel=1e-9)
+    with pytest.raises(bench_accuracy.ConfigError, match="computed for"):
+        work_precision(tiny, other, cases=cases, t_end=0.0008, reference=first / "reference.npz", isolate=False)
+
+
+def test_cli_accuracy_end_to_end_and_refuses_a_full_folder(tiny, tmp_path, capsys):
+    out = tmp_path / "acc"
+    argv = ["bench", "accuracy", "--config", str(tiny), "--out", str(out), "--quick", "--t-end", "0.0008", "--n-out", "3", "--solvers", "verlet", "--in-process"]
+    assert main(argv) == 0
+    rows = _read(out / "work_precision.csv")
+    assert {r["dtype"] for r in rows} == {"float64", "float32"} and any(r["note"] == "default" for r in rows)
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["quick"] and metrics["default"]["solver"] == "verlet"
+    assert main(argv) == 2
+    assert "already exists" in capsys.readouterr().err
+    assert main([*argv, "--force"]) == 0
+
+
+def test_cli_scaling_tiny(tmp_path):
+    out = tmp_path / "scaling"
+    assert main(["bench", "scaling", "--out", str(out), "--grids", "4x4", "--batches", "2", "--periods", "0.01"]) == 0
+    rows = _read(out / "scaling.csv")
+    assert [r["series"] for r in rows] == ["grid", "batch"]
+    assert all(float(r["force_eval_us"]) > 0 and float(r["us_per_block_eval"]) > 0 for r in rows)
+    # without a 13 x 7 batch-1 row there is nothing to compare the per-block cost with
+    assert json.loads((out / "metrics.json").read_text())["worst_ratio_to_13x7"] is None
+    with pytest.raises(OutputExistsError):
+        from metarobo.outputs import prepare_out_dir
+
+        prepare_out_dir(out)
+
+
+def test_memory_recommendation_from_rows():
+    rows = [
+        {"mode": "autograd", "periods": 1, "wall_s": 1.0, "peak_mem_mb": 100.0, "mb_per_period": 100.0},
+        {"mode": "checkpoint", "periods": 1, "wall_s": 2.0, "peak_mem_mb": 10.0, "mb_per_period": 10.0},
+        {"mode": "adjoint", "periods": 1, "wall_s": 5.0, "peak_mem_mb": 1.0, "mb_per_period": 1.0},
+        {"mode": "autograd", "periods": 10, "wall_s": math.nan, "peak_mem_mb": math.nan, "note": "skipped"},
+    ]
+    line = recommendation(rows)
+    assert "at 1 periods" in line and "100 MB per period" in line and "2x the time" in line and "5x the time" in line
+    assert "checkpoint=True beyond that" in line
+    rows[1]["peak_mem_mb"] = 95.0  # a checkpoint that saves nothing is not recommended
+    assert "checkpoint=True did not even halve the memory" in recommendation(rows)
+    assert recommendation(rows[:1]).startswith("no horizon")
+
+
+@pytest.mark.slow
+def test_memory_bench_tiny(tmp_path):
+    from metarobo.bench_memory import gradient_memory
+
+    out = tmp_path / "mem"
+    out.mkdir()
+    rows, summary = gradient_memory(out, TINY, periods=(0.02, 0.04), max_case_s=1e-3)
+    assert [r["mode"] for r in rows] == ["autograd", "checkpoint", "adjoint"] * 2
+    assert all(r["note"].startswith("skipped") for r in rows[3:])
+    assert rows[1]["grad_rel_diff_vs_autograd"] < 1e-8
+    assert "at 0.02 periods" in summary["recommendation"]

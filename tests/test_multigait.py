@@ -1,0 +1,98 @@
+"""Multi-gait searches on the tiny 4 x 3 scene of test_surrogate (settings, directions, both searches,
+the command's outputs)."""
+
+from __future__ import annotations
+
+import copy
+import json
+
+import numpy as np
+import pytest
+import yaml
+from test_surrogate import SCENE, write_configs
+
+from metarobo.cli import main
+from metarobo.errors import ConfigError
+from metarobo.multigait import (
+    SurrogateSearchSettings,
+    directions_ok,
+    search_settings,
+    simulator_only,
+    surrogate_assisted,
+    verify,
+)
+from metarobo.optimize import problem_from_config
+from training.dataset import generate, load_experiment
+from training.surrogate import TrainSettings, export_weights, train
+
+SEARCH = {"simulator_only": {"maxeval": 1},
+          "surrogate_assisted": {"checkpoint": "surrogate.ckpt", "surrogate_config": "surrogate.yaml", "n_screen": 16, "n_starts": 1,
+                                 "surrogate_maxeval": 5, "trust_mm": 0.1, "n_verify": 2, "refine_maxeval": 1}}
+
+
+@pytest.fixture(scope="module")
+def setup(tmp_path_factory):
+    """Tiny scene with a search section, a dataset and a 2-epoch surrogate next to it."""
+    root = tmp_path_factory.mktemp("multigait")
+    scene = {**copy.deepcopy(SCENE), "search": SEARCH}
+    cfg_path = write_configs(root, scene=scene)
+    exp = load_experiment(cfg_path)
+    generate(exp, root / "data", progress=False, log=lambda m: None)
+    module, _ = train(exp, [root / "data"], root / "run", TrainSettings.from_dict(exp.training, max_epochs=2), progress=False)
+    export_weights(module, root / "surrogate.ckpt")
+    return root
+
+
+def test_search_settings(tmp_path):
+    maxeval, s = search_settings({"search": SEARCH, "_base_dir": str(tmp_path)})
+    assert maxeval == 1 and s.n_starts == 1 and s.checkpoint == str(tmp_path / "surrogate.ckpt")
+    with pytest.raises(ConfigError, match="checkpoint"):
+        search_settings({"search": {"surrogate_assisted": {"surrogate_config": "x.yaml"}}})
+    with pytest.raises(ConfigError, match="unknown keys"):
+        search_settings({"search": {**SEARCH, "genetic": {}}})
+
+
+def test_directions_follow_the_targets(setup):
+    problem = problem_from_config(yaml.safe_load((setup / "scene.yaml").read_text()))
+    # condition 0 is a CW target, condition 1 a CCW one
+    assert directions_ok(problem, [-1.0, 2.0])
+    assert not directions_ok(problem, [-1.0, -2.0]) and not directions_ok(problem, [1.0, 2.0])
+
+
+def test_both_searches_report_simulator_costs(setup, tmp_path):
+    cfg = yaml.safe_load((setup / "scene.yaml").read_text())
+    problem = problem_from_config(cfg, maxeval=1)
+    a = simulator_only(problem, tmp_path, progress=False)
+    s = SurrogateSearchSettings(**{**SEARCH["surrogate_assisted"], "checkpoint": str(setup / "surrogate.ckpt"),
+                                   "surrogate_config": str(setup / "surrogate.yaml")})
+    b = surrogate_assisted(problem, s, tmp_path, progress=False)
+    for res in (a, b):
+        costs, areas, _ = verify(problem, res.x[None])
+        np.testing.assert_allclose(res.costs_mm, costs[0], rtol=1e-9)  # what is reported is the simulator's cost of the returned design
+        assert res.direction_ok == directions_ok(problem, areas[0].tolist())
+        assert problem.violation(res.x) <= problem.opt.constraints.tol and res.wall_s > 0
+    assert b.n_simulations >= SEARCH['surrogate_assisted']['n_verify'] and a.n_simulations == 2  # 1 MMA evaluation + the final check
+    assert [st["stage"] for st in b.stages] == ["screen", "surrogate MMA", "simulator verification", "simulator refinement"]
+
+
+def test_surrogate_for_another_grid_is_refused(setup, tmp_path):
+    cfg = yaml.safe_load((setup / "scene.yaml").read_text())
+    cfg["grid"] = {"n_cols": 5, "n_rows": 3}
+    problem = problem_from_config(cfg)
+    s = SurrogateSearchSettings(checkpoint=str(setup / "surrogate.ckpt"), surrogate_config=str(setup / "surrogate.yaml"))
+    with pytest.raises(ConfigError, match="4 x 3 grid, the scene is 5 x 3"):
+        surrogate_assisted(problem, s, tmp_path, progress=False)
+
+
+@pytest.mark.slow
+def test_multigait_command_writes_both_searches(setup, tmp_path):
+    out = tmp_path / "out"
+    assert main(["multigait", str(setup / "scene.yaml"), "--out", str(out), "--quiet", "--map-n", "3"]) == 0
+    res = json.loads((out / "result.json").read_text())
+    for name in ("simulator_only", "surrogate_assisted"):
+        assert {"cost_cw_mm", "cost_ccw_mm", "direction_ok", "wall_s"} <= set(res[name])
+    assert (out / "fa_map.png").exists() and (out / "paths.png").exists() and (out / "result.md").exists()
+    assert main(["multigait", str(setup / "scene.yaml"), "--out", str(out), "--quiet", "--map-n", "3"]) == 0  # finished searches are kept
+    assert json.loads((out / "result.json").read_text())["simulator_only"]["wall_s"] == res["simulator_only"]["wall_s"]
+    with pytest.raises(SystemExit):
+        main(["multigait", str(setup / "scene.yaml"), "--out", str(out), "--only", "bogus"])

@@ -1,0 +1,632 @@
+"""Surrogate training data: sampled designs and drives, simulated in batches, stored in shards.
+
+A dataset is a folder::
+
+    DATA/manifest.json                       config hash, seed, ranges, simulator version, step
+    DATA/shard-000-of-004/batch-000000.npz   one simulated batch (all samples of one drive frequency)
+    DATA/shard-001-of-004/batch-000001.npz   ...
+
+Sample ``j`` belongs to batch ``k = j // batch_size``; batch ``k`` belongs to shard ``k % N`` of
+``--shard i/N``. Every batch's parameters (drive frequency, amplitudes, designs) are drawn from
+``numpy.random.default_rng([seed, k])``, so any shard, resumed or rerun, reproduces exactly the same
+samples and no sample is simulated twice: a batch whose file exists and validates is skipped, a
+batch file is written atomically (temporary file + rename) and carries the config hash and its
+batch index. Loading checks every file: a corrupt (unreadable), mismatched (other config hash or
+grid) or misplaced batch raises :class:`DatasetError` naming the file.
+
+What a sample holds (units mm, Hz, s):
+
+* ``corners`` ``(n_blocks, 4, 2)`` mm: the design (rotating squares at an angle from
+  ``angles_deg``, plus a random smooth + independent corner perturbation of scale ``scale_mm``,
+  redrawn until it meets the manufacturability constraints; or a design visited by an
+  optimisation run, from a ``history.jsonl``, plus a small perturbation);
+* ``frequency_hz``, ``amplitude_mm``: the drive (one frequency per batch, one amplitude per sample);
+* ``trajectory`` ``(n, 2)`` mm: the endeffector's displacement at the last simulated period's drive
+  phases ``2 pi i / n`` (as :func:`metarobo.paths.simulate_phases` samples it for the costs);
+* ``previous`` ``(n, 2)`` mm: the same phases one period earlier; ``periodicity_mm`` is the RMS
+  difference of the two (0 on a limit cycle);
+* ``signed_area_mm2`` (positive = counter-clockwise), ``size_mm`` (RMS radius about the mean) and
+  ``costs_mm`` (Eq. 1 cost against each condition's target of the scene config);
+* ``valid``: False where the simulation failed (then the arrays are NaN).
+"""
+
+from __future__ import annotations
+
+import copy
+import hashlib
+import json
+import math
+import os
+import time
+import zipfile
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from metarobo.errors import ConfigError, SimulationError
+from metarobo.geometry import Design, rotating_squares
+from metarobo.optimize import (
+    ConstraintSettings,
+    _constraints_from_config,
+    conditions_from_config,
+    corner_angles_deg,
+    edge_lengths,
+    gap_angles_deg,
+    separations_mm,
+)
+from metarobo.outputs import write_json
+from metarobo.paths import l2_cost, sample_times, signed_area, with_actuation
+from metarobo.scene import Scene, load_config, scene_from_config
+from metarobo.simulate import simulate, stable_step
+from metarobo.system import System
+
+__all__ = [
+    "DatasetConfig",
+    "DatasetError",
+    "SampleBatch",
+    "cosine_modes",
+    "draw_candidates",
+    "feasible",
+    "generate",
+    "load_dataset",
+    "load_datasets",
+    "load_experiment",
+    "parse_shard",
+    "sample_batch",
+    "simulate_batch",
+    "simulator_version",
+]
+
+MANIFEST = "manifest.json"
+FORMAT_VERSION = 1
+#: source codes stored per sample
+SOURCES = ("rotating_squares", "history")
+#: files whose content defines the simulator (their hash is the manifest's simulator version)
+_SIMULATOR_FILES = ("simulate.py", "integrate.py", "system.py", "dofs.py", "actuation.py", "signals.py", "geometry.py", "kinematics.py")
+#: how batch k's drive frequency is drawn: iid uniform, or the base-2 van der Corput point k + 1
+#: (16, 14, 18, 13, 17, ... Hz for [12, 20]), which covers the range evenly with few batches
+FREQUENCY_SAMPLING = ("uniform", "van_der_corput")
+_MAX_REDRAWS = 50
+_DTYPES = {"float64": torch.float64, "float32": torch.float32}
+_ARRAYS = ("corners", "frequency_hz", "amplitude_mm", "angle_deg", "scale_mm", "source", "trajectory", "previous",
+           "periodicity_mm", "signed_area_mm2", "size_mm", "costs_mm", "valid")
+
+
+class DatasetError(ConfigError):
+    """A dataset folder that cannot be used as asked: corrupt or mismatched files, another config."""
+
+
+@dataclass(frozen=True)
+class DatasetConfig:
+    """How samples are drawn and simulated (the ``dataset:`` mapping of a surrogate config).
+
+    n_samples: total samples (all shards); batch_size: samples per simulated batch (one drive
+    frequency each); frequency_hz, amplitude_mm: uniform ranges (Hz, mm); angles_deg:
+    rotating-squares angles (degrees) drawn uniformly; max_perturbation_mm: the perturbation scale
+    of a sample is ``U(0, max)`` mm; smooth_modes: the smooth part is a sum of cosine modes up to
+    this order over the grid; noise_fraction: share of the scale given to independent per-corner
+    noise; history: optimisation histories (``history.jsonl`` of ``metarobo optimize`` or
+    ``metarobo multigait``) whose visited designs are sampled with probability
+    ``history_fraction`` (plus a perturbation of ``history_perturbation_mm``); n_periods: simulated
+    periods from rest (the last is recorded); n_points: phase samples per period; dtype: the
+    simulation's floating-point type (float32 is about 2.5x faster per step on CPU);
+    frequency_sampling: one of :data:`FREQUENCY_SAMPLING` (each batch shares one frequency).
+    """
+
+    n_samples: int = 2048
+    batch_size: int = 32
+    seed: int = 0
+    frequency_hz: tuple[float, float] = (12.0, 20.0)
+    amplitude_mm: tuple[float, float] = (1.5, 2.5)
+    angles_deg: tuple[float, ...] = (13.0, 14.0, 15.0, 16.0, 17.0)
+    max_perturbation_mm: float = 0.6
+    smooth_modes: int = 3
+    noise_fraction: float = 0.3
+    history: tuple[str, ...] = ()
+    history_fraction: float = 0.0
+    history_perturbation_mm: float = 0.1
+    n_periods: int = 8
+    n_points: int = 24
+    dtype: str = "float64"
+    frequency_sampling: str = "uniform"
+    constraints: ConstraintSettings = field(default_factory=ConstraintSettings)
+
+    def __post_init__(self) -> None:
+        checks = [
+            (self.n_samples >= 1, f"n_samples must be at least 1, got {self.n_samples}"),
+            (self.batch_size >= 1, f"batch_size must be at least 1, got {self.batch_size}"),
+            (0 < self.frequency_hz[0] <= self.frequency_hz[1], f"frequency_hz must be [low, high] with 0 < low <= high, got {self.frequency_hz}"),
+            (0 < self.amplitude_mm[0] <= self.amplitude_mm[1], f"amplitude_mm must be [low, high] with 0 < low <= high, got {self.amplitude_mm}"),
+            (len(self.angles_deg) >= 1, "angles_deg needs at least one angle"),
+            (self.max_perturbation_mm >= 0, f"max_perturbation_mm must be >= 0, got {self.max_perturbation_mm}"),
+            (self.smooth_modes >= 1, f"smooth_modes must be at least 1, got {self.smooth_modes}"),
+            (0 <= self.noise_fraction <= 1, f"noise_fraction must be in [0, 1], got {self.noise_fraction}"),
+            (0 <= self.history_fraction <= 1, f"history_fraction must be in [0, 1], got {self.history_fraction}"),
+            (self.history_fraction == 0 or self.history, "history_fraction > 0 needs at least one history file"),
+            (self.n_periods >= 2, f"n_periods must be at least 2 (periodicity compares the last two), got {self.n_periods}"),
+            (self.n_points >= 3, f"n_points must be at least 3, got {self.n_points}"),
+            (self.dtype in _DTYPES, f"dtype must be one of {sorted(_DTYPES)}, got {self.dtype!r}"),
+            (self.frequency_sampling in FREQUENCY_SAMPLING, f"frequency_sampling must be one of {FREQUENCY_SAMPLING}, got {self.frequency_sampling!r}"),
+        ]
+        for ok, msg in checks:
+            if not ok:
+                raise ConfigError(f"dataset: {msg}")
+
+    @property
+    def n_batches(self) -> int:
+        return -(-self.n_samples // self.batch_size)
+
+    def batch_samples(self, k: int) -> int:
+        """Number of samples in batch ``k`` (the last may be short)."""
+        return min(self.batch_size, self.n_samples - k * self.batch_size)
+
+    @classmethod
+    def from_dict(cls, spec: dict, base_dir: str | Path = ".") -> DatasetConfig:
+        spec = dict(spec or {})
+        known = set(cls.__dataclass_fields__)
+        if set(spec) - known:
+            raise ConfigError(f"dataset: unknown keys {sorted(set(spec) - known)}; known: {sorted(known)}")
+        for key in ("frequency_hz", "amplitude_mm"):
+            if key in spec:
+                spec[key] = tuple(float(v) for v in spec[key])
+                if len(spec[key]) != 2:
+                    raise ConfigError(f"dataset.{key} must be a pair [low, high], got {spec[key]}")
+        if "angles_deg" in spec:
+            spec["angles_deg"] = tuple(float(v) for v in spec["angles_deg"])
+        if "history" in spec:
+            spec["history"] = tuple(str((Path(base_dir) / p).resolve()) for p in spec["history"])
+        spec["constraints"] = _constraints_from_config(spec.get("constraints", {}))
+        try:
+            return cls(**spec)
+        except TypeError as exc:
+            raise ConfigError(f"dataset: {exc}") from exc
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+@dataclass(frozen=True)
+class Experiment:
+    """A surrogate config resolved: the scene config (mapping), its scene, the dataset settings,
+    the training settings (mapping) and the reference design the features are taken against."""
+
+    scene_cfg: dict
+    scene: Scene
+    data: DatasetConfig
+    training: dict
+    reference: Design
+    path: Path
+
+
+#: scene-config keys that do not change what a sample means (search settings of metarobo multigait)
+_NOT_SAMPLE_KEYS = ("_base_dir", "search")
+
+
+def _portable_scene_cfg(cfg: dict) -> dict:
+    return {k: v for k, v in copy.deepcopy(cfg).items() if k not in _NOT_SAMPLE_KEYS}
+
+
+def load_experiment(path: str | Path) -> Experiment:
+    """Read a surrogate config (``scene_config``, ``dataset``, ``training``; see
+    ``experiments/surrogate_multigait.yaml``)."""
+    path = Path(path)
+    cfg = load_config(path)
+    unknown = set(cfg) - {"scene_config", "dataset", "training", "_base_dir"}
+    if unknown:
+        raise ConfigError(f"{path}: unknown keys {sorted(unknown)} (use scene_config, dataset, training)")
+    if "scene_config" not in cfg:
+        raise ConfigError(f"{path}: 'scene_config' (the experiment whose scene is learned) is missing")
+    base = Path(cfg["_base_dir"])
+    scene_cfg = load_config(base / cfg["scene_config"])
+    scene = scene_from_config(scene_cfg)
+    data = DatasetConfig.from_dict(cfg.get("dataset", {}), base)
+    design_spec = scene_cfg.get("design", {})
+    if design_spec.get("type", "rotating_squares") != "rotating_squares":
+        raise ConfigError(f"{path}: the surrogate needs a rotating_squares start design in the scene config (features are offsets from it)")
+    reference = _rotating(scene.design, float(design_spec.get("angle_deg", 15.0)), scene_cfg)
+    return Experiment(scene_cfg, scene, data, dict(cfg.get("training", {}) or {}), reference, path)
+
+
+def _rotating(like: Design, angle_deg: float, scene_cfg: dict) -> Design:
+    spec = scene_cfg.get("design", {})
+    return rotating_squares(like.n_cols, like.n_rows, angle_deg, float(spec.get("spacing_mm", 15.0)), float(spec.get("hinge_ratio", 0.15)))
+
+
+def simulator_version() -> str:
+    """metarobo's version and a short hash of the simulator's source files."""
+    from importlib.metadata import version
+
+    import metarobo
+
+    root = Path(metarobo.__file__).parent
+    h = hashlib.sha256()
+    for name in _SIMULATOR_FILES:
+        h.update((root / name).read_bytes())
+    for p in sorted((root / "effects").glob("*.py")):
+        h.update(p.read_bytes())
+    return f"{version('metarobo')}+{h.hexdigest()[:12]}"
+
+
+def config_hash(exp: Experiment) -> str:
+    """sha256 (hex, 16 digits) of the dataset settings and the scene config (what the samples mean)."""
+    payload = {"format": FORMAT_VERSION, "dataset": exp.data.to_dict(), "scene": _portable_scene_cfg(exp.scene_cfg)}
+    return hashlib.sha256(json.dumps(payload, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+# ---------------------------------------------------------------------------- sampling
+def feasible(design: Design, reference: Design, limits: ConstraintSettings) -> torch.Tensor:
+    """Boolean ``(B,)``: which designs of a batch meet the manufacturability limits (corner angle,
+    gap angle, edge length, neighbour separation, hinge length ratio against ``reference``)."""
+    c = design.corners
+    ok = torch.ones(c.shape[0], dtype=torch.bool)
+    if limits.min_corner_angle_deg is not None:
+        ok &= corner_angles_deg(c).flatten(1).amin(1) >= limits.min_corner_angle_deg
+    if limits.min_gap_angle_deg is not None:
+        ok &= gap_angles_deg(design).flatten(1).amin(1) >= limits.min_gap_angle_deg
+    if limits.min_edge_mm is not None:
+        ok &= edge_lengths(c).flatten(1).amin(1) >= limits.min_edge_mm
+    if limits.min_separation_mm is not None:
+        ok &= separations_mm(design).flatten(1).amin(1) >= limits.min_separation_mm
+    if limits.hinge_length_ratio is not None:
+        ratio = design.hinge_vectors().norm(dim=-1) / reference.hinge_vectors().norm(dim=-1)
+        ok &= (ratio.amin(1) >= limits.hinge_length_ratio[0]) & (ratio.amax(1) <= limits.hinge_length_ratio[1])
+    return ok
+
+
+def van_der_corput(i: int) -> float:
+    """The i-th point of the base-2 van der Corput sequence in [0, 1) (bits of i mirrored)."""
+    x, scale = 0.0, 0.5
+    while i:
+        x += scale * (i & 1)
+        i >>= 1
+        scale /= 2
+    return x
+
+
+def cosine_modes(n_cols: int, n_rows: int, n_modes: int) -> np.ndarray:
+    """``(n_modes^2, n_rows * n_cols)``: ``cos(pi p x) cos(pi q y)`` (p, q < n_modes, peak 1) at the
+    block centres, x and y the grid positions scaled to (0, 1), blocks row-major."""
+    x = (np.arange(n_cols) + 0.5) / n_cols
+    y = (np.arange(n_rows) + 0.5) / n_rows
+    return np.stack([np.outer(np.cos(np.pi * q * y), np.cos(np.pi * p * x)).ravel() for p in range(n_modes) for q in range(n_modes)])
+
+
+def smooth_field(rng: np.random.Generator, n_cols: int, n_rows: int, n_modes: int) -> np.ndarray:
+    """A random smooth corner-offset field ``(n_rows * n_cols, 4, 2)`` with unit RMS: cosine modes
+    ``cos(pi p x) cos(pi q y)`` (p, q < n_modes) over the grid, with one independent coefficient
+    per mode, corner and coordinate (so neighbouring blocks move alike)."""
+    basis = cosine_modes(n_cols, n_rows, n_modes)
+    coeff = rng.standard_normal((basis.shape[0], 4, 2))
+    field_ = np.einsum("mb,mcd->bcd", basis, coeff)
+    return field_ / max(float(np.sqrt((field_**2).mean())), 1e-12)
+
+
+def draw_candidates(exp: Experiment, n: int, seed: int) -> np.ndarray:
+    """``n`` designs ``(m, n_blocks, 4, 2)`` mm drawn like the rotating-squares training designs
+    (vectorised, no redraws: the ones that fail the constraints are dropped, so ``m <= n``); for
+    screening many candidates on a surrogate."""
+    d = exp.data
+    rng = np.random.default_rng([seed, 1_000_003])
+    ref = exp.reference
+    bases = np.stack([_rotating(ref, a, exp.scene_cfg).corners.numpy() for a in d.angles_deg])
+    pick = rng.integers(len(d.angles_deg), size=n)
+    fields = np.stack([smooth_field(rng, ref.n_cols, ref.n_rows, d.smooth_modes) for _ in range(n)])
+    offset = (1 - d.noise_fraction) * fields + d.noise_fraction * rng.standard_normal(fields.shape)
+    corners = bases[pick] + rng.uniform(0, d.max_perturbation_mm, size=(n, 1, 1, 1)) * offset
+    ok = feasible(ref.with_corners(torch.as_tensor(corners)), ref, d.constraints).numpy()
+    return corners[ok]
+
+
+def history_designs(paths: tuple[str, ...], scene_cfg: dict) -> np.ndarray:
+    """Corner arrays ``(m, n_blocks, 4, 2)`` of every design recorded in the given histories (design
+    vectors decoded with the scene config's optimiser settings)."""
+    from metarobo.optimize import load_history, problem_from_config
+
+    problem = problem_from_config(scene_cfg)
+    out = []
+    for p in paths:
+        records = load_history(p)
+        if not records:
+            raise ConfigError(f"dataset.history: {p} holds no recorded evaluations")
+        for r in records:
+            x = torch.as_tensor(r["x"], dtype=torch.float64)
+            if x.numel() != problem.size:
+                raise ConfigError(f"dataset.history: {p} records vectors of {x.numel()} entries; the scene config's problem has {problem.size}")
+            out.append(problem.unpack(x)[0].corners.detach().numpy())
+    return np.stack(out)
+
+
+@dataclass
+class SampleBatch:
+    """Drawn (not yet simulated) batch: one frequency (Hz), per-sample amplitudes (mm), designs
+    ``(B, n, 4, 2)`` mm, base angles (degrees, NaN for history designs), perturbation scales (mm)
+    and source codes (index into :data:`SOURCES`)."""
+
+    frequency_hz: float
+    amplitude_mm: np.ndarray
+    corners: np.ndarray
+    angle_deg: np.ndarray
+    scale_mm: np.ndarray
+    source: np.ndarray
+
+
+def sample_batch(exp: Experiment, k: int, history: np.ndarray | None = None) -> SampleBatch:
+    """Draw batch ``k`` (deterministic in the config's seed and ``k``); every design meets the
+    manufacturability constraints (a rejected perturbation is redrawn, up to 50 times, then halved)."""
+    d = exp.data
+    rng = np.random.default_rng([d.seed, k])
+    n = d.batch_samples(k)
+    f = float(rng.uniform(*d.frequency_hz))
+    if d.frequency_sampling == "van_der_corput":
+        f = d.frequency_hz[0] + (d.frequency_hz[1] - d.frequency_hz[0]) * van_der_corput(k + 1)
+    amps = rng.uniform(*d.amplitude_mm, size=n)
+    nc, nr = exp.reference.n_cols, exp.reference.n_rows
+    bases = {a: _rotating(exp.reference, a, exp.scene_cfg).corners.numpy() for a in d.angles_deg}
+    corners, angles, scales, sources = [], [], [], []
+    for _ in range(n):
+        from_history = history is not None and len(history) and rng.uniform() < d.history_fraction
+        if from_history:
+            base, angle, scale = history[rng.integers(len(history))], math.nan, d.history_perturbation_mm
+        else:
+            angle = float(d.angles_deg[rng.integers(len(d.angles_deg))])
+            base, scale = bases[angle], float(rng.uniform(0, d.max_perturbation_mm))
+        for attempt in range(_MAX_REDRAWS + 8):
+            s = scale if attempt < _MAX_REDRAWS else scale * 0.5 ** (attempt - _MAX_REDRAWS + 1)
+            offset = (1 - d.noise_fraction) * smooth_field(rng, nc, nr, d.smooth_modes) + d.noise_fraction * rng.standard_normal(base.shape)
+            cand = base + s * offset
+            design = Design(torch.as_tensor(cand[None]), nc, nr)
+            if bool(feasible(design, exp.reference, d.constraints)[0]):
+                break
+        else:
+            cand, s = base, 0.0
+        corners.append(cand)
+        angles.append(angle)
+        scales.append(s)
+        sources.append(SOURCES.index("history" if from_history else "rotating_squares"))
+    return SampleBatch(f, amps, np.stack(corners), np.asarray(angles), np.asarray(scales), np.asarray(sources))
+
+
+# ---------------------------------------------------------------------------- simulation
+def simulate_batch(scene: Scene, corners: torch.Tensor, frequency_hz: float, amplitude_mm: torch.Tensor,
+                   n_points: int, n_periods: int, dt: float, solver: str = "verlet", compile: bool = False,
+                   dtype: torch.dtype = torch.float64) -> torch.Tensor:
+    """Endeffector displacement ``(B, 2, n, 2)`` mm at the drive phases of the last two of
+    ``n_periods`` periods, for designs ``(B, n_blocks, 4, 2)`` mm (or one design ``(n_blocks, 4, 2)``) at one frequency (Hz) and
+    amplitudes ``(B,)`` mm, in one batched simulation that outputs only those times (plus 0)."""
+    d = scene.design
+    batch_scene = with_actuation(scene.replace(design=Design(corners, d.n_cols, d.n_rows)), float(frequency_hz), amplitude_mm)
+    times = sample_times(torch.tensor(float(frequency_hz), dtype=torch.float64), n_points, n_periods)[-2 * n_points:]
+    t_out = times if float(times[0]) == 0.0 else torch.cat([times.new_zeros(1), times])  # the run starts at rest at t = 0
+    traj = simulate(batch_scene, float(times[-1]), t_out=t_out, solver=solver, dt=dt, energy=False, compile=compile, dtype=dtype)
+    return traj.q[:, -2 * n_points :, scene.endeffector, :2].to(torch.float64).reshape(-1, 2, n_points, 2)
+
+
+def _simulate_robust(scene: Scene, sb: SampleBatch, exp: Experiment, dt: float, compile: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """Simulate a batch; if the batch fails, each sample alone (failed samples: NaN, valid False)."""
+    d = exp.data
+    dt_type = _DTYPES[d.dtype]
+    corners = torch.as_tensor(sb.corners, dtype=torch.float64)
+    amps = torch.as_tensor(sb.amplitude_mm, dtype=torch.float64)
+    with torch.no_grad():
+        try:
+            return simulate_batch(scene, corners, sb.frequency_hz, amps, d.n_points, d.n_periods, dt, compile=compile, dtype=dt_type).numpy(), np.ones(len(amps), bool)
+        except SimulationError:
+            out = np.full((len(amps), 2, d.n_points, 2), np.nan)
+            valid = np.zeros(len(amps), bool)
+            for i in range(len(amps)):
+                try:
+                    out[i] = simulate_batch(scene, corners[i : i + 1], sb.frequency_hz, amps[i : i + 1], d.n_points, d.n_periods, dt, dtype=dt_type)[0].numpy()
+                    valid[i] = True
+                except SimulationError:
+                    pass
+            return out, valid
+
+
+def summarise(last_two: np.ndarray, targets: torch.Tensor) -> dict[str, np.ndarray]:
+    """Cost-relevant scalars of ``(B, 2, n, 2)`` mm phase samples against targets ``(C, n, 2)``:
+    periodicity (mm RMS between the periods), signed area (mm^2), size (mm RMS radius), costs
+    ``(B, C)`` mm."""
+    last = torch.as_tensor(last_two[:, 1])
+    prev = torch.as_tensor(last_two[:, 0])
+    centred = last - last.mean(-2, keepdim=True)
+    return {
+        "trajectory": last.numpy(),
+        "previous": prev.numpy(),
+        "periodicity_mm": (last - prev).pow(2).sum(-1).mean(-1).sqrt().numpy(),
+        "signed_area_mm2": signed_area(last).numpy(),
+        "size_mm": centred.pow(2).sum(-1).mean(-1).sqrt().numpy(),
+        "costs_mm": l2_cost(last[:, None], targets[None].to(last)).numpy(),
+    }
+
+
+# ---------------------------------------------------------------------------- shards
+def parse_shard(spec: str | None) -> tuple[int, int]:
+    """``"i/N"`` -> ``(i, N)`` with ``0 <= i < N`` (None: the whole dataset, ``(0, 1)``)."""
+    if spec is None:
+        return 0, 1
+    try:
+        i, n = (int(v) for v in str(spec).split("/"))
+    except ValueError:
+        raise ConfigError(f"--shard must look like i/N (e.g. 0/4), got {spec!r}") from None
+    if not (n >= 1 and 0 <= i < n):
+        raise ConfigError(f"--shard {spec}: need 0 <= i < N")
+    return i, n
+
+
+def _shard_dir(root: Path, i: int, n: int) -> Path:
+    return root / f"shard-{i:03d}-of-{n:03d}"
+
+
+def _batch_name(k: int) -> str:
+    return f"batch-{k:06d}.npz"
+
+
+def _manifest(exp: Experiment, dt: float) -> dict:
+    d = exp.data
+    return {
+        "format": FORMAT_VERSION,
+        "config_hash": config_hash(exp),
+        "seed": d.seed,
+        "n_samples": d.n_samples,
+        "batch_size": d.batch_size,
+        "n_batches": d.n_batches,
+        "grid": [exp.reference.n_cols, exp.reference.n_rows],
+        "n_points": d.n_points,
+        "n_periods": d.n_periods,
+        "ranges": {"frequency_hz": list(d.frequency_hz), "amplitude_mm": list(d.amplitude_mm), "angles_deg": list(d.angles_deg),
+                   "max_perturbation_mm": d.max_perturbation_mm},
+        "dataset": d.to_dict(),
+        "scene_config": _portable_scene_cfg(exp.scene_cfg),
+        "simulator_version": simulator_version(),
+        "solver": "verlet",
+        "dt_s": dt,
+        "target_names": [f"condition_{c}" for c in range(len(conditions_from_config(exp.scene_cfg)))],
+    }
+
+
+def _check_manifest(found: dict, expected: dict, root: Path) -> None:
+    for key in ("format", "config_hash", "simulator_version", "dt_s"):
+        if found.get(key) != expected[key]:
+            raise DatasetError(
+                f"{root / MANIFEST}: {key} is {found.get(key)!r} but this config/simulator gives {expected[key]!r};"
+                " the folder holds another dataset (use a new folder, or --force to replace it)"
+            )
+
+
+def generate(exp: Experiment, root: str | Path, shard: tuple[int, int] = (0, 1), progress: bool = True, log=print, compile: bool = False) -> dict:
+    """Simulate every batch of shard ``shard = (i, N)`` that is not yet on disk (resumable).
+
+    ``compile`` evaluates forces through ``torch.compile`` (same physics, faster per step after a
+    one-off compile; it does not enter the config hash).
+    A present batch file is validated and skipped; a corrupt one stops the run with a
+    :class:`DatasetError`. Returns ``{"simulated": n_batches, "skipped": n, "samples": n, "wall_s": s}``.
+    """
+    from tqdm import tqdm
+
+    root = Path(root)
+    root.mkdir(parents=True, exist_ok=True)
+    i, n = shard
+    dt = stable_step(System(exp.scene), float(exp.scene_cfg.get("simulation", {}).get("cfl", 0.5)))[0]
+    expected = _manifest(exp, dt)
+    man_path = root / MANIFEST
+    if man_path.exists():
+        _check_manifest(_read_manifest(root), expected, root)
+    else:
+        write_json(man_path, expected)
+    out = _shard_dir(root, i, n)
+    out.mkdir(exist_ok=True)
+    d = exp.data
+    mine = list(range(i, d.n_batches, n))
+    todo = [k for k in mine if not (out / _batch_name(k)).exists()]
+    for k in set(mine) - set(todo):
+        _load_batch(out / _batch_name(k), expected, k)
+    targets = torch.stack([c.target.points for c in conditions_from_config(exp.scene_cfg)])
+    history = history_designs(d.history, exp.scene_cfg) if d.history else None
+    start = time.perf_counter()
+    bar = tqdm(total=len(mine), initial=len(mine) - len(todo), desc=f"shard {i}/{n}", unit="batch", disable=not progress, dynamic_ncols=True)
+    for k in todo:
+        t0 = time.perf_counter()
+        sb = sample_batch(exp, k, history)
+        last_two, valid = _simulate_robust(exp.scene, sb, exp, dt, compile)
+        arrays = {"corners": sb.corners.astype(np.float32), "frequency_hz": np.full(len(valid), sb.frequency_hz), "amplitude_mm": sb.amplitude_mm,
+                  "angle_deg": sb.angle_deg, "scale_mm": sb.scale_mm, "source": sb.source, "valid": valid, **summarise(last_two, targets)}
+        _write_batch(out / _batch_name(k), arrays, expected["config_hash"], k)
+        bar.update(1)
+        log(f"batch {k}: {len(valid)} samples at {sb.frequency_hz:.3f} Hz, {int(valid.sum())} valid, {time.perf_counter() - t0:.1f} s")
+    bar.close()
+    return {"simulated": len(todo), "skipped": len(mine) - len(todo), "samples": sum(d.batch_samples(k) for k in mine), "wall_s": time.perf_counter() - start}
+
+
+def _write_batch(path: Path, arrays: dict, chash: str, k: int) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "wb") as fh:
+        np.savez(fh, config_hash=np.array(chash), batch_index=np.array(k), **arrays)
+        fh.flush()
+        os.fsync(fh.fileno())
+    tmp.replace(path)
+
+
+def _read_manifest(root: Path) -> dict:
+    try:
+        return json.loads((root / MANIFEST).read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise DatasetError(f"{root / MANIFEST} is unreadable ({exc})") from exc
+
+
+def _load_batch(path: Path, manifest: dict, k: int) -> dict[str, np.ndarray]:
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            data = {key: z[key] for key in z.files}
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
+        raise DatasetError(f"corrupt batch file {path} ({type(exc).__name__}: {exc}); delete it and rerun generate to resimulate it") from exc
+    missing = [a for a in (*_ARRAYS, "config_hash", "batch_index") if a not in data]
+    if missing:
+        raise DatasetError(f"corrupt batch file {path}: arrays {missing} are missing; delete it and rerun generate")
+    if str(data["config_hash"]) != manifest["config_hash"]:
+        raise DatasetError(f"mismatched batch file {path}: config hash {data['config_hash']} but the manifest says {manifest['config_hash']}")
+    if int(data["batch_index"]) != k:
+        raise DatasetError(f"misplaced batch file {path}: it holds batch {int(data['batch_index'])}, not {k}")
+    nc, nr = manifest["grid"]
+    m = len(data["valid"])
+    shapes = {"corners": (m, nc * nr, 4, 2), "trajectory": (m, manifest["n_points"], 2)}
+    for key, shape in shapes.items():
+        if data[key].shape != shape:
+            raise DatasetError(f"mismatched batch file {path}: {key} has shape {data[key].shape}, expected {shape} ({nc} x {nr} grid)")
+    if m != min(manifest["batch_size"], manifest["n_samples"] - k * manifest["batch_size"]):
+        raise DatasetError(f"corrupt batch file {path}: {m} samples, expected {manifest['batch_size']}")
+    return data
+
+
+def load_dataset(root: str | Path, require_complete: bool = False) -> tuple[dict, dict[str, np.ndarray]]:
+    """(manifest, arrays) of every batch under ``root`` in batch order, each array with a leading
+    sample axis and ``sample_index``. Every file is checked (see :func:`_load_batch`); a batch found
+    in two shard folders is an error; ``require_complete`` also refuses a dataset with missing batches."""
+    root = Path(root)
+    if not (root / MANIFEST).exists():
+        raise DatasetError(f"{root} is not a dataset folder ({MANIFEST} is missing); run 'metarobo surrogate generate' first")
+    manifest = _read_manifest(root)
+    found: dict[int, Path] = {}
+    for p in sorted(root.glob("shard-*/batch-*.npz")):
+        k = int(p.stem.split("-")[1])
+        if k in found:
+            raise DatasetError(f"batch {k} is stored twice ({found[k]} and {p}): shards of different --shard N were mixed")
+        if k >= manifest["n_batches"]:
+            raise DatasetError(f"{p}: batch {k} is beyond the manifest's {manifest['n_batches']} batches")
+        found[k] = p
+    if not found:
+        raise DatasetError(f"{root} holds no batch files yet")
+    missing = sorted(set(range(manifest["n_batches"])) - set(found))
+    if missing and require_complete:
+        raise DatasetError(f"{root} is incomplete: {len(missing)} of {manifest['n_batches']} batches missing (first {missing[:5]})")
+    parts = [(k, _load_batch(found[k], manifest, k)) for k in sorted(found)]
+    arrays = {a: np.concatenate([p[a] for _, p in parts]) for a in _ARRAYS}
+    arrays["sample_index"] = np.concatenate([k * manifest["batch_size"] + np.arange(len(p["valid"])) for k, p in parts])
+    return manifest, arrays
+
+
+#: manifest entries that must agree for datasets to be used together
+_COMPATIBLE = ("grid", "n_points", "n_periods", "dt_s", "scene_config")
+
+
+def _strip(value):
+    return {k: v for k, v in value.items() if k not in _NOT_SAMPLE_KEYS} if isinstance(value, dict) else value
+
+
+def load_datasets(roots: list[str | Path] | tuple[str | Path, ...]) -> tuple[list[dict], dict[str, np.ndarray]]:
+    """Several dataset folders of the same scene (grid, phase samples, periods, step and scene
+    config must agree, else :class:`DatasetError`) as one set of arrays; ``part`` says which folder
+    each sample came from (``sample_index`` counts within its folder)."""
+    manifests, parts = [], []
+    for i, root in enumerate(roots):
+        man, arrays = load_dataset(root)
+        if manifests:
+            for key in _COMPATIBLE:
+                if _strip(man[key]) != _strip(manifests[0][key]):
+                    raise DatasetError(f"{root} cannot be used with {roots[0]}: their {key} differ")
+        manifests.append(man)
+        parts.append({**arrays, "part": np.full(len(arrays["valid"]), i)})
+    if not parts:
+        raise DatasetError("no dataset folder given")
+    return manifests, {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}

@@ -1,0 +1,268 @@
+"""Evaluation of a trained surrogate against the simulator (``metarobo surrogate eval``).
+
+Held-out test split (the checkpoint's own deterministic split): trajectory RMSE (mm, and relative
+to the multi-gait targets' size), Eq. 1 cost error against every condition's target, CW/CCW
+direction accuracy (sign of the signed area), all broken down by the distance of each test design
+from its nearest training design (quartiles) and by the perturbation scale it was drawn with.
+Speed: time per trajectory of the surrogate (single and batched) against the simulator (single and
+batched, measured here on test designs, which also re-checks the stored trajectories). Work-precision
+chart: trajectory error against a fine-step reference vs time per trajectory for the simulator's
+fixed-step solvers and for the surrogate. Figures: ``parity.png``, ``work_precision.png``,
+``error_by_distance.png``.
+"""
+
+from __future__ import annotations
+
+import itertools
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from metarobo.benchmarks import time_call
+from metarobo.outputs import write_json
+from metarobo.paths import l2_cost, signed_area
+from metarobo.simulate import stable_step
+from metarobo.system import System
+from training.dataset import Experiment, load_dataset, load_datasets, simulate_batch
+from training.surrogate import (
+    SurrogateModule,
+    expected_layout,
+    load_surrogate,
+    split_indices,
+)
+
+__all__ = ["error_metrics", "evaluate", "nearest_distance_mm", "plot_parity", "plot_work_precision", "predict", "work_precision"]
+
+#: fixed-step solver settings on the work-precision chart: (label, solver, cfl); the reference is verlet at cfl 0.125
+WORK_PRECISION_SOLVERS = (("verlet cfl 0.25", "verlet", 0.25), ("verlet cfl 0.5 (default)", "verlet", 0.5), ("verlet cfl 1.0", "verlet", 1.0),
+                          ("verlet cfl 1.5", "verlet", 1.5), ("euler cfl 0.5", "euler", 0.5))
+REFERENCE_CFL = 0.125
+
+
+def predict(module: SurrogateModule, corners: np.ndarray, frequency_hz: np.ndarray, amplitude_mm: np.ndarray, batch: int = 4096) -> np.ndarray:
+    """Surrogate trajectories ``(B, n, 2)`` mm (no gradient), in chunks of ``batch``."""
+    out = []
+    with torch.no_grad():
+        for s in range(0, len(corners), batch):
+            sl = slice(s, s + batch)
+            out.append(module.predict_mm(torch.as_tensor(corners[sl], dtype=torch.float32), torch.as_tensor(frequency_hz[sl], dtype=torch.float32),
+                                         torch.as_tensor(amplitude_mm[sl], dtype=torch.float32)).double().numpy())
+    return np.concatenate(out)
+
+
+def nearest_distance_mm(test: np.ndarray, train: np.ndarray, chunk: int = 256) -> np.ndarray:
+    """RMS corner-coordinate distance (mm) of every test design ``(m, n, 4, 2)`` to its nearest training design."""
+    a = torch.as_tensor(test.reshape(len(test), -1), dtype=torch.float64)
+    b = torch.as_tensor(train.reshape(len(train), -1), dtype=torch.float64)
+    out = [torch.cdist(a[s : s + chunk], b).amin(1) for s in range(0, len(a), chunk)]
+    return (torch.cat(out) / np.sqrt(a.shape[1])).numpy()
+
+
+def error_metrics(pred: np.ndarray, true: np.ndarray, targets: np.ndarray, size_mm: float) -> dict:
+    """RMSE (mm, relative to ``size_mm``), cost error (mm, mean over samples and targets ``(C, n, 2)``),
+    direction accuracy and the count, for trajectories ``(B, n, 2)`` mm."""
+    p, t, tg = (torch.as_tensor(x, dtype=torch.float64) for x in (pred, true, targets))
+    rmse = float((p - t).pow(2).sum(-1).mean().sqrt())
+    cost_p, cost_t = l2_cost(p[:, None], tg[None]), l2_cost(t[:, None], tg[None])
+    direction = (torch.sign(signed_area(p)) == torch.sign(signed_area(t))).double().mean()
+    return {"rmse_mm": rmse, "rmse_rel": rmse / size_mm, "cost_abs_error_mm": float((cost_p - cost_t).abs().mean()),
+            "direction_accuracy": float(direction), "n": len(p)}
+
+
+def _time_per_call(fn, repeats: int = 3) -> float:
+    """Median wall time (s) of ``repeats`` calls after one warm-up."""
+    return float(np.median(time_call(fn, repeats=repeats)))
+
+
+def surrogate_speed(module: SurrogateModule, corners: np.ndarray, f: np.ndarray, a: np.ndarray, batch: int = 1024) -> dict:
+    """Seconds per trajectory of the surrogate for one trajectory and for a batch of ``batch`` (CPU)."""
+    idx = np.arange(batch) % len(corners)
+    c, fb, ab = (torch.as_tensor(x[idx], dtype=torch.float32) for x in (corners, f, a))
+    with torch.no_grad():
+        single = _time_per_call(lambda: module.predict_mm(c[:1], fb[:1], ab[:1]), repeats=20)
+        batched = _time_per_call(lambda: module.predict_mm(c, fb, ab)) / batch
+    return {"surrogate_single_s": single, "surrogate_batched_s_per_traj": batched, "surrogate_batch": batch}
+
+
+def simulator_speed(exp: Experiment, corners: np.ndarray, f: float, a: np.ndarray, dt: float) -> tuple[dict, np.ndarray]:
+    """Seconds per trajectory of the simulator (float64, the dataset's step) for one trajectory (the
+    first design) and for a batch of ``len(a)`` trajectories (the first design at every amplitude,
+    one frequency f Hz: one batched call); returns the timings and the single run's trajectory
+    ``(n, 2)`` mm (to re-check the stored sample)."""
+    d = exp.data
+    c = torch.as_tensor(corners[:1], dtype=torch.float64)
+    am = torch.as_tensor(a, dtype=torch.float64)
+    with torch.no_grad():
+        t0 = time.perf_counter()
+        single_traj = simulate_batch(exp.scene, c[0], f, am[:1], d.n_points, d.n_periods, dt)[0, 1].numpy()
+        single = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        simulate_batch(exp.scene, c[0], f, am, d.n_points, d.n_periods, dt)
+        batched = (time.perf_counter() - t0) / len(am)
+    return {"simulator_single_s": single, "simulator_batched_s_per_traj": batched, "simulator_batch": len(am)}, single_traj
+
+
+def work_precision(exp: Experiment, module: SurrogateModule, corners: np.ndarray, f: float, a: np.ndarray, omega_max: float) -> list[dict]:
+    """Error (RMS point error, mm, against verlet at cfl 0.125) and seconds per trajectory of each
+    fixed-step solver setting (float64, one design per call) and of the surrogate (batched), on
+    designs ``(B, n, 4, 2)`` at one frequency (Hz) and amplitudes ``(B,)`` mm."""
+    d = exp.data
+    c = torch.as_tensor(corners, dtype=torch.float64)
+    am = torch.as_tensor(a, dtype=torch.float64)
+
+    def run(solver: str, cfl: float) -> tuple[np.ndarray, float]:
+        t0 = time.perf_counter()
+        with torch.no_grad():
+            traj = np.stack([simulate_batch(exp.scene, c[i], f, am[i : i + 1], d.n_points, d.n_periods, cfl / omega_max, solver=solver)[0, 1].numpy()
+                             for i in range(len(c))])
+        return traj, (time.perf_counter() - t0) / len(c)
+
+    ref, ref_s = run("verlet", REFERENCE_CFL)
+    rows = [{"label": f"verlet cfl {REFERENCE_CFL} (reference)", "error_mm": 0.0, "s_per_traj": ref_s, "kind": "reference"}]
+    for label, solver, cfl in WORK_PRECISION_SOLVERS:
+        traj, s = run(solver, cfl)
+        rows.append({"label": label, "error_mm": float(np.sqrt(((traj - ref) ** 2).sum(-1).mean())), "s_per_traj": s, "kind": "simulator"})
+    pred = predict(module, corners, np.full(len(c), f), a)
+    s = surrogate_speed(module, corners, np.full(len(c), f), a)["surrogate_batched_s_per_traj"]
+    rows.append({"label": "surrogate (batched)", "error_mm": float(np.sqrt(((pred - ref) ** 2).sum(-1).mean())), "s_per_traj": s, "kind": "surrogate"})
+    return rows
+
+
+# ---------------------------------------------------------------------------- figures
+def _figure():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def plot_parity(path: Path, simulated: np.ndarray, predicted: np.ndarray, names: list[str]) -> None:
+    """Predicted vs simulated Eq. 1 cost (mm), one colour per target ``(B, C)``."""
+    plt = _figure()
+    fig, ax = plt.subplots(figsize=(4.5, 4.5))
+    for c, name in enumerate(names):
+        ax.scatter(simulated[:, c], predicted[:, c], s=8, alpha=0.6, label=name)
+    lo, hi = float(min(simulated.min(), predicted.min())), float(max(simulated.max(), predicted.max()))
+    ax.plot([lo, hi], [lo, hi], "k--", lw=1)
+    ax.set(xlabel="simulated cost (mm)", ylabel="surrogate cost (mm)", title="held-out designs")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def plot_work_precision(path: Path, rows: list[dict]) -> None:
+    """Error vs seconds per trajectory (log-log) for the solver settings and the surrogate."""
+    plt = _figure()
+    fig, ax = plt.subplots(figsize=(5.5, 4))
+    for r in rows:
+        if r["kind"] == "reference":
+            ax.axvline(r["s_per_traj"], color="grey", ls=":", lw=1, label=r["label"])
+            continue
+        ax.scatter(r["s_per_traj"], max(r["error_mm"], 1e-9), marker="*" if r["kind"] == "surrogate" else "o", s=80 if r["kind"] == "surrogate" else 30)
+        ax.annotate(r["label"], (r["s_per_traj"], max(r["error_mm"], 1e-9)), fontsize=7, xytext=(4, 4), textcoords="offset points")
+    ax.set(xscale="log", yscale="log", xlabel="wall seconds per trajectory (CPU machine)", ylabel="trajectory error vs reference (mm RMS)", title="work-precision")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def plot_error_by_distance(path: Path, distance_mm: np.ndarray, error_mm: np.ndarray) -> None:
+    """Per-sample trajectory RMSE (mm) vs distance to the nearest training design (mm)."""
+    plt = _figure()
+    fig, ax = plt.subplots(figsize=(5, 3.5))
+    ax.scatter(distance_mm, error_mm, s=8, alpha=0.6)
+    ax.set(xlabel="distance to nearest training design (mm RMS)", ylabel="trajectory RMSE (mm)", title="error vs distance from the training data")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def _bins(values: np.ndarray, edges: np.ndarray, pred: np.ndarray, true: np.ndarray, targets: np.ndarray, size_mm: float, name: str) -> list[dict]:
+    rows = []
+    for lo, hi in itertools.pairwise(edges):
+        sel = (values >= lo) & (values <= hi)
+        if sel.any():
+            rows.append({f"{name}_low": float(lo), f"{name}_high": float(hi), **error_metrics(pred[sel], true[sel], targets, size_mm)})
+    return rows
+
+
+def evaluate(checkpoint: str | Path, exp: Experiment, data_dirs: list[str], out: Path, sim_batch: int = 8, work_precision_batch: int = 2,
+             ood_dirs: tuple[str, ...] = ()) -> dict:
+    """Evaluate ``checkpoint`` on the held-out split of ``data_dirs`` (and on any extra datasets
+    ``ood_dirs``, all samples); write ``out/result.json`` and the figures; return the result."""
+    from metarobo.optimize import conditions_from_config
+
+    module = load_surrogate(checkpoint, expected_layout(exp))
+    manifests, arrays = load_datasets(data_dirs)
+    manifest = manifests[0]
+    keep = arrays["valid"].astype(bool)
+    arrays = {k: v[keep] for k, v in arrays.items()}
+    sp = module.hparams.split or {"seed": 0, "val_fraction": 0.1, "test_fraction": 0.1}
+    splits = split_indices(arrays["sample_index"], sp["seed"], sp["val_fraction"], sp["test_fraction"], arrays["part"])
+    te, tr = splits["test"], splits["train"]
+    targets_obj = [c.target for c in conditions_from_config(exp.scene_cfg)]
+    targets = np.stack([t.points.numpy() for t in targets_obj])
+    size = float(np.mean([t.size_mm for t in targets_obj]))
+    pred = predict(module, arrays["corners"][te], arrays["frequency_hz"][te], arrays["amplitude_mm"][te])
+    true = arrays["trajectory"][te]
+    overall = error_metrics(pred, true, targets, size)
+    dist = nearest_distance_mm(arrays["corners"][te], arrays["corners"][tr])
+    by_distance = _bins(dist, np.quantile(dist, [0, 0.25, 0.5, 0.75, 1.0]), pred, true, targets, size, "nearest_train_mm")
+    by_scale = _bins(arrays["scale_mm"][te], np.linspace(0, exp.data.max_perturbation_mm, 4), pred, true, targets, size, "perturbation_mm")
+    baseline = error_metrics(np.broadcast_to(arrays["trajectory"][tr].mean(0), true.shape).copy(), true, targets, size)
+    ood = []
+    for od in ood_dirs:
+        _, oa = load_dataset(od)
+        ok = oa["valid"].astype(bool)
+        op = predict(module, oa["corners"][ok], oa["frequency_hz"][ok], oa["amplitude_mm"][ok])
+        od_dist = nearest_distance_mm(oa["corners"][ok], arrays["corners"][tr])
+        ood.append({"data": str(od), "nearest_train_mm_median": float(np.median(od_dist)), **error_metrics(op, oa["trajectory"][ok], targets, size)})
+
+    # speed: a batch of test designs that share one frequency (one stored simulation batch)
+    dt = manifest["dt_s"]
+    batch_ids = arrays["part"][te] * 10**6 + arrays["sample_index"][te] // np.asarray([m["batch_size"] for m in manifests])[arrays["part"][te]]
+    ids, counts = np.unique(batch_ids, return_counts=True)
+    first = te[batch_ids == ids[counts.argmax()]][: max(sim_batch, work_precision_batch)]
+    f0 = float(arrays["frequency_hz"][first[0]])
+    sim_timing, sim_traj = simulator_speed(exp, arrays["corners"][first[:sim_batch]], f0, arrays["amplitude_mm"][first[:sim_batch]], dt)
+    sur_timing = surrogate_speed(module, arrays["corners"][te], arrays["frequency_hz"][te], arrays["amplitude_mm"][te])
+    recheck = float(np.sqrt(((sim_traj - arrays["trajectory"][first[0]]) ** 2).sum(-1).mean()))
+    omega = stable_step(System(exp.scene))[1]
+    wp = work_precision(exp, module, arrays["corners"][first[:work_precision_batch]], f0, arrays["amplitude_mm"][first[:work_precision_batch]], omega)
+    result = {
+        **{k: overall[k] for k in ("rmse_mm", "rmse_rel", "cost_abs_error_mm", "direction_accuracy")},
+        "speedup": sim_timing["simulator_batched_s_per_traj"] / sur_timing["surrogate_batched_s_per_traj"],
+        "speedup_single": sim_timing["simulator_single_s"] / sur_timing["surrogate_single_s"],
+        "n_test": overall["n"],
+        "n_train": len(tr),
+        "target_size_mm": size,
+        "rmse_rel_definition": "rmse_mm / mean RMS radius of the scene's condition targets",
+        "mean_predictor": {k: baseline[k] for k in ("rmse_mm", "rmse_rel", "cost_abs_error_mm", "direction_accuracy")},
+        "by_nearest_train_distance": by_distance,
+        "by_perturbation_scale": by_scale,
+        "out_of_distribution": ood,
+        **sim_timing,
+        **sur_timing,
+        "simulator_recheck_rmse_mm": recheck,
+        "simulator_recheck_note": "float64 re-simulation of one stored test sample (the dataset's dtype may be float32)",
+        "work_precision": wp,
+        "checkpoint": str(checkpoint),
+        "data": [str(d) for d in data_dirs],
+        "config_hashes": [m["config_hash"] for m in manifests],
+        "simulator_version": manifest["simulator_version"],
+    }
+    write_json(out / "result.json", result)
+    cost_p = l2_cost(torch.as_tensor(pred)[:, None], torch.as_tensor(targets)[None]).numpy()
+    cost_t = l2_cost(torch.as_tensor(true)[:, None], torch.as_tensor(targets)[None]).numpy()
+    plot_parity(out / "parity.png", cost_t, cost_p, [t.name + f" {i}" for i, t in enumerate(targets_obj)])
+    plot_work_precision(out / "work_precision.png", wp)
+    plot_error_by_distance(out / "error_by_distance.png", dist, np.sqrt(((pred - true) ** 2).sum(-1).mean(-1)))
+    np.savez(out / "test_predictions.npz", predicted_mm=pred, simulated_mm=true, nearest_train_mm=dist, sample_index=arrays["sample_index"][te],
+             part=arrays["part"][te])
+    return result
