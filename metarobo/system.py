@@ -20,6 +20,9 @@ from metarobo.kinematics import Kinematics, compute_kinematics
 __all__ = ["System"]
 
 _compiled_rhs = None  # System._rhs under torch.compile, built on first use
+#: above this many moving DOFs omega_max uses Lanczos on Hessian-vector products instead of the
+#: dense Hessian (whose cost grows as n^3 and memory as n^2: minutes and GBs at 30 x 30)
+DENSE_HESSIAN_MAX = 600
 
 
 class System:
@@ -186,10 +189,12 @@ class System:
         with torch.no_grad():
             x0 = torch.zeros(B, nm, dtype=self.dtype, device=self.device)
             _, hvp = torch.func.vjp(torch.func.grad(energy), x0)
-            basis = torch.eye(nm, dtype=self.dtype, device=self.device).unsqueeze(1).expand(nm, B, nm)
-            K = torch.func.vmap(hvp)(basis)[0].transpose(0, 1)  # (B, nm, nm)
             m = self.mass_full.reshape(self.mass_full.shape[0], -1)[:, moving].expand(B, nm)
             s = m.rsqrt()
+            if nm > DENSE_HESSIAN_MAX:
+                return _lanczos_omega(lambda v: s * hvp(s * v)[0], B, nm, self.dtype, self.device)
+            basis = torch.eye(nm, dtype=self.dtype, device=self.device).unsqueeze(1).expand(nm, B, nm)
+            K = torch.func.vmap(hvp)(basis)[0].transpose(0, 1)  # (B, nm, nm)
             lam = torch.linalg.eigvalsh(s.unsqueeze(-1) * K * s.unsqueeze(-2))
         return float(lam.max().clamp_min(0).sqrt())
 
@@ -201,3 +206,23 @@ class System:
                 if isinstance(v, torch.Tensor) and v.dim() >= 2 and v.is_floating_point():
                     sizes.add(v.shape[0])
         return max(sizes)
+
+
+def _lanczos_omega(matvec, B: int, n: int, dtype, device) -> float:
+    """sqrt of the largest eigenvalue over the batch of the symmetric operators ``matvec`` (a batch of
+    vectors (B, n) -> (B, n)), by scipy's ARPACK Lanczos, one design at a time (relative
+    tolerance 1e-6, ample for a step size; tens to hundreds of Hessian-vector products)."""
+    import numpy as np
+    from scipy.sparse.linalg import LinearOperator, eigsh
+
+    worst = 0.0
+    for b in range(B):
+        def mv(v, b=b):
+            x = torch.zeros(B, n, dtype=dtype, device=device)
+            x[b] = torch.as_tensor(np.asarray(v).reshape(-1), dtype=dtype, device=device)
+            return matvec(x)[b].cpu().numpy()
+
+        op = LinearOperator((n, n), matvec=mv, dtype=np.float64)
+        lam = eigsh(op, k=1, which="LA", tol=1e-6, ncv=40, return_eigenvectors=False)
+        worst = max(worst, float(np.sqrt(max(lam.max(), 0.0))))
+    return worst
