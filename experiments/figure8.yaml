@@ -19,8 +19,8 @@ target: {type: figure8, ra_mm: 10.0, rb_mm: 5.0, direction: ccw, n_points: 51, p
 # 5 periods: from rest the start design's last-period samples settle to 0.0003 mm (of C) by period 4
 # (measured over 30 periods); the history records each evaluation's periodicity to check this holds.
 # cfl 1.0 (stability limit 2) moves the start design's last period by 0.0003 mm against cfl 0.5.
-# compile: torch.compile of the forces, ~1.5x per evaluation after a one-off ~60 s compile.
-simulation: {n_periods: 5, solver: verlet, cfl: 1.0, dtype: float64, compile: true}
+# compile stays off: the compiled 16-step graphs took over 7 minutes to build on the shared 2-core CPU.
+simulation: {n_periods: 5, solver: verlet, cfl: 1.0, dtype: float64, compile: false}
 optimizer:
   maxeval: 200
   ftol_rel: 1.0e-6
@@ -29,11 +29,14 @@ optimizer:
   max_shift_mm: 3.0
   optimize_frequency: true
   optimize_amplitude: true
-  bounds: {frequency_hz: [10.0, 40.0], amplitude_mm: [2.0, 20.0]}
+  # MMA's first step can reach half the box: with [10, 40] Hz x [2, 20] mm it jumped to (29 Hz, 17 mm),
+  # where the drive crushes its neighbours through the contact barrier, and stalled there at C = 42 mm.
+  bounds: {frequency_hz: [15.0, 25.0], amplitude_mm: [5.0, 16.0]}
   cost: l2                           # l2 (thesis Eq. 1) | phase_free | fourier
   constraints:
     min_corner_angle_deg: 30.0
     min_gap_angle_deg: 0.0
+    min_separation_mm: 0.0           # neighbouring blocks must not overlap (the gap angles do not ensure it)
     min_edge_mm: 3.0
     hinge_length_ratio: [0.5, 2.0]
     actuator: false                  # true: Xeryon XLA-5 limits (400 mm/s, 840 m/s^2); the thesis optimum exceeds 400 mm/s

@@ -28,8 +28,21 @@ import torch
 
 from metarobo.effects.contact import void_angles_ref
 from metarobo.errors import ConfigError, SimulationError
-from metarobo.geometry import BondShifts, Design, DesignError, FreeCorners, _neighbour_pairs
-from metarobo.paths import COSTS, PhaseSamples, Target, periodicity, simulate_phases, target_from_config
+from metarobo.geometry import (
+    BondShifts,
+    Design,
+    DesignError,
+    FreeCorners,
+    _neighbour_pairs,
+)
+from metarobo.paths import (
+    COSTS,
+    PhaseSamples,
+    Target,
+    periodicity,
+    simulate_phases,
+    target_from_config,
+)
 from metarobo.scene import Scene
 from metarobo.signals import RaisedCosine, Sine
 from metarobo.simulate import stable_step
@@ -37,16 +50,16 @@ from metarobo.system import System
 
 __all__ = [
     "Condition",
-    "SimSettings",
-    "OptimizerSettings",
     "ConstraintSettings",
-    "PathProblem",
     "Evaluation",
     "OptimizationResult",
-    "optimize",
-    "load_history",
-    "problem_from_config",
+    "OptimizerSettings",
+    "PathProblem",
+    "SimSettings",
     "actuator_peaks",
+    "load_history",
+    "optimize",
+    "problem_from_config",
 ]
 
 PARAMETRISATIONS = {"free_corners": FreeCorners, "bond_shifts": BondShifts}
@@ -505,6 +518,12 @@ def optimize(
         state["wall"] += rec["wall_s"]
         bar.update(1)
 
+    def stop(exc: BaseException) -> float:
+        """Keep ``exc`` for after NLopt returns and make NLopt stop."""
+        state["error"] = exc
+        opt.force_stop()
+        return math.inf
+
     def objective(x: np.ndarray, grad: np.ndarray) -> float:
         if state["error"] is not None:
             return math.inf
@@ -513,9 +532,7 @@ def optimize(
             ev = problem.evaluate(x, gradient=grad.size > 0)
         except SimulationError as exc:
             if not any(r["cost_mm"] is not None for r in records):
-                state["error"] = exc
-                opt.force_stop()
-                return math.inf
+                return stop(exc)
             # a trial step into a physically invalid region (e.g. blocks pushed through the contact
             # barrier at a large amplitude): report a cost above every recorded one, so MMA's
             # conservative inner iteration rejects the point and shortens the step
@@ -524,10 +541,8 @@ def optimize(
             record({"eval": len(records), "cost_mm": None, "costs_mm": None, "violation": problem.violation(x), "periodicity": None,
                     "wall_s": time.perf_counter() - start, "x": x.tolist(), "failed": str(exc)})
             return _FAILED_COST_FACTOR * max(r["cost_mm"] for r in records if r["cost_mm"] is not None)
-        except BaseException as exc:  # NLopt would turn it into a generic failure: keep it
-            state["error"] = exc
-            opt.force_stop()
-            return math.inf
+        except BaseException as exc:  # noqa: BLE001 -- NLopt would turn it into a generic failure: keep it
+            return stop(exc)
         try:
             if grad.size:
                 grad[:] = ev.grad
@@ -539,10 +554,8 @@ def optimize(
             if callback is not None:
                 callback(rec["eval"], ev)
             return ev.cost_mm
-        except BaseException as exc:  # NLopt would turn it into a generic failure: keep it
-            state["error"] = exc
-            opt.force_stop()
-            return math.inf
+        except BaseException as exc:  # noqa: BLE001 -- NLopt would turn it into a generic failure: keep it
+            return stop(exc)
 
     def constraints(result: np.ndarray, x: np.ndarray, grad: np.ndarray) -> None:
         g, jac = problem.constraints(x, gradient=grad.size > 0)

@@ -29,24 +29,24 @@ from metarobo.scene import Scene
 from metarobo.simulate import Trajectory, simulate
 
 __all__ = [
+    "COSTS",
+    "PhaseSamples",
     "Target",
-    "figure_eight",
-    "ellipse",
-    "parametric",
-    "from_file",
-    "target_from_config",
     "curve_parameters",
+    "ellipse",
+    "figure_eight",
+    "fourier_cost",
+    "from_file",
+    "l2_cost",
+    "parametric",
+    "periodicity",
+    "phase_free_cost",
     "resample_closed",
     "sample_times",
-    "PhaseSamples",
-    "with_actuation",
-    "simulate_phases",
-    "l2_cost",
-    "phase_free_cost",
-    "fourier_cost",
     "signed_area",
-    "periodicity",
-    "COSTS",
+    "simulate_phases",
+    "target_from_config",
+    "with_actuation",
 ]
 
 MIN_POINTS = 3
@@ -220,9 +220,10 @@ def _blocks(actuator) -> str:
 class PhaseSamples:
     """Endeffector displacement (mm) at the drive-phase sample times of every period.
 
-    samples: ``(B, n_periods, n, 2)`` mm; times: ``(B, n_periods * n)`` s; trajectory: the
-    simulation (its output times are the union of all batch elements' sample times); index:
-    ``(B, n_periods * n)`` positions of each element's sample times in ``trajectory.t``.
+    samples: ``(B, n_kept_periods, n, 2)`` mm (the last periods of the simulation); times:
+    ``(B, n_kept_periods * n)`` s; trajectory: the simulation (its output times are the union of
+    all batch elements' sample times); index: ``(B, n_kept_periods * n)`` positions of each
+    element's sample times in ``trajectory.t``.
     """
 
     samples: torch.Tensor
@@ -242,9 +243,14 @@ def simulate_phases(
     amplitude_mm: torch.Tensor | float,
     n_points: int,
     n_periods: int,
+    n_keep: int | None = None,
     **simulate_kwargs,
 ) -> PhaseSamples:
     """Simulate ``n_periods`` drive periods and sample the endeffector at the phases ``2 pi i / n``.
+
+    ``n_keep`` (default: all) outputs and samples only the last ``n_keep`` periods, which is all a
+    cost and its periodicity need (fewer output times: cheaper, above all for batches of several
+    frequencies, whose output times are the union of all of theirs).
 
     ``frequency_hz``/``amplitude_mm`` (Hz, mm) are scalars or batches ``(B,)`` (with or without a
     batch of designs in ``scene``). The output times passed to :func:`simulate` are exactly the
@@ -255,9 +261,12 @@ def simulate_phases(
     if scene.endeffector is None:
         raise ConfigError("the scene has no endeffector: set 'endeffector' in the config")
     f, a = _as_batch(frequency_hz), _as_batch(amplitude_mm)
-    times = sample_times(f, n_points, n_periods)  # (Bf, nP)
+    n_keep = int(n_periods) if n_keep is None else int(n_keep)
+    if not 1 <= n_keep <= int(n_periods):
+        raise ConfigError(f"n_keep must be in 1 .. n_periods = {n_periods}, got {n_keep}")
+    times = sample_times(f, n_points, n_periods)[..., -n_keep * int(n_points) :]  # (Bf, n_keep n)
     host = times.detach().cpu().numpy()
-    union = np.unique(host)
+    union = np.unique(np.concatenate([[0.0], host.ravel()]))  # the simulation starts at the first output time
     traj = simulate(with_actuation(scene, f if f.numel() > 1 else f[0], a if a.numel() > 1 else a[0]), float(union[-1]), t_out=torch.as_tensor(union), **simulate_kwargs)
     B = traj.q.shape[0]
     idx = torch.as_tensor(np.searchsorted(union, host)).expand(B, -1)
@@ -267,7 +276,7 @@ def simulate_phases(
         vel = torch.gather(traj.qdot[:, :, ee, :2], 1, idx.unsqueeze(-1).expand(-1, -1, 2)).detach()
         shift = (times - times.detach()).to(pos.dtype).expand(B, -1)
         pos = pos + vel * shift.unsqueeze(-1)
-    return PhaseSamples(pos.reshape(B, int(n_periods), int(n_points), 2), times.expand(B, -1), traj, idx)
+    return PhaseSamples(pos.reshape(B, n_keep, int(n_points), 2), times.expand(B, -1), traj, idx)
 
 
 # ---------------------------------------------------------------------------- costs

@@ -8,17 +8,17 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from matplotlib.collections import PolyCollection  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
+from matplotlib.collections import PolyCollection
 
-__all__ = ["plot_geometry", "plot_trajectory", "plot_history", "plot_sweep", "plot_robustness", "animate", "deformed_corners"]
+__all__ = ["animate", "deformed_corners", "plot_geometry", "plot_history", "plot_robustness", "plot_sweep", "plot_trajectory"]
 
 _INITIAL, _FINAL, _PATH, _TARGET = "#1f77b4", "#2ca02c", "#1f4fb4", "k"
 
 
 def _blocks(ax, corners: np.ndarray, color: str, alpha: float = 0.35, outline: bool = False) -> None:
-    kw = dict(facecolors="none", edgecolors=color, linewidths=0.8) if outline else dict(facecolors=color, edgecolors=color, alpha=alpha, linewidths=0.5)
+    kw = {"facecolors": "none", "edgecolors": color, "linewidths": 0.8} if outline else {"facecolors": color, "edgecolors": color, "alpha": alpha, "linewidths": 0.5}
     ax.add_collection(PolyCollection(list(corners), **kw))
 
 
@@ -29,9 +29,9 @@ def _marks(ax, corners: np.ndarray, scene) -> None:
     for c in scene.clamps:
         ax.add_collection(PolyCollection([corners[c.block]], facecolors="0.2", edgecolors="k", hatch="///", alpha=0.8))
     for d in scene.drives:
-        dx, dy = d.direction
-        ax.annotate("", xy=cen[d.block] + 0.08 * span * np.array([dx, dy]), xytext=cen[d.block] - 0.08 * span * np.array([dx, dy]),
-                    arrowprops=dict(arrowstyle="<->", color="r", lw=2))
+        tip, tail = cen[d.block] + 0.06 * span * np.array(d.direction), cen[d.block] - 0.06 * span * np.array(d.direction)
+        ax.update_datalim([tip, tail])  # an arrow whose tip lies outside the axes is not drawn
+        ax.annotate("", xy=tip, xytext=tail, arrowprops={"arrowstyle": "<->", "color": "r", "lw": 2})
     if scene.endeffector is not None:
         ax.plot(*cen[scene.endeffector], "o", color=_PATH, ms=7, mec="w")
 
@@ -108,16 +108,20 @@ def plot_history(path: str | Path, records: list[dict]) -> None:
 
 def plot_sweep(path: str | Path, sweep, target: np.ndarray, n_samples: int = 9, seed: int = 0) -> None:
     """Greyscale cost map over (f, A) with the last-period paths of a random selection of points
-    drawn in their cells (scaled to fit), the optimum marked."""
+    drawn in their cells (scaled to fit), the optimum marked; failed points (NaN cost) are hatched
+    red and never picked."""
     fs, amps, cost = sweep.frequencies_hz, sweep.amplitudes_mm, sweep.costs_mm
     df, da = (fs[1] - fs[0] if fs.size > 1 else 1.0), (amps[1] - amps[0] if amps.size > 1 else 1.0)
     fig, ax = plt.subplots(figsize=(7, 5.5))
     im = ax.imshow(cost, origin="lower", cmap="Greys", aspect="auto",
                    extent=(fs[0] - df / 2, fs[-1] + df / 2, amps[0] - da / 2, amps[-1] + da / 2))
     fig.colorbar(im, ax=ax, label="cost (mm)")
+    for i, j in zip(*np.nonzero(np.isnan(cost))):
+        ax.add_patch(plt.Rectangle((fs[j] - df / 2, amps[i] - da / 2), df, da, fill=False, hatch="xx", color="r", lw=0))
+    ok = np.flatnonzero(np.isfinite(cost))
     rng = np.random.default_rng(seed)
-    picks = rng.choice(cost.size, size=min(n_samples, cost.size), replace=False)
-    reach = max(np.abs(sweep.paths_mm).max(), np.abs(target).max(), 1e-12)
+    picks = rng.choice(ok, size=min(n_samples, ok.size), replace=False)
+    reach = max(np.abs(sweep.paths_mm.reshape(-1, *sweep.paths_mm.shape[2:])[ok]).max(initial=0.0), np.abs(target).max(), 1e-12)
     for flat in picks:
         i, j = np.unravel_index(flat, cost.shape)
         p = sweep.paths_mm[i, j]

@@ -3,20 +3,24 @@ robustness (thesis Eq. 4). Each map, and each error factor's seeds, is one batch
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 
 import numpy as np
 import torch
 
-from metarobo.errors import ConfigError, SimulationError
+from metarobo.effects.contact import void_angles_ref, wrap_angle
+from metarobo.errors import ConfigError
 from metarobo.geometry import Design, DesignError
-from metarobo.paths import COSTS, Target, periodicity, simulate_phases
+from metarobo.paths import COSTS, PhaseSamples, Target, periodicity, simulate_phases
 from metarobo.scene import Scene
 
-__all__ = ["SweepResult", "fa_sweep", "sweep_factors", "perturb", "RobustnessResult", "robustness", "PERTURBATION_MODES"]
+__all__ = ["DEFAULT_ERROR_FACTORS", "PERTURBATION_MODES", "RobustnessResult", "SweepResult", "fa_sweep", "failed_elements", "perturb", "robustness", "sweep_factors"]
 
 PERTURBATION_MODES = ("thesis", "block")
+#: error factors e_f of :func:`robustness` by default (the thesis's Fig. 5 D range)
+DEFAULT_ERROR_FACTORS = tuple(float(e) for e in np.round(np.linspace(0.0, 0.5, 11), 3))
 
 
 @dataclass
@@ -46,6 +50,35 @@ def _cost(paths: torch.Tensor, target: Target, cost: str, cost_options: dict | N
     return COSTS[cost](paths, target.points.to(paths), **(cost_options or {}))
 
 
+def failed_elements(scene: Scene, q: torch.Tensor) -> torch.Tensor:
+    """Batch elements ``(B,)`` whose trajectory ``q (B, n_t, n, 3)`` is non-finite or, at some output
+    time, has blocks pushed past the contact barrier's minimum angle (the check ``simulate`` makes
+    for the whole batch, here per element; e.g. a drive amplitude that crushes its neighbours)."""
+    bad = ~torch.isfinite(q).flatten(1).all(1)
+    contact = scene.effect("contact")
+    if contact is not None:
+        h = scene.design.hinges.to(q.device)
+        v1, v2 = void_angles_ref(scene.design.corners.to(q), h)  # (H,) or (B, H)
+        dth = q[:, :, h[:, 0], 2] - q[:, :, h[:, 2], 2]  # (B, n_t, H)
+        lowest = torch.minimum(wrap_angle(v1.unsqueeze(-2) + dth), wrap_angle(v2.unsqueeze(-2) - dth))
+        bad |= (lowest < math.radians(contact.min_angle_deg)).flatten(1).any(1)
+    return bad
+
+
+def _simulate_costs(scene: Scene, target: Target, f, a, n_periods: int, cost: str, cost_options: dict | None,
+                    simulate_kwargs: dict) -> tuple[PhaseSamples, torch.Tensor, torch.Tensor]:
+    """One batched simulation keeping the last two periods: phase samples, cost (B,) mm (NaN for
+    :func:`failed_elements`) and periodicity (B,) (NaN likewise)."""
+    kwargs = {**simulate_kwargs, "max_energy_error": None}  # failures are judged per element below
+    with torch.no_grad():
+        ph = simulate_phases(scene, f, a, target.n_points, n_periods, n_keep=2, **kwargs)
+        last = ph.last.to(torch.float64)
+        failed = failed_elements(scene, ph.trajectory.q)
+        costs = _cost(last, target, cost, cost_options).masked_fill(failed, math.nan)
+        per = periodicity(ph.samples.to(torch.float64), target.size_mm).masked_fill(failed, math.nan)
+    return ph, costs, per
+
+
 def fa_sweep(
     scene: Scene,
     target: Target,
@@ -59,17 +92,16 @@ def fa_sweep(
     **simulate_kwargs,
 ) -> SweepResult:
     """Cost of ``scene`` on an ``n x n`` grid of ``(f, A) = (f_opt, A_opt) x sweep_factors(n, step)``,
-    all points in ONE batched simulation."""
+    all points in ONE batched simulation of ``n_periods`` periods of each point's own frequency
+    (so all run as long as the lowest frequency needs). Points whose simulation fails
+    (:func:`failed_elements`) get a NaN cost and periodicity."""
     start = time.perf_counter()
     fs = frequency_hz * sweep_factors(n, step)
     amps = amplitude_mm * sweep_factors(n, step)
     A, F = np.meshgrid(amps, fs, indexing="ij")  # (na, nf)
-    with torch.no_grad():
-        ph = simulate_phases(scene, torch.as_tensor(F.ravel()), torch.as_tensor(A.ravel()), target.n_points, n_periods, **simulate_kwargs)
-        last = ph.last.to(torch.float64)
-        costs = _cost(last, target, cost, cost_options)
-        per = periodicity(ph.samples.to(torch.float64), target.size_mm)
+    ph, costs, per = _simulate_costs(scene, target, torch.as_tensor(F.ravel()), torch.as_tensor(A.ravel()), n_periods, cost, cost_options, simulate_kwargs)
     shape = (n, n)
+    last = ph.last.to(torch.float64)
     return SweepResult(fs, amps, costs.numpy().reshape(shape), last.numpy().reshape(*shape, -1, 2), per.numpy().reshape(shape), time.perf_counter() - start)
 
 
@@ -139,7 +171,7 @@ def robustness(
     target: Target,
     frequency_hz: float,
     amplitude_mm: float,
-    error_factors: np.ndarray | list[float] = tuple(np.round(np.linspace(0.0, 0.5, 11), 3)),
+    error_factors: np.ndarray | list[float] = DEFAULT_ERROR_FACTORS,
     n_seeds: int = 5,
     mode: str = "thesis",
     seed: int = 0,
@@ -149,8 +181,9 @@ def robustness(
     **simulate_kwargs,
 ) -> RobustnessResult:
     """Cost under random manufacturing errors (:func:`perturb`) for each error factor, ``n_seeds``
-    samples each; invalid designs are counted and skipped; the valid ones of one factor are
-    simulated as one batch."""
+    samples each; invalid designs (failing validation, or whose simulation fails:
+    :func:`failed_elements`) are counted and skipped; the valid ones of one factor are simulated as
+    one batch."""
     start = time.perf_counter()
     design = scene.design
     if n_seeds < 1:
@@ -159,19 +192,16 @@ def robustness(
     for k, e in enumerate(error_factors):
         corners = perturb(design.corners, float(e), n_seeds, seed + 1000 * k, mode)
         keep = _valid(design, corners)
-        c, path = np.zeros(0), None
+        c, first = np.zeros(0), None
         if keep:
-            try:
-                with torch.no_grad():
-                    ph = simulate_phases(scene.replace(design=design.with_corners(corners[keep])), frequency_hz, amplitude_mm, target.n_points, n_periods, **simulate_kwargs)
-                    last = ph.last.to(torch.float64)
-                    c = _cost(last, target, cost, cost_options).numpy()
-                    path = last[0].numpy()
-            except SimulationError:
-                keep = []
+            ph, ct, _ = _simulate_costs(scene.replace(design=design.with_corners(corners[keep])), target, frequency_hz, amplitude_mm,
+                                        n_periods, cost, cost_options, simulate_kwargs)
+            c = ct.numpy()
+            ok = np.flatnonzero(np.isfinite(c))
+            first = int(ok[0]) if ok.size else None
         finite = np.isfinite(c)
         costs.append(c[finite])
         bad.append(n_seeds - int(finite.sum()))
-        ex_c.append(corners[keep[0]].numpy() if keep else None)
-        ex_p.append(path)
+        ex_c.append(corners[keep[first]].numpy() if first is not None else None)
+        ex_p.append(ph.last[first].to(torch.float64).numpy() if first is not None else None)
     return RobustnessResult(np.asarray(error_factors, dtype=float), mode, costs, bad, ex_c, ex_p, time.perf_counter() - start)

@@ -10,11 +10,12 @@ import pytest
 import torch
 
 from metarobo.commands import optimize as cmd
+from metarobo.effects.contact import Contact
 from metarobo.errors import ConfigError, SimulationError
 from metarobo.geometry import DesignError
 from metarobo.optimize import Evaluation, load_history, optimize, problem_from_config
 from metarobo.paths import l2_cost, simulate_phases
-from metarobo.studies import fa_sweep, perturb, robustness
+from metarobo.studies import fa_sweep, failed_elements, perturb, robustness
 
 
 def tiny_config(**changes) -> dict:
@@ -175,14 +176,14 @@ def test_invalid_proposed_design_stops_cleanly(problem, tmp_path, monkeypatch):
 
 
 def test_failed_trial_simulation_is_rejected_not_fatal(problem, tmp_path, monkeypatch):
-    real = problem.evaluate
     calls = []
 
     def fail_second(x, gradient=True):
         calls.append(1)
         if len(calls) == 2:
             raise SimulationError("blocks were pushed 165 degrees past the contact barrier")
-        return real(x, gradient)
+        slope = np.full(problem.size, 0.01)  # a linear cost 1 + 0.01 sum(x - x0)
+        return Evaluation(1.0 + float(slope @ (x - problem.x0)), [0.0], [0.0], slope, None, 0.0)
 
     monkeypatch.setattr(problem, "evaluate", fail_second)
     res = optimize(problem, tmp_path / "h.jsonl", progress=False)
@@ -239,6 +240,16 @@ def test_batched_sweep_equals_single_runs(problem):
         ph = simulate_phases(sc, sw.frequencies_hz[j], sw.amplitudes_mm[i], 11, 2, **kw)
         single = float(l2_cost(ph.last, tgt.points))
         assert sw.costs_mm[i, j] == pytest.approx(single, rel=1e-3, abs=1e-6)
+
+
+def test_failed_elements_flags_crushed_and_non_finite_runs(problem):
+    sc = problem.scene.replace(effects=(*problem.scene.effects, Contact()))
+    q = torch.zeros(3, 4, sc.design.n_blocks, 3, dtype=torch.float64)
+    a, _, b, _ = sc.design.hinges[0].tolist()
+    q[1, 2, a, 2] = -1.5  # block a turned by -86 degrees: the void of 60 deg at rest at hinge 0 closes to -26 < -15 deg
+    q[2, 3, b, 0] = float("nan")
+    assert failed_elements(sc, q).tolist() == [False, True, True]
+    assert failed_elements(problem.scene, q).tolist() == [False, False, True]  # no contact effect: only non-finite
 
 
 def test_robustness_counts_invalid_designs(problem):

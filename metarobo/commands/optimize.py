@@ -165,6 +165,12 @@ def _figures(out: Path, problem: PathProblem, design, res, final, initial) -> No
 
 
 # ---------------------------------------------------------------------------- studies
+def _study_kwargs(problem: PathProblem) -> dict:
+    """Simulation settings of a study: the optimisation's, without torch.compile (a study is one
+    batched call, far shorter than the compile of its batch size)."""
+    return {**problem.sim.kwargs(None), "compile": False}
+
+
 def _optimized_problem(folder: str) -> PathProblem:
     path = Path(folder) / OPTIMIZED
     if not path.exists():
@@ -177,7 +183,7 @@ def run_sweep(args: argparse.Namespace) -> int:
     out = prepare_out_dir(Path(args.dir) / "sweep", force=args.force)
     cond = problem.conditions[0]
     sw = fa_sweep(problem.scene, cond.target, cond.frequency_hz, cond.amplitude_mm, n=args.n, step=args.step,
-                  n_periods=problem.sim.n_periods, cost=problem.opt.cost, cost_options=problem.opt.cost_options, **problem.sim.kwargs(None))
+                  n_periods=problem.sim.n_periods, cost=problem.opt.cost, cost_options=problem.opt.cost_options, **_study_kwargs(problem))
     np.savez(out / "sweep.npz", frequencies_hz=sw.frequencies_hz, amplitudes_mm=sw.amplitudes_mm, costs_mm=sw.costs_mm,
              paths_mm=sw.paths_mm, periodicity=sw.periodicity, target_mm=cond.target.points.numpy())
     i, j = np.unravel_index(np.nanargmin(sw.costs_mm), sw.costs_mm.shape)
@@ -201,7 +207,7 @@ def run_robustness(args: argparse.Namespace) -> int:
     errors = np.round(np.linspace(0.0, args.max_error, args.n_errors), 6)
     rb = robustness(problem.scene, cond.target, cond.frequency_hz, cond.amplitude_mm, errors, n_seeds=args.seeds, mode=args.mode,
                     seed=args.seed, n_periods=problem.sim.n_periods, cost=problem.opt.cost, cost_options=problem.opt.cost_options,
-                    **problem.sim.kwargs(None))
+                    **_study_kwargs(problem))
     stats = rb.stats()
     write_json(out / "robustness.json", {"mode": args.mode, "seeds": args.seeds, "seed": args.seed, "wall_s": rb.wall_s, "per_error_factor": stats})
     np.savez(out / "robustness.npz", error_factors=rb.error_factors, n_invalid=np.array(rb.n_invalid),
