@@ -120,7 +120,8 @@ def _surrogate_vs_history(problem, sur, history: Path) -> dict:
     from training.surrogate import load_surrogate
 
     module = load_surrogate(sur.checkpoint)
-    records = load_history(history)
+    # failed trial simulations are in the history with null costs: nothing to compare there
+    records = [r for r in load_history(history) if r.get("costs_mm") is not None and None not in r["costs_mm"]]
     corners = torch.stack([problem.unpack(torch.as_tensor(r["x"], dtype=torch.float64))[0].corners for r in records])
     with torch.no_grad():
         pred = surrogate_costs(module, problem, corners).numpy()
