@@ -265,6 +265,19 @@ def parse_formats(values: list[str] | None) -> tuple[str, ...]:
     return tuple(f for f in FORMATS if f in asked)
 
 
+def actuated_blocks(path: str | Path) -> list[int]:
+    """Blocks a run folder's ``config.yaml`` drives (drives, then both ends of each strut), in
+    order; empty for a design file or a folder without a config."""
+    from metarobo.scene import load_config, scene_from_config
+
+    config = Path(path) / "config.yaml"
+    if not Path(path).is_dir() or not config.exists():
+        return []
+    scene = scene_from_config(load_config(config))
+    blocks = [d.block for d in scene.drives] + [b for st in scene.struts for b in (st.block_a, st.block_b)]
+    return list(dict.fromkeys(blocks))
+
+
 def si_pins(actuated: list[int]) -> tuple[tuple[int, float], ...]:
     """SI pin holes for the actuated blocks: the first gets 1.6 mm, the second 2 mm."""
     if len(actuated) > len(SI_PIN_DIAMETERS_MM):

@@ -6,6 +6,7 @@ import json
 import math
 import xml.etree.ElementTree as ET
 import zipfile
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -179,3 +180,17 @@ def test_cli_end_to_end(tmp_path, monkeypatch, capsys, small: Design) -> None:
     assert "unknown export format(s) obj" in capsys.readouterr().err
     assert cli.main(["export", str(run), "--out", str(tmp_path / "y"), "--pin", "99:2"]) == 2
     assert "unknown pin block id 99" in capsys.readouterr().err
+
+
+def test_run_folder_pins_go_to_the_blocks_its_config_drives(tmp_path) -> None:
+    from metarobo.fabricate import actuated_blocks
+    from metarobo.scene import load_config, scene_from_config
+
+    config = Path(__file__).resolve().parents[1] / "experiments" / "demo_small.yaml"
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "config.yaml").write_text(config.read_text())
+    scene = scene_from_config(load_config(config))
+    scene.design.save(run / "design.npy")
+    assert actuated_blocks(run) == [d.block for d in scene.drives]
+    assert actuated_blocks(run / "design.npy") == []  # a bare design file names no actuator

@@ -9,6 +9,7 @@ from metarobo.fabricate import (
     FORMATS,
     SI_PIN_DIAMETERS_MM,
     FabricationParams,
+    actuated_blocks,
     export,
     load_design_input,
     parse_formats,
@@ -73,8 +74,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--actuated", type=_block_ids, action="extend", default=[], metavar="IDS",
-        help=f"actuated blocks get the SI pin holes {' and '.join(f'{v:g}' for v in SI_PIN_DIAMETERS_MM)} mm (in that order)",
+        help=f"actuated blocks get the SI pin holes {' and '.join(f'{v:g}' for v in SI_PIN_DIAMETERS_MM)} mm (in that order);"
+        " default for a run folder: the blocks its config drives (--no-pins: none)",
     )
+    p.add_argument("--no-pins", action="store_true", help="no SI pin holes at the run's actuated blocks")
     p.add_argument(
         "--clamp-tab", type=_block_ids, action="extend", default=[], metavar="IDS",
         help="boundary blocks that get an outward clamp tab; repeatable or comma list",
@@ -87,13 +90,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     design = load_design_input(args.design)
+    actuated = args.actuated or ([] if args.no_pins else actuated_blocks(args.design))
     params = FabricationParams(
         plate_thickness=args.thickness,
         hinge_width=args.hinge_width,
         hinge_thickness=args.hinge_thickness,
         anchor=args.anchor,
         clearance=args.clearance,
-        pins=tuple(args.pin) + si_pins(args.actuated),
+        pins=tuple(args.pin) + si_pins(actuated),
         clamp_tabs=tuple(args.clamp_tab),
         nozzle=args.nozzle,
         bed=args.bed,
@@ -101,6 +105,8 @@ def run(args: argparse.Namespace) -> int:
     result = export(design, args.out, parse_formats(args.format), params, labels=args.labels, force=args.force)
     r = result.report
     print(f"exported {design.n_cols} x {design.n_rows} design to {result.out_dir}: {', '.join(f.name for f in result.files)}")
+    if actuated:
+        print("SI pin holes at the actuated blocks: " + ", ".join(f"block {b} {d:g} mm" for b, d in si_pins(actuated)))
     print(
         f"extent {r['extent_mm'][0]:.1f} x {r['extent_mm'][1]:.1f} mm (bed {params.bed[0]:g} x {params.bed[1]:g}),"
         f" min wall {_mm(r['min_wall_mm'])}, min gap {_mm(r['min_gap_mm'])},"
