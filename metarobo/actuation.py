@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 from metarobo.signals import Signal
 
-__all__ = ["Clamp", "PrescribedMotion", "Strut", "DOF_NAMES", "dof_index"]
+__all__ = ["DOF_NAMES", "Clamp", "PrescribedMotion", "Strut", "dof_index"]
 
 DOF_NAMES = ("x", "y", "theta")
 

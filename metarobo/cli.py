@@ -9,9 +9,10 @@ import importlib
 import pkgutil
 import sys
 
+
 def command_modules() -> list[str]:
     """Every module in :mod:`metarobo.commands` is a verb (sorted, so ``--help`` is stable)."""
-    import metarobo.commands as commands
+    from metarobo import commands
 
     return sorted(f"metarobo.commands.{m.name}" for m in pkgutil.iter_modules(commands.__path__) if not m.name.startswith("_"))
 

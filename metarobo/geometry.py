@@ -18,16 +18,16 @@ import numpy as np
 import torch
 
 __all__ = [
+    "DEFAULT_AREAL_DENSITY",
+    "BondShifts",
     "Design",
     "DesignError",
+    "FreeCorners",
     "MassProperties",
-    "rotating_squares",
     "hinge_topology",
     "mass_properties",
+    "rotating_squares",
     "validate",
-    "FreeCorners",
-    "BondShifts",
-    "DEFAULT_AREAL_DENSITY",
 ]
 
 #: PLA plate about 5 mm thick, in Mg/mm^2 (tonne per square millimetre).
@@ -97,10 +97,10 @@ class Design:
             raise DesignError(f"unknown {what} id {block!r}: the {self.n_cols} x {self.n_rows} grid has ids 0..{self.n_blocks - 1}")
         return b
 
-    def to(self, dtype: torch.dtype | None = None, device: torch.device | str | None = None) -> "Design":
+    def to(self, dtype: torch.dtype | None = None, device: torch.device | str | None = None) -> Design:
         return Design(self.corners.to(dtype=dtype, device=device), self.n_cols, self.n_rows)
 
-    def with_corners(self, corners: torch.Tensor) -> "Design":
+    def with_corners(self, corners: torch.Tensor) -> Design:
         return Design(corners, self.n_cols, self.n_rows)
 
     def hinge_vectors(self) -> torch.Tensor:
@@ -108,10 +108,10 @@ class Design:
         h = self.hinges.to(self.corners.device)
         return self.corners[..., h[:, 2], h[:, 3], :] - self.corners[..., h[:, 0], h[:, 1], :]
 
-    def mass_properties(self, areal_density: float | torch.Tensor = DEFAULT_AREAL_DENSITY) -> "MassProperties":
+    def mass_properties(self, areal_density: float | torch.Tensor = DEFAULT_AREAL_DENSITY) -> MassProperties:
         return mass_properties(self.corners, areal_density)
 
-    def validate(self, min_hinge_length: float = 1e-3) -> "Design":
+    def validate(self, min_hinge_length: float = 1e-3) -> Design:
         """Raise :class:`DesignError` naming the first bad block or hinge; return self if valid."""
         validate(self, min_hinge_length=min_hinge_length)
         return self
@@ -138,7 +138,7 @@ class Design:
             raise DesignError(f"unknown design file type {path.suffix!r} (use .npy or .csv)")
 
     @classmethod
-    def load(cls, path: str | Path, n_cols: int | None = None, n_rows: int | None = None) -> "Design":
+    def load(cls, path: str | Path, n_cols: int | None = None, n_rows: int | None = None) -> Design:
         """Load corner coordinates from ``.npy`` ((n_rows, n_cols, 4, 2) or (n_blocks, 4, 2) with
         ``n_cols``/``n_rows`` given) or ``.csv`` (columns block,col,row,corner,x_mm,y_mm)."""
         path = Path(path)

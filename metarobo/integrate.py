@@ -25,7 +25,7 @@ from torch.utils.checkpoint import checkpoint as torch_checkpoint
 
 from metarobo.errors import SimulationError
 
-__all__ = ["SYMPLECTIC", "integrate", "IntegrationResult", "is_symplectic"]
+__all__ = ["SYMPLECTIC", "IntegrationResult", "integrate", "is_symplectic"]
 
 SYMPLECTIC = ("verlet", "euler")
 TORCHDIFFEQ_ALIASES = {"euler_explicit": "euler"}
@@ -225,7 +225,7 @@ def _torchdiffeq(system, z0, p0, t_out, solver, dt, rtol, atol, adjoint, powers,
     kwargs = dict(rtol=rtol, atol=atol, method=method, options=opts)
     if adjoint:
         slots = system.grad_slots()
-        solve = lambda leaves: torchdiffeq.odeint_adjoint(func, y0, t_out, adjoint_params=tuple(leaves), **kwargs)  # noqa: E731
+        solve = lambda leaves: torchdiffeq.odeint_adjoint(func, y0, t_out, adjoint_params=tuple(leaves), **kwargs)
         y = _AdjointSolve.apply(slots, solve, *[group[0][2] for group in slots])
     else:
         y = torchdiffeq.odeint(func, y0, t_out, **kwargs)

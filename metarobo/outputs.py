@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["OutputExistsError", "prepare_out_dir", "write_json", "to_jsonable"]
+__all__ = ["OutputExistsError", "prepare_out_dir", "to_jsonable", "write_json"]
 
 
 class OutputExistsError(FileExistsError):

@@ -7,14 +7,14 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-import torch  # noqa: E402
-from matplotlib.collections import PolyCollection  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
+import torch
+from matplotlib.collections import PolyCollection
 
-from metarobo.geometry import mass_properties  # noqa: E402
+from metarobo.geometry import mass_properties
 
-__all__ = ["deformed_corners", "draw_structure", "plot_simulation", "animate"]
+__all__ = ["animate", "deformed_corners", "draw_structure", "plot_simulation"]
 
 
 def deformed_corners(corners: torch.Tensor, q: torch.Tensor) -> np.ndarray:

@@ -6,11 +6,11 @@ Scenes load from plain YAML/TOML experiment configs (see ``experiments/``)."""
 from __future__ import annotations
 
 import dataclasses
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import tomllib
 import yaml
 
 from metarobo.actuation import Clamp, PrescribedMotion, Strut
@@ -20,7 +20,7 @@ from metarobo.errors import ConfigError
 from metarobo.geometry import DEFAULT_AREAL_DENSITY, Design, rotating_squares
 from metarobo.signals import make_signal
 
-__all__ = ["Scene", "load_config", "scene_from_config", "grid_block"]
+__all__ = ["Scene", "grid_block", "load_config", "scene_from_config"]
 
 
 @dataclass(frozen=True)
@@ -68,7 +68,7 @@ class Scene:
         if len(set(names)) != len(names):
             raise ConfigError(f"an effect is listed twice: {names}")
 
-    def replace(self, **changes: Any) -> "Scene":
+    def replace(self, **changes: Any) -> Scene:
         return dataclasses.replace(self, **changes)
 
     def effect(self, name: str) -> Effect | None:
@@ -185,7 +185,7 @@ def scene_from_config(cfg: dict, design: Design | None = None) -> Scene:
     design = design or _design_from_config(cfg)
     design.validate()
     nc, nr = design.n_cols, design.n_rows
-    blk = lambda s: grid_block(s, nc, nr)  # noqa: E731
+    blk = lambda s: grid_block(s, nc, nr)
     try:
         clamps = [Clamp(blk(c["block"]), tuple(c.get("dofs", ("x", "y", "theta")))) if isinstance(c, dict) else Clamp(blk(c)) for c in cfg.get("clamps", [])]
         drives = []

@@ -14,7 +14,7 @@ from typing import ClassVar
 import numpy as np
 import torch
 
-__all__ = ["Signal", "RaisedCosine", "Sine", "Triangle", "Sampled", "make_signal", "SIGNALS"]
+__all__ = ["SIGNALS", "RaisedCosine", "Sampled", "Signal", "Sine", "Triangle", "make_signal"]
 
 Tensorish = float | torch.Tensor
 
@@ -46,7 +46,7 @@ class Signal:
         """Tensors of this signal (for batching, dtype moves and adjoint parameters)."""
         return {}
 
-    def to(self, dtype: torch.dtype, device: torch.device | str | None = None) -> "Signal":
+    def to(self, dtype: torch.dtype, device: torch.device | str | None = None) -> Signal:
         return self
 
     @property
@@ -76,8 +76,8 @@ class _Periodic(Signal):
     def parameters(self) -> dict[str, torch.Tensor]:
         return {k: v for k, v in (("frequency_hz", self.frequency_hz), ("amplitude_mm", self.amplitude_mm)) if isinstance(v, torch.Tensor)}
 
-    def to(self, dtype: torch.dtype, device: torch.device | str | None = None) -> "_Periodic":
-        conv = lambda v: v.to(dtype=dtype, device=device) if isinstance(v, torch.Tensor) else v  # noqa: E731
+    def to(self, dtype: torch.dtype, device: torch.device | str | None = None) -> _Periodic:
+        conv = lambda v: v.to(dtype=dtype, device=device) if isinstance(v, torch.Tensor) else v
         return type(self)(conv(self.frequency_hz), conv(self.amplitude_mm))
 
     def _fa(self, t: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -143,7 +143,7 @@ class Sampled(Signal):
     def parameters(self) -> dict[str, torch.Tensor]:
         return {}
 
-    def to(self, dtype: torch.dtype, device: torch.device | str | None = None) -> "Sampled":
+    def to(self, dtype: torch.dtype, device: torch.device | str | None = None) -> Sampled:
         return Sampled(self.times_s.to(dtype=dtype, device=device), self.positions_mm.to(dtype=dtype, device=device))
 
     def evaluate(self, t):

@@ -13,7 +13,7 @@ from metarobo.integrate import integrate, is_symplectic
 from metarobo.scene import Scene
 from metarobo.system import System
 
-__all__ = ["simulate", "Trajectory", "stable_step", "DEFAULT_SOLVER", "DEFAULT_CFL"]
+__all__ = ["DEFAULT_CFL", "DEFAULT_SOLVER", "Trajectory", "simulate", "stable_step"]
 
 DEFAULT_SOLVER = "verlet"
 #: default dt * omega_max for the fixed-step schemes (linear stability limit: 2). 0.5 keeps a wide

@@ -53,7 +53,7 @@ class System:
         h = self.hinges
         self.v0 = self.corners[:, h[:, 2], h[:, 3]] - self.corners[:, h[:, 0], h[:, 1]]
         self.l0 = self.v0.norm(dim=-1)
-        conv = lambda a: dataclasses.replace(a, signal=a.signal.to(dtype, self.device))  # noqa: E731
+        conv = lambda a: dataclasses.replace(a, signal=a.signal.to(dtype, self.device))
         self.dofs = DofMap(
             self.n_blocks,
             list(scene.clamps),

@@ -34,4 +34,4 @@ def random_state(n_blocks, batch=1, scale=0.3, seed=0, dtype=torch.float64):
     return q, qd
 
 
-__all__ = ["small_scene", "random_state", "Hinges", "GroundDamping", "RelativeDamping", "Contact"]
+__all__ = ["Contact", "GroundDamping", "Hinges", "RelativeDamping", "random_state", "small_scene"]

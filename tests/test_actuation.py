@@ -4,8 +4,8 @@ import math
 
 import pytest
 import torch
-
 from conftest import GroundDamping, Hinges
+
 from metarobo.actuation import Clamp, PrescribedMotion, Strut
 from metarobo.geometry import rotating_squares
 from metarobo.scene import Scene
@@ -65,8 +65,8 @@ def test_signal_derivatives():
 
 def test_bad_inputs():
     d = rotating_squares(3, 3)
-    from metarobo.geometry import DesignError
     from metarobo.errors import ConfigError
+    from metarobo.geometry import DesignError
 
     with pytest.raises(DesignError, match="unknown clamped block id 12"):
         Scene(d, (Hinges(),), clamps=(Clamp(12),))

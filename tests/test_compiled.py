@@ -3,8 +3,8 @@ systems of the same shapes (opt-in: pytest -m slow; compiling costs tens of seco
 
 import pytest
 import torch
-
 from conftest import small_scene
+
 from metarobo.simulate import simulate
 
 

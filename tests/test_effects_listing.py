@@ -1,8 +1,8 @@
 """A scene simulates only the effects it lists."""
 
 import pytest
-
 from conftest import Contact, GroundDamping, Hinges, RelativeDamping, small_scene
+
 from metarobo.effects.contact import ContactTerm
 from metarobo.effects.ground_damping import GroundDampingTerm
 from metarobo.effects.relative_damping import RelativeDampingTerm

@@ -3,8 +3,15 @@ dissipation function), at random large-deformation states."""
 
 import pytest
 import torch
+from conftest import (
+    Contact,
+    GroundDamping,
+    Hinges,
+    RelativeDamping,
+    random_state,
+    small_scene,
+)
 
-from conftest import Contact, GroundDamping, Hinges, RelativeDamping, random_state, small_scene
 from metarobo.kinematics import compute_kinematics
 from metarobo.system import System
 

@@ -4,7 +4,13 @@ import numpy as np
 import pytest
 import torch
 
-from metarobo.geometry import BondShifts, Design, DesignError, FreeCorners, rotating_squares
+from metarobo.geometry import (
+    BondShifts,
+    Design,
+    DesignError,
+    FreeCorners,
+    rotating_squares,
+)
 
 
 def test_rotating_squares_hinges_and_mass():

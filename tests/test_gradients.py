@@ -1,8 +1,8 @@
 """Gradients (autograd through Verlet, continuous adjoint) against central finite differences."""
 
 import torch
-
 from conftest import Contact, GroundDamping, Hinges, small_scene
+
 from metarobo.actuation import PrescribedMotion
 from metarobo.signals import RaisedCosine
 from metarobo.simulate import simulate
@@ -43,7 +43,7 @@ def _fd(fun, params, which, index, h):
 
 def test_verlet_gradients_match_finite_differences():
     dt = 2e-5
-    fun = lambda *p: _cost(*p, dt=dt)  # noqa: E731
+    fun = lambda *p: _cost(*p, dt=dt)
     params = [p.requires_grad_(True) for p in _params()]
     fun(*params).backward()
     grads = [p.grad.clone() for p in params]

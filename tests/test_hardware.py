@@ -17,12 +17,20 @@ from metarobo import cli
 from metarobo.errors import ConfigError
 from metarobo.hardware.emulator import EmulatedController, LoopbackEmulator, PtyEmulator
 from metarobo.hardware.limits import XLA_5_55_1250, LimitError
-from metarobo.hardware.mcaplog import ACTION, COMMANDED, MEASURED, RunLog, load_actuation, read_log, summarize
+from metarobo.hardware.mcaplog import (
+    ACTION,
+    COMMANDED,
+    MEASURED,
+    RunLog,
+    load_actuation,
+    read_log,
+    summarize,
+)
 from metarobo.hardware.protocol import (
     FAULTS,
     Status,
-    accel_to_acce,
     acce_to_accel,
+    accel_to_acce,
     encode,
     mm_to_counts,
     parse_line,

@@ -4,8 +4,8 @@ import math
 
 import pytest
 import torch
-
 from conftest import Contact, Hinges, small_scene
+
 from metarobo.actuation import PrescribedMotion
 from metarobo.geometry import Design
 from metarobo.simulate import simulate

@@ -4,8 +4,8 @@ import math
 
 import pytest
 import torch
-
 from conftest import Contact, GroundDamping, Hinges, small_scene
+
 from metarobo.actuation import Clamp, PrescribedMotion
 from metarobo.errors import SimulationError
 from metarobo.geometry import Design

@@ -20,7 +20,7 @@ class Effect:
 
     name: ClassVar[str] = "effect"
 
-    def bind(self, system: "System") -> "Term":
+    def bind(self, system: System) -> Term:
         raise NotImplementedError
 
     def config(self) -> dict:
@@ -46,7 +46,7 @@ class Term:
         return None
 
 
-def as_param(value, system: "System", n_items: int, what: str, positive: bool = True) -> torch.Tensor:
+def as_param(value, system: System, n_items: int, what: str, positive: bool = True) -> torch.Tensor:
     """Broadcastable parameter of shape (1 or B, n_items): accepts a scalar, a per-item 1-D tensor
     of length ``n_items``, or a per-design tensor of shape (B, 1) / (B, n_items)."""
     t = torch.as_tensor(value, dtype=system.dtype, device=system.device)

@@ -33,9 +33,9 @@ def _signed_angle(u: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
 def void_angles_ref(corners: torch.Tensor, hinges: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """Reference void angles (rad), each (..., n_hinges), of a design's corners (..., n, 4, 2)."""
     a, p, b, q = hinges.unbind(-1)
-    nxt = lambda i: (i + 1) % 4  # noqa: E731
-    prv = lambda i: (i + 3) % 4  # noqa: E731
-    ca = lambda blk, i: corners[..., blk, i, :]  # noqa: E731
+    nxt = lambda i: (i + 1) % 4
+    prv = lambda i: (i + 3) % 4
+    ca = lambda blk, i: corners[..., blk, i, :]
     void1 = _signed_angle(ca(b, prv(q)) - ca(b, q), ca(a, nxt(p)) - ca(a, p))
     void2 = _signed_angle(ca(a, prv(p)) - ca(a, p), ca(b, nxt(q)) - ca(b, q))
     return void1, void2
@@ -52,7 +52,7 @@ class Contact(Effect):
 
     name = "contact"
 
-    def bind(self, system) -> "ContactTerm":
+    def bind(self, system) -> ContactTerm:
         if not self.min_angle_deg < self.cutoff_angle_deg:
             raise ValueError(f"contact: min_angle_deg ({self.min_angle_deg}) must be below cutoff_angle_deg ({self.cutoff_angle_deg})")
         return ContactTerm(self, system)

@@ -36,7 +36,7 @@ class GroundDamping(Effect):
 
     name = "ground_damping"
 
-    def bind(self, system) -> "GroundDampingTerm":
+    def bind(self, system) -> GroundDampingTerm:
         return GroundDampingTerm(self, system)
 
 

@@ -17,7 +17,7 @@ import torch
 from metarobo.effects.base import Effect, Term, add_pair_forces, as_param
 from metarobo.kinematics import Kinematics, cross2
 
-__all__ = ["Hinges", "STIFFNESS_SETS"]
+__all__ = ["STIFFNESS_SETS", "Hinges"]
 
 #: Thesis SI Table 2: k_stretch (N/mm), k_shear (N/mm), k_rot (N*mm/rad)
 STIFFNESS_SETS = {
@@ -38,12 +38,12 @@ class Hinges(Effect):
     name = "hinges"
 
     @classmethod
-    def preset(cls, which: str) -> "Hinges":
+    def preset(cls, which: str) -> Hinges:
         if which not in STIFFNESS_SETS:
             raise ValueError(f"unknown stiffness set {which!r}; choose one of {sorted(STIFFNESS_SETS)}")
         return cls(*STIFFNESS_SETS[which])
 
-    def bind(self, system) -> "HingeTerm":
+    def bind(self, system) -> HingeTerm:
         return HingeTerm(self, system)
 
 

@@ -31,7 +31,7 @@ class RelativeDamping(Effect):
 
     name = "relative_damping"
 
-    def bind(self, system) -> "RelativeDampingTerm":
+    def bind(self, system) -> RelativeDampingTerm:
         return RelativeDampingTerm(self, system)
 
 

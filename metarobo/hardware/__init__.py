@@ -11,4 +11,4 @@
 from metarobo.hardware.limits import XLA_5_55_1250, LimitError, StageLimits
 from metarobo.hardware.mcaplog import load_actuation
 
-__all__ = ["LimitError", "StageLimits", "XLA_5_55_1250", "load_actuation"]
+__all__ = ["XLA_5_55_1250", "LimitError", "StageLimits", "load_actuation"]

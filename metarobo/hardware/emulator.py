@@ -29,6 +29,7 @@ import serial
 
 from metarobo.hardware.limits import XLA_5_55_1250, StageLimits
 from metarobo.hardware.protocol import (
+    ProtocolError,
     Status,
     acce_to_accel,
     accel_to_acce,
@@ -38,7 +39,6 @@ from metarobo.hardware.protocol import (
     parse_line,
     speed_to_sspd,
     sspd_to_speed,
-    ProtocolError,
 )
 
 __all__ = ["EmulatedController", "LoopbackEmulator", "LoopbackSerial", "PtyEmulator", "StageModel"]
@@ -218,7 +218,7 @@ class _EmulatorThread:
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._serve, name=type(self).__name__, daemon=True)
 
-    def __enter__(self) -> "_EmulatorThread":
+    def __enter__(self) -> _EmulatorThread:
         self._thread.start()
         return self
 

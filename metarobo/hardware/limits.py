@@ -15,7 +15,7 @@ import numpy as np
 
 from metarobo.errors import ConfigError
 
-__all__ = ["LimitError", "SegmentDemand", "StageLimits", "WAVEFORMS", "XLA_5_55_1250"]
+__all__ = ["WAVEFORMS", "XLA_5_55_1250", "LimitError", "SegmentDemand", "StageLimits"]
 
 #: waveforms a schedule segment may use
 WAVEFORMS = ("triangle", "sine")

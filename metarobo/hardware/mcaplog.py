@@ -39,9 +39,9 @@ from metarobo.errors import ConfigError
 from metarobo.outputs import OutputExistsError, to_jsonable
 
 __all__ = [
+    "TOPICS",
     "LogContents",
     "RunLog",
-    "TOPICS",
     "format_summary",
     "load_actuation",
     "read_log",
@@ -121,7 +121,7 @@ class RunLog:
         self._closed = False
         self._sequence = 0
 
-    def __enter__(self) -> "RunLog":
+    def __enter__(self) -> RunLog:
         return self
 
     def __exit__(self, *exc_info: object) -> None:

@@ -37,7 +37,12 @@ import numpy as np
 import yaml
 
 from metarobo.errors import ConfigError
-from metarobo.hardware.limits import WAVEFORMS, XLA_5_55_1250, SegmentDemand, StageLimits
+from metarobo.hardware.limits import (
+    WAVEFORMS,
+    XLA_5_55_1250,
+    SegmentDemand,
+    StageLimits,
+)
 from metarobo.hardware.mcaplog import RunLog, refuse_existing, summarize
 from metarobo.hardware.protocol import status_names
 from metarobo.hardware.xeryon import Sample, XeryonStage
@@ -84,14 +89,14 @@ class Schedule:
     @classmethod
     def constant(
         cls, frequency_hz: float, amplitude_mm: float, duration_s: float, moving_mass_g: float, waveform: str = "triangle"
-    ) -> "Schedule":
+    ) -> Schedule:
         """One segment of constant (f, A)."""
         return cls(moving_mass_g, (Segment(frequency_hz, amplitude_mm, duration_s, waveform),))
 
     @classmethod
     def from_signal(
         cls, t_s: np.ndarray, position_mm: np.ndarray, moving_mass_g: float, design: str | None = None
-    ) -> "Schedule":
+    ) -> Schedule:
         """A sampled position signal (s, mm), e.g. a policy rollout's actuator positions; time is
         shifted to start at 0."""
         t_s = np.asarray(t_s, float)

@@ -17,9 +17,10 @@ from __future__ import annotations
 import sys
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import serial
 
@@ -114,7 +115,7 @@ class XeryonStage:
         self.stop_sent = False
 
     # -- lifecycle ---------------------------------------------------------------------------
-    def __enter__(self) -> "XeryonStage":
+    def __enter__(self) -> XeryonStage:
         try:
             self.open()
         except BaseException:
