@@ -37,7 +37,9 @@ def stage_lag_s(t_s: np.ndarray, x_mm: np.ndarray, signal: Triangle, max_lag_s: 
     return float(lags[best]), rms[best]
 
 
-def roundtrip(scene: Scene, frequency_hz: float, amplitude_mm: float, n_periods: float, log: Path, cfl: float = 0.5) -> dict:
+def roundtrip(
+    scene: Scene, frequency_hz: float, amplitude_mm: float, n_periods: float, log: Path, cfl: float = 0.5, poll_ms: int = 5
+) -> dict:
     """Replay (f, A) as a triangle schedule on the emulator, drive the scene's strut with the
     logged positions (shifted by the stage lag) and with the ideal triangle; return the figures."""
     duration = n_periods / frequency_hz
@@ -45,7 +47,7 @@ def roundtrip(scene: Scene, frequency_hz: float, amplitude_mm: float, n_periods:
     gaps = []
     for attempt in range(3):  # the replay runs in real time: a host busy elsewhere stalls its threads
         with LoopbackEmulator(EmulatedController(moving_mass_g=MOVING_MASS_G)) as emulator:
-            run_replay(schedule, emulator.serial, log, force=True)
+            run_replay(schedule, emulator.serial, log, force=True, poll_ms=poll_ms)
         t_s, x_mm = load_actuation(log)
         gaps.append(float(np.diff(t_s).max()))
         if gaps[-1] <= MAX_SAMPLE_GAP_S:
@@ -99,12 +101,17 @@ def test_small_strut_scene_roundtrip(tmp_path):
 
 
 @pytest.mark.slow
-def test_walker_best_constant_schedule_roundtrip_within_0p2_mm(tmp_path):
-    """experiments/walker.yaml (its solver step and number of periods) at the thesis optimum
-    (15.35 Hz, 2.0 mm)."""
+@pytest.mark.parametrize(
+    ("frequency_hz", "amplitude_mm"),
+    [(24.0, 0.778), (15.35, 2.0)],  # the best constant schedule of `metarobo eval-policy` (see
+    # checkpoints/walker_ppo/MODEL_CARD.md) and the thesis's walker optimum
+)
+def test_walker_best_constant_schedule_roundtrip_within_0p2_mm(tmp_path, frequency_hz, amplitude_mm):
+    """experiments/walker.yaml (its solver step and number of periods) driven by a constant
+    schedule replayed through the emulated stage, with a 1 ms encoder stream."""
     cfg = load_config(ROOT / "experiments" / "walker.yaml")
     scene = scene_from_config(cfg)
     n_periods = float(cfg["simulation"]["n_periods"])
-    res = roundtrip(scene, 15.35, 2.0, n_periods, tmp_path / "walker.mcap", cfl=float(cfg["simulation"]["cfl"]))
+    res = roundtrip(scene, frequency_hz, amplitude_mm, n_periods, tmp_path / "walker.mcap", cfl=float(cfg["simulation"]["cfl"]), poll_ms=1)
     print(f"walker round trip: {res}")
     assert res["foot_rms_mm"] < 0.2

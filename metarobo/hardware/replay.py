@@ -289,13 +289,15 @@ def run_replay(
     settings: str | Path | None = None,
     config: dict[str, Any] | None = None,
     limits: StageLimits = XLA_5_55_1250,
+    poll_ms: int = 5,
 ) -> dict[str, Any]:
     """Validate ``schedule``, then replay it on the stage at ``port`` (path, URL or serial-like
     object) with a log at ``log_path``; return the log's summary. Nothing reaches the port when
-    the schedule is infeasible; the stage is sent STOP on every exit path."""
+    the schedule is infeasible; the stage is sent STOP on every exit path. ``poll_ms``: period of
+    the controller's EPOS/STAT stream (ms), i.e. the encoder log's resolution in time."""
     schedule.validate(limits)
     refuse_existing(log_path, force)
-    stage = XeryonStage(port, schedule.moving_mass_g, limits, settings=settings)
+    stage = XeryonStage(port, schedule.moving_mass_g, limits, settings=settings, poll_ms=poll_ms)
     stage.connect()  # a port that cannot be opened leaves no log behind
     try:
         log = RunLog(log_path, force=force)
