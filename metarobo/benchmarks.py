@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import hashlib
 import os
 import statistics
@@ -11,6 +10,7 @@ from pathlib import Path
 
 import torch
 
+from metarobo.bench_accuracy import differentiable_scene
 from metarobo.scene import load_config, scene_from_config
 from metarobo.simulate import simulate, simulation_options
 from metarobo.system import System
@@ -76,17 +76,6 @@ def reference_path(config: str, scene, opts: dict) -> torch.Tensor:
     return path
 
 
-def _with_actuation_leaves(scene, dtype):
-    """The scene with its corners and first drive's f, A as gradient leaves (returned too)."""
-    corners = scene.design.corners.to(dtype).clone().requires_grad_(True)
-    drive = scene.drives[0]
-    sig = drive.signal
-    f = torch.tensor(float(sig.frequency_hz), dtype=dtype, requires_grad=True)
-    a = torch.tensor(float(sig.amplitude_mm), dtype=dtype, requires_grad=True)
-    sc = scene.replace(design=scene.design.with_corners(corners), drives=(dataclasses.replace(drive, signal=type(sig)(f, a)), *scene.drives[1:]))
-    return sc, (corners, f, a)
-
-
 def _perturbed(scene, n: int, jitter_mm: float = 0.1, seed: int = 0):
     """``n`` designs: the scene's with every corner moved by U[-jitter, jitter] mm."""
     g = torch.Generator().manual_seed(seed)
@@ -112,18 +101,15 @@ def speed(config: str, repeats: int = 5, compile: bool = True, batch: int = 64) 
     def forward(sc, dtype=torch.float64):
         return lambda: simulate(sc, **{**opts, "dtype": dtype})
 
-    def gradient(dtype=torch.float64):
-        def run():
-            sc, leaves = _with_actuation_leaves(scene, dtype)
-            (simulate(sc, **{**opts, "dtype": dtype}).endeffector_path() ** 2).mean().backward()
-            return [x.grad for x in leaves]
-
-        return run
+    def gradient():
+        sc, leaves = differentiable_scene(scene)
+        (simulate(sc, **opts).endeffector_path() ** 2).mean().backward()
+        return [x.grad for x in leaves]
 
     first_fwd, fwd = median_after_first(forward(scene))
     traj = simulate(scene, **opts)
     err = float((traj.endeffector_path() - reference_path(config, scene, opts)).norm(dim=-1).max())
-    first_grad, grad = median_after_first(gradient())
+    first_grad, grad = median_after_first(gradient)
     many = _perturbed(scene, batch)
     ratios = {}
     for name, dtype in (("", torch.float64), ("_float32", torch.float32)):

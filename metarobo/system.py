@@ -82,13 +82,9 @@ class System:
         return self._hinge_term
 
     def _infer_batch(self) -> int:
-        sizes = {self.corners.shape[0]}
+        sizes = {self.corners.shape[0], *self._term_batch_sizes()}
         for sig in self.dofs.signals:
             sizes.add(int(torch.Size(sig.batch_shape).numel()) if sig.batch_shape else 1)
-        for term in self.terms:
-            for v in vars(term).values():
-                if isinstance(v, torch.Tensor) and v.dim() >= 2 and v.is_floating_point():
-                    sizes.add(v.shape[0])
         sizes.discard(1)
         if len(sizes) > 1:
             raise ValueError(f"inconsistent batch sizes in the scene: {sorted(sizes)} (each batched quantity needs the same B)")
@@ -200,12 +196,16 @@ class System:
 
     def _param_batch(self) -> int:
         """Number of distinct designs/materials in the batch (batched drive signals excluded)."""
-        sizes = {self.corners.shape[0], self.mass_full.shape[0]}
-        for term in self.terms:
-            for v in vars(term).values():
-                if isinstance(v, torch.Tensor) and v.dim() >= 2 and v.is_floating_point():
-                    sizes.add(v.shape[0])
-        return max(sizes)
+        return max({self.corners.shape[0], self.mass_full.shape[0], *self._term_batch_sizes()})
+
+    def _term_batch_sizes(self) -> set[int]:
+        """Leading sizes of the effect terms' per-design tensors (2-D and up, floating point)."""
+        return {
+            v.shape[0]
+            for term in self.terms
+            for v in vars(term).values()
+            if isinstance(v, torch.Tensor) and v.dim() >= 2 and v.is_floating_point()
+        }
 
 
 def _lanczos_omega(matvec, B: int, n: int, dtype, device) -> float:
