@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 import torch
 import trimesh
-from manifold3d import CrossSection, FillRule, Manifold
+from manifold3d import CrossSection, Manifold
 from shapely import STRtree
 from shapely.geometry import LineString, MultiPolygon, Point, Polygon
 from shapely.geometry.polygon import orient
@@ -415,7 +415,7 @@ def _cross_section(geom: Polygon | MultiPolygon) -> CrossSection:
         poly = orient(poly)  # exterior CCW, holes CW
         contours.append(np.asarray(poly.exterior.coords)[:-1])
         contours.extend(np.asarray(r.coords)[:-1] for r in poly.interiors)
-    return CrossSection(contours, FillRule.NonZero)
+    return CrossSection(contours)  # default fill rule Positive: exteriors CCW (+1), holes CW (0)
 
 
 def _prism(geom: Polygon | MultiPolygon, z0: float, z1: float) -> Manifold:
