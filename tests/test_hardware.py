@@ -22,6 +22,7 @@ from metarobo.hardware.mcaplog import (
     COMMANDED,
     MEASURED,
     RunLog,
+    cadence_times,
     load_actuation,
     read_log,
     summarize,
@@ -207,6 +208,26 @@ def test_streamed_sine_replay(tmp_path):
     t_s, x_mm = load_actuation(tmp_path / "sine.mcap")
     assert t_s[0] < 0.02 and t_s[-1] == pytest.approx(0.4, abs=0.05)
     assert x_mm.shape == t_s.shape
+
+
+def test_cadence_times_undo_receive_jitter_and_keep_times_they_cannot_explain():
+    rng = np.random.default_rng(0)
+    true = 0.1 + 0.005 * 1.0002 * np.arange(400)  # a controller clock 200 ppm slow
+    received = true + 0.004 + rng.exponential(0.0015, true.size)  # link latency plus host scheduling
+    fitted = cadence_times(received, 0.005)
+    spread = lambda e: float(np.std(e))
+    assert spread(fitted - true) < 1e-4 < spread(received - true) / 10
+    lost = np.delete(received, np.arange(150, 160))  # ten samples lost: the index no longer tells the time
+    assert np.array_equal(cadence_times(lost, 0.005), lost)
+
+
+def test_emulated_stream_keeps_the_controller_cadence_when_the_host_is_late():
+    ctrl = EmulatedController()
+    ctrl.handle("POLI=5", 0.0), ctrl.handle("INFO=1", 0.0)
+    ctrl.advance(0.0)
+    burst = ctrl.advance(0.0231)  # the serving thread was descheduled for 23 ms
+    assert burst.count(b"EPOS=") == 4  # samples due at 5, 10, 15 and 20 ms, none skipped
+    assert ctrl.advance(0.0249) == b"" and ctrl.advance(0.0251).count(b"EPOS=") == 1
 
 
 def test_dropped_connection_stops_the_run_with_a_clear_error_and_a_readable_log(tmp_path):

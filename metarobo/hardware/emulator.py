@@ -45,6 +45,7 @@ __all__ = ["EmulatedController", "LoopbackEmulator", "LoopbackSerial", "PtyEmula
 
 PHYSICS_STEP_S = 1e-4  # s, integration step of the model
 SERVE_TICK_S = 5e-4  # s, longest wait for input between model updates
+STREAM_RESYNC_S = 1.0  # s: a stream this far behind restarts from now instead of catching up
 
 
 class StageModel:
@@ -138,7 +139,7 @@ class EmulatedController:
         self.received: list[tuple[float, str]] = []
         self.settings: dict[str, str] = {"SOFT": "metarobo-emulator", "SRNO": "0", "INFO": "0", "POLI": "200"}
         self._last_s: float | None = None
-        self._next_poll_s = 0.0
+        self._next_poll_s: float | None = None
 
     def handle(self, line: str, now_s: float) -> bytes:
         """Apply one received line; return the reply bytes."""
@@ -190,18 +191,32 @@ class EmulatedController:
         return str(values.get(tag, self.settings.get(tag, "0")))
 
     def advance(self, now_s: float) -> bytes:
-        """Step the model up to ``now_s`` (s); return the EPOS/STAT lines streamed meanwhile."""
+        """Step the model up to ``now_s`` (s); return the EPOS/STAT lines streamed meanwhile.
+
+        The stream runs on the controller's own clock, one sample every ``POLI`` ms, each the
+        position at its own instant, as a controller's timer does: a host (or this emulator's
+        thread) that is late gets the samples it missed in a burst, not fewer samples."""
+        streaming = self.settings["INFO"] != "0"
+        period = max(1, int(self.settings["POLI"])) * 1e-3
+        if not streaming or self._next_poll_s is None or now_s - self._next_poll_s > STREAM_RESYNC_S:
+            self._next_poll_s = now_s if streaming else None
+        out = b""
+        while self._next_poll_s is not None and self._next_poll_s <= now_s:
+            self._step_to(self._next_poll_s)
+            out += encode("STAT", int(self.model.status())) + encode("EPOS", self.model.epos_counts())
+            self._next_poll_s += period
+        self._step_to(now_s)
+        return out
+
+    def _step_to(self, t_s: float) -> None:
         if self._last_s is not None:
-            remaining = now_s - self._last_s
+            remaining = t_s - self._last_s
             while remaining > 0:
                 dt = min(PHYSICS_STEP_S, remaining)
                 self.model.step(dt)
                 remaining -= dt
-        self._last_s = now_s
-        if self.settings["INFO"] == "0" or now_s < self._next_poll_s:
-            return b""
-        self._next_poll_s = now_s + max(1, int(self.settings["POLI"])) * 1e-3
-        return encode("STAT", int(self.model.status())) + encode("EPOS", self.model.epos_counts())
+        if self._last_s is None or t_s > self._last_s:
+            self._last_s = t_s
 
 
 class _EmulatorThread:

@@ -42,6 +42,7 @@ __all__ = [
     "TOPICS",
     "LogContents",
     "RunLog",
+    "cadence_times",
     "format_summary",
     "load_actuation",
     "read_log",
@@ -208,18 +209,52 @@ def read_log(path: str | Path) -> LogContents:
     return contents
 
 
-def load_actuation(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
+def load_actuation(path: str | Path, dejitter: bool = True) -> tuple[np.ndarray, np.ndarray]:
     """Measured actuation of a run, for a simulation's sampled-signal input: (t_s in s from the
     schedule's start, encoder position in mm), cut to the schedule's start and end events when
-    the log has them (a log cut short keeps everything after the start)."""
+    the log has them (a log cut short keeps everything after the start).
+
+    The controller streams one encoder sample every ``poll_ms`` on its own clock, but the log
+    holds the times the host *received* them, which scatter by the host's scheduling (a ms or
+    more on a busy machine: 0.075 mm at 75 mm/s). With ``dejitter`` and a start event that names
+    ``poll_ms``, the samples are put back on the controller's cadence: times a + b k fitted to
+    the k-th sample's receive time (b absorbs clock drift). Where that does not fit (a residual
+    over two periods: samples lost, or query replies mixed in), the receive times are kept."""
     contents = read_log(path)
     t_s, position_mm = contents.series(MEASURED, "position_mm")
-    events = {row["action"]: row["t_s"] for row in reversed(contents.messages.get(ACTION, []))}
-    start, end = events.get("start", -np.inf), events.get("end", np.inf)
+    actions = contents.messages.get(ACTION, [])
+    events = {row["action"]: row for row in reversed(actions)}
+    start = events["start"]["t_s"] if "start" in events else -np.inf
+    end = events["end"]["t_s"] if "end" in events else np.inf
     keep = (t_s >= start) & (t_s <= end)
     if not keep.any():
         raise ConfigError(f"{path} has no {MEASURED} messages during the schedule")
-    return t_s[keep] - (start if np.isfinite(start) else t_s[keep][0]), position_mm[keep]
+    t_s, position_mm = t_s[keep], position_mm[keep]
+    poll_ms = events.get("start", {}).get("detail", {}).get("poll_ms")
+    if dejitter and poll_ms and t_s.size >= 3:
+        t_s = cadence_times(t_s, 1e-3 * float(poll_ms))
+    return t_s - (start if np.isfinite(start) else t_s[0]), position_mm
+
+
+def cadence_times(received_s: np.ndarray, period_s: float, window: int = 25) -> np.ndarray:
+    """Times (s) of consecutive stream samples on the controller's cadence, from the times the
+    host received them: a line a + b k through the earliest arrival of every ``window`` samples
+    (arrivals are only ever late, so their lower envelope is the sending clock; b absorbs clock
+    drift). ``received_s`` is returned unchanged where it cannot be explained that way: a slope
+    more than 1 % off the nominal period, an envelope point a quarter period off the line (a lost
+    sample shifts all later ones by a whole period), or a sample earlier than the line."""
+    n = received_s.size
+    k = np.arange(n, dtype=float)
+    if n < 2 * window:
+        return received_s
+    starts = np.arange(0, n - window + 1, window)
+    idx = np.array([i + int(np.argmin(received_s[i : i + window] - k[i : i + window] * period_s)) for i in starts])
+    slope, offset = np.polyfit(k[idx], received_s[idx], 1)
+    fitted = offset + slope * k
+    envelope_off = np.abs(received_s[idx] - fitted[idx]).max()
+    if abs(slope / period_s - 1.0) > 0.01 or envelope_off > period_s / 4 or (received_s - fitted).min() < -period_s / 4:
+        return received_s
+    return fitted
 
 
 def tracking_error(contents: LogContents, max_lag_s: float = 0.05) -> dict[str, float]:

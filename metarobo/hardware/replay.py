@@ -233,7 +233,9 @@ def drive(schedule: Schedule, stage: XeryonStage, log: RunLog, rate_hz: float = 
         wakes = np.union1d(wakes, schedule.turn_times_s() + 1e-6)
     wakes = np.append(wakes, schedule.duration_s)
     t0 = stage.now_s()
-    log.action(t0, "start", mode="stream" if stream else "targets", rate_hz=rate_hz, duration_s=schedule.duration_s)
+    log.action(
+        t0, "start", mode="stream" if stream else "targets", rate_hz=rate_hz, duration_s=schedule.duration_s, poll_ms=stage.poll_ms
+    )
     current, target, t = -1, math.nan, 0.0
     try:
         while True:
