@@ -8,6 +8,7 @@ forces for a batch of states in one call (no Python loops over blocks or hinges)
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import torch
 
@@ -169,11 +170,40 @@ class System:
         batch: sqrt of the top eigenvalue of M^-1/2 K M^-1/2, K the Hessian of the stored energy over
         the DOFs that move (free and strut-driven), lever-arm terms included. One vectorised
         Hessian for all designs (the designs are independent, so each basis vector probes all)."""
+        op = self._modal_operator()
+        if op is None:
+            return 0.0
+        matvec, B, nm = op
+        if nm > DENSE_HESSIAN_MAX:
+            return _lanczos_omega(matvec, B, nm, self.dtype, self.device)
+        lam = torch.linalg.eigvalsh(self._dense_modal_matrix(matvec, B, nm))
+        return float(lam.max().clamp_min(0).sqrt())
+
+    def natural_frequencies_hz(self, k: int = 6) -> torch.Tensor:
+        """The ``k`` lowest natural frequencies (Hz) of the linearised system at rest with its
+        clamps and drives held (B, k), ascending; rigid-body modes of an unclamped scene are 0
+        (a strut's length constraint and pinned midpoint are not imposed: its blocks move freely).
+        A drive frequency near one of them is where the response is dynamic rather than
+        quasi-static. Dense eigensolver up to ``DENSE_HESSIAN_MAX`` moving DOFs, else Lanczos."""
+        op = self._modal_operator()
+        if op is None:
+            return torch.zeros(self._param_batch(), 0, dtype=self.dtype)
+        matvec, B, nm = op
+        k = min(k, nm)
+        if nm > DENSE_HESSIAN_MAX:
+            lam = _lanczos_lowest(matvec, B, nm, k, self.dtype, self.device)
+        else:
+            lam = torch.linalg.eigvalsh(self._dense_modal_matrix(matvec, B, nm))[:, :k].cpu()
+        return lam.clamp_min(0).sqrt() / (2 * math.pi)
+
+    def _modal_operator(self):
+        """(matvec, B, n_moving): x (B, n) -> M^-1/2 K M^-1/2 x over the moving DOFs at rest, K the
+        stored energy's Hessian (no autograd graph kept); None when nothing moves."""
         n3 = self.n_blocks * 3
         moving = (self.dofs.damped_mask.reshape(-1) > 0).nonzero().squeeze(-1)
         nm = moving.numel()
         if nm == 0:
-            return 0.0
+            return None
         B = self._param_batch()
         t = torch.zeros((), dtype=self.dtype, device=self.device)
 
@@ -183,16 +213,21 @@ class System:
             return self.stored_energy(kin).sum()
 
         with torch.no_grad():
-            x0 = torch.zeros(B, nm, dtype=self.dtype, device=self.device)
-            _, hvp = torch.func.vjp(torch.func.grad(energy), x0)
+            _, hvp = torch.func.vjp(torch.func.grad(energy), torch.zeros(B, nm, dtype=self.dtype, device=self.device))
             m = self.mass_full.reshape(self.mass_full.shape[0], -1)[:, moving].expand(B, nm)
-            s = m.rsqrt()
-            if nm > DENSE_HESSIAN_MAX:
-                return _lanczos_omega(lambda v: s * hvp(s * v)[0], B, nm, self.dtype, self.device)
-            basis = torch.eye(nm, dtype=self.dtype, device=self.device).unsqueeze(1).expand(nm, B, nm)
-            K = torch.func.vmap(hvp)(basis)[0].transpose(0, 1)  # (B, nm, nm)
-            lam = torch.linalg.eigvalsh(s.unsqueeze(-1) * K * s.unsqueeze(-2))
-        return float(lam.max().clamp_min(0).sqrt())
+        s = m.rsqrt()
+
+        def matvec(v: torch.Tensor) -> torch.Tensor:
+            with torch.no_grad():
+                return s * hvp(s * v)[0]
+
+        return matvec, B, nm
+
+    def _dense_modal_matrix(self, matvec, B: int, nm: int) -> torch.Tensor:
+        """M^-1/2 K M^-1/2 as (B, n, n), every column in one vectorised call."""
+        basis = torch.eye(nm, dtype=self.dtype, device=self.device).unsqueeze(1).expand(nm, B, nm)
+        with torch.no_grad():
+            return torch.func.vmap(matvec)(basis).transpose(0, 1)
 
     def _param_batch(self) -> int:
         """Number of distinct designs/materials in the batch (batched drive signals excluded)."""
@@ -208,14 +243,14 @@ class System:
         }
 
 
-def _lanczos_omega(matvec, B: int, n: int, dtype, device) -> float:
-    """sqrt of the largest eigenvalue over the batch of the symmetric operators ``matvec`` (a batch of
-    vectors (B, n) -> (B, n)), by scipy's ARPACK Lanczos, one design at a time (relative
-    tolerance 1e-6, ample for a step size; tens to hundreds of Hessian-vector products)."""
+def _lanczos_eigs(matvec, B: int, n: int, k: int, which: str, dtype, device) -> torch.Tensor:
+    """``k`` extreme eigenvalues (B, k), ascending, of the batch of symmetric operators ``matvec``
+    ((B, n) -> (B, n)), by scipy's ARPACK Lanczos one design at a time (relative tolerance
+    1e-6; tens to hundreds of operator calls). ``which``: "LA" largest, "SA" smallest."""
     import numpy as np
     from scipy.sparse.linalg import LinearOperator, eigsh
 
-    worst = 0.0
+    out = []
     for b in range(B):
         def mv(v, b=b):
             x = torch.zeros(B, n, dtype=dtype, device=device)
@@ -223,6 +258,16 @@ def _lanczos_omega(matvec, B: int, n: int, dtype, device) -> float:
             return matvec(x)[b].cpu().numpy()
 
         op = LinearOperator((n, n), matvec=mv, dtype=np.float64)
-        lam = eigsh(op, k=1, which="LA", tol=1e-6, ncv=40, return_eigenvectors=False)
-        worst = max(worst, float(np.sqrt(max(lam.max(), 0.0))))
-    return worst
+        lam = eigsh(op, k=k, which=which, tol=1e-6, ncv=max(40, 2 * k + 1), return_eigenvectors=False)
+        out.append(np.sort(lam))
+    return torch.as_tensor(np.stack(out), dtype=dtype)
+
+
+def _lanczos_omega(matvec, B: int, n: int, dtype, device) -> float:
+    """sqrt of the largest eigenvalue over the batch (rad/s for the modal operator)."""
+    return float(_lanczos_eigs(matvec, B, n, 1, "LA", dtype, device).max().clamp_min(0).sqrt())
+
+
+def _lanczos_lowest(matvec, B: int, n: int, k: int, dtype, device) -> torch.Tensor:
+    """The ``k`` smallest eigenvalues (B, k), ascending."""
+    return _lanczos_eigs(matvec, B, n, k, "SA", dtype, device)

@@ -41,3 +41,17 @@ def test_bad_config_is_one_clear_line(tmp_path, capsys):
     assert main(["simulate", str(cfg), "--out", str(tmp_path / "o")]) == 2
     assert "unknown block id 99" in capsys.readouterr().err
     assert main(["simulate", str(tmp_path / "missing.yaml"), "--out", str(tmp_path / "o2")]) == 2
+
+
+def test_modes_reports_natural_frequencies_beside_the_drive(tmp_path, capsys):
+    cfg = tmp_path / "scene.yaml"
+    cfg.write_text(CONFIG)
+    assert main(["modes", str(cfg), "-n", "3", "--json"]) == 0
+    res = json.loads(capsys.readouterr().out)
+    hz = res["natural_frequencies_hz"]
+    assert len(hz) == 3 and 0 < hz[0] <= hz[1] <= hz[2] and res["n_rigid_body_modes"] == 0
+    assert res["drive_frequencies_hz"] == [40.0] and res["drive_over_first_elastic"][0] == 40.0 / hz[0]
+    assert main(["modes", str(cfg)]) == 0
+    assert "x the first elastic mode" in capsys.readouterr().out
+    assert main(["modes", str(cfg), "-n", "0"]) == 2
+    assert "--n-modes must be at least 1" in capsys.readouterr().err

@@ -107,6 +107,20 @@ def test_small_amplitude_frequency_matches_eigenfrequency():
     expected = 1e-4 / mode.abs().max() * torch.cos(omega * tr.t)
     assert torch.allclose(amp, expected, atol=2e-3 * float(expected.abs().max()))
     assert omega < sys_.omega_max() + 1e-6
+    hz = sys_.natural_frequencies_hz(3)[0]
+    assert torch.allclose(hz, lam[:3].clamp_min(0).sqrt() / (2 * math.pi), rtol=1e-9)
+
+
+def test_natural_frequencies_by_lanczos_match_the_dense_solver(monkeypatch):
+    import metarobo.system as system_module
+
+    sc = small_scene(n_cols=4, n_rows=3, effects=(Hinges(),))
+    dense = System(sc).natural_frequencies_hz(4)
+    top = System(sc).omega_max()
+    monkeypatch.setattr(system_module, "DENSE_HESSIAN_MAX", 0)
+    assert torch.allclose(System(sc).natural_frequencies_hz(4), dense, rtol=1e-5)
+    assert System(sc).omega_max() == pytest.approx(top, rel=1e-5)
+    assert float(dense[0, 0]) > 0  # the clamps hold the scene: no rigid-body modes
 
 
 def test_energy_balance_with_damping_and_drive():
