@@ -5,10 +5,10 @@ that it is held inside the two blocks it joins, steel pins in holes at the actua
 200 x 200 mm print bed. All lengths are in mm and in the design's own coordinates (nothing is
 moved, so exported layouts read back to the exact design).
 
-Hinge strip of hinge ``(a, p, b, q)``: a rectangle of width ``hinge_width`` centred on the line
-from corner ``p`` of block ``a`` to corner ``q`` of block ``b``, extended by ``anchor`` beyond each
-corner into the block interior. Between the blocks the TPU is the bare hinge; inside them it fills
-a slit (the strip footprint grown by ``clearance``) cut through the bottom ``hinge_thickness +
+Hinge strip of hinge ``(a, p, b, q)``: a band of width ``hinge_width`` along the line from corner
+``p`` of block ``a`` to corner ``q`` of block ``b`` (the bare hinge), continued by ``anchor`` into
+each block along the bisector of the corner it leaves from (round bends at the corners). Between
+the blocks the TPU is the bare hinge; inside them it fills (the strip footprint grown by ``clearance``) cut through the bottom ``hinge_thickness +
 clearance`` of the plate (both bodies sit on the bed at z = 0).
 
 Outputs: ``layout.svg`` / ``layout.dxf`` (blocks, strips, holes, clamp tabs, optional labels),
@@ -298,15 +298,45 @@ def _rectangle(start: np.ndarray, end: np.ndarray, extend: float, half_width: fl
     return Polygon([s - n, e - n, e + n, s + n]), cap_s, cap_e
 
 
+def _into_block(corners: np.ndarray, block: int, corner: int) -> np.ndarray:
+    """Unit vector from a block's corner into the block along the bisector of its corner angle."""
+    c = corners[block]
+    u1, u2 = c[(corner - 1) % 4] - c[corner], c[(corner + 1) % 4] - c[corner]
+    d = u1 / np.linalg.norm(u1) + u2 / np.linalg.norm(u2)
+    return d / np.linalg.norm(d)
+
+
+def _strip_path(corners: np.ndarray, hinge: np.ndarray, reach: float) -> np.ndarray:
+    """Centre line of a hinge strip (mm): ``reach`` into block a along its corner's bisector, the
+    bare hinge from corner p to corner q, ``reach`` into block b along its corner's bisector. The
+    bisector keeps the anchor inside the block whatever way the hinge points (an optimised design
+    turns its hinges by up to 90 degrees against the corners they join) and the PLA beside it as
+    thick as the corner angle allows."""
+    a, p, b, q = (int(v) for v in hinge)
+    start, end = corners[a, p], corners[b, q]
+    return np.stack([start + reach * _into_block(corners, a, p), start, end, end + reach * _into_block(corners, b, q)])
+
+
+def _strip_polygon(path: np.ndarray, half_width: float) -> tuple[Polygon, LineString, LineString]:
+    """Footprint of a strip along ``path`` (flat ends, round bends) and its end caps (mm)."""
+    poly = LineString(path).buffer(half_width, cap_style="flat", join_style="round", quad_segs=8)
+    caps = []
+    for tip, inner in ((path[0], path[1]), (path[-1], path[-2])):
+        d = (tip - inner) / np.linalg.norm(tip - inner)
+        n = np.array([-d[1], d[0]]) * half_width
+        caps.append(LineString([tip - n, tip + n]))
+    return poly, caps[0], caps[1]
+
+
 def _hinge_strips(corners: np.ndarray, hinges: np.ndarray, params: FabricationParams) -> list[HingeStrip]:
     strips = []
     half = params.hinge_width / 2
-    for k, (a, p, b, q) in enumerate(hinges):
-        start, end = corners[a, p], corners[b, q]
-        strip, _, _ = _rectangle(start, end, params.anchor, half)
-        slit, cap_a, cap_b = _rectangle(start, end, params.anchor + params.clearance, half + params.clearance)
-        length = float(np.linalg.norm(end - start))
-        strips.append(HingeStrip(k, (int(a), int(b)), length, strip, slit, (cap_a, cap_b)))
+    for k, hinge in enumerate(hinges):
+        a, p, b, q = (int(v) for v in hinge)
+        strip, _, _ = _strip_polygon(_strip_path(corners, hinge, params.anchor), half)
+        slit, cap_a, cap_b = _strip_polygon(_strip_path(corners, hinge, params.anchor + params.clearance), half + params.clearance)
+        length = float(np.linalg.norm(corners[b, q] - corners[a, p]))
+        strips.append(HingeStrip(k, (a, b), length, strip, slit, (cap_a, cap_b)))
     return strips
 
 

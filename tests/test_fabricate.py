@@ -13,7 +13,8 @@ import pytest
 import torch
 import trimesh
 from manifold3d import Manifold, Mesh64
-from shapely.geometry import LineString, Polygon
+from shapely.geometry import LineString, Point, Polygon
+from shapely.ops import unary_union
 
 from metarobo import cli
 from metarobo.errors import ConfigError
@@ -44,18 +45,31 @@ def _manifold(mesh: trimesh.Trimesh) -> Manifold:
                            tri_verts=np.ascontiguousarray(mesh.faces, dtype=np.uint32)))
 
 
+def _strip_footprint(corners: np.ndarray, hinge: list[int], half: float, reach: float) -> Polygon:
+    """Bare hinge band plus an anchor of ``reach`` mm into each block along its corner's bisector,
+    joined by discs at the corners: built piece by piece, independently of the exporter's path buffer."""
+    a, i, b, j = hinge
+
+    def inward(block: int, corner: int) -> np.ndarray:
+        c = corners[block]
+        d = sum((c[(corner + s) % 4] - c[corner]) / np.linalg.norm(c[(corner + s) % 4] - c[corner]) for s in (-1, 1))
+        return d / np.linalg.norm(d)
+
+    start, end = corners[a, i], corners[b, j]
+    pieces = [LineString([start, end]).buffer(half, cap_style="flat"), Point(start).buffer(half, 64), Point(end).buffer(half, 64)]
+    pieces += [LineString([x, x + reach * inward(blk, k)]).buffer(half, cap_style="flat") for x, blk, k in ((start, a, i), (end, b, j))]
+    return unary_union(pieces)
+
+
 def _expected_pla_volume(design: Design, p: FabricationParams) -> float:
     """Block areas x thickness minus slits (strip + clearance) and pin holes, from shapely alone."""
     corners = design.corners.numpy()
     blocks = [Polygon(c) for c in corners]
     volume = sum(b.area for b in blocks) * p.plate_thickness
     slit_height = min((p.hinge_thickness or p.plate_thickness) + p.clearance, p.plate_thickness)
-    for a, i, b, j in design.hinges.tolist():
-        start, end = corners[a, i], corners[b, j]
-        d = (end - start) / np.linalg.norm(end - start)
-        reach = p.anchor + p.clearance
-        slit = LineString([start - reach * d, end + reach * d]).buffer(p.hinge_width / 2 + p.clearance, cap_style="flat")
-        volume -= (slit.intersection(blocks[a]).area + slit.intersection(blocks[b]).area) * slit_height
+    for h in design.hinges.tolist():
+        slit = _strip_footprint(corners, h, p.hinge_width / 2 + p.clearance, p.anchor + p.clearance)
+        volume -= (slit.intersection(blocks[h[0]]).area + slit.intersection(blocks[h[2]]).area) * slit_height
     volume -= sum(math.pi * (dia / 2) ** 2 for _, dia in p.pins) * p.plate_thickness
     return volume
 
@@ -74,8 +88,9 @@ def test_bodies_watertight_volumes_and_disjoint(small: Design, params: Fabricati
     assert bodies.pla.is_watertight and bodies.tpu.is_watertight
     expected = _expected_pla_volume(small, params)
     assert bodies.pla.volume == pytest.approx(expected, rel=5e-3)
-    strip_length = 0.15 * 15.0 + 2 * params.anchor
-    assert bodies.tpu.volume == pytest.approx(small.n_hinges * strip_length * params.hinge_width * params.strip_height, rel=1e-6)
+    corners = small.corners.numpy()
+    strips = sum(_strip_footprint(corners, h, params.hinge_width / 2, params.anchor).area for h in small.hinges.tolist())
+    assert bodies.tpu.volume == pytest.approx(strips * params.strip_height, rel=1e-3)  # 64-gon discs vs the exporter's
     overlap = (_manifold(bodies.pla) ^ _manifold(bodies.tpu)).volume()
     assert overlap < 1e-6 * bodies.pla.volume
 
@@ -84,11 +99,11 @@ def test_report_numbers_and_warnings(small: Design) -> None:
     layout = build_layout(small, FabricationParams(pins=((5, 1.6),)))
     report = manufacturability_report(layout, build_bodies(layout))
     assert report["bed_fit"] and report["warnings"] == []
-    # anchor end: 2 mm along a ray 30 deg off the block edge, strip half-width 0.5 mm
-    assert report["min_wall_mm"] == pytest.approx(2 * math.sin(math.radians(30)) - 0.5 * math.cos(math.radians(30)))
+    # anchor end: 2 mm along the bisector of a 90 deg corner, strip half-width 0.5 mm
+    assert report["min_wall_mm"] == pytest.approx(2 * math.sin(math.radians(45)) - 0.5 * math.cos(math.radians(45)))
     assert report["min_gap_mm"] > report["nozzle_mm"]
 
-    long_anchor = build_layout(small, FabricationParams(anchor=12.0))
+    long_anchor = build_layout(small, FabricationParams(anchor=20.0))  # past the block diagonal
     kinds = {w["kind"] for w in manufacturability_report(long_anchor, build_bodies(long_anchor))["warnings"]}
     assert "anchor_leaves_block" in kinds
 
