@@ -53,16 +53,26 @@ class IntegrationResult:
 DIVERGENCE_BOUND = 1e6
 
 
-def _check_finite(system, z, p, t_value: float) -> None:
-    good = torch.isfinite(z) & torch.isfinite(p) & (z.abs() < DIVERGENCE_BOUND)
+#: output intervals between divergence checks of the fixed-step loop (each check syncs with the
+#: device); a failed check looks back for the first bad output, so the error names its time
+CHECK_EVERY = 16
+
+
+def _check_finite(system, zs: list[torch.Tensor], ps: list[torch.Tensor], t_host: list[float], first: int) -> None:
+    """Raise :class:`SimulationError` naming the first output ``k >= first`` whose state is
+    non-finite or beyond ``DIVERGENCE_BOUND``; ``zs[k]``/``ps[k]`` are the states at ``t_host[k]``."""
+    Z, P = torch.stack(zs[first:]), torch.stack(ps[first:])
+    good = torch.isfinite(Z) & torch.isfinite(P) & (Z.abs() < DIVERGENCE_BOUND)  # (n, B, n_z)
     ok = good.all(-1)
     if bool(ok.all()):
         return
-    bad_b = int((~ok).nonzero()[0])
-    k = int((~good[bad_b]).nonzero()[0])
-    block, coord = system.dofs.block_of_z(k)
+    k = int((~ok).any(-1).nonzero()[0])
+    bad_b = int((~ok[k]).nonzero()[0])
+    j = int((~good[k, bad_b]).nonzero()[0])
+    k += first
+    block, coord = system.dofs.block_of_z(j)
     raise SimulationError(
-        f"non-finite or diverging state at t = {t_value:.6g} s (batch element {bad_b}, block {block}, {coord});"
+        f"non-finite or diverging state at t = {t_host[k]:.6g} s (batch element {bad_b}, block {block}, {coord});"
         " likely cause: a step too large for the stiffest mode (lower dt or use an adaptive solver),"
         " an inverted block or contact violation at large rotations, or unbounded resonant growth"
     )
@@ -71,6 +81,19 @@ def _check_finite(system, z, p, t_value: float) -> None:
 #: most fixed steps traced into one compiled graph (longer graphs compile for minutes; fewer pay
 #: the graph's call overhead more often)
 UNROLL = 16
+#: chunk sizes are multiples of this: an optimisation that moves f (and with it the steps per
+#: output interval) then meets a few graph sizes instead of every size from 1 to UNROLL (each new
+#: size is a compile of minutes on a CPU), for at most QUANTUM - 1 extra steps per chunk
+CHUNK_QUANTUM = 2
+
+
+def chunk_plan(min_steps: int) -> tuple[int, int]:
+    """(number of chunks, steps per chunk) for an output interval that needs at least
+    ``min_steps`` steps: equal chunks of at most ``UNROLL`` steps, each a multiple of
+    ``CHUNK_QUANTUM`` (or a single step)."""
+    n_chunks = -(-min_steps // UNROLL)
+    per = -(-min_steps // n_chunks)
+    return n_chunks, (per if per == 1 else CHUNK_QUANTUM * -(-per // CHUNK_QUANTUM))
 
 
 def _steps(system, solver: str, m_const, z, p, D, W, f, pw, t0, h, n_steps: int, powers: bool):
@@ -105,24 +128,29 @@ def _steps(system, solver: str, m_const, z, p, D, W, f, pw, t0, h, n_steps: int,
     return z, p, D, W, f, pw
 
 
-_compiled_steps = None
+_compiled_steps: dict[bool, object] = {}
 
 
-def compiled_steps():
+def compiled_steps(device_type: str = "cpu"):
     """:func:`_steps` under ``torch.compile`` (built on first use; one graph per batch size, dtype,
-    grad mode and number of steps; the first call of each pays the compile)."""
-    global _compiled_steps
-    if _compiled_steps is None:
+    grad mode and number of steps; the first call of each pays the compile). On the CPU the graph
+    wrapper is generated as C++ (inductor's ``cpp_wrapper``): the Python wrapper's ~200 buffer
+    allocations per call cost more than the kernel itself (bench scene, one thread: forward
+    0.27 -> 0.16 s, value and gradient 1.2 -> 0.9 s, measured beside another job). Other devices
+    keep the default wrapper (not measured here: no GPU)."""
+    cpu = device_type == "cpu"
+    if cpu not in _compiled_steps:
         import torch._dynamo
 
         torch._dynamo.config.cache_size_limit = max(torch._dynamo.config.cache_size_limit, 64)
-        _compiled_steps = torch.compile(_steps, dynamic=False)
-    return _compiled_steps
+        _compiled_steps[cpu] = torch.compile(_steps, dynamic=False, options={"cpp_wrapper": True} if cpu else None)
+    return _compiled_steps[cpu]
 
 
 def _fixed_step(system, z0, p0, t_out, dt_target, solver, powers, checkpoint, compile=False):
-    """Symplectic fixed-step loop; dt divides each output interval evenly (within 1e-9)."""
-    step_fn = compiled_steps() if compile else _steps
+    """Symplectic fixed-step loop; dt divides each output interval evenly (within 1e-9), in
+    :func:`chunk_plan`'s chunks."""
+    step_fn = compiled_steps(z0.device.type) if compile else _steps
     B = z0.shape[0]
     z, p = z0, p0
     D, W = z0.new_zeros(B), z0.new_zeros(B)
@@ -131,31 +159,30 @@ def _fixed_step(system, z0, p0, t_out, dt_target, solver, powers, checkpoint, co
     t_host = t_out.detach().cpu().tolist()
     m_const = None if system.dofs.struts else system.dofs.mass_z(None)  # masses only vary with struts
     f = pw = None
+    checked = 0
     if solver == "verlet":
         _, f, _, pw = system.rhs(t_out[0], z, p, powers)
         evals += 1
     for k in range(len(t_host) - 1):
         interval = t_host[k + 1] - t_host[k]
-        m_steps = max(1, math.ceil(interval / dt_target * (1 - 1e-9)))
+        n_chunks, size = chunk_plan(max(1, math.ceil(interval / dt_target * (1 - 1e-9))))
+        m_steps = n_chunks * size
         h = torch.tensor(interval / m_steps, dtype=z0.dtype, device=z0.device)
-        n_chunks = -(-m_steps // UNROLL)  # equal chunks: one graph size per interval length
-        done = 0
         for c in range(n_chunks):
-            n = (m_steps * (c + 1)) // n_chunks - done
-            t0 = t_out[k] + done * h
-            args = (system, solver, m_const, z, p, D, W, f, pw, t0, h, n, powers)
+            args = (system, solver, m_const, z, p, D, W, f, pw, t_out[k] + c * size * h, h, size, powers)
             if checkpoint and torch.is_grad_enabled():
                 z, p, D, W, f, pw = torch_checkpoint(step_fn, *args, use_reentrant=False)
             else:
                 z, p, D, W, f, pw = step_fn(*args)
-            done += n
         n_steps += m_steps
         evals += m_steps
-        _check_finite(system, z, p, t_host[k + 1])
         zs.append(z)
         ps.append(p)
         Ds.append(D)
         Ws.append(W)
+        if (k + 1) % CHECK_EVERY == 0 or k == len(t_host) - 2:
+            _check_finite(system, zs, ps, t_host, checked)
+            checked = len(zs)
     return IntegrationResult(torch.stack(zs), torch.stack(ps), torch.stack(Ds), torch.stack(Ws), n_steps, evals)
 
 
@@ -233,9 +260,7 @@ def _torchdiffeq(system, z0, p0, t_out, solver, dt, rtol, atol, adjoint, powers,
     zero = torch.zeros_like(y[..., 0])
     D = y[..., 2 * nz] if powers else zero
     W = y[..., 2 * nz + 1] if powers else zero
-    for k in range(t_out.numel()):
-        if not bool(torch.isfinite(y[k]).all()):
-            _check_finite(system, z[k], p[k], float(t_out[k]))
+    _check_finite(system, list(z), list(p), t_out.detach().cpu().tolist(), 0)
     return IntegrationResult(z, p, D, W, n_steps=-1, n_force_evals=func.n_evals)
 
 

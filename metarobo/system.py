@@ -8,6 +8,7 @@ forces for a batch of states in one call (no Python loops over blocks or hinges)
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import math
 
 import torch
@@ -24,6 +25,9 @@ _compiled_rhs = None  # System._rhs under torch.compile, built on first use
 #: above this many moving DOFs omega_max uses Lanczos on Hessian-vector products instead of the
 #: dense Hessian (whose cost grows as n^3 and memory as n^2: minutes and GBs at 30 x 30)
 DENSE_HESSIAN_MAX = 600
+#: omega_max results kept by content (see ``System._fingerprint``), oldest dropped first
+OMEGA_CACHE_SIZE = 64
+_OMEGA_CACHE: dict[bytes, float] = {}
 
 
 class System:
@@ -170,14 +174,49 @@ class System:
         batch: sqrt of the top eigenvalue of M^-1/2 K M^-1/2, K the Hessian of the stored energy over
         the DOFs that move (free and strut-driven), lever-arm terms included. One vectorised
         Hessian for all designs (the designs are independent, so each basis vector probes all)."""
+        key = self._fingerprint()
+        if key is not None and key in _OMEGA_CACHE:
+            return _OMEGA_CACHE[key]
         op = self._modal_operator()
         if op is None:
             return 0.0
         matvec, B, nm = op
         if nm > DENSE_HESSIAN_MAX:
-            return _lanczos_omega(matvec, B, nm, self.dtype, self.device)
-        lam = torch.linalg.eigvalsh(self._dense_modal_matrix(matvec, B, nm))
-        return float(lam.max().clamp_min(0).sqrt())
+            omega = _lanczos_omega(matvec, B, nm, self.dtype, self.device)
+        else:
+            omega = float(torch.linalg.eigvalsh(self._dense_modal_matrix(matvec, B, nm)).max().clamp_min(0).sqrt())
+        if key is not None:
+            if len(_OMEGA_CACHE) >= OMEGA_CACHE_SIZE:
+                _OMEGA_CACHE.pop(next(iter(_OMEGA_CACHE)))
+            _OMEGA_CACHE[key] = omega
+        return omega
+
+    def _fingerprint(self) -> bytes | None:
+        """Digest of everything the linearised system at rest depends on (reference geometry,
+        masses, which DOFs move, every term's tensors and numbers), or None when a term holds
+        something else (then nothing is cached). Repeated simulations of one scene (benchmarks,
+        sweeps, a user's loop) then pay the Hessian once."""
+        h = hashlib.blake2b(f"{self.dtype}|{self.device}".encode(), digest_size=20)
+
+        def add(name: str, v: object) -> bool:
+            h.update(name.encode())
+            if isinstance(v, torch.Tensor):
+                h.update(f"{tuple(v.shape)}{v.dtype}".encode())
+                h.update(v.detach().cpu().contiguous().numpy().tobytes())
+            elif isinstance(v, (bool, int, float, str, type(None))):
+                h.update(repr(v).encode())
+            elif isinstance(v, Term):
+                return all(add(f"{name}.{k}", x) for k, x in sorted(vars(v).items()))
+            else:
+                return False
+            return True
+
+        state = {"mass": self.mass_full, "centroids": self.centroids, "arms": self.arms0, "moving": self.dofs.damped_mask}
+        if not all(add(k, v) for k, v in state.items()):
+            return None
+        if not all(add(type(term).__name__, term) for term in self.terms):
+            return None
+        return h.digest()
 
     def natural_frequencies_hz(self, k: int = 6) -> torch.Tensor:
         """The ``k`` lowest natural frequencies (Hz) of the linearised system at rest with its

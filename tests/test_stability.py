@@ -99,3 +99,44 @@ def test_unstable_step_when_forced_reports_time_and_block():
     # with the balance check off the same run reports the divergence all the same (no garbage)
     with pytest.raises(SimulationError, match="diverging"):
         simulate(sc, 0.05, n_out=50, dt=3.0 / w, allow_unstable=True, max_energy_error=None)
+
+
+def test_divergence_check_names_the_first_bad_output_time():
+    from metarobo.integrate import _check_finite
+
+    system = System(small_scene(n_cols=3, n_rows=2))
+    nz = system.dofs.n_z
+    zs = [torch.zeros(1, nz, dtype=torch.float64) for _ in range(20)]
+    ps = [torch.zeros_like(z) for z in zs]
+    _check_finite(system, zs, ps, [0.001 * k for k in range(20)], 0)  # all finite: no error
+    zs[7] = zs[7].clone().index_fill_(1, torch.tensor([2]), float("nan"))
+    zs[12] = zs[12] + 1e9
+    with pytest.raises(SimulationError, match=r"at t = 0\.007 s \(batch element 0, block"):
+        _check_finite(system, zs, ps, [0.001 * k for k in range(20)], 4)
+
+
+def test_omega_max_cache_follows_the_content_not_the_object(monkeypatch):
+    import metarobo.system as system_module
+
+    monkeypatch.setattr(system_module, "_OMEGA_CACHE", {})
+    base = System(small_scene(n_cols=3, n_rows=2)).omega_max()
+    assert len(system_module._OMEGA_CACHE) == 1
+    assert System(small_scene(n_cols=3, n_rows=2)).omega_max() == base  # same content: served from the cache
+    stiffer = System(small_scene(n_cols=3, n_rows=2, stiffness=(4 * 19.48, 4 * 3.683, 4 * 2.64))).omega_max()
+    assert stiffer == pytest.approx(2 * base, rel=1e-9)  # stiffness x4 -> omega x2, not the cached value
+    sc = small_scene(n_cols=3, n_rows=2)
+    with torch.no_grad():
+        sc.design.corners.mul_(2.0)  # mutated in place: the digest sees the new geometry
+    assert System(sc).omega_max() != base
+    assert len(system_module._OMEGA_CACHE) == 3
+
+
+def test_chunk_plan_covers_the_interval_with_few_graph_sizes():
+    from metarobo.integrate import CHUNK_QUANTUM, UNROLL, chunk_plan
+
+    for m in range(1, 200):
+        n, size = chunk_plan(m)
+        assert n * size >= m and size <= UNROLL and (size == 1 or size % CHUNK_QUANTUM == 0)
+        assert n * size - m < n * CHUNK_QUANTUM  # at most QUANTUM - 1 extra steps per chunk
+    # an optimisation moving f by +-15 % around 20 steps per interval meets two graph sizes, not eight
+    assert {chunk_plan(m)[1] for m in range(17, 25)} == {10, 12}
