@@ -127,3 +127,16 @@ def test_bench_env_reports_the_keys():
     res = bench_env(n_envs=8, n_steps=5, control_period_s=0.02, warmup_steps=2)
     assert {"steps_per_s_single", "steps_per_s_vector", "n_envs", "control_period_s"} <= set(res)
     assert res["n_envs"] == 8 and res["steps_per_s_vector"] > 0
+
+
+def test_linear_learning_rate_schedule_from_the_config():
+    from metarobo.errors import ConfigError
+    from training.policy import sb3_kwargs
+
+    kw = sb3_kwargs({"learning_rate": 3e-4, "learning_rate_final": 1e-5, "n_steps": 256})
+    assert kw["n_steps"] == 256 and "learning_rate_final" not in kw
+    assert kw["learning_rate"](1.0) == pytest.approx(3e-4) and kw["learning_rate"](0.0) == pytest.approx(1e-5)
+    assert kw["learning_rate"](0.5) == pytest.approx(0.5 * (3e-4 + 1e-5))
+    assert sb3_kwargs({"learning_rate": 3e-4}) == {"learning_rate": 3e-4}  # constant unless asked
+    with pytest.raises(ConfigError, match="learning_rate_final"):
+        sb3_kwargs({"learning_rate": 3e-4, "learning_rate_final": -1.0})

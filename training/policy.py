@@ -69,6 +69,30 @@ class PolicyConfig:
         return cls(**data)
 
 
+def sb3_kwargs(hyperparameters: dict) -> dict:
+    """SB3 keyword arguments from a config's hyperparameters. ``learning_rate_final`` (optional)
+    turns ``learning_rate`` into a linear schedule from its value at the start to this value at
+    the end of training (PPO's updates otherwise keep jittering the policy around the optimum)."""
+    kw = dict(hyperparameters)
+    if "learning_rate_final" in kw:
+        start, end = float(kw.get("learning_rate", 3e-4)), float(kw.pop("learning_rate_final"))
+        if not (start > 0 and end >= 0):
+            raise ConfigError(f"learning_rate must be > 0 and learning_rate_final >= 0, got {start} and {end}")
+        kw["learning_rate"] = _LinearSchedule(start, end)
+    return kw
+
+
+@dataclass(frozen=True)
+class _LinearSchedule:
+    """SB3 schedule: ``end + progress_remaining * (start - end)`` (progress_remaining goes 1 -> 0)."""
+
+    start: float
+    end: float
+
+    def __call__(self, progress_remaining: float) -> float:
+        return self.end + progress_remaining * (self.start - self.end)
+
+
 def _algo_class(name: str):
     from stable_baselines3 import PPO, SAC
 
@@ -116,7 +140,7 @@ def train_policy(cfg: PolicyConfig, out: Path, progress: bool = True) -> dict:
     eval_env.seed(cfg.seed + 10_000)
     algo = _algo_class(cfg.algorithm)
     model = algo("MlpPolicy", train_env, seed=cfg.seed, verbose=0, device="cpu", policy_kwargs=dict(cfg.policy_kwargs) or None,
-                 **cfg.algorithm_hyperparameters)
+                 **sb3_kwargs(cfg.algorithm_hyperparameters))
     model.set_logger(configure(str(out), ["csv", "tensorboard"]))
     every = lambda steps: max(1, int(steps) // cfg.n_envs)
     callbacks = CallbackList([
