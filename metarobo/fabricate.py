@@ -8,8 +8,8 @@ moved, so exported layouts read back to the exact design).
 Hinge strip of hinge ``(a, p, b, q)``: a band of width ``hinge_width`` along the line from corner
 ``p`` of block ``a`` to corner ``q`` of block ``b`` (the bare hinge), continued by ``anchor`` into
 each block along the bisector of the corner it leaves from (round bends at the corners). Between
-the blocks the TPU is the bare hinge; inside them it fills (the strip footprint grown by ``clearance``) cut through the bottom ``hinge_thickness +
-clearance`` of the plate (both bodies sit on the bed at z = 0).
+the blocks the TPU is the bare hinge; inside them it fills a slit (the strip footprint grown by
+``clearance``) cut through the bottom ``hinge_thickness + clearance`` of the plate (both bodies sit on the bed at z = 0).
 
 Outputs: ``layout.svg`` / ``layout.dxf`` (blocks, strips, holes, clamp tabs, optional labels),
 ``pla.stl`` / ``tpu.stl`` and ``design.3mf`` (two named objects, PLA and TPU, one filament each),
@@ -306,15 +306,13 @@ def _into_block(corners: np.ndarray, block: int, corner: int) -> np.ndarray:
     return d / np.linalg.norm(d)
 
 
-def _strip_path(corners: np.ndarray, hinge: np.ndarray, reach: float) -> np.ndarray:
-    """Centre line of a hinge strip (mm): ``reach`` into block a along its corner's bisector, the
-    bare hinge from corner p to corner q, ``reach`` into block b along its corner's bisector. The
-    bisector keeps the anchor inside the block whatever way the hinge points (an optimised design
-    turns its hinges by up to 90 degrees against the corners they join) and the PLA beside it as
-    thick as the corner angle allows."""
-    a, p, b, q = (int(v) for v in hinge)
-    start, end = corners[a, p], corners[b, q]
-    return np.stack([start + reach * _into_block(corners, a, p), start, end, end + reach * _into_block(corners, b, q)])
+def _strip_path(start: np.ndarray, end: np.ndarray, into_a: np.ndarray, into_b: np.ndarray, reach: float) -> np.ndarray:
+    """Centre line of a hinge strip (mm): ``reach`` into block a along ``into_a`` (its corner's
+    bisector), the bare hinge from ``start`` (corner p) to ``end`` (corner q), ``reach`` into block
+    b along ``into_b``. The bisector keeps the anchor inside the block whatever way the hinge
+    points (an optimised design turns its hinges by up to 90 degrees against the corners they
+    join) and the PLA beside it as thick as the corner angle allows."""
+    return np.stack([start + reach * into_a, start, end, end + reach * into_b])
 
 
 def _strip_polygon(path: np.ndarray, half_width: float) -> tuple[Polygon, LineString, LineString]:
@@ -333,9 +331,10 @@ def _hinge_strips(corners: np.ndarray, hinges: np.ndarray, params: FabricationPa
     half = params.hinge_width / 2
     for k, hinge in enumerate(hinges):
         a, p, b, q = (int(v) for v in hinge)
-        strip, _, _ = _strip_polygon(_strip_path(corners, hinge, params.anchor), half)
-        slit, cap_a, cap_b = _strip_polygon(_strip_path(corners, hinge, params.anchor + params.clearance), half + params.clearance)
-        length = float(np.linalg.norm(corners[b, q] - corners[a, p]))
+        ends = (corners[a, p], corners[b, q], _into_block(corners, a, p), _into_block(corners, b, q))
+        strip, _, _ = _strip_polygon(_strip_path(*ends, params.anchor), half)
+        slit, cap_a, cap_b = _strip_polygon(_strip_path(*ends, params.anchor + params.clearance), half + params.clearance)
+        length = float(np.linalg.norm(ends[1] - ends[0]))
         strips.append(HingeStrip(k, (a, b), length, strip, slit, (cap_a, cap_b)))
     return strips
 

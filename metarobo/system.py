@@ -177,14 +177,8 @@ class System:
         key = self._fingerprint()
         if key is not None and key in _OMEGA_CACHE:
             return _OMEGA_CACHE[key]
-        op = self._modal_operator()
-        if op is None:
-            return 0.0
-        matvec, B, nm = op
-        if nm > DENSE_HESSIAN_MAX:
-            omega = _lanczos_omega(matvec, B, nm, self.dtype, self.device)
-        else:
-            omega = float(torch.linalg.eigvalsh(self._dense_modal_matrix(matvec, B, nm)).max().clamp_min(0).sqrt())
+        lam = self._modal_eigenvalues(1, largest=True)
+        omega = float(lam.max().clamp_min(0).sqrt()) if lam.numel() else 0.0
         if key is not None:
             if len(_OMEGA_CACHE) >= OMEGA_CACHE_SIZE:
                 _OMEGA_CACHE.pop(next(iter(_OMEGA_CACHE)))
@@ -224,16 +218,21 @@ class System:
         (a strut's length constraint and pinned midpoint are not imposed: its blocks move freely).
         A drive frequency near one of them is where the response is dynamic rather than
         quasi-static. Dense eigensolver up to ``DENSE_HESSIAN_MAX`` moving DOFs, else Lanczos."""
+        return self._modal_eigenvalues(k, largest=False).clamp_min(0).sqrt() / (2 * math.pi)
+
+    def _modal_eigenvalues(self, k: int, largest: bool) -> torch.Tensor:
+        """The ``k`` largest or smallest eigenvalues (B, k), ascending, on the CPU, of
+        M^-1/2 K M^-1/2 ((rad/s)^2): dense up to ``DENSE_HESSIAN_MAX`` moving DOFs, else Lanczos.
+        (B, 0) when nothing moves."""
         op = self._modal_operator()
         if op is None:
             return torch.zeros(self._param_batch(), 0, dtype=self.dtype)
         matvec, B, nm = op
         k = min(k, nm)
         if nm > DENSE_HESSIAN_MAX:
-            lam = _lanczos_lowest(matvec, B, nm, k, self.dtype, self.device)
-        else:
-            lam = torch.linalg.eigvalsh(self._dense_modal_matrix(matvec, B, nm))[:, :k].cpu()
-        return lam.clamp_min(0).sqrt() / (2 * math.pi)
+            return _lanczos_eigs(matvec, B, nm, k, "LA" if largest else "SA", self.dtype, self.device)
+        lam = torch.linalg.eigvalsh(self._dense_modal_matrix(matvec, B, nm)).cpu()
+        return lam[:, -k:] if largest else lam[:, :k]
 
     def _modal_operator(self):
         """(matvec, B, n_moving): x (B, n) -> M^-1/2 K M^-1/2 x over the moving DOFs at rest, K the
@@ -300,13 +299,3 @@ def _lanczos_eigs(matvec, B: int, n: int, k: int, which: str, dtype, device) -> 
         lam = eigsh(op, k=k, which=which, tol=1e-6, ncv=max(40, 2 * k + 1), return_eigenvectors=False)
         out.append(np.sort(lam))
     return torch.as_tensor(np.stack(out), dtype=dtype)
-
-
-def _lanczos_omega(matvec, B: int, n: int, dtype, device) -> float:
-    """sqrt of the largest eigenvalue over the batch (rad/s for the modal operator)."""
-    return float(_lanczos_eigs(matvec, B, n, 1, "LA", dtype, device).max().clamp_min(0).sqrt())
-
-
-def _lanczos_lowest(matvec, B: int, n: int, k: int, dtype, device) -> torch.Tensor:
-    """The ``k`` smallest eigenvalues (B, k), ascending."""
-    return _lanczos_eigs(matvec, B, n, k, "SA", dtype, device)

@@ -217,13 +217,11 @@ def load_actuation(path: str | Path, dejitter: bool = True) -> tuple[np.ndarray,
     The controller streams one encoder sample every ``poll_ms`` on its own clock, but the log
     holds the times the host *received* them, which scatter by the host's scheduling (a ms or
     more on a busy machine: 0.075 mm at 75 mm/s). With ``dejitter`` and a start event that names
-    ``poll_ms``, the samples are put back on the controller's cadence: times a + b k fitted to
-    the k-th sample's receive time (b absorbs clock drift). Where that does not fit (a residual
-    over two periods: samples lost, or query replies mixed in), the receive times are kept."""
+    ``poll_ms``, the samples are put back on the controller's cadence (:func:`cadence_times`;
+    where the times cannot be explained that way, e.g. samples lost, they are kept)."""
     contents = read_log(path)
     t_s, position_mm = contents.series(MEASURED, "position_mm")
-    actions = contents.messages.get(ACTION, [])
-    events = {row["action"]: row for row in reversed(actions)}
+    events = {row["action"]: row for row in reversed(contents.messages.get(ACTION, []))}
     start = events["start"]["t_s"] if "start" in events else -np.inf
     end = events["end"]["t_s"] if "end" in events else np.inf
     keep = (t_s >= start) & (t_s <= end)
@@ -231,7 +229,7 @@ def load_actuation(path: str | Path, dejitter: bool = True) -> tuple[np.ndarray,
         raise ConfigError(f"{path} has no {MEASURED} messages during the schedule")
     t_s, position_mm = t_s[keep], position_mm[keep]
     poll_ms = events.get("start", {}).get("detail", {}).get("poll_ms")
-    if dejitter and poll_ms and t_s.size >= 3:
+    if dejitter and poll_ms:
         t_s = cadence_times(t_s, 1e-3 * float(poll_ms))
     return t_s - (start if np.isfinite(start) else t_s[0]), position_mm
 
