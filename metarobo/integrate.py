@@ -251,8 +251,11 @@ def _torchdiffeq(system, z0, p0, t_out, solver, dt, rtol, atol, adjoint, powers,
         opts.setdefault("step_size", dt)
     kwargs = dict(rtol=rtol, atol=atol, method=method, options=opts)
     if adjoint:
+        # the backward solve's step control watches the state adjoints only, not the parameter
+        # integrals (torchdiffeq's seminorm; Kidger et al. 2021): the same gradients in fewer steps
+        adjoint_opts = {"norm": "seminorm"}
         slots = system.grad_slots()
-        solve = lambda leaves: torchdiffeq.odeint_adjoint(func, y0, t_out, adjoint_params=tuple(leaves), **kwargs)
+        solve = lambda leaves: torchdiffeq.odeint_adjoint(func, y0, t_out, adjoint_params=tuple(leaves), adjoint_options=adjoint_opts, **kwargs)
         y = _AdjointSolve.apply(slots, solve, *[group[0][2] for group in slots])
     else:
         y = torchdiffeq.odeint(func, y0, t_out, **kwargs)

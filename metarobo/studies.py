@@ -10,7 +10,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from metarobo.effects.contact import void_angles_ref, wrap_angle
+from metarobo.effects.contact import void_angles, void_angles_ref
 from metarobo.errors import ConfigError
 from metarobo.geometry import Design, DesignError
 from metarobo.paths import COSTS, PhaseSamples, Target, periodicity, simulate_phases
@@ -60,7 +60,7 @@ def failed_elements(scene: Scene, q: torch.Tensor) -> torch.Tensor:
         h = scene.design.hinges.to(q.device)
         v1, v2 = void_angles_ref(scene.design.corners.to(q), h)  # (H,) or (B, H)
         dth = q[:, :, h[:, 0], 2] - q[:, :, h[:, 2], 2]  # (B, n_t, H)
-        lowest = torch.minimum(wrap_angle(v1.unsqueeze(-2) + dth), wrap_angle(v2.unsqueeze(-2) - dth))
+        lowest = torch.minimum(*void_angles(v1.unsqueeze(-2), v2.unsqueeze(-2), dth))
         bad |= (lowest < math.radians(contact.min_angle_deg)).flatten(1).any(1)
     return bad
 

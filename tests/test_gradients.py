@@ -10,7 +10,7 @@ from metarobo.simulate import simulate
 T_END = 0.012
 
 
-def _cost(corners, f, a, k_shear, solver="verlet", adjoint=False, dt=None):
+def _cost(corners, f, a, k_shear, solver="verlet", adjoint=False, dt=None, t_end=T_END):
     base = small_scene(n_cols=3, n_rows=2)
     design = base.design.with_corners(corners)
     sc = base.replace(
@@ -23,7 +23,7 @@ def _cost(corners, f, a, k_shear, solver="verlet", adjoint=False, dt=None):
         kw["dt"] = dt
     else:
         kw.update(rtol=1e-8, atol=1e-10)
-    tr = simulate(sc, T_END, n_out=7, **kw)
+    tr = simulate(sc, t_end, n_out=7, **kw)
     p = tr.endeffector_path()
     return (p**2).sum() + tr.q[..., 2].sum()
 
@@ -54,15 +54,6 @@ def test_verlet_gradients_match_finite_differences():
         assert torch.allclose(g, fd, rtol=1e-5, atol=1e-9), (which, idx, float(g), float(fd))
 
 
-def test_adjoint_matches_autograd_through_solver():
-    grads = {}
-    for adjoint in (False, True):
-        params = [p.requires_grad_(True) for p in _params()]
-        _cost(*params, solver="dopri5", adjoint=adjoint).backward()
-        grads[adjoint] = torch.cat([p.grad.reshape(-1) for p in params])
-    assert torch.allclose(grads[True], grads[False], rtol=1e-4, atol=1e-5 * grads[False].abs().max())
-
-
 def test_batch_equals_single_runs():
     base = small_scene(n_cols=3, n_rows=2)
     freqs = torch.tensor([20.0, 35.0, 50.0], dtype=torch.float64)
@@ -75,3 +66,22 @@ def test_batch_equals_single_runs():
         single = base.replace(design=base.design.with_corners(corners[i]), drives=(PrescribedMotion(1, RaisedCosine(float(freqs[i]), 2.0)),))
         ts = simulate(single, 0.01, n_out=6, dt=2e-5)
         assert torch.allclose(tb.q[i], ts.q[0], atol=1e-12)
+
+
+def test_adjoint_matches_autograd_and_finite_differences():
+    """The continuous adjoint against autograd through the same adaptive solver (every entry) and
+    against central differences (tight tolerances, so the differences see the ODE's sensitivity,
+    not the step-size controller), over half the horizon of the Verlet test."""
+    fun = lambda *p, adjoint=False: _cost(*p, solver="dopri5", adjoint=adjoint, t_end=T_END / 2)
+    grads = {}
+    for adjoint in (False, True):
+        params = [p.requires_grad_(True) for p in _params()]
+        fun(*params, adjoint=adjoint).backward()
+        grads[adjoint] = [p.grad.clone() for p in params]
+    flat = {k: torch.cat([g.reshape(-1) for g in v]) for k, v in grads.items()}
+    assert torch.allclose(flat[True], flat[False], rtol=1e-4, atol=1e-5 * flat[False].abs().max())
+    params = [p.detach() for p in _params()]
+    for which, idx, h in [(0, 3 * 8 + 1, 1e-3), (1, 0, 1e-2), (2, 0, 1e-3), (3, 0, 1e-3)]:
+        fd = _fd(fun, params, which, idx, h)
+        g = grads[True][which].view(-1)[idx]
+        assert torch.allclose(g, fd, rtol=1e-4, atol=1e-7), (which, idx, float(g), float(fd))

@@ -3,7 +3,9 @@
 For a hinge from corner n1 (block a) to n2 (block b): void 1 = signed angle from
 unit(prev(n2) - n2) to unit(next(n1) - n1); void 2 = signed angle from unit(prev(n1) - n1) to
 unit(next(n2) - n2). The edges are rigid, so void 1 = void1_ref + theta_a - theta_b and
-void 2 = void2_ref + theta_b - theta_a (wrapped): no trigonometry per step.
+void 2 = void2_ref + theta_b - theta_a: no trigonometry per step. The angles are followed
+continuously from the reference, never wrapped: a void opening past 180 degrees (its partner void
+closes by the same amount) stays open instead of reappearing at -180 as a deep penetration.
 Per void angle a with cutoff c and minimum m, x = (a - c)/(c - m):
 E = k_c/4 (c - m)^2 (1/(x+1) - 1/(x-1) - 2) for m <= a < c, else 0; below m + (c - m) delta the
 barrier continues linearly (finite, and reported as a contact violation in diagnostics).
@@ -18,12 +20,12 @@ import torch
 
 from metarobo.effects.base import Effect, Term, as_param
 
-__all__ = ["Contact", "void_angles_ref", "wrap_angle"]
+__all__ = ["Contact", "void_angles", "void_angles_ref"]
 
 
-def wrap_angle(x: torch.Tensor) -> torch.Tensor:
-    """Wrap to [-pi, pi)."""
-    return torch.remainder(x + math.pi, 2 * math.pi) - math.pi
+def void_angles(ref1: torch.Tensor, ref2: torch.Tensor, dth: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Current void angles (rad) from the reference ones and theta_a - theta_b (rad), unwrapped."""
+    return ref1 + dth, ref2 - dth
 
 
 def _signed_angle(u: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
@@ -81,7 +83,7 @@ class ContactTerm(Term):
         trajectory, (B, n_t, n, 3)."""
         dth = kin.q[..., self.a, 2] - kin.q[..., self.b, 2]
         v1, v2 = (self.void1, self.void2) if dth.dim() == 2 else (self.void1.unsqueeze(1), self.void2.unsqueeze(1))
-        return wrap_angle(v1 + dth), wrap_angle(v2 - dth)
+        return void_angles(v1, v2, dth)
 
     def _barrier(self, ang: torch.Tensor, energy: bool) -> torch.Tensor:
         w = self.c - self.m
