@@ -49,5 +49,7 @@ search:
     n_starts: 3                         # best screened designs (plus the start) optimised on the surrogate
     surrogate_maxeval: 50               # MMA evaluations on the surrogate per start
     trust_mm: 0.1                       # bound on each smooth-mode amplitude around a start (mm): stay in the training family
-    n_verify: 2                         # surrogate optima verified with the simulator
-    refine_maxeval: 2                   # simulator-gradient MMA steps (new designs) from the best verified design
+    n_verify: 4                         # surrogate optima verified with the simulator (one batched simulation)
+    corrections: 3                      # rounds of the surrogate corrected by its error at the best verified design
+    correction_trust_mm: [0.05, 0.1, 0.2]   # one corrected optimum per radius per round, verified in one batch
+    refine_maxeval: 0                   # simulator-gradient MMA steps afterwards (each ~12 s here: the rounds above gain more per second)

@@ -33,7 +33,7 @@ import torch
 
 from metarobo.errors import ConfigError
 from metarobo.optimize import PathProblem, optimize
-from metarobo.paths import signed_area
+from metarobo.paths import signed_area, simulate_phases
 
 __all__ = [
     "SearchResult",
@@ -81,8 +81,10 @@ class SearchResult:
 class SurrogateSearchSettings:
     """``search.surrogate_assisted`` keys: checkpoint (path), surrogate_config (path), n_screen,
     n_starts, surrogate_maxeval (MMA evaluations per start), trust_mm (bound on each smooth-mode
-    amplitude around a start, mm), smooth_modes (modes per grid axis), n_verify, refine_maxeval
-    (simulator MMA evaluations after verification), seed (of the screened candidates)."""
+    amplitude around a start, mm), smooth_modes (modes per grid axis), n_verify, corrections
+    (output-corrected surrogate rounds after verification, each verifying one surrogate optimum
+    per radius of correction_trust_mm in one simulator batch), refine_maxeval (simulator MMA
+    evaluations after that), seed (of the screened candidates)."""
 
     checkpoint: str
     surrogate_config: str
@@ -91,9 +93,16 @@ class SurrogateSearchSettings:
     surrogate_maxeval: int = 100
     trust_mm: float = 0.4
     n_verify: int = 4
+    corrections: int = 0
+    correction_trust_mm: tuple[float, ...] = (0.05, 0.1, 0.2)
     refine_maxeval: int = 3
     seed: int = 1
     smooth_modes: int = 3
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "correction_trust_mm", tuple(float(t) for t in self.correction_trust_mm))
+        if self.corrections < 0 or not self.correction_trust_mm or min(self.correction_trust_mm) <= 0:
+            raise ConfigError("search.surrogate_assisted: corrections must be >= 0 and correction_trust_mm a list of positive radii (mm)")
 
 
 def search_settings(cfg: dict) -> tuple[int, SurrogateSearchSettings]:
@@ -126,17 +135,27 @@ def directions_ok(problem: PathProblem, areas: list[float]) -> bool:
 
 def verify(problem: PathProblem, xs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Simulator costs ``(K, C)`` mm, signed areas ``(K, C)`` mm^2 and last-period paths
-    ``(K, C, n, 2)`` mm of K design vectors: one simulation per design with all C conditions
-    batched (float64, the problem's step)."""
-    costs, areas, paths = [], [], []
+    ``(K, C, n, 2)`` mm of K design vectors: one simulation of all K x C (design, condition) pairs
+    batched (float64, the problem's step; each design validated as :meth:`PathProblem.simulate` does)."""
+    K, C = len(xs), len(problem.conditions)
+    corners, fs, amps = [], [], []
     for x in xs:
-        with torch.no_grad():
-            ph = problem.simulate(torch.as_tensor(x, dtype=torch.float64))
-        last = ph.last.to(torch.float64)
-        costs.append(_costs(problem, last))
-        areas.append(signed_area(last))
-        paths.append(last)
-    return torch.stack(costs).numpy(), torch.stack(areas).numpy(), torch.stack(paths).numpy()
+        xt = torch.as_tensor(x, dtype=torch.float64)
+        design, f, a = problem.unpack(xt)
+        if problem.violation(np.asarray(x)) <= problem.opt.constraints.tol:
+            design.validate()
+        corners.append(design.corners.expand(C, *design.corners.shape[-3:]))
+        fs.append(torch.as_tensor(f, dtype=torch.float64).expand(C))
+        amps.append(torch.as_tensor(a, dtype=torch.float64).expand(C))
+    design = problem.base.with_corners(torch.cat(corners))
+    n = problem.conditions[0].target.n_points
+    with torch.no_grad():
+        ph = simulate_phases(problem.scene.replace(design=design), torch.cat(fs), torch.cat(amps), n, problem.sim.n_periods,
+                             **problem.sim.kwargs(problem.step()))
+    last = ph.last.to(torch.float64).reshape(K, C, n, 2)
+    costs = torch.stack([_costs(problem, last[k]) for k in range(K)])
+    areas = torch.stack([signed_area(last[k]) for k in range(K)])
+    return costs.numpy(), areas.numpy(), last.numpy()
 
 
 def _costs(problem: PathProblem, last: torch.Tensor) -> torch.Tensor:
@@ -160,18 +179,25 @@ def simulator_only(problem: PathProblem, out: Path, progress: bool = True) -> Se
                         res.n_evaluations + 1, stages, paths[0])
 
 
-def surrogate_costs(module, problem: PathProblem, corners: torch.Tensor) -> torch.Tensor:
-    """Surrogate costs ``(K, C)`` mm of designs ``(K, n, 4, 2)`` at the problem's conditions."""
+def surrogate_paths(module, problem: PathProblem, corners: torch.Tensor) -> torch.Tensor:
+    """Surrogate last-period paths ``(K, C, n, 2)`` mm of designs ``(K, n, 4, 2)`` at the problem's conditions."""
     K, C = corners.shape[0], len(problem.conditions)
     f = problem.f0.to(torch.float32).repeat(K)
     a = problem.a0.to(torch.float32).repeat(K)
-    pred = module.predict_mm(corners.to(torch.float32).repeat_interleave(C, 0), f, a).reshape(K, C, -1, 2).double()
-    return _costs(problem, pred)
+    return module.predict_mm(corners.to(torch.float32).repeat_interleave(C, 0), f, a).reshape(K, C, -1, 2).double()
 
 
-def _objective(module, problem: PathProblem, corners: torch.Tensor) -> torch.Tensor:
+def surrogate_costs(module, problem: PathProblem, corners: torch.Tensor, offset: torch.Tensor | None = None) -> torch.Tensor:
+    """Surrogate costs ``(K, C)`` mm of designs ``(K, n, 4, 2)`` at the problem's conditions;
+    ``offset`` ``(C, n, 2)`` mm is added to every predicted path (the output correction of
+    :func:`surrogate_assisted`)."""
+    pred = surrogate_paths(module, problem, corners)
+    return _costs(problem, pred if offset is None else pred + offset)
+
+
+def _objective(module, problem: PathProblem, corners: torch.Tensor, offset: torch.Tensor | None = None) -> torch.Tensor:
     """Weighted surrogate multi-gait cost ``(K,)`` mm of designs ``(K, n, 4, 2)``."""
-    return (problem.weights * surrogate_costs(module, problem, corners)).sum(-1)
+    return (problem.weights * surrogate_costs(module, problem, corners, offset)).sum(-1)
 
 
 def _screen(module, problem: PathProblem, s: SurrogateSearchSettings) -> np.ndarray:
@@ -199,10 +225,12 @@ def smooth_basis(problem: PathProblem, n_modes: int) -> np.ndarray:
     return np.einsum("mb,ck->bcmk", modes, np.eye(8)).reshape(problem.base.n_blocks * 8, -1) / problem.opt.scale_mm
 
 
-def _surrogate_mma(module, problem: PathProblem, x0: np.ndarray, s: SurrogateSearchSettings) -> tuple[np.ndarray, float]:
-    """MMA on the surrogate objective from ``x0`` over the smooth-mode amplitudes (``smooth_basis``,
-    each within ``+-trust_mm``), so the designs stay in the family the surrogate was trained on;
-    constraints and bounds of the problem as in the simulator search. Returns (best x, surrogate cost)."""
+def _surrogate_mma(module, problem: PathProblem, x0: np.ndarray, s: SurrogateSearchSettings, offset: torch.Tensor | None = None,
+                   trust_mm: float | None = None) -> tuple[np.ndarray, float]:
+    """MMA on the surrogate objective (paths plus ``offset``, if given) from ``x0`` over the
+    smooth-mode amplitudes (``smooth_basis``, each within ``+-trust_mm``, default the settings'),
+    so the designs stay in the family the surrogate was trained on; constraints and bounds of the
+    problem as in the simulator search. Returns (best x, surrogate cost)."""
     import nlopt
 
     n = problem.n_geom
@@ -216,7 +244,7 @@ def _surrogate_mma(module, problem: PathProblem, x0: np.ndarray, s: SurrogateSea
     def objective(c: np.ndarray, grad: np.ndarray) -> float:
         xt = torch.tensor(full(c), requires_grad=True)
         design, _, _ = problem.unpack(xt)
-        total = _objective(module, problem, design.corners[None])[0]
+        total = _objective(module, problem, design.corners[None], offset)[0]
         if grad.size:
             (g,) = torch.autograd.grad(total, xt)
             grad[:] = basis.T @ g.numpy()[:n]
@@ -234,8 +262,9 @@ def _surrogate_mma(module, problem: PathProblem, x0: np.ndarray, s: SurrogateSea
             grad[:] = jac[:, :n] @ basis
 
     opt = nlopt.opt(nlopt.LD_MMA, basis.shape[1])
-    opt.set_lower_bounds(np.full(basis.shape[1], -s.trust_mm))
-    opt.set_upper_bounds(np.full(basis.shape[1], s.trust_mm))
+    trust = s.trust_mm if trust_mm is None else trust_mm
+    opt.set_lower_bounds(np.full(basis.shape[1], -trust))
+    opt.set_upper_bounds(np.full(basis.shape[1], trust))
     opt.set_maxeval(s.surrogate_maxeval)
     opt.set_ftol_rel(1e-8)
     opt.set_min_objective(objective)
@@ -289,13 +318,35 @@ def surrogate_assisted(problem: PathProblem, s: SurrogateSearchSettings, out: Pa
     stage("simulator verification", designs=len(xs), costs_total_mm=totals.tolist(), directions_ok=ok.tolist())
     n_sims = len(xs)
     x_best, best_costs, best_areas, best_paths = xs[pick], costs[pick], areas[pick], paths[pick]
+    best_ok, best_total = bool(ok[pick]), float(totals[pick])
+    scale = 1.0
+    for r in range(s.corrections):
+        # output space mapping: the surrogate plus its error at the best verified design, which
+        # makes it exact there; optimise that within a few radii, verify all in one batch
+        design, _, _ = problem.unpack(torch.as_tensor(x_best, dtype=torch.float64))
+        with torch.no_grad():
+            offset = torch.as_tensor(best_paths) - surrogate_paths(module, problem, design.corners[None])[0]
+        cands = np.stack([_surrogate_mma(module, problem, x_best, s, offset, scale * t)[0] for t in s.correction_trust_mm])
+        c_costs, c_areas, c_paths = verify(problem, cands)
+        n_sims += len(cands)
+        c_totals = c_costs @ problem.weights.numpy()
+        c_ok = np.array([directions_ok(problem, a.tolist()) for a in c_areas])
+        j = int(np.argmin(np.where(c_ok, c_totals, c_totals + 1e6)))
+        improved = (c_ok[j] and not best_ok) or (c_ok[j] == best_ok and c_totals[j] < best_total)
+        if improved:
+            x_best, best_costs, best_areas, best_paths = cands[j], c_costs[j], c_areas[j], c_paths[j]
+            best_ok, best_total = bool(c_ok[j]), float(c_totals[j])
+        else:
+            scale *= 0.5  # the corrected model was not trusted that far: look closer
+        stage(f"corrected surrogate {r + 1}", designs=len(cands), costs_total_mm=c_totals.tolist(), directions_ok=c_ok.tolist(),
+              accepted=bool(improved), trust_scale=scale)
     if s.refine_maxeval > 0:
-        res = _refine(problem, x_best, float(totals[pick]), problem.violation(x_best), out, s.refine_maxeval, progress)
+        res = _refine(problem, x_best, best_total, problem.violation(x_best), out, s.refine_maxeval, progress)
         n_sims += res.n_evaluations - 1
-        if res.cost_best_mm < totals[pick]:
+        if res.cost_best_mm < best_total:
             rc, ra, rp = verify(problem, res.x_best[None])
             n_sims += 1
-            if directions_ok(problem, ra[0].tolist()) or not ok[pick]:
+            if directions_ok(problem, ra[0].tolist()) or not best_ok:
                 x_best, best_costs, best_areas, best_paths = res.x_best, rc[0], ra[0], rp[0]
         stage("simulator refinement", evaluations=res.n_evaluations - 1, stop_reason=res.stop_reason)
     t1, c1 = _clock()

@@ -8,6 +8,7 @@ import json
 
 import numpy as np
 import pytest
+import torch
 import yaml
 from test_surrogate import SCENE, write_configs
 
@@ -27,7 +28,8 @@ from training.surrogate import TrainSettings, export_weights, train
 
 SEARCH = {"simulator_only": {"maxeval": 1},
           "surrogate_assisted": {"checkpoint": "surrogate.ckpt", "surrogate_config": "surrogate.yaml", "n_screen": 16, "n_starts": 1,
-                                 "surrogate_maxeval": 5, "trust_mm": 0.1, "n_verify": 2, "refine_maxeval": 1}}
+                                 "surrogate_maxeval": 5, "trust_mm": 0.1, "n_verify": 2, "corrections": 1,
+                                 "correction_trust_mm": [0.05, 0.1], "refine_maxeval": 1}}
 
 
 @pytest.fixture(scope="module")
@@ -50,6 +52,9 @@ def test_search_settings(tmp_path):
         search_settings({"search": {"surrogate_assisted": {"surrogate_config": "x.yaml"}}})
     with pytest.raises(ConfigError, match="unknown keys"):
         search_settings({"search": {**SEARCH, "genetic": {}}})
+    with pytest.raises(ConfigError, match="correction_trust_mm"):
+        search_settings({"search": {**SEARCH, "surrogate_assisted": {**SEARCH["surrogate_assisted"], "correction_trust_mm": [0.1, -0.2]}}})
+    assert s.corrections == 1 and s.correction_trust_mm == (0.05, 0.1)
 
 
 def test_directions_follow_the_targets(setup):
@@ -57,6 +62,19 @@ def test_directions_follow_the_targets(setup):
     # condition 0 is a CW target, condition 1 a CCW one
     assert directions_ok(problem, [-1.0, 2.0])
     assert not directions_ok(problem, [-1.0, -2.0]) and not directions_ok(problem, [1.0, 2.0])
+
+
+def test_batched_verification_equals_one_simulation_per_design(setup):
+    problem = problem_from_config(yaml.safe_load((setup / "scene.yaml").read_text()))
+    g = np.random.default_rng(0)
+    xs = np.stack([problem.x0, problem.x0 + 0.02 * g.standard_normal(problem.x0.shape)])
+    costs, areas, paths = verify(problem, xs)
+    assert costs.shape == areas.shape == (2, len(problem.conditions))
+    for k, x in enumerate(xs):
+        with torch.no_grad():
+            phases = problem.simulate(torch.as_tensor(x, dtype=torch.float64))
+        np.testing.assert_allclose(paths[k], phases.last.to(torch.float64).numpy(), rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(costs[k], problem.costs(phases).numpy(), rtol=1e-9)
 
 
 def test_both_searches_report_simulator_costs(setup, tmp_path):
@@ -72,7 +90,12 @@ def test_both_searches_report_simulator_costs(setup, tmp_path):
         assert res.direction_ok == directions_ok(problem, areas[0].tolist())
         assert problem.violation(res.x) <= problem.opt.constraints.tol and res.wall_s > 0
     assert b.n_simulations >= SEARCH['surrogate_assisted']['n_verify'] and a.n_simulations == 2  # 1 MMA evaluation + the final check
-    assert [st["stage"] for st in b.stages] == ["screen", "surrogate MMA", "simulator verification", "simulator refinement"]
+    assert [st["stage"] for st in b.stages] == ["screen", "surrogate MMA", "simulator verification", "corrected surrogate 1", "simulator refinement"]
+    verified = b.stages[2]
+    ok_totals = [c for c, ok in zip(verified["costs_total_mm"], verified["directions_ok"]) if ok]
+    total = float(np.dot(problem.weights.numpy(), b.costs_mm))
+    if ok_totals:  # corrected rounds and refinement only ever accept a better verified design
+        assert total <= min(ok_totals) + 1e-12
 
 
 def test_surrogate_for_another_grid_is_refused(setup, tmp_path):
