@@ -239,30 +239,68 @@ def _measure_case(isolate: bool, *args: Any, **kwargs: Any) -> dict[str, Any]:
     return {**measure(*args, **kwargs), "peak_mem_mb": math.nan}
 
 
-def _reference(cfg: dict, t_end: float, n_out: int, check: Case, out_dir: Path, cached: Path | None, threads: int, isolate: bool) -> dict:
-    """Reference path (n_out, 2) mm and gradient, and the same from the ``check`` case; cached as
-    ``out_dir/reference.npz`` (``cached``: reuse an earlier run's file if it matches)."""
-    key = {"t_end": t_end, "n_out": n_out, "n_blocks": scene_from_config(cfg).design.n_blocks, "reference": repr(REFERENCE), "check": repr(check)}
-    if cached is not None:
-        data = np.load(cached, allow_pickle=False)
-        stored = {k: data[k].item() if k in data.files else None for k in key}
-        if stored != key:
-            raise ConfigError(f"reference {cached} was computed for {stored}, this run needs {key}")
-        ref = {k: data[k] for k in data.files if k not in key}
-    else:
-        from metarobo.system import System
+#: the ``--quick`` reference of the default scene, shipped because it is the slow part of a quick
+#: run (dopri8 at rtol 1e-11 with the continuous adjoint: about 4 minutes on one core)
+SHIPPED_REFERENCES = {"quick": DEFAULT_CONFIG.parent / "data" / "bench_13x7_quick_reference.npz"}
+#: a shipped reference is used only if its check case, rerun now, reproduces the stored one this
+#: closely (mm; relative for the gradient): otherwise the physics changed and it is recomputed
+SHIPPED_MATCH = (1e-10, 1e-8)
 
-        omega = System(scene_from_config(cfg)).omega_max()
-        horizon = {"t_end": t_end, "n_out": n_out}
+
+def _scene_key(cfg: dict) -> str:
+    """Hash of everything in a config but its ``simulation`` section (which the rows override)."""
+    import hashlib
+    import json
+
+    scene = {k: v for k, v in cfg.items() if k not in ("simulation", "_base_dir")}
+    return hashlib.sha256(json.dumps(scene, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+def _load_reference(path: Path, key: dict) -> dict:
+    data = np.load(path, allow_pickle=False)
+    stored = {k: data[k].item() if k in data.files else None for k in key}
+    if stored != key:
+        raise ConfigError(f"reference {path} was computed for {stored}, this run needs {key}")
+    return {k: data[k] for k in data.files if k not in key}
+
+
+def _reference(cfg: dict, t_end: float, n_out: int, check: Case, out_dir: Path, cached: Path | None, threads: int, isolate: bool,
+               shipped: Path | None = None) -> dict:
+    """Reference path (n_out, 2) mm and gradient, and the same from the ``check`` case; cached as
+    ``out_dir/reference.npz`` (``cached``: reuse an earlier run's file if it matches; ``shipped``:
+    reuse it if it matches and its check case, rerun now, reproduces it within ``SHIPPED_MATCH``)."""
+    from metarobo.system import System
+
+    key = {"t_end": t_end, "n_out": n_out, "n_blocks": scene_from_config(cfg).design.n_blocks, "scene": _scene_key(cfg),
+           "reference": repr(REFERENCE), "check": repr(check)}
+    omega = System(scene_from_config(cfg)).omega_max()
+    horizon = {"t_end": t_end, "n_out": n_out}
+    ref = None
+    if cached is not None:
+        ref = {**_load_reference(cached, key), "source": str(cached)}
+    elif shipped is not None and shipped.exists():
+        try:
+            stored = _load_reference(shipped, key)
+        except ConfigError:
+            stored = None
+        if stored is not None:
+            chk = _measure_case(isolate, cfg, {**check.simulate_kwargs(omega), **horizon}, True, threads=threads)
+            dp = float(np.max(np.abs(chk["path"] - stored["check_path"])))
+            dg = float(np.linalg.norm(chk["grad"] - stored["check_grad"]) / np.linalg.norm(stored["check_grad"]))
+            if dp <= SHIPPED_MATCH[0] and dg <= SHIPPED_MATCH[1]:
+                ref = {**stored, "check_wall_s": chk["wall_s"], "source": f"{shipped} (check rerun: {dp:.2g} mm, {dg:.2g} rel.)"}
+            else:
+                print(f"bench accuracy: the shipped reference's check case moved by {dp:.3g} mm / {dg:.3g} (the simulator changed); recomputing it")
+    if ref is None:
         ref, chk = (
             _measure_case(isolate, cfg, {**sim, **horizon}, True, threads=threads)
             for sim in tqdm((REFERENCE, check.simulate_kwargs(omega)), desc="reference and its check", leave=False)
         )
         ref = {
             "path": ref["path"], "grad": ref["grad"], "wall_s": ref["wall_s"], "n_force_evals": ref["n_force_evals"],
-            "check_path": chk["path"], "check_grad": chk["grad"], "check_wall_s": chk["wall_s"],
+            "check_path": chk["path"], "check_grad": chk["grad"], "check_wall_s": chk["wall_s"], "source": "computed",
         }
-    np.savez(out_dir / "reference.npz", **ref, **key)
+    np.savez(out_dir / "reference.npz", **{k: v for k, v in ref.items() if k != "source"}, **key)
     return ref
 
 
@@ -308,11 +346,12 @@ def work_precision(
         n = max(2, round((n - 1) * 0.5 * period / t_horizon) + 1)
         t_horizon = 0.5 * period
     check = REFERENCE_CHECK["quick" if quick else "full"]
-    ref = _reference(cfg, t_horizon, n, check, out, None if reference is None else Path(reference), threads, isolate)
+    shipped = SHIPPED_REFERENCES["quick"] if quick and t_end is None and n_out is None and _scene_key(cfg) == _scene_key(config_mapping(DEFAULT_CONFIG)) else None
+    ref = _reference(cfg, t_horizon, n, check, out, None if reference is None else Path(reference), threads, isolate, shipped)
     check_err, check_gerr = _errors(ref["check_path"], ref["check_grad"], ref)
     omega = System(scene).omega_max()
     comment = f"""work-precision on {n} outputs over {t_horizon:.6g} s, scene {scene.design.n_cols} x {scene.design.n_rows}
-reference: float64 {REFERENCE['solver']} rtol {REFERENCE['rtol']:g} atol {REFERENCE['atol']:g}, gradient by continuous adjoint
+reference: float64 {REFERENCE['solver']} rtol {REFERENCE['rtol']:g} atol {REFERENCE['atol']:g}, gradient by continuous adjoint; {ref['source']}
 reference check ({check.solver} cfl {check.setting} {check.gradient_mode}): error_mm {check_err:.3g}, grad_rel_error {check_gerr:.3g}
 setting: dt * omega_max (verlet, euler, rk4; omega_max = {omega:.6g} rad/s) or rtol (atol = {ATOL_PER_RTOL:g} rtol)
 error_mm: max over outputs of the endeffector deviation from the reference (mm)
@@ -335,7 +374,7 @@ peak_mem_mb: peak RSS (ru_maxrss) of the case's own subprocess minus its high-wa
     plot_work_precision(rows, out / "work_precision.png", title=f"work-precision, {scene.design.n_cols} x {scene.design.n_rows}, {t_horizon:.4g} s")
     summary = {
         "t_end_s": t_horizon, "n_out": n, "n_blocks": scene.design.n_blocks, "omega_max_rad_s": omega, "threads": threads,
-        "reference": {**REFERENCE, "wall_s": float(ref["wall_s"]), "n_force_evals": int(ref["n_force_evals"])},
+        "reference": {**REFERENCE, "wall_s": float(ref["wall_s"]), "n_force_evals": int(ref["n_force_evals"]), "source": ref["source"]},
         "reference_check": {**dataclasses.asdict(check), "error_mm": check_err, "grad_rel_error": check_gerr, "wall_s": float(ref["check_wall_s"])},
         "default": next((r for r in rows if r.get("note") == "default"), None),
     }

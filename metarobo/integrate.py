@@ -17,6 +17,8 @@ solution; optional checkpointing per run of at most 16 steps bounds memory); tor
 
 from __future__ import annotations
 
+import contextlib
+import gc
 import math
 from dataclasses import dataclass, field
 
@@ -136,20 +138,41 @@ def compiled_steps(device_type: str = "cpu"):
     grad mode and number of steps; the first call of each pays the compile). On the CPU the graph
     wrapper is generated as C++ (inductor's ``cpp_wrapper``): the Python wrapper's ~200 buffer
     allocations per call cost more than the kernel itself (bench scene, one thread: forward
-    0.27 -> 0.16 s, value and gradient 1.2 -> 0.9 s, measured beside another job). Other devices
-    keep the default wrapper (not measured here: no GPU)."""
+    0.27 -> 0.16 s, value and gradient 1.2 -> 0.9 s, measured beside another job), and its
+    intermediates come from one planned pool per call (``memory_planning``) instead of ~40
+    allocations per step (forward median 0.15-0.19 -> 0.11-0.15 s in three interleaved pairs of
+    30 runs). Other devices keep the defaults (not measured here: no GPU)."""
     cpu = device_type == "cpu"
     if cpu not in _compiled_steps:
         import torch._dynamo
 
         torch._dynamo.config.cache_size_limit = max(torch._dynamo.config.cache_size_limit, 64)
-        _compiled_steps[cpu] = torch.compile(_steps, dynamic=False, options={"cpp_wrapper": True} if cpu else None)
+        _compiled_steps[cpu] = torch.compile(_steps, dynamic=False, options={"cpp_wrapper": True, "memory_planning": True} if cpu else None)
     return _compiled_steps[cpu]
+
+
+@contextlib.contextmanager
+def _gc_paused():
+    """Pause Python's cyclic garbage collector (restored on exit). The step loop makes only
+    acyclic, refcount-freed objects, but enough of them to trigger collections that scan every
+    object torch has loaded: about 9 % of a compiled forward run of the bench scene."""
+    enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if enabled:
+            gc.enable()
 
 
 def _fixed_step(system, z0, p0, t_out, dt_target, solver, powers, checkpoint, compile=False):
     """Symplectic fixed-step loop; dt divides each output interval evenly (within 1e-9), in
     :func:`chunk_plan`'s chunks."""
+    with _gc_paused():
+        return _fixed_step_loop(system, z0, p0, t_out, dt_target, solver, powers, checkpoint, compile)
+
+
+def _fixed_step_loop(system, z0, p0, t_out, dt_target, solver, powers, checkpoint, compile):
     step_fn = compiled_steps(z0.device.type) if compile else _steps
     B = z0.shape[0]
     z, p = z0, p0
@@ -163,17 +186,23 @@ def _fixed_step(system, z0, p0, t_out, dt_target, solver, powers, checkpoint, co
     if solver == "verlet":
         _, f, _, pw = system.rhs(t_out[0], z, p, powers)
         evals += 1
-    for k in range(len(t_host) - 1):
-        interval = t_host[k + 1] - t_host[k]
-        n_chunks, size = chunk_plan(max(1, math.ceil(interval / dt_target * (1 - 1e-9))))
-        m_steps = n_chunks * size
-        h = torch.tensor(interval / m_steps, dtype=z0.dtype, device=z0.device)
+    # the plan, step sizes and chunk start times of every interval, made in a few tensor ops
+    plans = [chunk_plan(max(1, math.ceil((t_host[k + 1] - t_host[k]) / dt_target * (1 - 1e-9)))) for k in range(len(t_host) - 1)]
+    m_all = torch.tensor([n * size for n, size in plans], dtype=z0.dtype, device=z0.device)
+    hs = (t_out[1:] - t_out[:-1]).detach() / m_all
+    width = max(n for n, _ in plans)
+    sizes = torch.tensor([size for _, size in plans], dtype=z0.dtype, device=z0.device)
+    starts = t_out[:-1].unsqueeze(1) + torch.arange(width, dtype=z0.dtype, device=z0.device) * (sizes * hs).unsqueeze(1)
+    hs_list, starts_list = list(hs.unbind()), [list(row.unbind()) for row in starts]
+    for k, (n_chunks, size) in enumerate(plans):
+        h = hs_list[k]
         for c in range(n_chunks):
-            args = (system, solver, m_const, z, p, D, W, f, pw, t_out[k] + c * size * h, h, size, powers)
+            args = (system, solver, m_const, z, p, D, W, f, pw, starts_list[k][c], h, size, powers)
             if checkpoint and torch.is_grad_enabled():
                 z, p, D, W, f, pw = torch_checkpoint(step_fn, *args, use_reentrant=False)
             else:
                 z, p, D, W, f, pw = step_fn(*args)
+        m_steps = n_chunks * size
         n_steps += m_steps
         evals += m_steps
         zs.append(z)

@@ -134,22 +134,22 @@ def simulate(
         p0 = p0.clone()
         p0[:, :nf] = system.dofs.m_free * torch.as_tensor(qdot0, dtype=dtype, device=system.device).reshape(-1, system.n_blocks * 3)[:, free]
     res = integrate(system, z0, p0, t_out, solver=solver, dt=dt, rtol=rtol, atol=atol, adjoint=adjoint, powers=energy, checkpoint=checkpoint, options=options, compile=compile)
-    q, qd, kinetic, stored = [], [], [], []
-    for k in range(t_out.numel()):
-        if energy:
-            ke, pe, ex = system.energies(t_out[k], res.z[k], res.p[k])
-            kinetic.append(ke)
-            stored.append(pe)
-        else:
-            ex = system.state_at(t_out[k], res.z[k], res.p[k])
-        q.append(ex.q)
-        qd.append(ex.qd)
-    q, qd = torch.stack(q, 1), torch.stack(qd, 1)
+    # full states (and energies) at every output time in one vectorised call over the times
+    if energy:
+        def at(t, z, p):
+            ke, pe, ex = system.energies(t, z, p)
+            return ex.q, ex.qd, ke, pe
+    else:
+        def at(t, z, p):
+            ex = system.state_at(t, z, p)
+            return ex.q, ex.qd
+    outs = torch.func.vmap(at, out_dims=1)(t_out, res.z, res.p)
+    q, qd = outs[0], outs[1]
     energies = {}
     if energy:
         energies = {
-            "kinetic": torch.stack(kinetic, 1),
-            "stored": torch.stack(stored, 1),
+            "kinetic": outs[2],
+            "stored": outs[3],
             "dissipated": res.dissipated.transpose(0, 1),
             "work": res.work.transpose(0, 1),
         }

@@ -77,6 +77,32 @@ def test_reference_is_reused_and_checked(tiny, tmp_path):
         work_precision(tiny, other, cases=cases, t_end=0.0008, reference=first / "reference.npz", isolate=False)
 
 
+def test_shipped_reference_is_used_only_while_its_check_still_reproduces(tiny, tmp_path):
+    """A shipped reference is reused for its own scene only, and only while the check case rerun
+    now gives what is stored with it (else the simulator changed and it is computed again)."""
+    import numpy as np
+
+    cfg = yaml.safe_load(tiny.read_text())
+    check = CHEAP_CHECK["quick"]
+    ship, runs = tmp_path / "ship", [tmp_path / f"r{i}" for i in range(4)]
+    for d in (ship, *runs):
+        d.mkdir()
+    ref = lambda c, out, shipped: bench_accuracy._reference(c, 0.001, 3, check, out, None, 1, False, shipped)
+    first = ref(cfg, ship, None)
+    assert first["source"] == "computed"
+    shipped = ship / "reference.npz"
+    again = ref(cfg, runs[0], shipped)
+    assert again["source"].startswith(str(shipped)) and np.array_equal(again["path"], first["path"])
+    softer = {**cfg, "material": {**cfg["material"], "stiffness": {"k_stretch": 120.0, "k_shear": 1.0, "k_rot": 1.5}}}
+    assert ref(softer, runs[1], shipped)["source"] == "computed"  # same block count, another scene
+    with pytest.raises(bench_accuracy.ConfigError, match="computed for"):
+        bench_accuracy._reference(softer, 0.001, 3, check, runs[2], shipped, 1, False)
+    stale = dict(np.load(shipped))
+    stale["check_path"] = stale["check_path"] + 1e-6  # as if the physics had moved since it was made
+    np.savez(shipped, **stale)
+    assert ref(cfg, runs[3], shipped)["source"] == "computed"
+
+
 def test_cli_accuracy_end_to_end_and_refuses_a_full_folder(tiny, tmp_path, capsys):
     out = tmp_path / "acc"
     argv = ["bench", "accuracy", "--config", str(tiny), "--out", str(out), "--quick", "--t-end", "0.0008", "--n-out", "3", "--solvers", "verlet", "--in-process"]
