@@ -212,7 +212,8 @@ def _fixed_step_loop(system, z0, p0, t_out, dt_target, solver, powers, checkpoin
         if (k + 1) % CHECK_EVERY == 0 or k == len(t_host) - 2:
             _check_finite(system, zs, ps, t_host, checked)
             checked = len(zs)
-    return IntegrationResult(torch.stack(zs), torch.stack(ps), torch.stack(Ds), torch.stack(Ws), n_steps, evals)
+    return IntegrationResult(torch.stack(zs), torch.stack(ps), torch.stack(Ds), torch.stack(Ws), n_steps, evals,
+                             extra={"dt_taken_s": float(hs.max())})
 
 
 class _ODEFunc(torch.nn.Module):

@@ -31,7 +31,9 @@ class Trajectory:
     t: (n_t,) s. q, qdot: (B, n_t, n_blocks, 3) as u_x mm, u_y mm, theta rad (and rates).
     energies: kinetic, stored, dissipated, work (B, n_t) in mJ (N mm); empty when simulated with
     ``energy=False``.
-    diagnostics: solver, dt_s, omega_max_rad_s, n_steps, n_force_evals, wall_s,
+    diagnostics: solver, dt_s (the step asked for, or the stability-limited one), dt_taken_s
+    (fixed-step solvers: the largest step taken, after each output interval is split into
+    :func:`~metarobo.integrate.chunk_plan`'s equal steps), omega_max_rad_s, n_steps, n_force_evals, wall_s,
     energy_balance_rel_error, max_contact_violation_deg (if contact is on).
     """
 
@@ -161,6 +163,7 @@ def simulate(
         "batch_size": B,
         "dt_s": dt,
         "omega_max_rad_s": omega,
+        **({"dt_taken_s": res.extra["dt_taken_s"]} if "dt_taken_s" in res.extra else {}),
         "n_steps": res.n_steps,
         "n_force_evals": res.n_force_evals,
         "wall_s": wall,

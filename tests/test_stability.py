@@ -140,3 +140,10 @@ def test_chunk_plan_covers_the_interval_with_few_graph_sizes():
         assert n * size - m < n * CHUNK_QUANTUM  # at most QUANTUM - 1 extra steps per chunk
     # an optimisation moving f by +-15 % around 20 steps per interval meets two graph sizes, not eight
     assert {chunk_plan(m)[1] for m in range(17, 25)} == {10, 12}
+
+
+def test_diagnostics_report_the_step_taken_beside_the_step_bound():
+    tr = simulate(small_scene(), 0.004, n_out=5, cfl=1.0, energy=False)
+    d = tr.diagnostics
+    assert d["dt_taken_s"] <= d["dt_s"] and d["dt_taken_s"] * d["omega_max_rad_s"] < 2.0
+    assert d["n_steps"] * d["dt_taken_s"] == pytest.approx(0.004, rel=1e-9)  # equal outputs: equal steps
