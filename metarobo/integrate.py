@@ -130,25 +130,30 @@ def _steps(system, solver: str, m_const, z, p, D, W, f, pw, t0, h, n_steps: int,
     return z, p, D, W, f, pw
 
 
-_compiled_steps: dict[bool, object] = {}
+_compiled_steps: dict[tuple[bool, bool], object] = {}
 
 
-def compiled_steps(device_type: str = "cpu"):
+def compiled_steps(device_type: str = "cpu", powers: bool = False):
     """:func:`_steps` under ``torch.compile`` (built on first use; one graph per batch size, dtype,
     grad mode and number of steps; the first call of each pays the compile). On the CPU the graph
     wrapper is generated as C++ (inductor's ``cpp_wrapper``): the Python wrapper's ~200 buffer
     allocations per call cost more than the kernel itself (bench scene, one thread: forward
-    0.27 -> 0.16 s, value and gradient 1.2 -> 0.9 s, measured beside another job), and its
-    intermediates come from one planned pool per call (``memory_planning``) instead of ~40
+    0.27 -> 0.16 s, value and gradient 1.2 -> 0.9 s, measured beside another job). Graphs without
+    the energy books (``powers`` False: benchmarks, optimisation, sweeps) also take their
+    intermediates from one planned pool per call (``memory_planning``) instead of ~40
     allocations per step (forward median 0.15-0.19 -> 0.11-0.15 s in three interleaved pairs of
-    30 runs). Other devices keep the defaults (not measured here: no GPU)."""
+    30 runs); with the books, inductor's memory planner overflows Python's recursion limit
+    (torch 2.13), so those keep the default allocation. Other devices keep the defaults (not
+    measured here: no GPU)."""
     cpu = device_type == "cpu"
-    if cpu not in _compiled_steps:
+    key = (cpu, powers and cpu)
+    if key not in _compiled_steps:
         import torch._dynamo
 
         torch._dynamo.config.cache_size_limit = max(torch._dynamo.config.cache_size_limit, 64)
-        _compiled_steps[cpu] = torch.compile(_steps, dynamic=False, options={"cpp_wrapper": True, "memory_planning": True} if cpu else None)
-    return _compiled_steps[cpu]
+        options = {"cpp_wrapper": True, "memory_planning": not powers} if cpu else None
+        _compiled_steps[key] = torch.compile(_steps, dynamic=False, options=options)
+    return _compiled_steps[key]
 
 
 @contextlib.contextmanager
@@ -173,7 +178,7 @@ def _fixed_step(system, z0, p0, t_out, dt_target, solver, powers, checkpoint, co
 
 
 def _fixed_step_loop(system, z0, p0, t_out, dt_target, solver, powers, checkpoint, compile):
-    step_fn = compiled_steps(z0.device.type) if compile else _steps
+    step_fn = compiled_steps(z0.device.type, powers) if compile else _steps
     B = z0.shape[0]
     z, p = z0, p0
     D, W = z0.new_zeros(B), z0.new_zeros(B)

@@ -272,11 +272,18 @@ def test_exception_mid_run_stops_the_stage(tmp_path, monkeypatch):
 
 
 def test_ctrl_c_stops_the_stage(tmp_path):
-    timer = threading.Timer(0.25, os.kill, (os.getpid(), signal.SIGINT))
+    def interrupt_once_moving(emulator) -> None:
+        # Ctrl-C once the schedule's motion has begun (its first target or scan command), not after
+        # a fixed delay: on a busy machine a timer could fire only after the whole schedule had run
+        deadline = time.monotonic() + 30.0
+        while time.monotonic() < deadline and not any(line.startswith(("DPOS", "SCAN")) for _, line in list(emulator.controller.received)):
+            time.sleep(0.005)
+        os.kill(os.getpid(), signal.SIGINT)
+
     with LoopbackEmulator() as emulator:
-        timer.start()
+        threading.Thread(target=interrupt_once_moving, args=(emulator,), daemon=True).start()
         with pytest.raises(KeyboardInterrupt):
-            run_replay(short_schedule(1.0), emulator.serial, tmp_path / "c.mcap")
+            run_replay(short_schedule(10.0), emulator.serial, tmp_path / "c.mcap")
         lines = received(emulator)
     assert "STOP=0" in lines
     assert not any(l.startswith(MOTION_TAGS) for l in lines[lines.index("STOP=0") :])
