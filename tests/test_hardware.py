@@ -272,19 +272,34 @@ def test_exception_mid_run_stops_the_stage(tmp_path, monkeypatch):
 
 
 def test_ctrl_c_stops_the_stage(tmp_path):
+    sent: list[float] = []
+
     def interrupt_once_moving(emulator) -> None:
         # Ctrl-C once the schedule's motion has begun (its first target or scan command), not after
         # a fixed delay: on a busy machine a timer could fire only after the whole schedule had run
         deadline = time.monotonic() + 30.0
         while time.monotonic() < deadline and not any(line.startswith(("DPOS", "SCAN")) for _, line in list(emulator.controller.received)):
             time.sleep(0.005)
+        sent.append(time.monotonic() - start)
         os.kill(os.getpid(), signal.SIGINT)
 
-    with LoopbackEmulator() as emulator:
-        threading.Thread(target=interrupt_once_moving, args=(emulator,), daemon=True).start()
-        with pytest.raises(KeyboardInterrupt):
-            run_replay(short_schedule(10.0), emulator.serial, tmp_path / "c.mcap")
-        lines = received(emulator)
+    # the subject is the replay's answer to KeyboardInterrupt, whatever SIGINT handler an earlier
+    # test or library left installed
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        with LoopbackEmulator() as emulator:
+            start = time.monotonic()
+            threading.Thread(target=interrupt_once_moving, args=(emulator,), daemon=True).start()
+            try:
+                run_replay(short_schedule(10.0), emulator.serial, tmp_path / "c.mcap")
+            except KeyboardInterrupt:
+                pass
+            else:
+                pytest.fail(f"the replay ran to its end: SIGINT sent at {sent} s, {time.monotonic() - start:.2f} s after the start;"
+                            f" handler before the test: {previous!r}")
+            lines = received(emulator)
+    finally:
+        signal.signal(signal.SIGINT, previous)
     assert "STOP=0" in lines
     assert not any(l.startswith(MOTION_TAGS) for l in lines[lines.index("STOP=0") :])
     end = [m for m in read_log(tmp_path / "c.mcap").messages[ACTION] if m["action"] == "end"]
