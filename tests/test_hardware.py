@@ -306,6 +306,22 @@ def test_ctrl_c_stops_the_stage(tmp_path):
     assert end[0]["detail"]["reason"] == "interrupted (Ctrl-C)"
 
 
+def test_ctrl_c_during_stage_set_up_still_ends_the_log(tmp_path, monkeypatch):
+    from metarobo.hardware import replay
+
+    def interrupted(stage):  # Ctrl-C while the stage is being set up, before any motion
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(replay, "_versions", interrupted)
+    with LoopbackEmulator() as emulator:
+        with pytest.raises(KeyboardInterrupt):
+            run_replay(short_schedule(1.0), emulator.serial, tmp_path / "s.mcap")
+        lines = received(emulator)
+    assert not any(line.startswith(("DPOS", "SCAN")) for line in lines)
+    end = [m for m in read_log(tmp_path / "s.mcap").messages[ACTION] if m["action"] == "end"]
+    assert [m["detail"]["reason"] for m in end] == ["interrupted (Ctrl-C)"]
+
+
 # -- CLI ------------------------------------------------------------------------------------------
 def test_cli_infeasible_schedule_exits_before_any_byte_reaches_the_port(tmp_path, monkeypatch, capsys):
     bad = tmp_path / "bad.yaml"

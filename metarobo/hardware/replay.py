@@ -222,6 +222,11 @@ def _speed_for(schedule: Schedule, k: int, demand: SegmentDemand, stream: bool, 
     return min(limits.max_speed_mm_s, STREAM_SPEED_MARGIN * demand.peak_speed_mm_s)
 
 
+def _end_reason(exc: BaseException) -> str:
+    """The log's end reason for a run stopped by ``exc``."""
+    return "interrupted (Ctrl-C)" if isinstance(exc, KeyboardInterrupt) else f"{type(exc).__name__}: {exc}"
+
+
 def drive(schedule: Schedule, stage: XeryonStage, log: RunLog, rate_hz: float = 200.0, stream: bool = False) -> None:
     """Move ``stage`` along ``schedule`` (validated beforehand), logging the reference, the
     targets and the schedule events to ``log``; ``rate_hz`` is the loop (and streaming) rate."""
@@ -263,8 +268,7 @@ def drive(schedule: Schedule, stage: XeryonStage, log: RunLog, rate_hz: float = 
             time.sleep(max(0.0, t0 + wake - stage.now_s()))
             t = min(stage.now_s() - t0, schedule.duration_s)
     except BaseException as exc:
-        reason = "interrupted (Ctrl-C)" if isinstance(exc, KeyboardInterrupt) else f"{type(exc).__name__}: {exc}"
-        log.action(stage.now_s(), "end", reason=reason)
+        log.action(stage.now_s(), "end", reason=_end_reason(exc))
         raise
     log.action(stage.now_s(), "end", reason="completed")
 
@@ -320,7 +324,14 @@ def run_replay(
                 log.action(t_s, "command", tag=tag, value=value)
 
         stage.on_sample, stage.on_command = on_sample, on_command
-        with stage:
-            log.metadata(schedule.design, config or {}, _versions(stage))
-            drive(schedule, stage, log, rate_hz=rate_hz, stream=stream)
+        driving = False  # once drive() runs, it writes the log's end record itself
+        try:
+            with stage:
+                log.metadata(schedule.design, config or {}, _versions(stage))
+                driving = True
+                drive(schedule, stage, log, rate_hz=rate_hz, stream=stream)
+        except BaseException as exc:
+            if not driving:  # stopped while the stage was being set up (Ctrl-C, a lost link)
+                log.action(stage.now_s(), "end", reason=_end_reason(exc))
+            raise
     return summarize(log_path)
