@@ -273,7 +273,9 @@ def _reference(cfg: dict, t_end: float, n_out: int, check: Case, out_dir: Path, 
 
     key = {"t_end": t_end, "n_out": n_out, "n_blocks": scene_from_config(cfg).design.n_blocks, "scene": _scene_key(cfg),
            "reference": repr(REFERENCE), "check": repr(check)}
-    omega = System(scene_from_config(cfg)).omega_max()
+    def omega() -> float:  # the Hessian only when a case runs
+        return System(scene_from_config(cfg)).omega_max()
+
     horizon = {"t_end": t_end, "n_out": n_out}
     ref = None
     if cached is not None:
@@ -284,7 +286,7 @@ def _reference(cfg: dict, t_end: float, n_out: int, check: Case, out_dir: Path, 
         except ConfigError:
             stored = None
         if stored is not None:
-            chk = _measure_case(isolate, cfg, {**check.simulate_kwargs(omega), **horizon}, True, threads=threads)
+            chk = _measure_case(isolate, cfg, {**check.simulate_kwargs(omega()), **horizon}, True, threads=threads)
             dp = float(np.max(np.abs(chk["path"] - stored["check_path"])))
             dg = float(np.linalg.norm(chk["grad"] - stored["check_grad"]) / np.linalg.norm(stored["check_grad"]))
             if dp <= SHIPPED_MATCH[0] and dg <= SHIPPED_MATCH[1]:
@@ -294,7 +296,7 @@ def _reference(cfg: dict, t_end: float, n_out: int, check: Case, out_dir: Path, 
     if ref is None:
         ref, chk = (
             _measure_case(isolate, cfg, {**sim, **horizon}, True, threads=threads)
-            for sim in tqdm((REFERENCE, check.simulate_kwargs(omega)), desc="reference and its check", leave=False)
+            for sim in tqdm((REFERENCE, check.simulate_kwargs(omega())), desc="reference and its check", leave=False)
         )
         ref = {
             "path": ref["path"], "grad": ref["grad"], "wall_s": ref["wall_s"], "n_force_evals": ref["n_force_evals"],

@@ -136,14 +136,11 @@ def directions_ok(problem: PathProblem, areas: list[float]) -> bool:
 def verify(problem: PathProblem, xs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Simulator costs ``(K, C)`` mm, signed areas ``(K, C)`` mm^2 and last-period paths
     ``(K, C, n, 2)`` mm of K design vectors: one simulation of all K x C (design, condition) pairs
-    batched (float64, the problem's step; each design validated as :meth:`PathProblem.simulate` does)."""
+    batched (float64, the problem's step; designs checked by :meth:`PathProblem.checked_unpack`)."""
     K, C = len(xs), len(problem.conditions)
     corners, fs, amps = [], [], []
     for x in xs:
-        xt = torch.as_tensor(x, dtype=torch.float64)
-        design, f, a = problem.unpack(xt)
-        if problem.violation(np.asarray(x)) <= problem.opt.constraints.tol:
-            design.validate()
+        design, f, a = problem.checked_unpack(torch.as_tensor(x, dtype=torch.float64))
         corners.append(design.corners.expand(C, *design.corners.shape[-3:]))
         fs.append(torch.as_tensor(f, dtype=torch.float64).expand(C))
         amps.append(torch.as_tensor(a, dtype=torch.float64).expand(C))
@@ -156,6 +153,14 @@ def verify(problem: PathProblem, xs: np.ndarray) -> tuple[np.ndarray, np.ndarray
     costs = torch.stack([_costs(problem, last[k]) for k in range(K)])
     areas = torch.stack([signed_area(last[k]) for k in range(K)])
     return costs.numpy(), areas.numpy(), last.numpy()
+
+
+def _best_verified(problem: PathProblem, costs: np.ndarray, areas: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+    """Weighted totals ``(K,)`` mm, direction checks ``(K,)`` and the index of the best of K
+    verified designs (the lowest total among those turning the right way, if any)."""
+    totals = costs @ problem.weights.numpy()
+    ok = np.array([directions_ok(problem, a.tolist()) for a in areas])
+    return totals, ok, int(np.argmin(np.where(ok, totals, totals + 1e6)))
 
 
 def _costs(problem: PathProblem, last: torch.Tensor) -> torch.Tensor:
@@ -312,9 +317,7 @@ def surrogate_assisted(problem: PathProblem, s: SurrogateSearchSettings, out: Pa
     stage("surrogate MMA", starts=len(starts), surrogate_cost_best_mm=optima[0][1])
     xs = np.stack([x for x, _ in optima[: s.n_verify]])
     costs, areas, paths = verify(problem, xs)
-    totals = costs @ problem.weights.numpy()
-    ok = np.array([directions_ok(problem, a.tolist()) for a in areas])
-    pick = int(np.argmin(np.where(ok, totals, totals + 1e6)))
+    totals, ok, pick = _best_verified(problem, costs, areas)
     stage("simulator verification", designs=len(xs), costs_total_mm=totals.tolist(), directions_ok=ok.tolist())
     n_sims = len(xs)
     x_best, best_costs, best_areas, best_paths = xs[pick], costs[pick], areas[pick], paths[pick]
@@ -329,9 +332,7 @@ def surrogate_assisted(problem: PathProblem, s: SurrogateSearchSettings, out: Pa
         cands = np.stack([_surrogate_mma(module, problem, x_best, s, offset, scale * t)[0] for t in s.correction_trust_mm])
         c_costs, c_areas, c_paths = verify(problem, cands)
         n_sims += len(cands)
-        c_totals = c_costs @ problem.weights.numpy()
-        c_ok = np.array([directions_ok(problem, a.tolist()) for a in c_areas])
-        j = int(np.argmin(np.where(c_ok, c_totals, c_totals + 1e6)))
+        c_totals, c_ok, j = _best_verified(problem, c_costs, c_areas)
         improved = (c_ok[j] and not best_ok) or (c_ok[j] == best_ok and c_totals[j] < best_total)
         if improved:
             x_best, best_costs, best_areas, best_paths = cands[j], c_costs[j], c_areas[j], c_paths[j]

@@ -298,14 +298,19 @@ class PathProblem:
         return self.dt
 
     # --- objective
-    def simulate(self, x: torch.Tensor) -> PhaseSamples:
-        """Phase samples of ``x``. A design within the constraints must pass
-        :meth:`Design.validate` (else :class:`DesignError`: a constraint group that would cover the
-        defect is switched off); one outside them is simulated as it is, since MMA evaluates trial
-        points beyond the constraints and rejects them on the constraint values."""
+    def checked_unpack(self, x: torch.Tensor) -> tuple[Design, torch.Tensor, torch.Tensor]:
+        """:meth:`unpack`, where a design within the constraints must pass :meth:`Design.validate`
+        (else :class:`DesignError`: a constraint group that would cover the defect is switched
+        off); one outside them is returned as it is, since MMA evaluates trial points beyond the
+        constraints and rejects them on the constraint values."""
         design, f, a = self.unpack(x)
         if self.violation(x.detach().numpy()) <= self.opt.constraints.tol:
             design.validate()
+        return design, f, a
+
+    def simulate(self, x: torch.Tensor) -> PhaseSamples:
+        """Phase samples of ``x`` (its design checked by :meth:`checked_unpack`)."""
+        design, f, a = self.checked_unpack(x)
         n = self.conditions[0].target.n_points
         return simulate_phases(self.scene.replace(design=design), f, a, n, self.sim.n_periods, **self.sim.kwargs(self.step()))
 
