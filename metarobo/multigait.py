@@ -83,8 +83,9 @@ class SurrogateSearchSettings:
     n_starts, surrogate_maxeval (MMA evaluations per start), trust_mm (bound on each smooth-mode
     amplitude around a start, mm), smooth_modes (modes per grid axis), n_verify, corrections
     (output-corrected surrogate rounds after verification, each verifying one surrogate optimum
-    per radius of correction_trust_mm in one simulator batch), refine_maxeval (simulator MMA
-    evaluations after that), seed (of the screened candidates)."""
+    per radius of correction_trust_mm in one simulator batch), correction_modes (modes per grid axis
+    the corrected rounds move; 0: every corner coordinate; default smooth_modes), refine_maxeval
+    (simulator MMA evaluations after that), seed (of the screened candidates)."""
 
     checkpoint: str
     surrogate_config: str
@@ -98,6 +99,7 @@ class SurrogateSearchSettings:
     refine_maxeval: int = 3
     seed: int = 1
     smooth_modes: int = 3
+    correction_modes: int | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "correction_trust_mm", tuple(float(t) for t in self.correction_trust_mm))
@@ -169,6 +171,25 @@ def _costs(problem: PathProblem, last: torch.Tensor) -> torch.Tensor:
     return COSTS[problem.opt.cost](last, problem.targets.to(last), **problem.opt.cost_options)
 
 
+class _VerifiedLog:
+    """``verified.jsonl``: every design a surrogate-assisted search verified with the simulator,
+    in the optimiser's record format (eval, cost_mm, costs_mm, violation, x, plus the stage), so
+    a dataset can draw from it (``dataset.history``: new training data where the surrogate's
+    optima lie). A rerun in the same folder starts the file afresh (it belongs to the search)."""
+
+    def __init__(self, problem: PathProblem, path: Path) -> None:
+        self.problem, self.path, self.n = problem, path, 0
+        path.write_text("")
+
+    def add(self, stage: str, xs: np.ndarray, costs: np.ndarray, totals: np.ndarray) -> None:
+        with self.path.open("a") as fh:
+            for x, c, t in zip(xs, costs, totals):
+                rec = {"eval": self.n, "cost_mm": float(t), "costs_mm": [float(v) for v in c], "violation": self.problem.violation(x),
+                       "stage": stage, "x": np.asarray(x).tolist()}
+                fh.write(json.dumps(rec) + "\n")
+                self.n += 1
+
+
 def _clock() -> tuple[float, float]:
     return time.perf_counter(), time.process_time()
 
@@ -223,23 +244,28 @@ def _screen(module, problem: PathProblem, s: SurrogateSearchSettings) -> np.ndar
 def smooth_basis(problem: PathProblem, n_modes: int) -> np.ndarray:
     """``(n_geom, 8 n_modes^2)`` map from smooth-mode amplitudes (mm) to the scaled design vector:
     cosine modes ``cos(pi p x) cos(pi q y)`` (p, q < n_modes) over the grid, one per corner
-    coordinate channel, each with peak 1 mm (the modes the training designs are drawn from)."""
+    coordinate channel, each with peak 1 mm (the modes the training designs are drawn from).
+    ``n_modes`` 0: every corner coordinate on its own (the identity, in mm)."""
     from training.dataset import cosine_modes
+
+    if n_modes == 0:
+        return np.eye(problem.n_geom) / problem.opt.scale_mm
 
     modes = cosine_modes(problem.base.n_cols, problem.base.n_rows, n_modes)  # (M, n_blocks)
     return np.einsum("mb,ck->bcmk", modes, np.eye(8)).reshape(problem.base.n_blocks * 8, -1) / problem.opt.scale_mm
 
 
 def _surrogate_mma(module, problem: PathProblem, x0: np.ndarray, s: SurrogateSearchSettings, offset: torch.Tensor | None = None,
-                   trust_mm: float | None = None) -> tuple[np.ndarray, float]:
+                   trust_mm: float | None = None, n_modes: int | None = None) -> tuple[np.ndarray, float]:
     """MMA on the surrogate objective (paths plus ``offset``, if given) from ``x0`` over the
     smooth-mode amplitudes (``smooth_basis``, each within ``+-trust_mm``, default the settings'),
-    so the designs stay in the family the surrogate was trained on; constraints and bounds of the
-    problem as in the simulator search. Returns (best x, surrogate cost)."""
+    so the designs stay in the family the surrogate was trained on; ``n_modes`` overrides the
+    settings' ``smooth_modes``; constraints and bounds of the problem as in the simulator search.
+    Returns (best x, surrogate cost)."""
     import nlopt
 
     n = problem.n_geom
-    basis = smooth_basis(problem, s.smooth_modes)
+    basis = smooth_basis(problem, s.smooth_modes if n_modes is None else n_modes)
     tail = problem.x0[n:]
     best = {"x": x0[:n].copy(), "f": math.inf}
 
@@ -318,6 +344,8 @@ def surrogate_assisted(problem: PathProblem, s: SurrogateSearchSettings, out: Pa
     xs = np.stack([x for x, _ in optima[: s.n_verify]])
     costs, areas, paths = verify(problem, xs)
     totals, ok, pick = _best_verified(problem, costs, areas)
+    log = _VerifiedLog(problem, out / "verified.jsonl")
+    log.add("simulator verification", xs, costs, totals)
     stage("simulator verification", designs=len(xs), costs_total_mm=totals.tolist(), directions_ok=ok.tolist())
     n_sims = len(xs)
     x_best, best_costs, best_areas, best_paths = xs[pick], costs[pick], areas[pick], paths[pick]
@@ -329,10 +357,11 @@ def surrogate_assisted(problem: PathProblem, s: SurrogateSearchSettings, out: Pa
         design, _, _ = problem.unpack(torch.as_tensor(x_best, dtype=torch.float64))
         with torch.no_grad():
             offset = torch.as_tensor(best_paths) - surrogate_paths(module, problem, design.corners[None])[0]
-        cands = np.stack([_surrogate_mma(module, problem, x_best, s, offset, scale * t)[0] for t in s.correction_trust_mm])
+        cands = np.stack([_surrogate_mma(module, problem, x_best, s, offset, scale * t, s.correction_modes)[0] for t in s.correction_trust_mm])
         c_costs, c_areas, c_paths = verify(problem, cands)
         n_sims += len(cands)
         c_totals, c_ok, j = _best_verified(problem, c_costs, c_areas)
+        log.add(f"corrected surrogate {r + 1}", cands, c_costs, c_totals)
         improved = (c_ok[j] and not best_ok) or (c_ok[j] == best_ok and c_totals[j] < best_total)
         if improved:
             x_best, best_costs, best_areas, best_paths = cands[j], c_costs[j], c_areas[j], c_paths[j]

@@ -98,6 +98,25 @@ def test_both_searches_report_simulator_costs(setup, tmp_path):
         assert total <= min(ok_totals) + 1e-12
 
 
+def test_verified_designs_are_logged_for_new_training_data(setup, tmp_path):
+    """verified.jsonl records every simulator-verified design with its simulator cost, and the
+    dataset's history loader reads it; correction_modes 0 moves every corner coordinate."""
+    from training.dataset import history_designs
+
+    cfg = yaml.safe_load((setup / "scene.yaml").read_text())
+    problem = problem_from_config(cfg)
+    s = SurrogateSearchSettings(**{**SEARCH["surrogate_assisted"], "checkpoint": str(setup / "surrogate.ckpt"),
+                                   "surrogate_config": str(setup / "surrogate.yaml"), "refine_maxeval": 0, "correction_modes": 0})
+    res = surrogate_assisted(problem, s, tmp_path, progress=False)
+    records = [json.loads(line) for line in (tmp_path / "verified.jsonl").read_text().splitlines()]
+    assert len(records) == res.n_simulations == s.n_verify + len(s.correction_trust_mm)
+    assert [r["stage"] for r in records] == ["simulator verification"] * 2 + ["corrected surrogate 1"] * 2
+    costs, _, _ = verify(problem, np.array([records[0]["x"]]))
+    assert records[0]["costs_mm"] == pytest.approx(costs[0].tolist(), rel=1e-9)
+    assert records[0]["cost_mm"] == pytest.approx(float(costs[0] @ problem.weights.numpy()), rel=1e-9)
+    assert history_designs((str(tmp_path / "verified.jsonl"),), cfg).shape == (4, *problem.base.corners.shape[-3:])
+
+
 def test_surrogate_for_another_grid_is_refused(setup, tmp_path):
     cfg = yaml.safe_load((setup / "scene.yaml").read_text())
     cfg["grid"] = {"n_cols": 5, "n_rows": 3}
