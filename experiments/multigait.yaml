@@ -45,11 +45,11 @@ search:
   surrogate_assisted:
     checkpoint: ../checkpoints/surrogate_multigait/surrogate.ckpt
     surrogate_config: surrogate_multigait.yaml
-    n_screen: 4096                      # candidates drawn like the training designs, ranked by the surrogate
+    n_screen: 1024                      # candidates drawn like the training designs, ranked by the surrogate (4096: 9 s more, ended higher in session 5)
     n_starts: 3                         # best screened designs (plus the start) optimised on the surrogate
     surrogate_maxeval: 50               # MMA evaluations on the surrogate per start
     trust_mm: 0.1                       # bound on each smooth-mode amplitude around a start (mm): stay in the training family
     n_verify: 4                         # surrogate optima verified with the simulator (one batched simulation)
-    corrections: 3                      # rounds of the surrogate corrected by its error at the best verified design
+    corrections: 2                      # rounds of the surrogate corrected by its error at the best verified design (a third was rejected in session 5)
     correction_trust_mm: [0.05, 0.1, 0.2]   # one corrected optimum per radius per round, verified in one batch
     refine_maxeval: 0                   # simulator-gradient MMA steps afterwards (each ~12 s here: the rounds above gain more per second)

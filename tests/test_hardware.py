@@ -194,7 +194,16 @@ def test_replay_commands_stay_within_limits_and_track(tmp_path):
     assert lines[-2:] == ["STOP=0", "INFO=0"]
     assert summary["complete"]
     assert summary["measured_range_mm"][1] > 1.5
-    assert summary["rms_error_after_lag_mm"] < 1.0  # loose: CI machines stall threads for tens of ms
+    # tracking is measured in real time against an emulator thread: 0.05-0.16 mm after the lag on an
+    # idle machine, but a loaded CI machine can stall the thread for tens of ms (1.07 mm seen once).
+    # A real tracking fault fails every attempt; a stall seldom hits two more runs in a row.
+    errors = [summary["rms_error_after_lag_mm"]]
+    for attempt in range(2):
+        if min(errors) < 1.0:
+            break
+        with LoopbackEmulator(EmulatedController(moving_mass_g=20.0)) as emulator:
+            errors.append(run_replay(schedule, emulator.serial, tmp_path / f"retry{attempt}.mcap")["rms_error_after_lag_mm"])
+    assert min(errors) < 1.0, f"tracking error after the lag {errors} mm in every attempt"
 
 
 def test_streamed_sine_replay(tmp_path):
