@@ -22,7 +22,6 @@ The surrogate part imports :mod:`training.surrogate` lazily (training sits on to
 
 from __future__ import annotations
 
-import json
 import math
 import time
 from dataclasses import dataclass, field
@@ -32,7 +31,7 @@ import numpy as np
 import torch
 
 from metarobo.errors import ConfigError
-from metarobo.optimize import PathProblem, optimize
+from metarobo.optimize import PathProblem, append_history, optimize
 from metarobo.paths import signed_area, simulate_phases
 
 __all__ = [
@@ -182,12 +181,10 @@ class _VerifiedLog:
         path.write_text("")
 
     def add(self, stage: str, xs: np.ndarray, costs: np.ndarray, totals: np.ndarray) -> None:
-        with self.path.open("a") as fh:
-            for x, c, t in zip(xs, costs, totals):
-                rec = {"eval": self.n, "cost_mm": float(t), "costs_mm": [float(v) for v in c], "violation": self.problem.violation(x),
-                       "stage": stage, "x": np.asarray(x).tolist()}
-                fh.write(json.dumps(rec) + "\n")
-                self.n += 1
+        recs = [{"eval": self.n + i, "cost_mm": float(t), "costs_mm": [float(v) for v in c], "violation": self.problem.violation(x),
+                 "stage": stage, "x": np.asarray(x).tolist()} for i, (x, c, t) in enumerate(zip(xs, costs, totals))]
+        append_history(self.path, recs)
+        self.n += len(recs)
 
 
 def _clock() -> tuple[float, float]:
@@ -315,8 +312,9 @@ def _refine(problem: PathProblem, x: np.ndarray, cost: float, violation: float, 
     import dataclasses
 
     history = out / "history.jsonl"
-    history.write_text(json.dumps({"eval": 0, "cost_mm": cost, "costs_mm": [], "violation": violation, "periodicity": [], "wall_s": 0.0,
-                                   "x": np.asarray(x).tolist()}) + "\n")
+    history.write_text("")
+    append_history(history, [{"eval": 0, "cost_mm": cost, "costs_mm": [], "violation": violation, "periodicity": [], "wall_s": 0.0,
+                              "x": np.asarray(x).tolist()}])
     refine = PathProblem(problem.scene, problem.conditions, dataclasses.replace(problem.opt, maxeval=maxeval + 2), problem.sim)
     refine.dt = problem.step()
     return optimize(refine, history, resume=True, progress=progress)

@@ -439,6 +439,13 @@ class PathProblem:
 
 
 # ---------------------------------------------------------------------------- history
+def append_history(path: str | Path, records: list[dict]) -> None:
+    """Append evaluation records to a history file (one JSON line each, the format
+    :func:`load_history` reads)."""
+    with Path(path).open("a") as fh:
+        fh.writelines(json.dumps(rec) + "\n" for rec in records)
+
+
 def load_history(path: str | Path) -> list[dict]:
     """Evaluation records of a history file (JSON lines); a torn last line (crash) is dropped."""
     path = Path(path)
@@ -518,8 +525,7 @@ def optimize(
 
     def record(rec: dict) -> None:
         records.append(rec)
-        with history_path.open("a") as fh:
-            fh.write(json.dumps(rec) + "\n")
+        append_history(history_path, [rec])
         state["wall"] += rec["wall_s"]
         bar.update(1)
 
