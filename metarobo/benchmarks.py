@@ -111,7 +111,7 @@ def speed(config: str, repeats: int = 5, compile: bool = True, batch: int = 64) 
     err = float((traj.endeffector_path() - reference_path(config, scene, opts)).norm(dim=-1).max())
     first_grad, grad = median_after_first(gradient)
     many = _perturbed(scene, batch)
-    ratios = {}
+    ratios = {"batch_kernels": System(many).fused_terms()}
     for name, dtype in (("", torch.float64), ("_float32", torch.float32)):
         single = median_after_first(forward(scene, dtype))[1] if dtype != torch.float64 else fwd
         batched = median_after_first(forward(many, dtype))[1]

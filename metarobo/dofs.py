@@ -88,6 +88,32 @@ class DofMap:
         self._init_struts(struts, centroids, mass_full, dtype, device)
         self.n_z = self.n_free + self.n_strut_coords
         self.m_free = mass_full.reshape(mass_full.shape[0], -1)[:, self.free_idx]
+        self._plan = self._segments()
+
+    def _segments(self) -> list[tuple[int, int, int, int]]:
+        """Where each full DOF (flat index of (n, 3)) comes from, as runs (source, first column,
+        length, first full index): source 0 free coordinates of z, 1 prescribed values, 2 strut-driven
+        displacements, -1 zero (clamped). The full vector is then a concatenation of a few slices
+        (contiguous copies) instead of index scatters."""
+        src = [(-1, 0)] * (self.n_blocks * 3)
+        for kind, idx in ((0, self.free_idx), (1, self.p_idx), (2, getattr(self, "strut_idx", None))):
+            if idx is not None:
+                for col, d in enumerate(idx.tolist()):
+                    src[d] = (kind, col)
+        runs: list[list[int]] = []
+        for d, (kind, col) in enumerate(src):
+            last = runs[-1] if runs else None
+            if last is not None and last[0] == kind and (kind < 0 or last[1] + last[2] == col):
+                last[2] += 1
+            else:
+                runs.append([kind, col, 1, d])
+        return [tuple(r) for r in runs]
+
+    def _assemble(self, parts: tuple[torch.Tensor | None, ...], B: int, like: torch.Tensor) -> torch.Tensor:
+        """Full flat DOF vector (B, n*3) from the sources of :meth:`_segments` (each (B or 1, k))."""
+        pieces = [like.new_zeros(B, length) if kind < 0 else parts[kind][:, col : col + length].expand(B, -1)
+                  for kind, col, length, _ in self._plan]
+        return torch.cat(pieces, -1)
 
     # ------------------------------------------------------------------ struts
     def _init_struts(self, struts, centroids, mass_full, dtype, device) -> None:
@@ -156,22 +182,17 @@ class DofMap:
     def expand(self, z: torch.Tensor, zd: torch.Tensor, sv) -> Expanded:
         """Full (q, qd) (B, n, 3) from z, zdot and the signal values at this time."""
         B = z.shape[0]
-        n3 = self.n_blocks * 3
-        q = z.new_zeros(B, n3).index_copy(1, self.free_idx, z[:, : self.n_free])
-        qd = z.new_zeros(B, n3).index_copy(1, self.free_idx, zd[:, : self.n_free])
-        presc_vel = presc_acc = None
+        s = presc_vel = presc_acc = None
         if self.p_idx.numel():
             s = torch.stack([sv[k][0] for k in self.p_sig], -1) * self.p_coef
             presc_vel = torch.stack([sv[k][1] for k in self.p_sig], -1) * self.p_coef
             presc_acc = torch.stack([sv[k][2] for k in self.p_sig], -1) * self.p_coef
-            q = q.index_copy(1, self.p_idx, s.expand(B, -1))
-            qd = qd.index_copy(1, self.p_idx, presc_vel.expand(B, -1))
-        strut = None
+        strut = u = ud = None
         if self.struts:
             c, psi = self._strut_coords(z)
             cd, psid = self._strut_coords(zd)
-            s, sd, sdd = (torch.stack([sv[k][i] for k in self.s_sig], -1) for i in range(3))
-            L, Ld = self.s_L0 + s, sd
+            ls, sd, sdd = (torch.stack([sv[k][i] for k in self.s_sig], -1) for i in range(3))
+            L, Ld = self.s_L0 + ls, sd
             cp, sp = torch.cos(psi), torch.sin(psi)
             e0x, e0y = self.s_e0[..., 0], self.s_e0[..., 1]
             e = torch.stack([cp * e0x - sp * e0y, sp * e0x + cp * e0y], -1)
@@ -183,16 +204,18 @@ class DofMap:
             ua = centre0 + c - wa * rel - self.s_xa
             ub = centre0 + c + wb * rel - self.s_xb
             uad, ubd = cd - wa * reld, cd + wb * reld
-            q = q.index_copy(1, self.strut_idx, torch.stack([ua, ub], 2).reshape(B, -1))
-            qd = qd.index_copy(1, self.strut_idx, torch.stack([uad, ubd], 2).reshape(B, -1))
+            u, ud = torch.stack([ua, ub], 2).reshape(B, -1), torch.stack([uad, ubd], 2).reshape(B, -1)
             strut = {"L": L, "Ld": Ld, "Ldd": sdd, "e": e, "ep": ep, "psid": psid}
+        q = self._assemble((z, s, u), B, z)
+        qd = self._assemble((zd, presc_vel, ud), B, z)
         return Expanded(q.reshape(B, -1, 3), qd.reshape(B, -1, 3), presc_acc, presc_vel, strut)
 
     def reduce(self, Q: torch.Tensor, ex: Expanded) -> torch.Tensor:
         """Generalised forces on z (B, n_z) from full forces Q (B, n, 3)."""
         B = Q.shape[0]
         Qf = Q.reshape(B, -1)
-        out = Qf[:, self.free_idx]
+        free = [Qf[:, d : d + length] for kind, _, length, d in self._plan if kind == 0]
+        out = torch.cat(free, -1) if free else Qf[:, :0]
         if not self.struts:
             return out
         fa, fb = Q[:, self.s_a, :2], Q[:, self.s_b, :2]

@@ -81,10 +81,17 @@ class System:
         #: forces read velocities (damping, friction): the integrator then predicts them
         self.velocity_dependent = any(t.needs_velocities or t.dissipative for t in self.terms)
         self.batch_size = self._infer_batch()
+        for term in self.terms:
+            term.prepare_fused(self, self.batch_size)
         self._rhs_impl = self._rhs
 
     def hinge_term(self) -> HingeTerm | None:
         return self._hinge_term
+
+    def fused_terms(self) -> list[str]:
+        """Names of the terms that compute their forces with a hand-vectorised kernel
+        (:mod:`metarobo.fused`) in runs that record no gradient."""
+        return [t.name for t in self.terms if t._fused is not None]
 
     def _infer_batch(self) -> int:
         sizes = {self.corners.shape[0], *self._term_batch_sizes()}
@@ -200,7 +207,8 @@ class System:
             elif isinstance(v, (bool, int, float, str, type(None))):
                 h.update(repr(v).encode())
             elif isinstance(v, Term):
-                return all(add(f"{name}.{k}", x) for k, x in sorted(vars(v).items()))
+                # private attributes are derived from the public ones (e.g. the fused kernel's copies)
+                return all(add(f"{name}.{k}", x) for k, x in sorted(vars(v).items()) if not k.startswith("_"))
             else:
                 return False
             return True

@@ -36,6 +36,10 @@ class Term:
     dissipative: bool = False
     #: True if :meth:`force` needs corner velocities in the kinematics
     needs_velocities: bool = False
+    #: inputs of the term's hand-vectorised kernel, laid out for ``_fused_batch`` states (None: the
+    #: term computes its forces with torch only; see :meth:`prepare_fused`)
+    _fused: tuple[torch.Tensor, ...] | None = None
+    _fused_batch: int = 0
 
     def force(self, kin: Kinematics, out: torch.Tensor) -> None:
         """Add generalised forces (N, N, N*mm) into ``out`` of shape (B, n, 3)."""
@@ -44,6 +48,10 @@ class Term:
     def energy(self, kin: Kinematics) -> torch.Tensor | None:
         """Stored energy (N*mm = mJ) per batch element, or None for non-conservative terms."""
         return None
+
+    def prepare_fused(self, system: System, batch: int) -> None:
+        """Set up a hand-vectorised kernel (:mod:`metarobo.fused`) for batches of ``batch`` states,
+        if the term has one and it pays on this system; called once when the system is built."""
 
 
 def as_param(value, system: System, n_items: int, what: str, positive: bool = True) -> torch.Tensor:

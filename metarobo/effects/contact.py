@@ -18,6 +18,7 @@ from dataclasses import dataclass
 
 import torch
 
+from metarobo import fused
 from metarobo.effects.base import Effect, Term, as_param
 
 __all__ = ["Contact", "void_angles", "void_angles_ref"]
@@ -78,6 +79,16 @@ class ContactTerm(Term):
         self.c = math.radians(effect.cutoff_angle_deg)
         self.x_min = -1.0 + effect.delta
 
+    def prepare_fused(self, system, batch: int) -> None:
+        """Batch-last copies of the stiffness and reference void angles for
+        :func:`metarobo.fused.contact_torques`, when the kernel can run this batch."""
+        if not fused.eligible(system.device, system.dtype, batch):
+            return
+        nh = self.a.shape[0]
+        last = lambda x: fused.batch_last(x, batch, nh)
+        self._fused_batch = batch
+        self._fused = (system.hinges.contiguous(), last(self.k), last(self.void1), last(self.void2))
+
     def angles(self, kin) -> tuple[torch.Tensor, torch.Tensor]:
         """The two void angles (rad) of every pair; ``kin.q`` is (B, n, 3) or, for a whole
         trajectory, (B, n_t, n, 3)."""
@@ -96,6 +107,9 @@ class ContactTerm(Term):
         return e + de * w * (x - xc)
 
     def force(self, kin, out: torch.Tensor) -> None:
+        if fused.applies(self._fused, self._fused_batch, kin.q, out):
+            fused.contact_torques(kin.q, *self._fused, self.c, self.c - self.m, self.x_min, out)
+            return
         a1, a2 = self.angles(kin)
         d = self._barrier(a1, False) - self._barrier(a2, False)  # dE/dtheta_a
         th = out[:, :, 2]

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import torch
 
+from metarobo import fused
 from metarobo.effects.base import Effect, Term, add_pair_forces, as_param
 from metarobo.kinematics import Kinematics, cross2
 
@@ -60,6 +61,17 @@ class HingeTerm(Term):
         self.ksh_l2 = as_param(effect.k_shear, system, nh, "k_shear (N/mm)") * self.l0**2
         self.kr = as_param(effect.k_rot, system, nh, "k_rot (N*mm/rad)")
 
+    def prepare_fused(self, system, batch: int) -> None:
+        """Batch-last copies of the geometry and stiffness for :func:`metarobo.fused.hinge_forces`,
+        made once per system when the kernel can run this batch (:func:`metarobo.fused.eligible`)."""
+        if not fused.eligible(system.device, system.dtype, batch):
+            return
+        n, nh = system.n_blocks, self.l0.shape[-1]
+        last = lambda x, *shape: fused.batch_last(x, batch, *shape)
+        self._fused_batch = batch
+        self._fused = (last(system.centroids, n, 2), last(system.arms0, n, 4, 2), system.hinges.contiguous(),
+                       last(self.v0, nh, 2), last(self.l0, nh), last(self.ks, nh), last(self.ksh_l2, nh), last(self.kr, nh))
+
     def strains(self, kin: Kinematics) -> tuple[torch.Tensor, ...]:
         """Hinge vector v (B, H, 2), its length, shear angle gamma (rad) and relative rotation phi (rad)."""
         v = kin.pos[:, self.ib] - kin.pos[:, self.ia]
@@ -73,6 +85,9 @@ class HingeTerm(Term):
         return v, length, gamma, phi
 
     def force(self, kin: Kinematics, out: torch.Tensor) -> None:
+        if fused.applies(self._fused, self._fused_batch, kin.q, out):
+            fused.hinge_forces(kin.q, *self._fused, out)
+            return
         v, length, gamma, phi = self.strains(kin)
         fs = self.ks * (length - self.l0) / length
         fsh = self.ksh_l2 * gamma / (length * length)

@@ -1,0 +1,266 @@
+// Batched hinge forces and contact torques with the designs as the innermost, contiguous dimension (see
+// metarobo/fused.py), registered as the torch operators metarobo::hinge_forces and
+// metarobo::contact_torques. Same model as metarobo/effects/hinges.py + metarobo/kinematics.py:
+// per hinge from corner p of block a to corner q of block b, v = x_q - x_p,
+// E = 1/2 k_s (|v| - l0)^2 + 1/2 k_sh l0^2 gamma^2 + 1/2 k_r (theta_b - theta_a)^2,
+// gamma = atan2(w x v, w . v), w = R(theta_a/2) R(theta_b/2) v0.
+// Every loop over the batch is a `#pragma omp simd` loop; sin, cos and atan2 come from glibc's
+// vector math library (libmvec), so the trigonometry runs on whole vectors of designs.
+#include <ATen/core/Tensor.h>
+#include <torch/library.h>
+
+#include <cmath>
+#include <cstdint>
+#include <vector>
+
+extern "C" {
+#pragma omp declare simd notinbranch
+double atan2(double, double);
+#pragma omp declare simd notinbranch
+double sin(double);
+#pragma omp declare simd notinbranch
+double cos(double);
+#pragma omp declare simd notinbranch
+float atan2f(float, float);
+#pragma omp declare simd notinbranch
+float sinf(float);
+#pragma omp declare simd notinbranch
+float cosf(float);
+}
+
+namespace {
+
+inline double vatan2(double y, double x) { return atan2(y, x); }
+inline float vatan2(float y, float x) { return atan2f(y, x); }
+inline double vsin(double x) { return sin(x); }
+inline float vsin(float x) { return sinf(x); }
+inline double vcos(double x) { return cos(x); }
+inline float vcos(float x) { return cosf(x); }
+
+// Batch-first (B, ...) <-> batch-last (R, B) copies in tiles of 8 rows: every source cache line
+// is read once and each of the 8 destination rows is written sequentially.
+constexpr int64_t kTile = 8;
+
+// dst[r * B + b] = src[b * ld + r * step] for r < R
+template <typename T>
+void gather_batch_last(const T* __restrict src, int64_t ld, int64_t step, int64_t R, int64_t B, T* __restrict dst) {
+  for (int64_t r0 = 0; r0 < R; r0 += kTile) {
+    const int64_t r1 = r0 + kTile < R ? r0 + kTile : R;
+    for (int64_t b = 0; b < B; ++b)
+      for (int64_t r = r0; r < r1; ++r) dst[r * B + b] = src[b * ld + r * step];
+  }
+}
+
+// out[b * ld + r * step] += src[r * B + b] for r < R
+template <typename T>
+void add_batch_first(const T* __restrict src, int64_t R, int64_t B, int64_t ld, int64_t step, T* __restrict out) {
+  for (int64_t r0 = 0; r0 < R; r0 += kTile) {
+    const int64_t r1 = r0 + kTile < R ? r0 + kTile : R;
+    for (int64_t b = 0; b < B; ++b)
+      for (int64_t r = r0; r < r1; ++r) out[b * ld + r * step] += src[r * B + b];
+  }
+}
+
+// q, out: (B, n, 3) batch-first. Geometry and stiffness batch-last, expanded to B and contiguous:
+// centroids (n, 2, B), arms0 (n, 4, 2, B), v0 (H, 2, B), l0, ks, kshl2 (= k_shear l0^2), kr (H, B).
+// hinges: (H, 4) int64 rows (a, p, b, q). The forces are added to out.
+template <typename T>
+void hinge_forces(int64_t B, int64_t n, int64_t H, const T* __restrict q, const T* __restrict centroids,
+                  const T* __restrict arms0, const int64_t* __restrict hinges, const T* __restrict v0, const T* __restrict l0, const T* __restrict ks,
+                  const T* __restrict kshl2, const T* __restrict kr, T* __restrict out) {
+  const int64_t nb = n * B;
+  thread_local std::vector<T> buf;
+  buf.resize(static_cast<size_t>(nb * (3 + 2 + 8 + 8 + 3)));
+  T* __restrict qt = buf.data();      // (n, 3, B)
+  T* __restrict cs = qt + 3 * nb;     // (n, 2, B): cos, sin of theta/2
+  T* __restrict arm = cs + 2 * nb;    // (n, 4, 2, B)
+  T* __restrict pos = arm + 8 * nb;   // (n, 4, 2, B)
+  T* __restrict f = pos + 8 * nb;     // (n, 3, B)
+  gather_batch_last(q, 3 * n, 1, 3 * n, B, qt);
+  for (int64_t i = 0; i < n; ++i) {
+    const T* ux = qt + (i * 3) * B;
+    const T* uy = ux + B;
+    const T* th = uy + B;
+    T* ch = cs + i * 2 * B;
+    T* sh = ch + B;
+#pragma omp simd
+    for (int64_t b = 0; b < B; ++b) {
+      const T half = T(0.5) * th[b];
+      ch[b] = vcos(half);
+      sh[b] = vsin(half);
+    }
+    const T* c0 = centroids + i * 2 * B;
+    for (int64_t j = 0; j < 4; ++j) {
+      const T* r = arms0 + (i * 4 + j) * 2 * B;
+      T* ar = arm + (i * 4 + j) * 2 * B;
+      T* ps = pos + (i * 4 + j) * 2 * B;
+#pragma omp simd
+      for (int64_t b = 0; b < B; ++b) {
+        const T c = ch[b] * ch[b] - sh[b] * sh[b];
+        const T s = T(2) * ch[b] * sh[b];
+        const T ax = c * r[b] - s * r[B + b];
+        const T ay = s * r[b] + c * r[B + b];
+        ar[b] = ax;
+        ar[B + b] = ay;
+        ps[b] = c0[b] + ux[b] + ax;
+        ps[B + b] = c0[B + b] + uy[b] + ay;
+      }
+    }
+  }
+  for (int64_t k = 0; k < 3 * nb; ++k) f[k] = T(0);
+  for (int64_t h = 0; h < H; ++h) {
+    const int64_t a = hinges[h * 4], p = hinges[h * 4 + 1], bb = hinges[h * 4 + 2], qc = hinges[h * 4 + 3];
+    const T* xp = pos + (a * 4 + p) * 2 * B;
+    const T* xq = pos + (bb * 4 + qc) * 2 * B;
+    const T* rp = arm + (a * 4 + p) * 2 * B;
+    const T* rq = arm + (bb * 4 + qc) * 2 * B;
+    const T* csa = cs + a * 2 * B;
+    const T* csb = cs + bb * 2 * B;
+    const T* tha = qt + (a * 3 + 2) * B;
+    const T* thb = qt + (bb * 3 + 2) * B;
+    const T* w0 = v0 + h * 2 * B;
+    const T* l0h = l0 + h * B;
+    const T* ksh = ks + h * B;
+    const T* kgh = kshl2 + h * B;
+    const T* krh = kr + h * B;
+    T* fa = f + a * 3 * B;
+    T* fb = f + bb * 3 * B;
+#pragma omp simd
+    for (int64_t b = 0; b < B; ++b) {
+      const T vx = xq[b] - xp[b], vy = xq[B + b] - xp[B + b];
+      const T len2 = vx * vx + vy * vy;
+      const T len = std::sqrt(len2);
+      const T cw = csa[b] * csb[b] - csa[B + b] * csb[B + b];
+      const T sw = csa[B + b] * csb[b] + csa[b] * csb[B + b];
+      const T wx = cw * w0[b] - sw * w0[B + b];
+      const T wy = sw * w0[b] + cw * w0[B + b];
+      const T gamma = vatan2(wx * vy - wy * vx, wx * vx + wy * vy);
+      const T fs = ksh[b] * (len - l0h[b]) / len;
+      const T fsh = kgh[b] * gamma / len2;
+      const T gx = fs * vx - fsh * vy;
+      const T gy = fs * vy + fsh * vx;
+      const T tc = T(0.5) * kgh[b] * gamma;
+      const T td = krh[b] * (thb[b] - tha[b]);
+      fb[b] -= gx;
+      fb[B + b] -= gy;
+      fb[2 * B + b] += tc - td - (rq[b] * gy - rq[B + b] * gx);
+      fa[b] += gx;
+      fa[B + b] += gy;
+      fa[2 * B + b] += tc + td + (rp[b] * gy - rp[B + b] * gx);
+    }
+  }
+  add_batch_first(f, 3 * n, B, 3 * n, 1, out);
+}
+
+// Contact barrier torques (metarobo/effects/contact.py) of the pairs (a, b) of each hinge: the
+// void angles are void1 + (theta_a - theta_b) and void2 - (theta_a - theta_b); per angle with
+// x = min((angle - c) / w, 0), xc = max(x, x_min): dE/dangle = k w / 4 (1/(xc-1)^2 - 1/(xc+1)^2)
+// = k w xc / (xc^2 - 1)^2.
+// q, out: (B, n, 3); k, void1, void2: (H, B); pairs: (H, 4) hinge rows (a, p, b, q). The torques
+// are added to out.
+template <typename T>
+void contact_torques(int64_t B, int64_t n, int64_t H, const T* __restrict q, const int64_t* __restrict pairs, const T* __restrict k, const T* __restrict void1,
+                     const T* __restrict void2, double cutoff, double width, double x_min, T* __restrict out) {
+  thread_local std::vector<T> buf;
+  buf.resize(static_cast<size_t>(2 * n * B));
+  T* __restrict th = buf.data();   // (n, B)
+  T* __restrict tau = th + n * B;  // (n, B)
+  gather_batch_last(q + 2, 3 * n, 3, n, B, th);
+  for (int64_t i = 0; i < n * B; ++i) tau[i] = T(0);
+  const T c = T(cutoff), w = T(width), inv_w = T(1.0 / width), xm = T(x_min);
+  for (int64_t h = 0; h < H; ++h) {
+    const int64_t a = pairs[h * 4], bb = pairs[h * 4 + 2];
+    const T* tha = th + a * B;
+    const T* thb = th + bb * B;
+    const T* kh = k + h * B;
+    const T* r1 = void1 + h * B;
+    const T* r2 = void2 + h * B;
+    T* ta = tau + a * B;
+    T* tb = tau + bb * B;
+#pragma omp simd
+    for (int64_t b = 0; b < B; ++b) {
+      const T dth = tha[b] - thb[b];
+      T x1 = (r1[b] + dth - c) * inv_w, x2 = (r2[b] - dth - c) * inv_w;
+      x1 = x1 < T(0) ? x1 : T(0);
+      x2 = x2 < T(0) ? x2 : T(0);
+      x1 = x1 > xm ? x1 : xm;
+      x2 = x2 > xm ? x2 : xm;
+      // 1/(x-1)^2 - 1/(x+1)^2 = 4x / (x^2-1)^2: one division per angle, exactly 0 for an open void
+      const T u1 = x1 * x1 - T(1), u2 = x2 * x2 - T(1);
+      const T d = kh[b] * w * (x1 / (u1 * u1) - x2 / (u2 * u2));  // dE/dtheta_a
+      ta[b] -= d;
+      tb[b] += d;
+    }
+  }
+  add_batch_first(tau, n, B, 3 * n, 3, out + 2);
+}
+
+}  // namespace
+
+namespace {
+
+void check(const at::Tensor& t, const char* name, at::ScalarType dtype, at::IntArrayRef sizes) {
+  TORCH_CHECK(t.device().is_cpu() && t.scalar_type() == dtype && t.is_contiguous() && t.sizes() == sizes, "metarobo pair kernels: ",
+              name, " must be a contiguous CPU ", dtype, " tensor of size ", sizes, ", got ", t.scalar_type(), " ", t.sizes());
+}
+
+template <typename F>
+void by_dtype(const at::Tensor& q, F&& fn) {
+  if (q.scalar_type() == at::kDouble)
+    fn(double{});
+  else if (q.scalar_type() == at::kFloat)
+    fn(float{});
+  else
+    TORCH_CHECK(false, "metarobo pair kernels: float32 or float64 states only, got ", q.scalar_type());
+}
+
+void hinge_forces_op(const at::Tensor& q_in, const at::Tensor& centroids, const at::Tensor& arms0, const at::Tensor& hinges,
+                     const at::Tensor& v0, const at::Tensor& l0, const at::Tensor& ks, const at::Tensor& kshl2,
+                     const at::Tensor& kr, at::Tensor& out) {
+  TORCH_CHECK(q_in.dim() == 3 && q_in.size(2) == 3, "metarobo::hinge_forces: q must be (B, n, 3), got ", q_in.sizes());
+  const at::Tensor q = q_in.contiguous();
+  const int64_t B = q.size(0), n = q.size(1), H = hinges.size(0);
+  const auto dt = q.scalar_type();
+  check(out, "out", dt, q.sizes());
+  check(centroids, "centroids", dt, {n, 2, B});
+  check(arms0, "arms0", dt, {n, 4, 2, B});
+  check(hinges, "hinges", at::kLong, {H, 4});
+  check(v0, "v0", dt, {H, 2, B});
+  for (const auto* t : {&l0, &ks, &kshl2, &kr}) check(*t, "hinge parameters", dt, {H, B});
+  by_dtype(q, [&](auto zero) {
+    using T = decltype(zero);
+    hinge_forces<T>(B, n, H, q.data_ptr<T>(), centroids.data_ptr<T>(), arms0.data_ptr<T>(), hinges.data_ptr<int64_t>(),
+                    v0.data_ptr<T>(), l0.data_ptr<T>(), ks.data_ptr<T>(), kshl2.data_ptr<T>(), kr.data_ptr<T>(),
+                    out.data_ptr<T>());
+  });
+}
+
+void contact_torques_op(const at::Tensor& q_in, const at::Tensor& pairs, const at::Tensor& k, const at::Tensor& void1,
+                        const at::Tensor& void2, double cutoff, double width, double x_min, at::Tensor& out) {
+  TORCH_CHECK(q_in.dim() == 3 && q_in.size(2) == 3, "metarobo::contact_torques: q must be (B, n, 3), got ", q_in.sizes());
+  const at::Tensor q = q_in.contiguous();
+  const int64_t B = q.size(0), H = pairs.size(0);
+  const auto dt = q.scalar_type();
+  check(out, "out", dt, q.sizes());
+  check(pairs, "pairs", at::kLong, {H, 4});
+  for (const auto* t : {&k, &void1, &void2}) check(*t, "contact parameters", dt, {H, B});
+  by_dtype(q, [&](auto zero) {
+    using T = decltype(zero);
+    contact_torques<T>(B, q.size(1), H, q.data_ptr<T>(), pairs.data_ptr<int64_t>(), k.data_ptr<T>(), void1.data_ptr<T>(),
+                       void2.data_ptr<T>(), cutoff, width, x_min, out.data_ptr<T>());
+  });
+}
+
+}  // namespace
+
+TORCH_LIBRARY(metarobo, m) {
+  m.def("hinge_forces(Tensor q, Tensor centroids, Tensor arms0, Tensor hinges, Tensor v0, Tensor l0, Tensor ks, "
+        "Tensor kshl2, Tensor kr, Tensor(a!) out) -> ()");
+  m.def("contact_torques(Tensor q, Tensor pairs, Tensor k, Tensor void1, Tensor void2, float cutoff, float width, "
+        "float x_min, Tensor(a!) out) -> ()");
+}
+
+TORCH_LIBRARY_IMPL(metarobo, CPU, m) {
+  m.impl("hinge_forces", &hinge_forces_op);
+  m.impl("contact_torques", &contact_torques_op);
+}
