@@ -66,21 +66,18 @@ void add_batch_first(const T* __restrict src, int64_t R, int64_t B, int64_t ld, 
 // hinges: (H, 4) int64 rows (a, p, b, q). The forces are added to out.
 template <typename T>
 void hinge_forces(int64_t B, int64_t n, int64_t H, const T* __restrict q, const T* __restrict centroids,
-                  const T* __restrict arms0, const int64_t* __restrict hinges, const T* __restrict v0, const T* __restrict l0, const T* __restrict ks,
-                  const T* __restrict kshl2, const T* __restrict kr, T* __restrict out) {
+                  const T* __restrict arms0, const int64_t* __restrict hinges, const T* __restrict v0,
+                  const T* __restrict l0, const T* __restrict ks, const T* __restrict kshl2, const T* __restrict kr,
+                  T* __restrict out) {
   const int64_t nb = n * B;
   thread_local std::vector<T> buf;
-  buf.resize(static_cast<size_t>(nb * (3 + 2 + 8 + 8 + 3)));
-  T* __restrict qt = buf.data();      // (n, 3, B)
-  T* __restrict cs = qt + 3 * nb;     // (n, 2, B): cos, sin of theta/2
-  T* __restrict arm = cs + 2 * nb;    // (n, 4, 2, B)
-  T* __restrict pos = arm + 8 * nb;   // (n, 4, 2, B)
-  T* __restrict f = pos + 8 * nb;     // (n, 3, B)
+  buf.resize(static_cast<size_t>(nb * (3 + 2 + 3)));
+  T* __restrict qt = buf.data();   // (n, 3, B)
+  T* __restrict cs = qt + 3 * nb;  // (n, 2, B): cos, sin of theta/2
+  T* __restrict f = cs + 2 * nb;   // (n, 3, B)
   gather_batch_last(q, 3 * n, 1, 3 * n, B, qt);
   for (int64_t i = 0; i < n; ++i) {
-    const T* ux = qt + (i * 3) * B;
-    const T* uy = ux + B;
-    const T* th = uy + B;
+    const T* th = qt + (i * 3 + 2) * B;
     T* ch = cs + i * 2 * B;
     T* sh = ch + B;
 #pragma omp simd
@@ -89,35 +86,22 @@ void hinge_forces(int64_t B, int64_t n, int64_t H, const T* __restrict q, const 
       ch[b] = vcos(half);
       sh[b] = vsin(half);
     }
-    const T* c0 = centroids + i * 2 * B;
-    for (int64_t j = 0; j < 4; ++j) {
-      const T* r = arms0 + (i * 4 + j) * 2 * B;
-      T* ar = arm + (i * 4 + j) * 2 * B;
-      T* ps = pos + (i * 4 + j) * 2 * B;
-#pragma omp simd
-      for (int64_t b = 0; b < B; ++b) {
-        const T c = ch[b] * ch[b] - sh[b] * sh[b];
-        const T s = T(2) * ch[b] * sh[b];
-        const T ax = c * r[b] - s * r[B + b];
-        const T ay = s * r[b] + c * r[B + b];
-        ar[b] = ax;
-        ar[B + b] = ay;
-        ps[b] = c0[b] + ux[b] + ax;
-        ps[B + b] = c0[B + b] + uy[b] + ay;
-      }
-    }
   }
   for (int64_t k = 0; k < 3 * nb; ++k) f[k] = T(0);
+  // the corner arms R(theta) r and positions of a hinge's two corners are made where they are used
+  // rather than stored for every corner: in the rotating-squares grids a corner belongs to at most
+  // one hinge, and the working set (state, half-angles, forces, inputs) stays in cache; this cut a
+  // batch-64 run of the bench scene from 1.33-1.40 s to 1.14-1.29 s (docs/performance.md)
   for (int64_t h = 0; h < H; ++h) {
     const int64_t a = hinges[h * 4], p = hinges[h * 4 + 1], bb = hinges[h * 4 + 2], qc = hinges[h * 4 + 3];
-    const T* xp = pos + (a * 4 + p) * 2 * B;
-    const T* xq = pos + (bb * 4 + qc) * 2 * B;
-    const T* rp = arm + (a * 4 + p) * 2 * B;
-    const T* rq = arm + (bb * 4 + qc) * 2 * B;
+    const T* rp0 = arms0 + (a * 4 + p) * 2 * B;
+    const T* rq0 = arms0 + (bb * 4 + qc) * 2 * B;
+    const T* ca0 = centroids + a * 2 * B;
+    const T* cb0 = centroids + bb * 2 * B;
+    const T* ua = qt + a * 3 * B;
+    const T* ub = qt + bb * 3 * B;
     const T* csa = cs + a * 2 * B;
     const T* csb = cs + bb * 2 * B;
-    const T* tha = qt + (a * 3 + 2) * B;
-    const T* thb = qt + (bb * 3 + 2) * B;
     const T* w0 = v0 + h * 2 * B;
     const T* l0h = l0 + h * B;
     const T* ksh = ks + h * B;
@@ -127,11 +111,17 @@ void hinge_forces(int64_t B, int64_t n, int64_t H, const T* __restrict q, const 
     T* fb = f + bb * 3 * B;
 #pragma omp simd
     for (int64_t b = 0; b < B; ++b) {
-      const T vx = xq[b] - xp[b], vy = xq[B + b] - xp[B + b];
+      const T cha = csa[b], sha = csa[B + b], chb = csb[b], shb = csb[B + b];
+      const T c_a = cha * cha - sha * sha, s_a = T(2) * cha * sha;
+      const T c_b = chb * chb - shb * shb, s_b = T(2) * chb * shb;
+      const T rpx = c_a * rp0[b] - s_a * rp0[B + b], rpy = s_a * rp0[b] + c_a * rp0[B + b];
+      const T rqx = c_b * rq0[b] - s_b * rq0[B + b], rqy = s_b * rq0[b] + c_b * rq0[B + b];
+      const T vx = (cb0[b] + ub[b] + rqx) - (ca0[b] + ua[b] + rpx);
+      const T vy = (cb0[B + b] + ub[B + b] + rqy) - (ca0[B + b] + ua[B + b] + rpy);
       const T len2 = vx * vx + vy * vy;
       const T len = std::sqrt(len2);
-      const T cw = csa[b] * csb[b] - csa[B + b] * csb[B + b];
-      const T sw = csa[B + b] * csb[b] + csa[b] * csb[B + b];
+      const T cw = cha * chb - sha * shb;
+      const T sw = sha * chb + cha * shb;
       const T wx = cw * w0[b] - sw * w0[B + b];
       const T wy = sw * w0[b] + cw * w0[B + b];
       const T gamma = vatan2(wx * vy - wy * vx, wx * vx + wy * vy);
@@ -140,13 +130,13 @@ void hinge_forces(int64_t B, int64_t n, int64_t H, const T* __restrict q, const 
       const T gx = fs * vx - fsh * vy;
       const T gy = fs * vy + fsh * vx;
       const T tc = T(0.5) * kgh[b] * gamma;
-      const T td = krh[b] * (thb[b] - tha[b]);
+      const T td = krh[b] * (ub[2 * B + b] - ua[2 * B + b]);
       fb[b] -= gx;
       fb[B + b] -= gy;
-      fb[2 * B + b] += tc - td - (rq[b] * gy - rq[B + b] * gx);
+      fb[2 * B + b] += tc - td - (rqx * gy - rqy * gx);
       fa[b] += gx;
       fa[B + b] += gy;
-      fa[2 * B + b] += tc + td + (rp[b] * gy - rp[B + b] * gx);
+      fa[2 * B + b] += tc + td + (rpx * gy - rpy * gx);
     }
   }
   add_batch_first(f, 3 * n, B, 3 * n, 1, out);
