@@ -84,15 +84,18 @@ def _perturbed(scene, n: int, jitter_mm: float = 0.1, seed: int = 0):
     return scene.replace(design=scene.design.with_corners(c.unsqueeze(0) + noise))
 
 
-def speed(config: str, repeats: int = 5, compile: bool = True, batch: int = 64) -> dict:
+def speed(config: str, repeats: int = 5, compile: bool = True, batch: int = 64, cfl: float | None = None) -> dict:
     """Forward and value+gradient wall time (median of ``repeats`` after the first call, which is
     reported separately as it pays any compilation) of a config's simulation; the gradient is of
     the endeffector's mean squared displacement w.r.t. all corners, f and A. Also the endeffector
     error (mm) against :func:`reference_path`, and the cost of ``batch`` designs in one call over
-    one design, in float64 and float32."""
+    one design, in float64 and float32 (``batch`` 0 skips them). ``cfl`` overrides the config's
+    dt * omega_max."""
     cfg = load_config(config)
     scene = scene_from_config(cfg)
     opts = {**simulation_options(cfg, scene), "energy": False, "compile": compile, "max_energy_error": None}
+    if cfl is not None:
+        opts["cfl"] = cfl
 
     def median_after_first(fn) -> tuple[float, float]:
         times = time_call(fn, repeats=repeats + 1, warmup=0)
@@ -110,14 +113,16 @@ def speed(config: str, repeats: int = 5, compile: bool = True, batch: int = 64) 
     traj = simulate(scene, **opts)
     err = float((traj.endeffector_path() - reference_path(config, scene, opts)).norm(dim=-1).max())
     first_grad, grad = median_after_first(gradient)
-    many = _perturbed(scene, batch)
-    ratios = {"batch_kernels": System(many).fused_terms()}
-    for name, dtype in (("", torch.float64), ("_float32", torch.float32)):
-        single = median_after_first(forward(scene, dtype))[1] if dtype != torch.float64 else fwd
-        batched = median_after_first(forward(many, dtype))[1]
-        ratios[f"batch{batch}_over_single{name}"] = batched / single
-        ratios[f"forward{name}_s" if name else "forward_float64_s"] = single
-        ratios[f"forward_batch{batch}{name or '_float64'}_s"] = batched
+    ratios = {}
+    if batch:
+        many = _perturbed(scene, batch)
+        ratios["batch_kernels"] = System(many).fused_terms()
+        for name, dtype in (("", torch.float64), ("_float32", torch.float32)):
+            single = median_after_first(forward(scene, dtype))[1] if dtype != torch.float64 else fwd
+            batched = median_after_first(forward(many, dtype))[1]
+            ratios[f"batch{batch}_over_single{name}"] = batched / single
+            ratios[f"forward{name}_s" if name else "forward_float64_s"] = single
+            ratios[f"forward_batch{batch}{name or '_float64'}_s"] = batched
     d = traj.diagnostics
     return {
         "solver": d["solver"],
