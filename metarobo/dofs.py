@@ -96,7 +96,7 @@ class DofMap:
         displacements, -1 zero (clamped). The full vector is then a concatenation of a few slices
         (contiguous copies) instead of index scatters."""
         src = [(-1, 0)] * (self.n_blocks * 3)
-        for kind, idx in ((0, self.free_idx), (1, self.p_idx), (2, getattr(self, "strut_idx", None))):
+        for kind, idx in ((0, self.free_idx), (1, self.p_idx), (2, self.strut_idx)):
             if idx is not None:
                 for col, d in enumerate(idx.tolist()):
                     src[d] = (kind, col)
@@ -118,6 +118,7 @@ class DofMap:
     # ------------------------------------------------------------------ struts
     def _init_struts(self, struts, centroids, mass_full, dtype, device) -> None:
         self.n_strut_coords = 0
+        self.strut_idx: torch.Tensor | None = None  # flat full DOFs the struts drive (x, y of both blocks)
         if not struts:
             return
         self.s_a = torch.tensor([s.block_a for s in struts], device=device)

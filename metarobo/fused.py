@@ -33,7 +33,7 @@ from pathlib import Path
 
 import torch
 
-__all__ = ["MIN_BATCH", "applies", "available", "contact_torques", "eligible", "enabled", "hinge_forces", "set_enabled"]
+__all__ = ["MIN_BATCH", "applies", "available", "contact_torques", "eligible", "hinge_forces", "set_enabled"]
 
 #: smallest batch for which the kernels are used. Bench scene, compiled forward, one thread
 #: (docs/performance.md): from 4 designs clearly faster (0.16 vs 0.54 s at 4, 0.29 vs 0.77 s at 8,
@@ -54,10 +54,6 @@ def set_enabled(on: bool) -> None:
     """Allow (True) or forbid (False) the kernels for systems built from now on."""
     global _enabled
     _enabled = bool(on)
-
-
-def enabled() -> bool:
-    return _enabled
 
 
 def _cpu_signature() -> str:
@@ -128,11 +124,11 @@ def eligible(device: torch.device, dtype: torch.dtype, batch: int) -> bool:
     return _enabled and device.type == "cpu" and dtype in (torch.float32, torch.float64) and batch >= MIN_BATCH and available()
 
 
-def applies(prepared: tuple[torch.Tensor, ...] | None, batch: int, x: torch.Tensor, out: torch.Tensor) -> bool:
-    """Whether a term's kernel inputs ``prepared`` (None if the term has none), laid out for
-    ``batch`` states, may add the forces of state ``x`` (B, n, 3) to ``out``: same batch, a
+def applies(prepared: tuple[torch.Tensor, ...] | None, x: torch.Tensor, out: torch.Tensor) -> bool:
+    """Whether a term's kernel inputs ``prepared`` (None if the term has none; the last is
+    batch-last, (..., B)) may add the forces of state ``x`` (B, n, 3) to ``out``: the same batch, a
     contiguous ``out`` and no gradient recorded through ``x`` or the inputs (the kernels have no backward)."""
-    if prepared is None or x.shape[0] != batch or not out.is_contiguous():
+    if prepared is None or x.shape[0] != prepared[-1].shape[-1] or not out.is_contiguous():
         return False
     return not (torch.is_grad_enabled() and (x.requires_grad or any(p.requires_grad for p in prepared)))
 

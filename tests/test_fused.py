@@ -109,7 +109,7 @@ def test_small_batches_and_gradients_keep_the_torch_path():
     system = System(sc)
     assert system.terms[0]._fused is not None
     x = torch.zeros(B, system.n_blocks, 3)
-    assert not fused.applies(system.terms[0]._fused, B, x, torch.zeros_like(x))  # the geometry carries a gradient
+    assert not fused.applies(system.terms[0]._fused, x, torch.zeros_like(x))  # the geometry carries a gradient
     tr = simulate(sc, 0.004, n_out=3, energy=False)
     tr.endeffector_path().square().sum().backward()
     g = corners.grad.clone()

@@ -36,10 +36,9 @@ class Term:
     dissipative: bool = False
     #: True if :meth:`force` needs corner velocities in the kinematics
     needs_velocities: bool = False
-    #: inputs of the term's hand-vectorised kernel, laid out for ``_fused_batch`` states (None: the
-    #: term computes its forces with torch only; see :meth:`prepare_fused`)
+    #: inputs of the term's hand-vectorised kernel, the last one batch-last (..., B) (None: the term
+    #: computes its forces with torch only; see :meth:`prepare_fused` and :func:`metarobo.fused.applies`)
     _fused: tuple[torch.Tensor, ...] | None = None
-    _fused_batch: int = 0
 
     def force(self, kin: Kinematics, out: torch.Tensor) -> None:
         """Add generalised forces (N, N, N*mm) into ``out`` of shape (B, n, 3)."""

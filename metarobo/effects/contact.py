@@ -86,7 +86,6 @@ class ContactTerm(Term):
             return
         nh = self.a.shape[0]
         last = lambda x: fused.batch_last(x, batch, nh)
-        self._fused_batch = batch
         self._fused = (system.hinges.contiguous(), last(self.k), last(self.void1), last(self.void2))
 
     def angles(self, kin) -> tuple[torch.Tensor, torch.Tensor]:
@@ -107,7 +106,7 @@ class ContactTerm(Term):
         return e + de * w * (x - xc)
 
     def force(self, kin, out: torch.Tensor) -> None:
-        if fused.applies(self._fused, self._fused_batch, kin.q, out):
+        if fused.applies(self._fused, kin.q, out):
             fused.contact_torques(kin.q, *self._fused, self.c, self.c - self.m, self.x_min, out)
             return
         a1, a2 = self.angles(kin)

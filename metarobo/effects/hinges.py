@@ -68,7 +68,6 @@ class HingeTerm(Term):
             return
         n, nh = system.n_blocks, self.l0.shape[-1]
         last = lambda x, *shape: fused.batch_last(x, batch, *shape)
-        self._fused_batch = batch
         self._fused = (last(system.centroids, n, 2), last(system.arms0, n, 4, 2), system.hinges.contiguous(),
                        last(self.v0, nh, 2), last(self.l0, nh), last(self.ks, nh), last(self.ksh_l2, nh), last(self.kr, nh))
 
@@ -85,7 +84,7 @@ class HingeTerm(Term):
         return v, length, gamma, phi
 
     def force(self, kin: Kinematics, out: torch.Tensor) -> None:
-        if fused.applies(self._fused, self._fused_batch, kin.q, out):
+        if fused.applies(self._fused, kin.q, out):
             fused.hinge_forces(kin.q, *self._fused, out)
             return
         v, length, gamma, phi = self.strains(kin)
