@@ -68,9 +68,10 @@ class Case:
     """One row of the work-precision table.
 
     setting: dt * omega_max (cfl) for the fixed-step solvers (verlet, euler, torchdiffeq rk4),
-    rtol for the adaptive ones (atol = ATOL_PER_RTOL * rtol). gradient_mode: autograd (through
-    the solver's steps), checkpoint (autograd, recomputing each output interval), adjoint
-    (continuous adjoint), none (forward only)."""
+    rtol for the adaptive ones (atol = ATOL_PER_RTOL * rtol). gradient_mode: native (Verlet as
+    one native operator with its discrete adjoint, :mod:`metarobo.adjoint`), autograd (through
+    the solver's steps, torch path), checkpoint (autograd, recomputing each output interval),
+    adjoint (continuous adjoint), none (forward only)."""
 
     solver: str
     setting: float
@@ -89,6 +90,7 @@ class Case:
             kw["dt"] = self.setting / omega_max
         else:
             kw.update(rtol=self.setting, atol=self.setting * ATOL_PER_RTOL)
+        kw["native"] = self.gradient_mode in ("native", "none")
         if self.gradient_mode == "checkpoint":
             kw["checkpoint"] = True
         if self.gradient_mode == "adjoint":
@@ -98,31 +100,37 @@ class Case:
     @property
     def is_default(self) -> bool:
         """The solver simulate() uses by default, at its default step, in float64."""
-        return self.solver == DEFAULT_SOLVER and self.setting == DEFAULT_CFL and self.dtype == "float64"
+        return self.solver == DEFAULT_SOLVER and self.setting == DEFAULT_CFL and self.dtype == "float64" and self.gradient_mode == "native"
 
 
-#: independent check of the reference: autograd through fine-step Verlet, whose (discrete) gradient
-#: converges to the continuous one as O(dt^2); checkpointed on the full horizon to bound memory
+#: independent check of the reference: autograd through fine-step Verlet (the torch path, not the
+#: native adjoint the rows use), whose discrete gradient converges to the continuous one as O(dt^2);
+#: checkpointed on the full horizon to bound memory
 REFERENCE_CHECK = {"full": Case("verlet", 0.1, gradient_mode="checkpoint"), "quick": Case("verlet", 0.1)}
 
 
 def work_precision_cases(quick: bool = False) -> list[Case]:
-    """The rows of the report: fixed-step solvers over cfl, adaptive ones over rtol."""
+    """The rows of the report: fixed-step solvers over cfl, adaptive ones over rtol. Verlet's rows
+    use its native adjoint (the default); one row at the default step shows autograd through the
+    same steps (the same gradient, another cost)."""
     cfls = sorted({0.25, 0.5, 1.0, 1.9, DEFAULT_CFL})
+    verlet = lambda c, dtype="float64": Case("verlet", c, dtype, gradient_mode="native")
     if quick:
         return [
-            *(Case("verlet", c) for c in cfls),
-            *(Case("verlet", c, "float32") for c in (DEFAULT_CFL, 1.9)),
+            *(verlet(c) for c in cfls),
+            Case("verlet", DEFAULT_CFL),
+            *(verlet(c, "float32") for c in (DEFAULT_CFL, 1.9)),
             *(Case("euler", c) for c in (0.5, 1.9)),
             *(Case("dopri5", r, gradient_mode="adjoint") for r in (1e-3, 1e-6)),
         ]
     # most telling rows first, so that an interrupted run (the CSV is rewritten per row) keeps them
     return [
-        *(Case("verlet", c) for c in sorted(cfls, key=lambda c: c != DEFAULT_CFL)),
+        *(verlet(c) for c in sorted(cfls, key=lambda c: c != DEFAULT_CFL)),
+        Case("verlet", DEFAULT_CFL),
         *(Case("dopri5", r, gradient_mode="adjoint") for r in (1e-3, 1e-5)),
-        *(Case("verlet", c, "float32") for c in (0.5, 1.9, 0.25)),
+        *(verlet(c, "float32") for c in (0.5, 1.9, 0.25)),
         *(Case("euler", c) for c in (0.5, 1.9, 0.25)),
-        Case("verlet", 1.5),
+        verlet(1.5),
         *(Case("rk4", c) for c in (0.5, 1.9)),
         Case("dopri5", 1e-7, gradient_mode="adjoint"),
         Case("dopri5", 1e-3),

@@ -1,4 +1,5 @@
-"""Gradient memory and time behind ``metarobo bench memory``: autograd through Verlet, checkpointed
+"""Gradient memory and time behind ``metarobo bench memory``: Verlet's native discrete adjoint (the
+default, :mod:`metarobo.adjoint`), autograd through Verlet's steps (``native=False``), checkpointed
 autograd (``checkpoint=True``) and the continuous adjoint (dopri5, ``adjoint=True``) over growing
 horizons, each case in a fresh process (peak RSS above its baseline, see
 :mod:`metarobo.bench_accuracy`). Gradient of the mean squared endeffector displacement w.r.t.
@@ -37,8 +38,9 @@ PERIODS = (5, 50, 500)
 #: adaptive tolerance of the adjoint mode (atol = ATOL_PER_RTOL * rtol)
 ADJOINT_RTOL = 1e-6
 MODES = {
-    "autograd": {"solver": "verlet", "cfl": DEFAULT_CFL},
-    "checkpoint": {"solver": "verlet", "cfl": DEFAULT_CFL, "checkpoint": True},
+    "autograd": {"solver": "verlet", "cfl": DEFAULT_CFL, "native": False},
+    "native": {"solver": "verlet", "cfl": DEFAULT_CFL},
+    "checkpoint": {"solver": "verlet", "cfl": DEFAULT_CFL, "checkpoint": True, "native": False},
     "adjoint": {"solver": "dopri5", "rtol": ADJOINT_RTOL, "atol": ADJOINT_RTOL * ATOL_PER_RTOL, "adjoint": True},
 }
 COLUMNS = ["mode", "periods", "n_out", "wall_s", "wall_forward_s", "n_force_evals", "peak_mem_mb", "mb_per_period", "grad_rel_diff_vs_autograd", "projected_mem_mb", "projected_wall_s", "note"]
@@ -77,7 +79,7 @@ def gradient_memory(
     period = float(torch.as_tensor(scene.drive_period).max())
     out = Path(out_dir)
     comment = f"""gradient memory and time, {scene.design.n_cols} x {scene.design.n_rows} blocks, drive period {period:.6g} s, {outputs_per_period} outputs per period, {threads} torch thread(s)
-modes: autograd = verlet cfl {DEFAULT_CFL} through the steps; checkpoint = same with checkpoint=True; adjoint = dopri5 rtol {ADJOINT_RTOL:g} continuous adjoint
+modes: native = verlet cfl {DEFAULT_CFL}, native run and discrete adjoint; autograd = the same steps, autograd through them; checkpoint = same with checkpoint=True; adjoint = dopri5 rtol {ADJOINT_RTOL:g} continuous adjoint
 wall_s: forward + backward (s); peak_mem_mb: peak RSS of the case's subprocess above its baseline (MB); mb_per_period = peak_mem_mb / periods
 grad_rel_diff_vs_autograd: |g - g_autograd| / |g_autograd| at the same horizon
 skipped rows: 'projected' values from the same mode's previous horizon, linear in the horizon, not measured"""
@@ -90,7 +92,7 @@ skipped rows: 'projected' values from the same mode's previous horizon, linear i
         prev = next((r for r in reversed(rows) if r["mode"] == mode and math.isfinite(r.get("peak_mem_mb", math.nan))), None)
         if prev is not None:
             scale = p / prev["periods"]
-            mem = prev["peak_mem_mb"] * scale if mode == "autograd" else prev["peak_mem_mb"]
+            mem = prev["peak_mem_mb"] * scale if mode in ("native", "autograd") else prev["peak_mem_mb"]
             wall = prev["wall_s"] * scale
             if mem > max_mem_mb or wall > max_case_s:
                 row.update(peak_mem_mb=math.nan, wall_s=math.nan, projected_mem_mb=mem, projected_wall_s=wall,
@@ -111,31 +113,34 @@ skipped rows: 'projected' values from the same mode's previous horizon, linear i
 
 
 def recommendation(rows: list[dict]) -> str:
-    """One recommendation line from the measured rows (the longest horizon all three modes ran);
+    """One recommendation line from the measured rows (the longest horizon all modes ran);
     checkpointing is only recommended where it measurably saved memory (under half of autograd's)."""
     done = {(r["mode"], r["periods"]): r for r in rows if math.isfinite(r.get("peak_mem_mb", math.nan))}
     common = [p for p in sorted({r["periods"] for r in rows}) if all((m, p) in done for m in MODES)]
     if not common:
-        return "no horizon ran in all three modes: no recommendation"
+        return f"no horizon ran in all {len(MODES)} modes: no recommendation"
     p = common[-1]
-    a, c, j = (done[(m, p)] for m in MODES)
+    a, n, c, j = (done[(m, p)] for m in MODES)
     longest = max((r for r in done.values() if r["mode"] == "autograd"), key=lambda r: r["periods"])
     measured = (
-        f"at {p:g} periods: autograd (verlet) {a['wall_s']:.3g} s and {a['peak_mem_mb']:.0f} MB, growing"
+        f"at {p:g} periods: native adjoint (verlet) {n['wall_s']:.3g} s and {n['peak_mem_mb']:.0f} MB;"
+        f" autograd (verlet) {a['wall_s']:.3g} s and {a['peak_mem_mb']:.0f} MB, growing"
         f" {longest['mb_per_period']:.3g} MB per period; checkpoint=True {c['peak_mem_mb']:.0f} MB at {c['wall_s'] / a['wall_s']:.2g}x the time;"
         f" adjoint (dopri5) {j['peak_mem_mb']:.0f} MB at {j['wall_s'] / a['wall_s']:.2g}x the time."
     )
+    native = (" The native adjoint is the default wherever it covers the scene (CPU; hinges, contact, ground damping;"
+              " clamps and drives): autograd's discrete gradient, memory for the output states only.")
     if c["peak_mem_mb"] < 0.5 * a["peak_mem_mb"]:
         advice = (
-            " Use autograd while periods x batch x MB-per-period fits in memory, checkpoint=True beyond that"
+            " Elsewhere use autograd while periods x batch x MB-per-period fits in memory, checkpoint=True beyond that"
             " (exact discrete gradient), the adjoint when memory must not grow at all."
         )
     else:
         advice = (
-            " Use autograd while periods x batch x MB-per-period fits in memory; checkpoint=True did not even halve the memory"
+            " Elsewhere use autograd while periods x batch x MB-per-period fits in memory; checkpoint=True did not even halve the memory"
             " here, so beyond that use the adjoint (constant memory, continuous-limit gradient, tight rtol)."
         )
-    return measured + advice
+    return measured + native + advice
 
 
 def plot_memory(rows: list[dict], path: Path, title: str = "") -> None:
@@ -147,7 +152,7 @@ def plot_memory(rows: list[dict], path: Path, title: str = "") -> None:
 
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.5))
     for ax, key, label in ((axes[0], "peak_mem_mb", "peak memory above baseline (MB)"), (axes[1], "wall_s", "forward + backward (s)")):
-        for mode, marker in zip(MODES, "osD"):
+        for mode, marker in zip(MODES, "o^sD"):
             rs = [r for r in rows if r["mode"] == mode and math.isfinite(r.get(key, math.nan)) and r[key] > 0]
             ax.plot([r["periods"] for r in rs], [r[key] for r in rs], marker=marker, label=mode)
         ax.set_xscale("log")

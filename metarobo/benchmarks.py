@@ -10,6 +10,7 @@ from pathlib import Path
 
 import torch
 
+from metarobo import adjoint
 from metarobo.bench_accuracy import differentiable_scene
 from metarobo.scene import load_config, scene_from_config
 from metarobo.simulate import simulate, simulation_options
@@ -84,16 +85,17 @@ def _perturbed(scene, n: int, jitter_mm: float = 0.1, seed: int = 0):
     return scene.replace(design=scene.design.with_corners(c.unsqueeze(0) + noise))
 
 
-def speed(config: str, repeats: int = 5, compile: bool = True, batch: int = 64, cfl: float | None = None) -> dict:
+def speed(config: str, repeats: int = 5, compile: bool = True, batch: int = 64, cfl: float | None = None, native: bool = True) -> dict:
     """Forward and value+gradient wall time (median of ``repeats`` after the first call, which is
     reported separately as it pays any compilation) of a config's simulation; the gradient is of
     the endeffector's mean squared displacement w.r.t. all corners, f and A. Also the endeffector
     error (mm) against :func:`reference_path`, and the cost of ``batch`` designs in one call over
     one design, in float64 and float32 (``batch`` 0 skips them). ``cfl`` overrides the config's
-    dt * omega_max."""
+    dt * omega_max. ``native`` False times the torch path (compiled unless ``compile`` is False)
+    where the native Verlet run and adjoint would otherwise run."""
     cfg = load_config(config)
     scene = scene_from_config(cfg)
-    opts = {**simulation_options(cfg, scene), "energy": False, "compile": compile, "max_energy_error": None}
+    opts = {**simulation_options(cfg, scene), "energy": False, "compile": compile, "max_energy_error": None, "native": native}
     if cfl is not None:
         opts["cfl"] = cfl
 
@@ -116,7 +118,8 @@ def speed(config: str, repeats: int = 5, compile: bool = True, batch: int = 64, 
     ratios = {}
     if batch:
         many = _perturbed(scene, batch)
-        ratios["batch_kernels"] = System(many).fused_terms()
+        system = System(many)
+        ratios["batch_kernels"] = ["native verlet run"] if native and adjoint.applies(system, opts["solver"], False) else system.fused_terms()
         for name, dtype in (("", torch.float64), ("_float32", torch.float32)):
             single = median_after_first(forward(scene, dtype))[1] if dtype != torch.float64 else fwd
             batched = median_after_first(forward(many, dtype))[1]
@@ -130,7 +133,8 @@ def speed(config: str, repeats: int = 5, compile: bool = True, batch: int = 64, 
         "dt_s": d["dt_s"],
         "omega_max_rad_s": d["omega_max_rad_s"],
         "n_force_evals": d["n_force_evals"],
-        "compile": compile,
+        "compile": compile and not d["native"],
+        "native": d["native"],
         "forward_s": fwd,
         "gradient_s": grad,
         "error_mm": err,

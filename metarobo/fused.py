@@ -33,7 +33,7 @@ from pathlib import Path
 
 import torch
 
-__all__ = ["MIN_BATCH", "applies", "available", "contact_torques", "eligible", "hinge_forces", "set_enabled"]
+__all__ = ["MIN_BATCH", "applies", "available", "contact_torques", "eligible", "enabled_and_available", "hinge_forces", "set_enabled"]
 
 #: smallest batch for which the kernels are used. Bench scene, compiled forward, one thread
 #: (docs/performance.md): from 4 designs clearly faster (0.16 vs 0.54 s at 4, 0.29 vs 0.77 s at 8,
@@ -41,9 +41,11 @@ __all__ = ["MIN_BATCH", "applies", "available", "contact_torques", "eligible", "
 #: torch path that their gradients use
 MIN_BATCH = 2
 
-_SOURCE = Path(__file__).with_name("csrc") / "pair_forces.cpp"
+#: the native library: these pair kernels and the Verlet runs with their adjoint (:mod:`metarobo.adjoint`)
+_SOURCES = [Path(__file__).with_name("csrc") / name for name in ("pair_forces.cpp", "verlet_adjoint.cpp")]
+_HEADERS = [Path(__file__).with_name("csrc") / name for name in ("vector_math.h", "contact_barrier.h")]
 _FLAGS = ["-O3", "-std=c++17", "-march=native", "-fopenmp-simd", "-fno-math-errno", "-fno-builtin-sin", "-fno-builtin-cos",
-          "-fno-builtin-sinf", "-fno-builtin-cosf", "-fPIC", "-shared", "-w"]
+          "-fno-builtin-sinf", "-fno-builtin-cosf", "-pthread", "-fPIC", "-shared", "-w"]
 
 _loaded = False
 _failure: str | None = None
@@ -77,7 +79,7 @@ def _build() -> Path:
     libdirs = cpp_extension.library_paths()
     abi = f"-D_GLIBCXX_USE_CXX11_ABI={int(torch._C._GLIBCXX_USE_CXX11_ABI)}"
     libs = [*(f"-L{d}" for d in libdirs), *(f"-Wl,-rpath,{d}" for d in libdirs), "-lc10", "-ltorch_cpu", "-lmvec", "-lm"]
-    key = hashlib.sha256("\n".join([_SOURCE.read_text(), cxx, *_FLAGS, abi, *libs, torch.__version__, torch.__file__,
+    key = hashlib.sha256("\n".join([*(src.read_text() for src in (*_SOURCES, *_HEADERS)), cxx, *_FLAGS, abi, *libs, torch.__version__, torch.__file__,
                                     platform.machine(), _cpu_signature()]).encode())
     cache = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "metarobo" / "kernels"
     so = cache / f"pair_forces-{key.hexdigest()[:16]}.so"
@@ -85,7 +87,7 @@ def _build() -> Path:
         return so
     cache.mkdir(parents=True, exist_ok=True)
     tmp = so.with_suffix(f".{os.getpid()}.tmp")
-    cmd = [cxx, *_FLAGS, abi, *includes, str(_SOURCE), "-o", str(tmp), *libs]
+    cmd = [cxx, *_FLAGS, abi, *includes, *map(str, _SOURCES), "-o", str(tmp), *libs]
     try:
         res = subprocess.run(cmd, check=False, capture_output=True, text=True, timeout=300)
     except (OSError, subprocess.TimeoutExpired) as exc:
@@ -114,6 +116,11 @@ def available() -> bool:
     return _loaded
 
 
+def enabled_and_available() -> bool:
+    """Whether the native kernels are allowed (:func:`set_enabled`, ``METAROBO_FUSED``) and built."""
+    return _enabled and available()
+
+
 def _no_result(*args) -> None:
     """Fake (meta) implementation of the in-place operators for torch.compile's tracing (no output)."""
 
@@ -121,7 +128,7 @@ def _no_result(*args) -> None:
 def eligible(device: torch.device, dtype: torch.dtype, batch: int) -> bool:
     """Whether a system of this device, dtype and batch size should use the kernels (builds them
     on the first eligible call)."""
-    return _enabled and device.type == "cpu" and dtype in (torch.float32, torch.float64) and batch >= MIN_BATCH and available()
+    return device.type == "cpu" and dtype in (torch.float32, torch.float64) and batch >= MIN_BATCH and enabled_and_available()
 
 
 def applies(prepared: tuple[torch.Tensor, ...] | None, x: torch.Tensor, out: torch.Tensor) -> bool:

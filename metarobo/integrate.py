@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 import torch
 from torch.utils.checkpoint import checkpoint as torch_checkpoint
 
+from metarobo import adjoint as adjoint_native
 from metarobo.errors import SimulationError
 
 __all__ = ["SYMPLECTIC", "IntegrationResult", "integrate", "is_symplectic"]
@@ -62,8 +63,12 @@ CHECK_EVERY = 16
 
 def _check_finite(system, zs: list[torch.Tensor], ps: list[torch.Tensor], t_host: list[float], first: int) -> None:
     """Raise :class:`SimulationError` naming the first output ``k >= first`` whose state is
-    non-finite or beyond ``DIVERGENCE_BOUND``; ``zs[k]``/``ps[k]`` are the states at ``t_host[k]``."""
-    Z, P = torch.stack(zs[first:]), torch.stack(ps[first:])
+    non-finite or beyond ``DIVERGENCE_BOUND``; ``zs[k]``/``ps[k]`` (lists of (B, n_z), or stacked
+    tensors) are the states at ``t_host[k]``."""
+    Z, P = (torch.stack(x[first:]).detach() if isinstance(x, list) else x[first:].detach() for x in (zs, ps))
+    if Z.numel() == 0 or (-DIVERGENCE_BOUND < float(Z.min()) and float(Z.max()) < DIVERGENCE_BOUND
+                          and bool(torch.isfinite(P.min() + P.max()))):
+        return  # reductions without temporaries (a NaN propagates through min and max); the search only on failure
     good = torch.isfinite(Z) & torch.isfinite(P) & (Z.abs() < DIVERGENCE_BOUND)  # (n, B, n_z)
     ok = good.all(-1)
     if bool(ok.all()):
@@ -170,11 +175,32 @@ def _gc_paused():
             gc.enable()
 
 
+def _schedule(t_host: list[float], t_out: torch.Tensor, dt_target: float) -> tuple[list[tuple[int, int]], torch.Tensor]:
+    """:func:`chunk_plan` of every output interval and its step size (s), (n_out - 1,)."""
+    plans = [chunk_plan(max(1, math.ceil((t_host[k + 1] - t_host[k]) / dt_target * (1 - 1e-9)))) for k in range(len(t_host) - 1)]
+    m_all = torch.tensor([n * size for n, size in plans], dtype=t_out.dtype, device=t_out.device)
+    return plans, (t_out[1:] - t_out[:-1]).detach() / m_all
+
+
 def _fixed_step(system, z0, p0, t_out, dt_target, solver, powers, checkpoint, compile=False):
     """Symplectic fixed-step loop; dt divides each output interval evenly (within 1e-9), in
     :func:`chunk_plan`'s chunks."""
     with _gc_paused():
         return _fixed_step_loop(system, z0, p0, t_out, dt_target, solver, powers, checkpoint, compile)
+
+
+def _native_verlet(system, z0, p0, t_out, dt_target):
+    """Verlet as one native operator (:func:`metarobo.adjoint.run`), with the same steps per output
+    interval as :func:`_fixed_step`."""
+    t_host = t_out.detach().cpu().tolist()
+    plans, hs = _schedule(t_host, t_out, dt_target)
+    steps = [n * size for n, size in plans]
+    zs, ps, bad = adjoint_native.run(system, z0, p0, t_out, steps, hs, DIVERGENCE_BOUND)
+    if bad >= 0:
+        _check_finite(system, zs, ps, t_host, bad)
+    zero = zs.new_zeros(zs.shape[:2])
+    n_steps = sum(steps)
+    return IntegrationResult(zs, ps, zero, zero, n_steps, n_steps + 1, extra={"dt_taken_s": float(hs.max()), "native": True})
 
 
 def _fixed_step_loop(system, z0, p0, t_out, dt_target, solver, powers, checkpoint, compile):
@@ -192,9 +218,7 @@ def _fixed_step_loop(system, z0, p0, t_out, dt_target, solver, powers, checkpoin
         _, f, _, pw = system.rhs(t_out[0], z, p, powers)
         evals += 1
     # the plan, step sizes and chunk start times of every interval, made in a few tensor ops
-    plans = [chunk_plan(max(1, math.ceil((t_host[k + 1] - t_host[k]) / dt_target * (1 - 1e-9)))) for k in range(len(t_host) - 1)]
-    m_all = torch.tensor([n * size for n, size in plans], dtype=z0.dtype, device=z0.device)
-    hs = (t_out[1:] - t_out[:-1]).detach() / m_all
+    plans, hs = _schedule(t_host, t_out, dt_target)
     width = max(n for n, _ in plans)
     sizes = torch.tensor([size for _, size in plans], dtype=z0.dtype, device=z0.device)
     starts = t_out[:-1].unsqueeze(1) + torch.arange(width, dtype=z0.dtype, device=z0.device) * (sizes * hs).unsqueeze(1)
@@ -302,9 +326,12 @@ def _torchdiffeq(system, z0, p0, t_out, solver, dt, rtol, atol, adjoint, powers,
     return IntegrationResult(z, p, D, W, n_steps=-1, n_force_evals=func.n_evals)
 
 
-def integrate(system, z0, p0, t_out, solver="verlet", dt=None, rtol=1e-7, atol=1e-9, adjoint=False, powers=True, checkpoint=False, options=None, compile=False) -> IntegrationResult:
+def integrate(system, z0, p0, t_out, solver="verlet", dt=None, rtol=1e-7, atol=1e-9, adjoint=False, powers=True, checkpoint=False, options=None, compile=False,
+              native=True) -> IntegrationResult:
     """Integrate from (z0, p0) at t_out[0] and return the states at every time in ``t_out`` (s).
-    ``compile``: run the fixed-step solvers' steps through ``torch.compile`` (:func:`compiled_steps`)."""
+    ``compile``: run the fixed-step solvers' steps through ``torch.compile`` (:func:`compiled_steps`).
+    ``native``: run Verlet as one native operator with its discrete adjoint where
+    :func:`metarobo.adjoint.applies` (not with ``checkpoint``, which asks for autograd through the steps)."""
     if t_out.dim() != 1 or t_out.numel() < 2:
         raise ValueError("t_out must be a 1-D tensor of at least two output times")
     if not bool((torch.diff(t_out) > 0).all()):
@@ -314,5 +341,7 @@ def integrate(system, z0, p0, t_out, solver="verlet", dt=None, rtol=1e-7, atol=1
             raise ValueError(f"solver {solver!r} differentiates by autograd through the steps; adjoint=True needs a torchdiffeq method")
         if dt is None:
             raise ValueError(f"solver {solver!r} needs a step dt")
+        if native and not checkpoint and adjoint_native.applies(system, solver, powers):
+            return _native_verlet(system, z0, p0, t_out, float(dt))
         return _fixed_step(system, z0, p0, t_out, float(dt), solver, powers, checkpoint, compile)
     return _torchdiffeq(system, z0, p0, t_out, solver, dt, rtol, atol, adjoint, powers, options)

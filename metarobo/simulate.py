@@ -81,6 +81,7 @@ def simulate(
     qdot0: torch.Tensor | None = None,
     max_energy_error: float | None = 0.05,
     compile: bool = False,
+    native: bool = True,
 ) -> Trajectory:
     """Simulate ``scene`` from rest for ``t_end`` seconds.
 
@@ -93,12 +94,18 @@ def simulate(
         adjoint: continuous adjoint gradients (torchdiffeq methods only).
         energy: integrate dissipated energy and actuator work and record all energies for the
             energy balance diagnostic (False: faster, ``Trajectory.energies`` is empty).
-        checkpoint: recompute each run of at most 16 steps in the backward pass (fixed-step solvers),
-            trading time for memory on long or batched gradient runs.
+        checkpoint: recompute each run of at most 16 steps in the backward pass of autograd through
+            the fixed steps, trading time for memory on long or batched gradient runs (asks for
+            that path: the native run below is not used).
         compile: run through ``torch.compile`` (fixed-step solvers: several steps per compiled
             graph; others: the force evaluation). Several times faster per step after a one-off
             compile per shape and grad mode (tens of seconds to minutes, cached on disk by torch);
             worth it for long runs, sweeps and optimisation loops.
+        native: run ``verlet`` without the energy books as one native operator with a hand-written
+            discrete adjoint (:mod:`metarobo.adjoint`) where it covers the scene (CPU; hinges,
+            contact, ground damping; clamps and drives): the same trajectory and gradients to
+            rounding, no compilation, memory for the output states only. ``compile`` and the
+            torch path then do not apply; False forces them.
         max_energy_error: raise :class:`SimulationError` when the energy balance is off by more than
             this fraction, or when blocks were pushed through the contact barrier (None: only report).
         q0, qdot0: optional initial full DOFs (n, 3) or (B, n, 3) (mm, rad and rates); only the
@@ -135,7 +142,8 @@ def simulate(
     if qdot0 is not None:
         p0 = p0.clone()
         p0[:, :nf] = system.dofs.m_free * torch.as_tensor(qdot0, dtype=dtype, device=system.device).reshape(-1, system.n_blocks * 3)[:, free]
-    res = integrate(system, z0, p0, t_out, solver=solver, dt=dt, rtol=rtol, atol=atol, adjoint=adjoint, powers=energy, checkpoint=checkpoint, options=options, compile=compile)
+    res = integrate(system, z0, p0, t_out, solver=solver, dt=dt, rtol=rtol, atol=atol, adjoint=adjoint, powers=energy, checkpoint=checkpoint, options=options, compile=compile,
+                    native=native)
     # full states (and energies) at every output time in one vectorised call over the times
     if energy:
         def at(t, z, p):
@@ -164,6 +172,7 @@ def simulate(
         "dt_s": dt,
         "omega_max_rad_s": omega,
         **({"dt_taken_s": res.extra["dt_taken_s"]} if "dt_taken_s" in res.extra else {}),
+        "native": bool(res.extra.get("native", False)),
         "n_steps": res.n_steps,
         "n_force_evals": res.n_force_evals,
         "wall_s": wall,
@@ -220,11 +229,11 @@ def simulation_options(cfg: dict, scene: Scene) -> dict:
     """Keyword arguments of :func:`simulate` from a config's ``simulation:`` mapping.
 
     Keys: t_end_s or n_periods (of the drive), n_out, solver, dt_s, cfl, rtol, atol, adjoint,
-    dtype (float64|float32), device, checkpoint, compile."""
+    dtype (float64|float32), device, checkpoint, compile, native."""
     from metarobo.errors import ConfigError
 
     sim = dict(cfg.get("simulation", {}))
-    known = {"t_end_s", "n_periods", "n_out", "solver", "dt_s", "cfl", "rtol", "atol", "adjoint", "dtype", "device", "checkpoint", "compile"}
+    known = {"t_end_s", "n_periods", "n_out", "solver", "dt_s", "cfl", "rtol", "atol", "adjoint", "dtype", "device", "checkpoint", "compile", "native"}
     unknown = set(sim) - known
     if unknown:
         raise ConfigError(f"simulation: unknown keys {sorted(unknown)}; known: {sorted(known)}")
@@ -251,4 +260,5 @@ def simulation_options(cfg: dict, scene: Scene) -> dict:
         "device": sim.get("device", "cpu"),
         "checkpoint": bool(sim.get("checkpoint", False)),
         "compile": bool(sim.get("compile", False)),
+        "native": bool(sim.get("native", True)),
     }

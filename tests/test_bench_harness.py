@@ -133,14 +133,16 @@ def test_cli_scaling_tiny(tmp_path):
 def test_memory_recommendation_from_rows():
     rows = [
         {"mode": "autograd", "periods": 1, "wall_s": 1.0, "peak_mem_mb": 100.0, "mb_per_period": 100.0},
+        {"mode": "native", "periods": 1, "wall_s": 0.2, "peak_mem_mb": 3.0, "mb_per_period": 3.0},
         {"mode": "checkpoint", "periods": 1, "wall_s": 2.0, "peak_mem_mb": 10.0, "mb_per_period": 10.0},
         {"mode": "adjoint", "periods": 1, "wall_s": 5.0, "peak_mem_mb": 1.0, "mb_per_period": 1.0},
         {"mode": "autograd", "periods": 10, "wall_s": math.nan, "peak_mem_mb": math.nan, "note": "skipped"},
     ]
     line = recommendation(rows)
     assert "at 1 periods" in line and "100 MB per period" in line and "2x the time" in line and "5x the time" in line
+    assert "native adjoint (verlet) 0.2 s and 3 MB" in line
     assert "checkpoint=True beyond that" in line
-    rows[1]["peak_mem_mb"] = 95.0  # a checkpoint that saves nothing is not recommended
+    rows[2]["peak_mem_mb"] = 95.0  # a checkpoint that saves nothing is not recommended
     assert "checkpoint=True did not even halve the memory" in recommendation(rows)
     assert recommendation(rows[:1]).startswith("no horizon")
 
@@ -152,7 +154,7 @@ def test_memory_bench_tiny(tmp_path):
     out = tmp_path / "mem"
     out.mkdir()
     rows, summary = gradient_memory(out, TINY, periods=(0.02, 0.04), max_case_s=1e-3)
-    assert [r["mode"] for r in rows] == ["autograd", "checkpoint", "adjoint"] * 2
-    assert all(r["note"].startswith("skipped") for r in rows[3:])
-    assert rows[1]["grad_rel_diff_vs_autograd"] < 1e-8
+    assert [r["mode"] for r in rows] == ["autograd", "native", "checkpoint", "adjoint"] * 2
+    assert all(r["note"].startswith("skipped") for r in rows[4:])
+    assert rows[1]["grad_rel_diff_vs_autograd"] < 1e-8 and rows[2]["grad_rel_diff_vs_autograd"] < 1e-8
     assert "at 0.02 periods" in summary["recommendation"]

@@ -100,7 +100,7 @@ def test_batched_simulation_is_the_torch_one():
     assert a.diagnostics["energy_balance_rel_error"] == pytest.approx(b.diagnostics["energy_balance_rel_error"], abs=1e-9)
 
 
-def test_small_batches_and_gradients_keep_the_torch_path():
+def test_small_batches_and_autograd_keep_the_torch_path():
     sc = _batch_scene(batch=B - 1)
     assert System(sc).terms[0]._fused is None  # below MIN_BATCH
     sc = _batch_scene()
@@ -110,13 +110,13 @@ def test_small_batches_and_gradients_keep_the_torch_path():
     assert system.terms[0]._fused is not None
     x = torch.zeros(B, system.n_blocks, 3)
     assert not fused.applies(system.terms[0]._fused, x, torch.zeros_like(x))  # the geometry carries a gradient
-    tr = simulate(sc, 0.004, n_out=3, energy=False)
-    tr.endeffector_path().square().sum().backward()
+    # gradient runs with the energy books: autograd through the torch path, bit-identical with the kernels off
+    simulate(sc, 0.004, n_out=3).endeffector_path().square().sum().backward()
     g = corners.grad.clone()
     corners.grad = None
     fused.set_enabled(False)
     try:
-        simulate(sc, 0.004, n_out=3, energy=False).endeffector_path().square().sum().backward()
+        simulate(sc, 0.004, n_out=3).endeffector_path().square().sum().backward()
     finally:
         fused.set_enabled(True)
     assert torch.equal(g, corners.grad)

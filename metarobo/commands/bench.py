@@ -19,7 +19,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     s = bsub.add_parser("speed", help="forward and gradient time of the speed-benchmark scene")
     s.add_argument("--config", default=str(Path(__file__).resolve().parents[2] / "experiments" / "bench_13x7.yaml"))
     s.add_argument("--repeats", type=int, default=5, help="timed calls after the first (medians reported)")
-    s.add_argument("--eager", action="store_true", help="without torch.compile (no compile cost, slower steps)")
+    s.add_argument("--eager", action="store_true", help="torch path without torch.compile (with --torch-path; no compile cost, slower steps)")
+    s.add_argument("--torch-path", action="store_true", help="the torch path (autograd through the steps) instead of the native Verlet run and adjoint")
     s.add_argument("--batch", type=int, default=64, help="designs in the batched runs (0: skip the batch ratios)")
     s.add_argument("--cfl", type=float, help="dt * omega_max instead of the config's (e.g. 0.16: the JAX peer's 4e-6 mm accuracy)")
     s.add_argument("--json", action="store_true", help="print one JSON object")
@@ -51,7 +52,7 @@ def run_speed(args: argparse.Namespace) -> int:
 
     if args.batch < 0 or (args.cfl is not None and not 0 < args.cfl < 2):
         raise SystemExit("metarobo bench speed: --batch must be >= 0 and --cfl in (0, 2) (Verlet's stability limit)")
-    res = speed(args.config, repeats=args.repeats, compile=not args.eager, batch=args.batch, cfl=args.cfl)
+    res = speed(args.config, repeats=args.repeats, compile=not args.eager, batch=args.batch, cfl=args.cfl, native=not args.torch_path)
     print(json.dumps(res) if args.json else "\n".join(f"{k}: {v}" for k, v in res.items()))
     return 0
 

@@ -13,29 +13,12 @@
 #include <cstdint>
 #include <vector>
 
-extern "C" {
-#pragma omp declare simd notinbranch
-double atan2(double, double);
-#pragma omp declare simd notinbranch
-double sin(double);
-#pragma omp declare simd notinbranch
-double cos(double);
-#pragma omp declare simd notinbranch
-float atan2f(float, float);
-#pragma omp declare simd notinbranch
-float sinf(float);
-#pragma omp declare simd notinbranch
-float cosf(float);
-}
+#include "contact_barrier.h"
+#include "vector_math.h"
 
 namespace {
 
-inline double vatan2(double y, double x) { return atan2(y, x); }
-inline float vatan2(float y, float x) { return atan2f(y, x); }
-inline double vsin(double x) { return sin(x); }
-inline float vsin(float x) { return sinf(x); }
-inline double vcos(double x) { return cos(x); }
-inline float vcos(float x) { return cosf(x); }
+using metarobo_vm::vatan2;
 
 // Batch-first (B, ...) <-> batch-last (R, B) copies in tiles of 8 rows: every source cache line
 // is read once and each of the 8 destination rows is written sequentially.
@@ -76,17 +59,7 @@ void hinge_forces(int64_t B, int64_t n, int64_t H, const T* __restrict q, const 
   T* __restrict cs = qt + 3 * nb;  // (n, 2, B): cos, sin of theta/2
   T* __restrict f = cs + 2 * nb;   // (n, 3, B)
   gather_batch_last(q, 3 * n, 1, 3 * n, B, qt);
-  for (int64_t i = 0; i < n; ++i) {
-    const T* th = qt + (i * 3 + 2) * B;
-    T* ch = cs + i * 2 * B;
-    T* sh = ch + B;
-#pragma omp simd
-    for (int64_t b = 0; b < B; ++b) {
-      const T half = T(0.5) * th[b];
-      ch[b] = vcos(half);
-      sh[b] = vsin(half);
-    }
-  }
+  metarobo_vm::half_angles(qt, n, B, cs);
   for (int64_t k = 0; k < 3 * nb; ++k) f[k] = T(0);
   // the corner arms R(theta) r and positions of a hinge's two corners are made where they are used
   // rather than stored for every corner: in the rotating-squares grids a corner belongs to at most
@@ -142,10 +115,7 @@ void hinge_forces(int64_t B, int64_t n, int64_t H, const T* __restrict q, const 
   add_batch_first(f, 3 * n, B, 3 * n, 1, out);
 }
 
-// Contact barrier torques (metarobo/effects/contact.py) of the pairs (a, b) of each hinge: the
-// void angles are void1 + (theta_a - theta_b) and void2 - (theta_a - theta_b); per angle with
-// x = min((angle - c) / w, 0), xc = max(x, x_min): dE/dangle = k w / 4 (1/(xc-1)^2 - 1/(xc+1)^2)
-// = k w xc / (xc^2 - 1)^2.
+// Contact barrier torques (metarobo/effects/contact.py, contact_barrier.h) of the pairs (a, b) of each hinge.
 // q, out: (B, n, 3); k, void1, void2: (H, B); pairs: (H, 4) hinge rows (a, p, b, q). The torques
 // are added to out.
 template <typename T>
@@ -169,15 +139,7 @@ void contact_torques(int64_t B, int64_t n, int64_t H, const T* __restrict q, con
     T* tb = tau + bb * B;
 #pragma omp simd
     for (int64_t b = 0; b < B; ++b) {
-      const T dth = tha[b] - thb[b];
-      T x1 = (r1[b] + dth - c) * inv_w, x2 = (r2[b] - dth - c) * inv_w;
-      x1 = x1 < T(0) ? x1 : T(0);
-      x2 = x2 < T(0) ? x2 : T(0);
-      x1 = x1 > xm ? x1 : xm;
-      x2 = x2 > xm ? x2 : xm;
-      // 1/(x-1)^2 - 1/(x+1)^2 = 4x / (x^2-1)^2: one division per angle, exactly 0 for an open void
-      const T u1 = x1 * x1 - T(1), u2 = x2 * x2 - T(1);
-      const T d = kh[b] * w * (x1 / (u1 * u1) - x2 / (u2 * u2));  // dE/dtheta_a
+      const T d = metarobo_contact::torque(tha[b] - thb[b], r1[b], r2[b], kh[b], c, w, inv_w, xm);  // dE/dtheta_a
       ta[b] -= d;
       tb[b] += d;
     }

@@ -91,7 +91,8 @@ class ContactTerm(Term):
     def angles(self, kin) -> tuple[torch.Tensor, torch.Tensor]:
         """The two void angles (rad) of every pair; ``kin.q`` is (B, n, 3) or, for a whole
         trajectory, (B, n_t, n, 3)."""
-        dth = kin.q[..., self.a, 2] - kin.q[..., self.b, 2]
+        th = kin.q[..., 2]  # the rotations first: a trajectory's gathers then touch a third of the data
+        dth = th[..., self.a] - th[..., self.b]
         v1, v2 = (self.void1, self.void2) if dth.dim() == 2 else (self.void1.unsqueeze(1), self.void2.unsqueeze(1))
         return void_angles(v1, v2, dth)
 

@@ -1,0 +1,138 @@
+"""Velocity-Verlet runs with a hand-written discrete adjoint (``csrc/verlet_adjoint.cpp``).
+
+Autograd through the fixed-step loop records every step's intermediates and replays them through
+the autograd engine: on the bench scene about 0.6 s for value and gradient, most of it graph and
+dispatch overhead per 12-step chunk (docs/performance.md). Here the whole run is one native
+operator, and so is its reverse sweep:
+
+* forward: the Verlet steps of :func:`metarobo.integrate._steps` (same update, same forces), keeping
+  only the states at the output times;
+* backward: per output interval, the steps are recomputed from the interval's start state and swept
+  in reverse. The forces are Q = -dE/dq, so the cotangent of a force evaluation is a Hessian-vector
+  product of the energy over the DOFs and the parameters, computed exactly with forward-mode dual
+  numbers through the analytic gradient of each hinge's energy; contact and ground damping have
+  closed forms. Memory: the output states and one interval's steps, not every step's graph.
+
+The operator returns cotangents of its batch-last inputs (geometry, stiffness, masses, damping,
+the prescribed displacements at every step time, the initial state and force), and autograd
+carries them back to corners, stiffness, f and A along the graphs that made those inputs. The
+gradients are those of the discrete solution, equal to autograd's to rounding
+(tests/test_adjoint.py).
+
+It runs where it covers the scene exactly: CPU, float32/float64, the ``verlet`` solver without the
+energy books, no struts, and effects among hinges, contact and ground damping (each at most once),
+drive signals that evaluate on a vector of times. Elsewhere autograd through the steps runs.
+``METAROBO_FUSED=0`` turns it off with the other native kernels (:mod:`metarobo.fused`).
+"""
+
+from __future__ import annotations
+
+import torch
+
+from metarobo import fused
+from metarobo.effects.contact import ContactTerm
+from metarobo.effects.ground_damping import GroundDampingTerm
+from metarobo.effects.hinges import HingeTerm
+from metarobo.signals import Sampled, _Periodic
+
+__all__ = ["applies", "run"]
+
+_SUPPORTED = (HingeTerm, ContactTerm, GroundDampingTerm)
+
+
+def _signal_ok(sig) -> bool:
+    return isinstance(sig, _Periodic) or (isinstance(sig, Sampled) and sig.positions_mm.dim() == 1)
+
+
+def applies(system, solver: str, powers: bool) -> bool:
+    """Whether :func:`run` covers this system and run exactly (builds the library on first use)."""
+    if solver != "verlet" or powers or system.device.type != "cpu" or system.dtype not in (torch.float32, torch.float64):
+        return False
+    if system.dofs.struts or system.hinge_term() is None:
+        return False
+    kinds = [type(t) for t in system.terms]
+    if any(k not in _SUPPORTED for k in kinds) or len(set(kinds)) != len(kinds):
+        return False
+    if not all(_signal_ok(system.dofs.signals[k]) for k in system.dofs.p_sig):
+        return False
+    return fused.enabled_and_available()
+
+
+def _term(system, kind):
+    return next((t for t in system.terms if isinstance(t, kind)), None)
+
+
+def _parameters(system, B: int) -> list[torch.Tensor]:
+    """The operator's 12 batch-last parameter tensors (differentiable functions of the system's)."""
+    h = system.hinge_term()
+    n, nh, nz = system.n_blocks, h.l0.shape[-1], system.dofs.n_free
+    last = lambda x, *shape: fused.batch_last(x, B, *shape)
+    empty = system.corners.new_zeros(0)
+    contact, damping = _term(system, ContactTerm), _term(system, GroundDampingTerm)
+    free = system.dofs.free_idx
+    return [
+        last(system.centroids, n, 2), last(system.arms0, n, 4, 2), last(h.v0, nh, 2), last(h.l0, nh), last(h.ks, nh),
+        last(h.ksh_l2, nh), last(h.kr, nh),
+        *((last(contact.k, nh), last(contact.void1, nh), last(contact.void2, nh)) if contact else (empty, empty, empty)),
+        last(damping.c.reshape(damping.c.shape[0], -1)[:, free], nz) if damping else empty,
+        last(system.dofs.m_free, nz),
+    ]
+
+
+def _prescribed(system, t: torch.Tensor, B: int) -> torch.Tensor:
+    """Prescribed displacements (mm) at the step times ``t`` (M,), as (M, n_prescribed, B)."""
+    dofs = system.dofs
+    M = t.shape[0]
+    cols = []
+    for j, k in enumerate(dofs.p_sig):
+        sig = dofs.signals[k]
+        s = sig.evaluate(t)[0].unsqueeze(-1) if isinstance(sig, Sampled) else sig.evaluate(t.unsqueeze(-1))[0]
+        cols.append(s.expand(M, B) * dofs.p_coef[j])
+    return torch.stack(cols, 1).contiguous() if cols else t.new_zeros(M, 0, B)
+
+
+class _NativeVerlet(torch.autograd.Function):
+    """(z0, p0, f0 (nz, B), prescribed values, *parameters) -> states z, p at the output times
+    (K+1, nz, B) and the first diverged output (0-d int64, -1: none; not differentiable)."""
+
+    @staticmethod
+    def forward(ctx, meta, z0, p0, f0, presc, *params):
+        steps, hs, hinges, free_idx, p_idx, consts, bound = meta
+        zs, ps, fs, bad = torch.ops.metarobo.verlet_run(z0, p0, f0, steps, hs, presc, hinges, list(params), free_idx, p_idx, *consts, bound)
+        ctx.meta = meta
+        ctx.save_for_backward(zs, ps, fs, presc, *params)
+        first_bad = torch.tensor(bad)
+        ctx.mark_non_differentiable(first_bad)
+        return zs, ps, first_bad
+
+    @staticmethod
+    def backward(ctx, gzs, gps, _):
+        zs, ps, fs, presc, *params = ctx.saved_tensors
+        steps, hs, hinges, free_idx, p_idx, consts, _ = ctx.meta
+        gzs = torch.zeros_like(zs) if gzs is None else gzs.contiguous()
+        gps = torch.zeros_like(ps) if gps is None else gps.contiguous()
+        grads = torch.ops.metarobo.verlet_adjoint(zs, ps, fs, gzs, gps, steps, hs, presc, hinges, params, free_idx, p_idx, *consts)
+        return (None, *grads[:4], *(g if p.numel() else None for g, p in zip(grads[4:], params)))
+
+
+def run(system, z0: torch.Tensor, p0: torch.Tensor, t_out: torch.Tensor, steps: list[int], hs: torch.Tensor, bound: float):
+    """Verlet from (z0, p0) (B, nz) at ``t_out[0]`` with ``steps[k]`` steps of ``hs[k]`` (s) in
+    output interval k; returns the states z, p (n_out, B, nz) at the output times, differentiable
+    by the native discrete adjoint, and the first output index whose state is non-finite or has a
+    coordinate beyond +-``bound`` (mm, rad; -1: none; the run stops there, later outputs are NaN)."""
+    B = z0.shape[0]
+    t = t_out.detach()
+    steps_t = torch.tensor(steps, dtype=torch.int64)
+    hs_d = hs.detach().to(torch.float64).cpu().contiguous()
+    k = torch.repeat_interleave(torch.arange(len(steps)), steps_t)
+    first = torch.cumsum(steps_t, 0) - steps_t
+    i = (torch.arange(int(steps_t.sum())) - first[k] + 1).to(t)
+    t_steps = t[k] + i * hs.detach()[k].to(t)
+    _, f0, _, _ = system.rhs(t_out[0], z0, p0, False)
+    contact = _term(system, ContactTerm)
+    consts = (contact.c, contact.c - contact.m, contact.x_min) if contact else (0.0, 1.0, -1.0)
+    meta = (steps_t, hs_d, system.hinges.contiguous(), system.dofs.free_idx.contiguous(), system.dofs.p_idx.contiguous(),
+            (*consts, bool(system.velocity_dependent)), float(bound))
+    zs, ps, bad = _NativeVerlet.apply(meta, z0.T.contiguous(), p0.T.contiguous(), f0.T.contiguous(),
+                                      _prescribed(system, t_steps, B), *_parameters(system, B))
+    return zs.transpose(1, 2), ps.transpose(1, 2), int(bad)

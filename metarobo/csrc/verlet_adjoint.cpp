@@ -1,0 +1,737 @@
+// Velocity-Verlet runs and their discrete adjoint (exact gradients of the discrete solution) for
+// scenes of hinges, contact and ground damping with clamped and driven blocks (see
+// metarobo/adjoint.py), registered as the torch operators metarobo::verlet_run and
+// metarobo::verlet_adjoint. Same model as metarobo/effects/{hinges,contact,ground_damping}.py and
+// the same step as metarobo/integrate.py:
+//   p_half = p + h/2 f;  z += h p_half / m;  p_pred = p_half + h/2 f (velocity-dependent forces) or p_half;
+//   f = F(z, p_pred; s(t + h));  p = p_half + h/2 f.
+// The conservative forces are Q = -dE/dq, so the reverse sweep needs H w (H the Hessian of E over the
+// DOFs and the parameters, w the force cotangent): forward-mode dual numbers through the analytic
+// gradient of each hinge's energy. Everything is batch-last: (..., B), the designs innermost, so
+// every loop over the batch is a `#pragma omp simd` loop (libmvec trigonometry as in pair_forces.cpp).
+#include <ATen/Parallel.h>
+#include <ATen/core/Tensor.h>
+#include <ATen/ops/cat.h>
+#include <ATen/ops/empty.h>
+#include <ATen/ops/zeros.h>
+#include <torch/library.h>
+
+#include <cmath>
+#include <algorithm>
+#include <cstdint>
+#include <future>
+#include <limits>
+#include <vector>
+
+#include "contact_barrier.h"
+#include "vector_math.h"
+
+namespace {
+
+using metarobo_vm::vatan2;
+
+// ------------------------------------------------------------------ dual numbers (value, tangent)
+template <typename T>
+struct Dual {
+  T v, e;
+};
+template <typename T> inline Dual<T> operator+(Dual<T> a, Dual<T> b) { return {a.v + b.v, a.e + b.e}; }
+template <typename T> inline Dual<T> operator-(Dual<T> a, Dual<T> b) { return {a.v - b.v, a.e - b.e}; }
+template <typename T> inline Dual<T> operator-(Dual<T> a) { return {-a.v, -a.e}; }
+template <typename T> inline Dual<T> operator*(Dual<T> a, Dual<T> b) { return {a.v * b.v, a.e * b.v + a.v * b.e}; }
+template <typename T> inline Dual<T> operator/(Dual<T> a, Dual<T> b) {
+  const T r = T(1) / b.v;
+  return {a.v * r, (a.e - a.v * r * b.e) * r};
+}
+template <typename T> inline Dual<T> operator+(Dual<T> a, T b) { return {a.v + b, a.e}; }
+template <typename T> inline Dual<T> operator+(T a, Dual<T> b) { return {a + b.v, b.e}; }
+template <typename T> inline Dual<T> operator-(Dual<T> a, T b) { return {a.v - b, a.e}; }
+template <typename T> inline Dual<T> operator-(T a, Dual<T> b) { return {a - b.v, -b.e}; }
+template <typename T> inline Dual<T> operator*(Dual<T> a, T b) { return {a.v * b, a.e * b}; }
+template <typename T> inline Dual<T> operator*(T a, Dual<T> b) { return {a * b.v, a * b.e}; }
+template <typename T> inline Dual<T> dsqrt(Dual<T> a) {
+  const T s = std::sqrt(a.v);
+  return {s, a.e * T(0.5) / s};
+}
+template <typename T> inline Dual<T> datan2(Dual<T> y, Dual<T> x) {
+  return {vatan2(y.v, x.v), (x.v * y.e - y.v * x.e) / (x.v * x.v + y.v * y.v)};
+}
+template <typename T> inline T dsqrt(T a) { return std::sqrt(a); }
+template <typename T> inline T datan2(T y, T x) { return vatan2(y, x); }
+
+// ------------------------------------------------------------------ one hinge's energy gradient
+// E = 1/2 ks (|v| - l0)^2 + 1/2 kg gamma^2 + 1/2 kr phi^2, v = (cb + ub + R_b rb) - (ca + ua + R_a ra),
+// gamma = atan2(w x v, w . v), w = R((theta_a + theta_b)/2) v0, phi = theta_b - theta_a.
+// S is the state's scalar (T for forces, Dual<T> for Hessian-vector products); parameters are T.
+template <typename S>
+struct HingeGrad {
+  S ux, uy, ta;      // dE/d(u_a) = -dE/d(u_b) = dE/dc_a and dE/dtheta_a
+  S tb;              // dE/dtheta_b
+  S rax, ray, rbx, rby, v0x, v0y, l0, ks, kg, kr;  // dE/d(parameters)
+};
+
+template <typename S, typename T>
+inline HingeGrad<S> hinge_grad(S c_a, S s_a, S c_b, S s_b, S cw, S sw, S uax, S uay, S ubx, S uby, S phi, T cax, T cay,
+                               T cbx, T cby, T rax, T ray, T rbx, T rby, T v0x, T v0y, T l0, T ks, T kg, T kr) {
+  const S rpx = c_a * rax - s_a * ray, rpy = s_a * rax + c_a * ray;
+  const S rqx = c_b * rbx - s_b * rby, rqy = s_b * rbx + c_b * rby;
+  const S vx = ((ubx + rqx) - (uax + rpx)) + (cbx - cax);
+  const S vy = ((uby + rqy) - (uay + rpy)) + (cby - cay);
+  const S len = dsqrt(vx * vx + vy * vy);
+  const S wx = cw * v0x - sw * v0y, wy = sw * v0x + cw * v0y;
+  const S cr = wx * vy - wy * vx, dt = wx * vx + wy * vy;
+  const S gamma = datan2(cr, dt);
+  const S stretch = len - l0;
+  const S dL = ks * stretch, dg = kg * gamma, dphi = kr * phi;
+  const S dg_r2 = dg / (cr * cr + dt * dt);  // one division per hinge for both shear terms
+  const S dcr = dg_r2 * dt, ddt = T(0) - dg_r2 * cr;
+  const S wbx = dcr * vy + ddt * vx, wby = ddt * vy - dcr * vx;
+  const S fl = dL / len;
+  const S vbx = ddt * wx - dcr * wy + fl * vx, vby = dcr * wx + ddt * wy + fl * vy;
+  const S mb = wx * wby - wy * wbx;
+  HingeGrad<S> g;
+  g.ux = T(0) - vbx;
+  g.uy = T(0) - vby;
+  g.tb = (rqx * vby - rqy * vbx) + T(0.5) * mb + dphi;
+  g.ta = (rpy * vbx - rpx * vby) + T(0.5) * mb - dphi;
+  g.rbx = c_b * vbx + s_b * vby;
+  g.rby = c_b * vby - s_b * vbx;
+  g.rax = T(0) - (c_a * vbx + s_a * vby);
+  g.ray = s_a * vbx - c_a * vby;
+  g.v0x = cw * wbx + sw * wby;
+  g.v0y = cw * wby - sw * wbx;
+  g.l0 = T(0) - dL;
+  g.ks = T(0.5) * stretch * stretch;
+  g.kg = T(0.5) * gamma * gamma;
+  g.kr = T(0.5) * phi * phi;
+  return g;
+}
+
+// ------------------------------------------------------------------ the model
+// The 12 parameter tensors of the operators, batch-last: centroids (n,2,B), arms0 (n,4,2,B), v0 (H,2,B),
+// l0, ks, kg (= k_shear l0^2), kr (H,B); contact ck, void1, void2 (H,B); ground damping cz (nz,B) of
+// the integrated coordinates; masses m (nz,B). Contact and damping ones may be empty (effect absent).
+constexpr int kParams = 12;
+
+template <typename P>  // const T (the parameters) or T (their cotangents)
+struct ParamPtrs {
+  P *centroids, *arms0, *v0, *l0, *ks, *kg, *kr, *ck, *void1, *void2, *cz, *m;
+};
+
+template <typename P, typename Get>
+ParamPtrs<P> param_ptrs(Get&& get) {
+  return {get(0), get(1), get(2), get(3), get(4), get(5), get(6), get(7), get(8), get(9), get(10), get(11)};
+}
+
+// States live in the full DOF layout (3n rows of B: block * 3 + dof): the integrated coordinates
+// are the free rows, driven rows hold the prescribed displacement, clamped rows stay 0. Per-row
+// inverse masses and damping are 0 off the free rows, so one pass over all rows updates the state
+// without gathers; the reduced (nz, B) layout appears only at the output times.
+template <typename T>
+struct Model {
+  int64_t B, n, R, H, nz, np;
+  const int64_t* hinges;  // (H, 4): a, p, b, q
+  ParamPtrs<const T> prm;
+  bool contact, damping, predict;
+  T cutoff, width, x_min;
+  const int64_t *free_idx, *p_idx;  // (nz), (np): rows of the free and driven DOFs
+  std::vector<uint8_t> free_row;    // (R): 1 on the free rows
+  std::vector<T> inv_m, cz;         // (R, B): 1/m and ground damping, 0 off the free rows
+
+  // reduced (nz, B) -> full rows (others untouched)
+  void scatter(const T* src, T* dst) const {
+    for (int64_t i = 0; i < nz; ++i) std::copy(src + i * B, src + (i + 1) * B, dst + free_idx[i] * B);
+  }
+  void gather(const T* src, T* dst) const {
+    for (int64_t i = 0; i < nz; ++i) std::copy(src + free_idx[i] * B, src + (free_idx[i] + 1) * B, dst + i * B);
+  }
+  void set_prescribed(const T* presc, T* q) const {
+    for (int64_t j = 0; j < np; ++j) std::copy(presc + j * B, presc + (j + 1) * B, q + p_idx[j] * B);
+  }
+
+  // cos and sin of theta/2 of every block: cs (n, 2, B)
+  void half_angles(const T* q, T* cs) const { metarobo_vm::half_angles(q, n, B, cs); }
+
+  // the batch rows hinge h reads: its two corners' reference arms, the blocks' centroids, states
+  // and half angles, and its own parameters
+  struct HingeRows {
+    int64_t a, b;
+    const T *ra, *rb, *ca, *cb, *ua, *ub, *csa, *csb, *w0, *l0, *ks, *kg, *kr;
+  };
+  HingeRows rows(int64_t h, const T* q, const T* cs) const {
+    const int64_t a = hinges[h * 4], p = hinges[h * 4 + 1], b = hinges[h * 4 + 2], qc = hinges[h * 4 + 3];
+    return {a, b, prm.arms0 + (a * 4 + p) * 2 * B, prm.arms0 + (b * 4 + qc) * 2 * B, prm.centroids + a * 2 * B,
+            prm.centroids + b * 2 * B, q + a * 3 * B, q + b * 3 * B, cs + a * 2 * B, cs + b * 2 * B, prm.v0 + h * 2 * B,
+            prm.l0 + h * B, prm.ks + h * B, prm.kg + h * B, prm.kr + h * B};
+  }
+
+  // generalised forces Q (R, B) of hinges and contact at q (cs: half_angles(q))
+  void conservative_forces(const T* q, const T* cs, T* Q) const {
+    std::fill(Q, Q + R * B, T(0));
+    for (int64_t h = 0; h < H; ++h) {
+      const HingeRows r = rows(h, q, cs);
+      const T *ra = r.ra, *rb = r.rb, *ca = r.ca, *cb = r.cb, *ua = r.ua, *ub = r.ub, *csa = r.csa, *csb = r.csb, *w0 = r.w0;
+      const T *l0 = r.l0, *ks = r.ks, *kg = r.kg, *kr = r.kr;
+      T* fa = Q + r.a * 3 * B;
+      T* fb = Q + r.b * 3 * B;
+#pragma omp simd
+      for (int64_t b = 0; b < B; ++b) {
+        const T cha = csa[b], sha = csa[B + b], chb = csb[b], shb = csb[B + b];
+        const HingeGrad<T> g = hinge_grad<T, T>(
+            cha * cha - sha * sha, T(2) * cha * sha, chb * chb - shb * shb, T(2) * chb * shb, cha * chb - sha * shb,
+            sha * chb + cha * shb, ua[b], ua[B + b], ub[b], ub[B + b], ub[2 * B + b] - ua[2 * B + b], ca[b], ca[B + b],
+            cb[b], cb[B + b], ra[b], ra[B + b], rb[b], rb[B + b], w0[b], w0[B + b], l0[b], ks[b], kg[b], kr[b]);
+        fa[b] -= g.ux;
+        fa[B + b] -= g.uy;
+        fa[2 * B + b] -= g.ta;
+        fb[b] += g.ux;
+        fb[B + b] += g.uy;
+        fb[2 * B + b] -= g.tb;
+      }
+    }
+    if (!contact) return;
+    const T c = cutoff, inv_w = T(1) / width, xm = x_min;
+    for (int64_t h = 0; h < H; ++h) {
+      const int64_t a = hinges[h * 4], bb = hinges[h * 4 + 2];
+      const T* tha = q + (a * 3 + 2) * B;
+      const T* thb = q + (bb * 3 + 2) * B;
+      const T *k = prm.ck + h * B, *r1 = prm.void1 + h * B, *r2 = prm.void2 + h * B;
+      T* ta = Q + (a * 3 + 2) * B;
+      T* tb = Q + (bb * 3 + 2) * B;
+#pragma omp simd
+      for (int64_t b = 0; b < B; ++b) {
+        const T d = metarobo_contact::torque(tha[b] - thb[b], r1[b], r2[b], k[b], c, width, inv_w, xm);  // dE/dtheta_a
+        ta[b] -= d;
+        tb[b] += d;
+      }
+    }
+  }
+};
+
+// Work space: half angles and forces (and the reverse sweep's seeds and results), all (R, B) or (n, 2, B).
+template <typename T>
+struct Scratch {
+  std::vector<T> cs, Q, ph, pp, gq, gpp;
+  explicit Scratch(const Model<T>& M)
+      : cs(M.n * 2 * M.B), Q(M.R * M.B), ph(M.R * M.B), pp(M.R * M.B), gq(M.R * M.B), gpp(M.R * M.B) {}
+};
+
+// One Verlet step of the full-layout state (q, p, f), in place, with step h and the prescribed
+// displacements (np, B) at the end of the step. Leaves p_half and p_pred in S.ph, S.pp.
+template <typename T>
+void step(const Model<T>& M, Scratch<T>& S, T h, const T* presc, T* q, T* p, T* f) {
+  const int64_t N = M.R * M.B, B = M.B;
+  const T hh = T(0.5) * h;
+  const T* inv_m = M.inv_m.data();
+  T* ph = S.ph.data();
+  T* pp = S.pp.data();
+#pragma omp simd
+  for (int64_t k = 0; k < N; ++k) {
+    const T half = p[k] + hh * f[k];
+    ph[k] = half;
+    q[k] += h * half * inv_m[k];
+    pp[k] = M.predict ? half + hh * f[k] : half;
+  }
+  M.set_prescribed(presc, q);
+  M.half_angles(q, S.cs.data());
+  M.conservative_forces(q, S.cs.data(), S.Q.data());
+  const T* cz = M.cz.data();
+  for (int64_t r = 0; r < M.R; ++r) {
+    const int64_t o = r * B;
+    const T* Qr = S.Q.data() + o;
+    if (M.free_row[r]) {
+#pragma omp simd
+      for (int64_t b = 0; b < B; ++b) {
+        const T fr = Qr[b] - cz[o + b] * pp[o + b] * inv_m[o + b];
+        f[o + b] = fr;
+        p[o + b] = ph[o + b] + hh * fr;
+      }
+    }
+  }
+}
+
+// Reverse of the force evaluation f = F(q, p_pred) at a recorded state: given the cotangent w of f
+// (R, B; used on the free rows only), set S.gq = (dF/dq)^T w on every row (driven rows included),
+// S.gpp = (dF/dp_pred)^T w, and add the parameter cotangents to G.
+template <typename T>
+void force_vjp(const Model<T>& M, Scratch<T>& S, const T* q, const T* pp, const T* w, const ParamPtrs<T>& G) {
+  const int64_t B = M.B, H = M.H;
+  const ParamPtrs<const T>& P = M.prm;
+  M.half_angles(q, S.cs.data());
+  T* gq = S.gq.data();
+  std::fill(S.gq.begin(), S.gq.end(), T(0));
+  const T* cs = S.cs.data();
+  // seed: w on the free rows, 0 elsewhere (forces on clamped and driven rows are not integrated)
+  auto seed = [&](int64_t row, int64_t b) { return M.free_row[row] ? w[row * B + b] : T(0); };
+  // hinges: gq -= eps(dE/dq), parameter cotangents -= eps(dE/dparam), q seeded with w
+  for (int64_t h = 0; h < H; ++h) {
+    const typename Model<T>::HingeRows r = M.rows(h, q, cs);
+    const T *ra = r.ra, *rb = r.rb, *ca = r.ca, *cb = r.cb, *ua = r.ua, *ub = r.ub, *csa = r.csa, *csb = r.csb, *w0 = r.w0;
+    const T *l0 = r.l0, *ks = r.ks, *kg = r.kg, *kr = r.kr;
+    const int64_t a = r.a, bb = r.b, p = M.hinges[h * 4 + 1], qc = M.hinges[h * 4 + 3];
+    const bool fa[3] = {bool(M.free_row[a * 3]), bool(M.free_row[a * 3 + 1]), bool(M.free_row[a * 3 + 2])};
+    const bool fb[3] = {bool(M.free_row[bb * 3]), bool(M.free_row[bb * 3 + 1]), bool(M.free_row[bb * 3 + 2])};
+    const T* wa = w + a * 3 * B;
+    const T* wb = w + bb * 3 * B;
+    T* ga = gq + a * 3 * B;
+    T* gb = gq + bb * 3 * B;
+    T* gca = G.centroids + a * 2 * B;
+    T* gcb = G.centroids + bb * 2 * B;
+    T* gra = G.arms0 + (a * 4 + p) * 2 * B;
+    T* grb = G.arms0 + (bb * 4 + qc) * 2 * B;
+    T* gv0 = G.v0 + h * 2 * B;
+    const int64_t hB = h * B;
+#pragma omp simd
+    for (int64_t b = 0; b < B; ++b) {
+      using D = Dual<T>;
+      const T dax = fa[0] ? wa[b] : T(0), day = fa[1] ? wa[B + b] : T(0), dat = fa[2] ? wa[2 * B + b] : T(0);
+      const T dbx = fb[0] ? wb[b] : T(0), dby = fb[1] ? wb[B + b] : T(0), dbt = fb[2] ? wb[2 * B + b] : T(0);
+      const D cha{csa[b], -csa[B + b] * T(0.5) * dat}, sha{csa[B + b], csa[b] * T(0.5) * dat};
+      const D chb{csb[b], -csb[B + b] * T(0.5) * dbt}, shb{csb[B + b], csb[b] * T(0.5) * dbt};
+      const HingeGrad<D> g = hinge_grad<D, T>(
+          cha * cha - sha * sha, T(2) * cha * sha, chb * chb - shb * shb, T(2) * chb * shb, cha * chb - sha * shb,
+          sha * chb + cha * shb, D{ua[b], dax}, D{ua[B + b], day}, D{ub[b], dbx}, D{ub[B + b], dby},
+          D{ub[2 * B + b] - ua[2 * B + b], dbt - dat}, ca[b], ca[B + b], cb[b], cb[B + b], ra[b], ra[B + b], rb[b],
+          rb[B + b], w0[b], w0[B + b], l0[b], ks[b], kg[b], kr[b]);
+      ga[b] -= g.ux.e;
+      ga[B + b] -= g.uy.e;
+      ga[2 * B + b] -= g.ta.e;
+      gb[b] += g.ux.e;
+      gb[B + b] += g.uy.e;
+      gb[2 * B + b] -= g.tb.e;
+      gca[b] -= g.ux.e;
+      gca[B + b] -= g.uy.e;
+      gcb[b] += g.ux.e;
+      gcb[B + b] += g.uy.e;
+      gra[b] -= g.rax.e;
+      gra[B + b] -= g.ray.e;
+      grb[b] -= g.rbx.e;
+      grb[B + b] -= g.rby.e;
+      gv0[b] -= g.v0x.e;
+      gv0[B + b] -= g.v0y.e;
+      G.l0[hB + b] -= g.l0.e;
+      G.ks[hB + b] -= g.ks.e;
+      G.kg[hB + b] -= g.kg.e;
+      G.kr[hB + b] -= g.kr.e;
+    }
+  }
+  if (M.contact) {
+    const T c = M.cutoff, width = M.width, inv_w = T(1) / width, xm = M.x_min;
+    for (int64_t h = 0; h < H; ++h) {
+      const int64_t a = M.hinges[h * 4], bb = M.hinges[h * 4 + 2];
+      const T* tha = q + (a * 3 + 2) * B;
+      const T* thb = q + (bb * 3 + 2) * B;
+      T* ga = gq + (a * 3 + 2) * B;
+      T* gb = gq + (bb * 3 + 2) * B;
+      const int64_t hB = h * B;
+      for (int64_t b = 0; b < B; ++b) {
+        // Q_a -= d, Q_b += d with d = B'(a1) - B'(a2), a1 = void1 + dth, a2 = void2 - dth
+        const T s = seed(bb * 3 + 2, b) - seed(a * 3 + 2, b);  // cotangent of d
+        const T dth = tha[b] - thb[b];
+        const T x1r = (P.void1[hB + b] + dth - c) * inv_w, x2r = (P.void2[hB + b] - dth - c) * inv_w;
+        const bool in1 = x1r < T(0) && x1r > xm, in2 = x2r < T(0) && x2r > xm;
+        T x1 = x1r < T(0) ? x1r : T(0), x2 = x2r < T(0) ? x2r : T(0);
+        x1 = x1 > xm ? x1 : xm;
+        x2 = x2 > xm ? x2 : xm;
+        const T u1 = x1 * x1 - T(1), u2 = x2 * x2 - T(1);
+        const T k = P.ck[hB + b];
+        // B'(a) = k w x / (x^2 - 1)^2, B''(a) = -k (3 x^2 + 1) / (x^2 - 1)^3 inside the barrier
+        const T b1 = in1 ? -k * (T(3) * x1 * x1 + T(1)) / (u1 * u1 * u1) : T(0);
+        const T b2 = in2 ? -k * (T(3) * x2 * x2 + T(1)) / (u2 * u2 * u2) : T(0);
+        const T g1 = s * b1, g2 = -s * b2;  // cotangents of a1, a2
+        ga[b] += g1 - g2;
+        gb[b] += g2 - g1;
+        G.void1[hB + b] += g1;
+        G.void2[hB + b] += g2;
+        G.ck[hB + b] += s * width * (x1 / (u1 * u1) - x2 / (u2 * u2));
+      }
+    }
+  }
+  // ground damping F -= cz p_pred / m on the free rows
+  const T *inv_m = M.inv_m.data(), *cz = M.cz.data();
+  T* gpp = S.gpp.data();
+  for (int64_t r = 0; r < M.R; ++r) {
+    const int64_t o = r * B;
+    if (!M.free_row[r] || !M.damping) {
+      std::fill(gpp + o, gpp + o + B, T(0));
+      continue;
+    }
+    for (int64_t b = 0; b < B; ++b) {
+      const T v = pp[o + b] * inv_m[o + b];
+      gpp[o + b] = -cz[o + b] * w[o + b] * inv_m[o + b];
+      G.cz[o + b] -= w[o + b] * v;                       // full-layout scratch, gathered at the end
+      G.m[o + b] += cz[o + b] * w[o + b] * v * inv_m[o + b];
+    }
+  }
+}
+
+// ------------------------------------------------------------------ operators
+void check(const at::Tensor& t, const char* name, at::ScalarType dtype, at::IntArrayRef sizes) {
+  TORCH_CHECK(t.device().is_cpu() && t.scalar_type() == dtype && t.is_contiguous() && t.sizes() == sizes,
+              "metarobo verlet kernels: ", name, " must be a contiguous CPU ", dtype, " tensor of size ", sizes, ", got ",
+              t.scalar_type(), " ", t.sizes(), t.is_contiguous() ? "" : " (not contiguous)");
+}
+
+template <typename F>
+void by_dtype(at::ScalarType dt, F&& fn) {
+  if (dt == at::kDouble)
+    fn(double{});
+  else
+    fn(float{});
+}
+
+template <typename T>
+Model<T> make_model(const at::Tensor& hinges, at::TensorList params, const at::Tensor& free_idx, const at::Tensor& p_idx,
+                    double cutoff, double width, double x_min, bool predict, int64_t B) {
+  TORCH_CHECK(params.size() == kParams, "metarobo verlet kernels: expected ", kParams, " parameter tensors, got ", params.size());
+  const auto dt = params[0].scalar_type();
+  Model<T> M;
+  M.B = B;
+  M.n = params[0].size(0);
+  M.R = 3 * M.n;
+  M.H = hinges.size(0);
+  M.nz = free_idx.size(0);
+  M.np = p_idx.size(0);
+  check(hinges, "hinges", at::kLong, {M.H, 4});
+  check(free_idx, "free_idx", at::kLong, {M.nz});
+  check(p_idx, "p_idx", at::kLong, {M.np});
+  check(params[0], "centroids", dt, {M.n, 2, B});
+  check(params[1], "arms0", dt, {M.n, 4, 2, B});
+  check(params[2], "v0", dt, {M.H, 2, B});
+  for (int i = 3; i < 7; ++i) check(params[i], "hinge parameters", dt, {M.H, B});
+  M.contact = params[7].numel() > 0;
+  if (M.contact)
+    for (int i = 7; i < 10; ++i) check(params[i], "contact parameters", dt, {M.H, B});
+  M.damping = params[10].numel() > 0;
+  if (M.damping) check(params[10], "damping", dt, {M.nz, B});
+  check(params[11], "masses", dt, {M.nz, B});
+  const int64_t* hp = hinges.data_ptr<int64_t>();
+  for (int64_t h = 0; h < M.H; ++h)
+    TORCH_CHECK(hp[4 * h] >= 0 && hp[4 * h] < M.n && hp[4 * h + 2] >= 0 && hp[4 * h + 2] < M.n && hp[4 * h + 1] >= 0 &&
+                    hp[4 * h + 1] < 4 && hp[4 * h + 3] >= 0 && hp[4 * h + 3] < 4,
+                "metarobo verlet kernels: hinge ", h, " refers to a block or corner out of range");
+  M.free_row.assign(M.R, 0);
+  for (const at::Tensor* idx : {&free_idx, &p_idx}) {
+    const int64_t* ip = idx->template data_ptr<int64_t>();
+    for (int64_t i = 0; i < idx->size(0); ++i) {
+      TORCH_CHECK(ip[i] >= 0 && ip[i] < M.R, "metarobo verlet kernels: DOF index ", ip[i], " out of range");
+      TORCH_CHECK(!M.free_row[ip[i]], "metarobo verlet kernels: DOF ", ip[i], " is listed twice");
+      M.free_row[ip[i]] = idx == &free_idx ? 1 : 2;
+    }
+  }
+  for (auto& r : M.free_row) r = r == 1;
+  M.hinges = hp;
+  M.prm = param_ptrs<const T>([&](int i) { return params[i].numel() ? params[i].template data_ptr<T>() : nullptr; });
+  M.free_idx = free_idx.data_ptr<int64_t>();
+  M.p_idx = p_idx.data_ptr<int64_t>();
+  M.cutoff = T(cutoff);
+  M.width = T(width);
+  M.x_min = T(x_min);
+  M.predict = predict;
+  M.inv_m.assign(M.R * B, T(0));
+  M.cz.assign(M.R * B, T(0));
+  std::vector<T> inv(M.nz * B);
+  for (int64_t k = 0; k < M.nz * B; ++k) inv[k] = T(1) / M.prm.m[k];
+  M.scatter(inv.data(), M.inv_m.data());
+  if (M.damping) M.scatter(M.prm.cz, M.cz.data());
+  return M;
+}
+
+void check_schedule(const at::Tensor& steps, const at::Tensor& hs, const at::Tensor& presc, int64_t np, int64_t B,
+                    at::ScalarType dt) {
+  TORCH_CHECK(steps.device().is_cpu() && steps.scalar_type() == at::kLong && steps.dim() == 1 && steps.is_contiguous(),
+              "metarobo verlet kernels: steps must be a 1-D contiguous int64 CPU tensor");
+  const int64_t K = steps.size(0);
+  check(hs, "hs", at::kDouble, {K});
+  int64_t total = 0;
+  const int64_t* sp = steps.data_ptr<int64_t>();
+  for (int64_t k = 0; k < K; ++k) {
+    TORCH_CHECK(sp[k] >= 1, "metarobo verlet kernels: every output interval needs at least one step");
+    total += sp[k];
+  }
+  check(presc, "prescribed values", dt, {total, np, B});
+}
+
+// Forward run: states (z, p, f) at every output time, each (n_out, nz, B), and the index of the
+// first output whose state is non-finite or has a coordinate beyond +-bound (-1: none). The run
+// stops there (later outputs are NaN).
+std::tuple<at::Tensor, at::Tensor, at::Tensor, int64_t> run_designs(const at::Tensor& z0, const at::Tensor& p0, const at::Tensor& f0,
+                                                             const at::Tensor& steps, const at::Tensor& hs,
+                                                             const at::Tensor& presc, const at::Tensor& hinges,
+                                                             at::TensorList params, const at::Tensor& free_idx,
+                                                             const at::Tensor& p_idx, double cutoff, double width,
+                                                             double x_min, bool predict, double bound) {
+  const auto dt = z0.scalar_type();
+  TORCH_CHECK(dt == at::kDouble || dt == at::kFloat, "metarobo::verlet_run: float32 or float64 states only");
+  TORCH_CHECK(z0.dim() == 2, "metarobo::verlet_run: z0 must be (nz, B)");
+  const int64_t nz = z0.size(0), B = z0.size(1), K = steps.size(0);
+  check(z0, "z0", dt, {nz, B});
+  check(p0, "p0", dt, {nz, B});
+  check(f0, "f0", dt, {nz, B});
+  check_schedule(steps, hs, presc, p_idx.size(0), B, dt);
+  auto opts = z0.options();
+  at::Tensor zs = at::empty({K + 1, nz, B}, opts), ps = at::empty({K + 1, nz, B}, opts), fs = at::empty({K + 1, nz, B}, opts);
+  int64_t bad = -1;
+  by_dtype(dt, [&](auto zero) {
+    using T = decltype(zero);
+    const Model<T> M = make_model<T>(hinges, params, free_idx, p_idx, cutoff, width, x_min, predict, B);
+    TORCH_CHECK(M.nz == nz, "metarobo::verlet_run: z0 has ", nz, " coordinates, free_idx ", M.nz);
+    Scratch<T> S(M);
+    const int64_t N = nz * B;
+    std::vector<T> q(M.R * B, T(0)), p(M.R * B, T(0)), f(M.R * B, T(0));
+    M.scatter(z0.data_ptr<T>(), q.data());
+    M.scatter(p0.data_ptr<T>(), p.data());
+    M.scatter(f0.data_ptr<T>(), f.data());
+    T *Z = zs.data_ptr<T>(), *P = ps.data_ptr<T>(), *F = fs.data_ptr<T>();
+    const T* pr = presc.data_ptr<T>();
+    const int64_t* sp = steps.data_ptr<int64_t>();
+    const double* hp = hs.data_ptr<double>();
+    std::copy(z0.data_ptr<T>(), z0.data_ptr<T>() + N, Z);
+    std::copy(p0.data_ptr<T>(), p0.data_ptr<T>() + N, P);
+    std::copy(f0.data_ptr<T>(), f0.data_ptr<T>() + N, F);
+    int64_t g = 0;
+    for (int64_t k = 0; k < K && bad < 0; ++k) {
+      const T h = T(hp[k]);
+      for (int64_t i = 0; i < sp[k]; ++i, ++g) step(M, S, h, pr + g * M.np * B, q.data(), p.data(), f.data());
+      T* Zk = Z + (k + 1) * N;
+      T* Pk = P + (k + 1) * N;
+      M.gather(q.data(), Zk);
+      M.gather(p.data(), Pk);
+      M.gather(f.data(), F + (k + 1) * N);
+      bool ok = true;
+      for (int64_t j = 0; j < N; ++j) ok &= std::abs(Zk[j]) < T(bound) && std::isfinite(Pk[j]);  // false for NaN
+      if (!ok) {
+        bad = k + 1;
+        const T nan = std::numeric_limits<T>::quiet_NaN();
+        for (T* X : {Z, P, F}) std::fill(X + (k + 2) * N, X + (K + 1) * N, nan);
+      }
+    }
+  });
+  return {zs, ps, fs, bad};
+}
+
+// Reverse sweep: from the recorded output states (zs, ps, fs) and the cotangents of zs and ps
+// (each (n_out, nz, B)), the cotangents of z0, p0, f0, the prescribed values (total steps, np, B)
+// and every parameter (same shapes as params; zero-size ones stay empty).
+std::vector<at::Tensor> adjoint_designs(const at::Tensor& zs, const at::Tensor& ps, const at::Tensor& fs,
+                                          const at::Tensor& gzs, const at::Tensor& gps, const at::Tensor& steps,
+                                          const at::Tensor& hs, const at::Tensor& presc, const at::Tensor& hinges,
+                                          at::TensorList params, const at::Tensor& free_idx, const at::Tensor& p_idx,
+                                          double cutoff, double width, double x_min, bool predict) {
+  const auto dt = zs.scalar_type();
+  TORCH_CHECK(dt == at::kDouble || dt == at::kFloat, "metarobo::verlet_adjoint: float32 or float64 states only");
+  TORCH_CHECK(zs.dim() == 3, "metarobo::verlet_adjoint: zs must be (n_out, nz, B)");
+  const int64_t K = steps.size(0), nz = zs.size(1), B = zs.size(2);
+  for (const auto* t : {&zs, &ps, &fs, &gzs, &gps}) check(*t, "recorded states and cotangents", dt, {K + 1, nz, B});
+  check_schedule(steps, hs, presc, p_idx.size(0), B, dt);
+  std::vector<at::Tensor> grads;
+  for (int i = 0; i < 3; ++i) grads.push_back(at::zeros({nz, B}, zs.options()));  // z0, p0, f0
+  grads.push_back(at::zeros(presc.sizes(), zs.options()));
+  for (const auto& p : params) grads.push_back(at::zeros(p.sizes(), p.options()));
+  by_dtype(dt, [&](auto zero) {
+    using T = decltype(zero);
+    const Model<T> M = make_model<T>(hinges, params, free_idx, p_idx, cutoff, width, x_min, predict, B);
+    TORCH_CHECK(M.nz == nz, "metarobo::verlet_adjoint: states have ", nz, " coordinates, free_idx ", M.nz);
+    const int64_t RB = M.R * B, N = nz * B, np = M.np;
+    // damping and mass cotangents accumulate in the full layout, gathered at the end
+    std::vector<T> gcz_full(RB, T(0)), gm_full(RB, T(0));
+    ParamPtrs<T> G = param_ptrs<T>([&](int i) { return grads[4 + i].numel() ? grads[4 + i].template data_ptr<T>() : nullptr; });
+    G.cz = gcz_full.data();
+    G.m = gm_full.data();
+    Scratch<T> S(M);
+    const int64_t* sp = steps.data_ptr<int64_t>();
+    const double* hp = hs.data_ptr<double>();
+    int64_t max_steps = 0, g_end = 0;
+    for (int64_t k = 0; k < K; ++k) {
+      max_steps = sp[k] > max_steps ? sp[k] : max_steps;
+      g_end += sp[k];
+    }
+    // one interval's recorded steps: q, p_half, p_pred after each step
+    std::vector<T> rq(max_steps * RB), rph(max_steps * RB), rpp(max_steps * RB);
+    std::vector<T> q(RB), p(RB), f(RB), gz(RB, T(0)), gp(RB, T(0)), gf(RB, T(0)), buf(N);
+    const T *Z = zs.data_ptr<T>(), *P = ps.data_ptr<T>(), *F = fs.data_ptr<T>();
+    const T *GZ = gzs.data_ptr<T>(), *GP = gps.data_ptr<T>();
+    const T* pr = presc.data_ptr<T>();
+    T* gpr = grads[3].data_ptr<T>();
+    const T* inv_m = M.inv_m.data();
+    M.scatter(GZ + K * N, gz.data());
+    M.scatter(GP + K * N, gp.data());
+    for (int64_t k = K - 1; k >= 0; --k) {
+      const int64_t ms = sp[k], g0 = g_end - ms;
+      const T h = T(hp[k]), hh = T(0.5) * h;
+      std::fill(q.begin(), q.end(), T(0));
+      std::fill(p.begin(), p.end(), T(0));
+      std::fill(f.begin(), f.end(), T(0));
+      M.scatter(Z + k * N, q.data());
+      M.scatter(P + k * N, p.data());
+      M.scatter(F + k * N, f.data());
+      for (int64_t i = 0; i < ms; ++i) {
+        step(M, S, h, pr + (g0 + i) * np * B, q.data(), p.data(), f.data());
+        std::copy(q.begin(), q.end(), rq.begin() + i * RB);
+        std::copy(S.ph.begin(), S.ph.end(), rph.begin() + i * RB);
+        std::copy(S.pp.begin(), S.pp.end(), rpp.begin() + i * RB);
+      }
+      for (int64_t i = ms - 1; i >= 0; --i) {
+        // p_i = p_half + h/2 f_i
+#pragma omp simd
+        for (int64_t j = 0; j < RB; ++j) gf[j] += hh * gp[j];
+        // f_i = F(q_i, p_pred): state rows take the free rows of (dF/dq)^T gf, driven rows go to the
+        // prescribed values
+        force_vjp(M, S, rq.data() + i * RB, rpp.data() + i * RB, gf.data(), G);
+        for (int64_t r = 0; r < M.R; ++r)
+          if (M.free_row[r])
+            for (int64_t b = 0; b < B; ++b) gz[r * B + b] += S.gq[r * B + b];
+        for (int64_t j = 0; j < np; ++j)
+          for (int64_t b = 0; b < B; ++b) gpr[(g0 + i) * np * B + j * B + b] += S.gq[M.p_idx[j] * B + b];
+        const T* phi = rph.data() + i * RB;
+        const T* gpp = S.gpp.data();
+        T* gm = gm_full.data();
+#pragma omp simd
+        for (int64_t j = 0; j < RB; ++j) {
+          // p_pred = p_half (+ h/2 f_{i-1}); q_i = q_{i-1} + h p_half / m; p_half = p_{i-1} + h/2 f_{i-1}
+          const T g_half = gp[j] + gpp[j] + h * gz[j] * inv_m[j];
+          gm[j] -= h * phi[j] * gz[j] * inv_m[j] * inv_m[j];
+          gf[j] = hh * g_half + (M.predict ? hh * gpp[j] : T(0));
+          gp[j] = g_half;
+        }
+      }
+      M.gather(gz.data(), buf.data());
+      for (int64_t j = 0; j < N; ++j) buf[j] += GZ[k * N + j];
+      M.scatter(buf.data(), gz.data());
+      M.gather(gp.data(), buf.data());
+      for (int64_t j = 0; j < N; ++j) buf[j] += GP[k * N + j];
+      M.scatter(buf.data(), gp.data());
+      g_end = g0;
+    }
+    M.gather(gz.data(), grads[0].data_ptr<T>());
+    M.gather(gp.data(), grads[1].data_ptr<T>());
+    M.gather(gf.data(), grads[2].data_ptr<T>());
+    if (M.damping) M.gather(gcz_full.data(), grads[4 + 10].data_ptr<T>());
+    M.gather(gm_full.data(), grads[4 + 11].data_ptr<T>());
+  });
+  return grads;
+}
+
+// ------------------------------------------------------------------ batches over threads
+// The designs are independent, so a batch runs as one contiguous group of designs per torch
+// thread (at::get_num_threads(), i.e. torch.set_num_threads / OMP_NUM_THREADS), each group through
+// the whole run on its own thread; a single design stays on one thread. Groups are cut and joined
+// on the calling thread; the other threads only run the kernels.
+
+// the columns [b0, b0 + nb) of a batch-last tensor (empty ones stay empty)
+at::Tensor cols(const at::Tensor& t, int64_t b0, int64_t nb) { return t.numel() ? t.narrow(-1, b0, nb).contiguous() : t; }
+
+std::vector<at::Tensor> cols(at::TensorList ts, int64_t b0, int64_t nb) {
+  std::vector<at::Tensor> out;
+  for (const auto& t : ts) out.push_back(cols(t, b0, nb));
+  return out;
+}
+
+// (first design, designs) of each group
+std::vector<std::pair<int64_t, int64_t>> groups(int64_t B) {
+  const int64_t g = std::max<int64_t>(1, std::min<int64_t>(at::get_num_threads(), B));
+  std::vector<std::pair<int64_t, int64_t>> out;
+  for (int64_t i = 0, b0 = 0; i < g; ++i) {
+    const int64_t nb = B / g + (i < B % g ? 1 : 0);
+    out.emplace_back(b0, nb);
+    b0 += nb;
+  }
+  return out;
+}
+
+// work(i) for every group i, group 0 on the calling thread and the others on their own threads (an
+// exception in any is rethrown here)
+template <typename Work>
+void in_parallel(size_t n, Work&& work) {
+  std::vector<std::future<void>> others;
+  for (size_t i = 1; i < n; ++i) others.push_back(std::async(std::launch::async, [&work, i] { work(i); }));
+  work(0);
+  for (auto& f : others) f.get();
+}
+
+// the groups' results (each a list of batch-last tensors) joined along the batch
+std::vector<at::Tensor> join(const std::vector<std::vector<at::Tensor>>& parts) {
+  std::vector<at::Tensor> out;
+  for (size_t i = 0; i < parts[0].size(); ++i) {
+    std::vector<at::Tensor> pieces;
+    for (const auto& p : parts) pieces.push_back(p[i]);
+    out.push_back(parts[0][i].numel() ? at::cat(pieces, -1) : parts[0][i]);
+  }
+  return out;
+}
+
+std::tuple<at::Tensor, at::Tensor, at::Tensor, int64_t> verlet_run_op(const at::Tensor& z0, const at::Tensor& p0, const at::Tensor& f0,
+                                                                      const at::Tensor& steps, const at::Tensor& hs,
+                                                                      const at::Tensor& presc, const at::Tensor& hinges,
+                                                                      at::TensorList params, const at::Tensor& free_idx,
+                                                                      const at::Tensor& p_idx, double cutoff, double width,
+                                                                      double x_min, bool predict, double bound) {
+  TORCH_CHECK(z0.dim() == 2 && presc.dim() == 3 && presc.size(-1) == z0.size(1),
+              "metarobo::verlet_run: z0 must be (nz, B) and the prescribed values (steps, np, B)");
+  const auto gs = groups(z0.size(1));
+  if (gs.size() == 1)
+    return run_designs(z0, p0, f0, steps, hs, presc, hinges, params, free_idx, p_idx, cutoff, width, x_min, predict, bound);
+  std::vector<std::vector<at::Tensor>> in, out(gs.size());
+  for (const auto& [b0, nb] : gs) {
+    auto t = cols(params, b0, nb);
+    for (const auto* x : {&z0, &p0, &f0, &presc}) t.push_back(cols(*x, b0, nb));
+    in.push_back(std::move(t));
+  }
+  std::vector<int64_t> bad(gs.size(), -1);
+  in_parallel(gs.size(), [&](size_t i) {
+    const auto& t = in[i];
+    auto [z, p, f, b] = run_designs(t[kParams], t[kParams + 1], t[kParams + 2], steps, hs, t[kParams + 3], hinges,
+                                    at::TensorList(t).slice(0, kParams), free_idx, p_idx, cutoff, width, x_min, predict, bound);
+    out[i] = {z, p, f};
+    bad[i] = b;
+  });
+  // the first diverged output over the groups; outputs after it are NaN in every group
+  int64_t first = -1;
+  for (int64_t b : bad)
+    if (b >= 0 && (first < 0 || b < first)) first = b;
+  auto joined = join(out);
+  if (first >= 0)
+    for (auto& x : joined) x.narrow(0, first + 1, x.size(0) - first - 1).fill_(std::numeric_limits<double>::quiet_NaN());
+  return {joined[0], joined[1], joined[2], first};
+}
+
+std::vector<at::Tensor> verlet_adjoint_op(const at::Tensor& zs, const at::Tensor& ps, const at::Tensor& fs,
+                                          const at::Tensor& gzs, const at::Tensor& gps, const at::Tensor& steps,
+                                          const at::Tensor& hs, const at::Tensor& presc, const at::Tensor& hinges,
+                                          at::TensorList params, const at::Tensor& free_idx, const at::Tensor& p_idx,
+                                          double cutoff, double width, double x_min, bool predict) {
+  TORCH_CHECK(zs.dim() == 3 && presc.dim() == 3 && presc.size(-1) == zs.size(2),
+              "metarobo::verlet_adjoint: zs must be (n_out, nz, B) and the prescribed values (steps, np, B)");
+  const auto gs = groups(zs.size(2));
+  if (gs.size() == 1)
+    return adjoint_designs(zs, ps, fs, gzs, gps, steps, hs, presc, hinges, params, free_idx, p_idx, cutoff, width, x_min, predict);
+  std::vector<std::vector<at::Tensor>> in, out(gs.size());
+  for (const auto& [b0, nb] : gs) {
+    auto t = cols(params, b0, nb);
+    for (const auto* x : {&zs, &ps, &fs, &gzs, &gps, &presc}) t.push_back(cols(*x, b0, nb));
+    in.push_back(std::move(t));
+  }
+  in_parallel(gs.size(), [&](size_t i) {
+    const auto& t = in[i];
+    out[i] = adjoint_designs(t[kParams], t[kParams + 1], t[kParams + 2], t[kParams + 3], t[kParams + 4], steps, hs,
+                             t[kParams + 5], hinges, at::TensorList(t).slice(0, kParams), free_idx, p_idx, cutoff, width,
+                             x_min, predict);
+  });
+  return join(out);
+}
+
+}  // namespace
+
+TORCH_LIBRARY_FRAGMENT(metarobo, m) {
+  m.def("verlet_run(Tensor z0, Tensor p0, Tensor f0, Tensor steps, Tensor hs, Tensor presc, Tensor hinges, Tensor[] params, "
+        "Tensor free_idx, Tensor p_idx, float cutoff, float width, float x_min, bool predict, float bound) "
+        "-> (Tensor, Tensor, Tensor, int)");
+  m.def("verlet_adjoint(Tensor zs, Tensor ps, Tensor fs, Tensor gzs, Tensor gps, Tensor steps, Tensor hs, Tensor presc, "
+        "Tensor hinges, Tensor[] params, Tensor free_idx, Tensor p_idx, float cutoff, float width, float x_min, bool predict) "
+        "-> Tensor[]");
+}
+
+TORCH_LIBRARY_IMPL(metarobo, CPU, m) {
+  m.impl("verlet_run", &verlet_run_op);
+  m.impl("verlet_adjoint", &verlet_adjoint_op);
+}

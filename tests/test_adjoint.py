@@ -1,0 +1,175 @@
+"""The native Verlet run and its hand-written discrete adjoint (metarobo.adjoint) give the torch
+path's trajectories and autograd's gradients, run only where they cover the scene, and fail loudly."""
+
+from types import SimpleNamespace
+
+import pytest
+import torch
+from conftest import Contact, GroundDamping, Hinges, small_scene
+
+from metarobo import adjoint, fused
+from metarobo.actuation import PrescribedMotion, Strut
+from metarobo.effects import Gravity
+from metarobo.errors import SimulationError
+from metarobo.signals import RaisedCosine, Sampled
+from metarobo.simulate import simulate
+from metarobo.system import System
+
+pytestmark = pytest.mark.skipif(not fused.available(), reason="no C++ compiler / libmvec: the native library cannot build here")
+
+T_END = 0.01
+
+
+def _leaves(batch=1, effects=None, amp=2.0, signal=None, seed=0, contact=None):
+    """A small scene whose corners, f, A and hinge stiffness are gradient leaves."""
+    base = small_scene(n_cols=4, n_rows=3)
+    g = torch.Generator().manual_seed(seed)
+    c = base.design.corners
+    corners = c.unsqueeze(0) + (torch.rand((batch, *c.shape), generator=g, dtype=c.dtype) * 2 - 1) * 0.1 if batch > 1 else c.clone()
+    f = torch.full((batch,), 40.0, dtype=torch.float64) if batch > 1 else torch.tensor(40.0, dtype=torch.float64)
+    a = torch.tensor(amp, dtype=torch.float64)
+    nh = base.design.hinges.shape[0]
+    k_shear = 3.683 * (1 + 0.1 * torch.rand(nh, generator=g, dtype=torch.float64))
+    leaves = [x.requires_grad_(True) for x in (corners, f, a, k_shear)]
+
+    def scene():
+        eff = effects if effects is not None else (Hinges(19.48, leaves[3], 2.64), GroundDamping(), contact or Contact())
+        sig = signal if signal is not None else RaisedCosine(leaves[1], leaves[2])
+        return base.replace(design=base.design.with_corners(leaves[0]), effects=eff, drives=(PrescribedMotion(base.design.n_cols // 2, sig),))
+
+    return scene, leaves
+
+
+def _value_and_grads(scene_fn, leaves, native, **kw):
+    for x in leaves:
+        x.grad = None
+    tr = simulate(scene_fn(), T_END, n_out=9, energy=False, native=native, **kw)
+    loss = (tr.endeffector_path() ** 2).sum() + tr.q[..., 2].square().sum()
+    loss.backward()
+    return tr, [None if x.grad is None else x.grad.clone() for x in leaves]
+
+
+def _compare(scene_fn, leaves, rtol=1e-9, **kw):
+    tn, gn = _value_and_grads(scene_fn, leaves, True, **kw)
+    tt, gt = _value_and_grads(scene_fn, leaves, False, **kw)
+    assert tn.diagnostics["native"] and not tt.diagnostics["native"]
+    assert torch.allclose(tn.q, tt.q, rtol=0, atol=1e-11)
+    for a, b in zip(gn, gt):
+        if b is None:
+            assert a is None or not a.any()
+            continue
+        scale = float(b.abs().max())
+        assert scale > 0
+        assert float((a - b).abs().max()) <= rtol * scale, (float((a - b).abs().max()), scale)
+
+
+def test_gradients_equal_autograd_with_every_covered_effect():
+    scene_fn, leaves = _leaves()
+    _compare(scene_fn, leaves)
+
+
+def test_gradients_equal_autograd_with_contact_engaged():
+    # a cutoff above the voids' opening (30 degrees) puts every pair inside the barrier from the start
+    scene_fn, leaves = _leaves(amp=4.0, contact=Contact(k_contact=0.5, min_angle_deg=5.0, cutoff_angle_deg=40.0))
+    system = System(scene_fn())
+    tr = simulate(scene_fn(), T_END, n_out=9, energy=False)
+    a1, a2 = system.terms[2].angles(SimpleNamespace(q=tr.q))
+    assert float(torch.minimum(a1, a2).min().detach()) < system.terms[2].c  # the barrier is engaged
+    _compare(scene_fn, leaves)
+
+
+def test_gradients_equal_autograd_without_damping_or_contact():
+    for effects in ((Hinges(19.48, 3.683, 2.64),), (Hinges(19.48, 3.683, 2.64), Contact())):
+        scene_fn, leaves = _leaves(effects=effects)
+        _compare(scene_fn, leaves[:3])
+
+
+def test_batched_gradients_equal_autograd_per_design():
+    scene_fn, leaves = _leaves(batch=3)
+    _compare(scene_fn, leaves)
+
+
+def test_sampled_drive_and_float32():
+    t = torch.linspace(0, T_END, 50, dtype=torch.float64)
+    sig = Sampled(t, 1.5 * torch.sin(2 * torch.pi * 60 * t) ** 2)
+    scene_fn, leaves = _leaves(signal=sig)
+    _compare(scene_fn, [leaves[0], leaves[3]])
+    tn, _ = _value_and_grads(scene_fn, [leaves[0]], True, dtype=torch.float32)
+    tt, _ = _value_and_grads(scene_fn, [leaves[0]], False, dtype=torch.float32)
+    assert tn.q.dtype == torch.float32 and torch.allclose(tn.q, tt.q, rtol=0, atol=1e-4)
+
+
+def test_native_gradient_matches_finite_differences_in_the_amplitude():
+    scene_fn, leaves = _leaves()
+    _, g = _value_and_grads(scene_fn, leaves, True)
+
+    def loss(a):
+        base_scene = scene_fn()
+        sc = base_scene.replace(drives=(PrescribedMotion(base_scene.drives[0].block, RaisedCosine(leaves[1].detach(), a)),))
+        tr = simulate(sc, T_END, n_out=9, energy=False)
+        return float((tr.endeffector_path() ** 2).sum() + tr.q[..., 2].square().sum())
+
+    h = 1e-5
+    fd = (loss(2.0 + h) - loss(2.0 - h)) / (2 * h)
+    assert float(g[2]) == pytest.approx(fd, rel=1e-6)
+
+
+def test_scenes_it_does_not_cover_keep_the_torch_path():
+    sc = small_scene()
+    assert adjoint.applies(System(sc), "verlet", False)
+    assert not adjoint.applies(System(sc), "verlet", True)  # energy books
+    assert not adjoint.applies(System(sc), "euler", False)
+    assert not adjoint.applies(System(sc.replace(effects=(*sc.effects, Gravity()))), "verlet", False)
+    strut = Strut(5, 6, RaisedCosine(20.0, 0.5))
+    assert not adjoint.applies(System(sc.replace(struts=(strut,), drives=())), "verlet", False)
+    assert not simulate(sc, 0.002, n_out=3).diagnostics["native"]  # energy on by default
+    assert simulate(sc, 0.002, n_out=3, energy=False).diagnostics["native"]
+    assert not simulate(sc, 0.002, n_out=3, energy=False, checkpoint=True).diagnostics["native"]
+    fused.set_enabled(False)
+    try:
+        assert not simulate(sc, 0.002, n_out=3, energy=False).diagnostics["native"]
+    finally:
+        fused.set_enabled(True)
+
+
+def test_a_diverging_native_run_names_the_time():
+    sc = small_scene()
+    with pytest.raises(SimulationError, match="non-finite or diverging state at t ="):
+        simulate(sc, 0.02, n_out=5, energy=False, dt=2.5 / System(sc).omega_max(), allow_unstable=True)
+
+
+def test_the_operator_rejects_inconsistent_inputs():
+    sc = small_scene()
+    system = System(sc)
+    B, nz = 1, system.dofs.n_free
+    params = adjoint._parameters(system, B)
+    z = torch.zeros(nz, B, dtype=torch.float64)
+    steps, hs = torch.tensor([2]), torch.tensor([1e-5], dtype=torch.float64)
+    presc = torch.zeros(2, system.dofs.p_idx.numel(), B, dtype=torch.float64)
+    args = (system.hinges, params, system.dofs.free_idx, system.dofs.p_idx, 0.0, 1.0, -1.0, True, 1e6)
+    torch.ops.metarobo.verlet_run(z, z, z, steps, hs, presc, *args)  # consistent: runs
+    with pytest.raises(RuntimeError, match="prescribed values must be a contiguous CPU"):
+        torch.ops.metarobo.verlet_run(z, z, z, steps, hs, presc[:1], *args)
+    with pytest.raises(RuntimeError, match="masses must be"):
+        bad = [*params[:11], params[11][:-1]]
+        torch.ops.metarobo.verlet_run(z, z, z, steps, hs, presc, system.hinges, bad, *args[2:])
+    with pytest.raises(RuntimeError, match="at least one step"):
+        torch.ops.metarobo.verlet_run(z, z, z, torch.tensor([0]), hs, presc[:0], *args)
+
+
+def test_threads_split_a_batch_without_changing_results():
+    scene_fn, leaves = _leaves(batch=3)
+    threads = torch.get_num_threads()
+    try:
+        torch.set_num_threads(1)
+        t1, g1 = _value_and_grads(scene_fn, leaves, True)
+        torch.set_num_threads(2)
+        t2, g2 = _value_and_grads(scene_fn, leaves, True)
+        sc = scene_fn()
+        with pytest.raises(SimulationError, match="non-finite or diverging state at t ="):
+            simulate(sc, 0.02, n_out=5, energy=False, dt=2.5 / System(sc).omega_max(), allow_unstable=True)
+    finally:
+        torch.set_num_threads(threads)
+    assert torch.allclose(t1.q, t2.q, rtol=0, atol=1e-12)
+    for a, b in zip(g1, g2):
+        assert torch.allclose(a, b, rtol=1e-11, atol=1e-14)
