@@ -16,7 +16,7 @@ from metarobo.scene import load_config, scene_from_config
 from metarobo.simulate import simulate, simulation_options
 from metarobo.system import System
 
-__all__ = ["effect_costs", "reference_path", "speed", "time_call"]
+__all__ = ["effect_costs", "interleaved", "reference_path", "speed", "time_call"]
 
 
 def time_call(fn, repeats: int = 5, warmup: int = 1) -> list[float]:
@@ -77,6 +77,18 @@ def reference_path(config: str, scene, opts: dict) -> torch.Tensor:
     return path
 
 
+def interleaved(a, b, repeats: int) -> tuple[float, float, float]:
+    """Median wall times (s) of calls ``a`` and ``b`` timed in alternation after one untimed call
+    of each, and the median of the per-pair ratios b / a: a slow spell of a shared machine then
+    hits both sides of a pair instead of one side of the ratio."""
+    a(), b()
+    ta, tb = [], []
+    for _ in range(repeats):
+        ta += time_call(a, repeats=1, warmup=0)
+        tb += time_call(b, repeats=1, warmup=0)
+    return statistics.median(ta), statistics.median(tb), statistics.median(y / x for x, y in zip(ta, tb))
+
+
 def _perturbed(scene, n: int, jitter_mm: float = 0.1, seed: int = 0):
     """``n`` designs: the scene's with every corner moved by U[-jitter, jitter] mm."""
     g = torch.Generator().manual_seed(seed)
@@ -90,7 +102,8 @@ def speed(config: str, repeats: int = 5, compile: bool = True, batch: int = 64, 
     reported separately as it pays any compilation) of a config's simulation; the gradient is of
     the endeffector's mean squared displacement w.r.t. all corners, f and A. Also the endeffector
     error (mm) against :func:`reference_path`, and the cost of ``batch`` designs in one call over
-    one design, in float64 and float32 (``batch`` 0 skips them). ``cfl`` overrides the config's
+    one design, in float64 and float32 (``batch`` 0 skips them; timed in alternation, see
+    :func:`interleaved`). ``cfl`` overrides the config's
     dt * omega_max. ``native`` False times the torch path (compiled unless ``compile`` is False)
     where the native Verlet run and adjoint would otherwise run."""
     cfg = load_config(config)
@@ -121,9 +134,8 @@ def speed(config: str, repeats: int = 5, compile: bool = True, batch: int = 64, 
         system = System(many)
         ratios["batch_kernels"] = ["native verlet run"] if native and adjoint.applies(system, opts["solver"], False) else system.fused_terms()
         for name, dtype in (("", torch.float64), ("_float32", torch.float32)):
-            single = median_after_first(forward(scene, dtype))[1] if dtype != torch.float64 else fwd
-            batched = median_after_first(forward(many, dtype))[1]
-            ratios[f"batch{batch}_over_single{name}"] = batched / single
+            single, batched, ratio = interleaved(forward(scene, dtype), forward(many, dtype), repeats)
+            ratios[f"batch{batch}_over_single{name}"] = ratio
             ratios[f"forward{name}_s" if name else "forward_float64_s"] = single
             ratios[f"forward_batch{batch}{name or '_float64'}_s"] = batched
     d = traj.diagnostics
