@@ -5,9 +5,10 @@ Each case runs in a fresh process (:func:`metarobo.bench_accuracy.run_isolated`)
 
 * ``force_eval_us``: one right-hand side ``System.rhs`` (all effects, no energy accumulators) at a
   small random state, median over ``repeats`` loops of ``n_calls`` calls (us);
-* ``setup_s``: ``System(scene)`` plus ``omega_max()`` (s), which :func:`simulate` pays once per call;
-* ``sim_s``: one :func:`simulate` call over ``t_end`` (s), and from it the steady-state
-  ``step_us = (sim_s - setup_s) / n_force_evals`` and ``period_s = (sim_s - setup_s) / periods``;
+* ``setup_s``: ``System(scene)`` plus ``omega_max()`` (s), which the first :func:`simulate` call of a
+  scene pays (the result is cached by the scene's content, so later calls do not);
+* ``sim_s``: one :func:`simulate` call over ``t_end`` after the setup and a short warm-up call (s):
+  steps, system build and output assembly, and from it ``step_us = sim_s / n_force_evals`` and ``period_s = sim_s / periods``;
 * per-block costs (``force_eval_us`` and ``step_us`` over n_blocks x batch, in us) and their ratio
   to the 13 x 7 single scene, which should stay within 1.5 (linear growth).
 """
@@ -78,11 +79,13 @@ def _cost(cfg: dict, batch: int, periods: float, n_calls: int, repeats: int, thr
         t0 = time.perf_counter()
         System(scene).omega_max()
         setup = time.perf_counter() - t0
+        run = lambda t_end: simulate(scene, t_end=t_end, n_out=3, cfl=DEFAULT_CFL, energy=False, max_energy_error=None)
+        run(periods * period / 100)  # warm-up: the first call in a process pays lazy imports and first-use costs
         t0 = time.perf_counter()
-        traj = simulate(scene, t_end=periods * period, n_out=3, cfl=DEFAULT_CFL, energy=False, max_energy_error=None)
+        traj = run(periods * period)
         sim = time.perf_counter() - t0
     evals = traj.diagnostics["n_force_evals"]
-    steady = max(sim - setup, 0.0)
+    steady = sim  # omega_max is cached from the setup: the call is the steady-state cost
     return {
         "force_eval_us": 1e6 * statistics.median(loops),
         "setup_s": setup,
@@ -124,8 +127,8 @@ def scaling(
     out = Path(out_dir)
     rows: list[dict] = []
     comment = f"""cost vs problem size: verlet at cfl {DEFAULT_CFL}, forward only, {periods:g} drive periods per simulate call, {threads} torch thread(s)
-force_eval_us: System.rhs per call (us), median of {repeats} loops of {n_calls}; setup_s: System + omega_max (s); sim_s: one simulate call (s)
-step_us = (sim_s - setup_s) / n_force_evals (us); period_s = (sim_s - setup_s) / periods (s per simulated period)
+force_eval_us: System.rhs per call (torch path, us), median of {repeats} loops of {n_calls}; setup_s: System + omega_max (s); sim_s: one simulate call after the setup (omega_max cached; s)
+step_us = sim_s / n_force_evals (us); period_s = sim_s / periods (s per simulated period)
 us_per_block_*: per block and batch element (us); ratio_to_13x7: us_per_block_eval over the 13 x 7 batch-1 value
 peak_mem_mb: peak RSS of the case's subprocess above its mark after the rhs timing loops (MB)"""
     for series, (nc, nr), batch in tqdm(cases, desc="scaling", unit="case"):
