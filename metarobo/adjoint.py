@@ -19,9 +19,10 @@ carries them back to corners, stiffness, f and A along the graphs that made thos
 gradients are those of the discrete solution, equal to autograd's to rounding
 (tests/test_adjoint.py).
 
-It runs where it covers the scene exactly: CPU, float32/float64, the ``verlet`` solver without the
-energy books, no struts, and effects among hinges, contact and ground damping (each at most once),
-drive signals that evaluate on a vector of times. Elsewhere autograd through the steps runs.
+It runs where it covers the scene exactly: CPU, float32/float64, the ``verlet`` solver, no struts,
+effects among hinges, contact and ground damping (each at most once), drive signals that evaluate
+on a vector of times; with the energy books (dissipated energy and actuator work, trapezoidal rule
+as in the torch path) only in runs that record no gradient. Elsewhere autograd through the steps runs.
 ``METAROBO_FUSED=0`` turns it off with the other native kernels (:mod:`metarobo.fused`).
 """
 
@@ -44,9 +45,11 @@ def _signal_ok(sig) -> bool:
     return isinstance(sig, _Periodic) or (isinstance(sig, Sampled) and sig.positions_mm.dim() == 1)
 
 
-def applies(system, solver: str, powers: bool) -> bool:
-    """Whether :func:`run` covers this system and run exactly (builds the library on first use)."""
-    if solver != "verlet" or powers or system.device.type != "cpu" or system.dtype not in (torch.float32, torch.float64):
+def applies(system, solver: str, powers: bool, needs_grad: bool = False) -> bool:
+    """Whether :func:`run` covers this system and run exactly (builds the library on first use).
+    The energy books (``powers``) are kept only in runs that record no gradient (``needs_grad``
+    False): the adjoint has no cotangents for them."""
+    if solver != "verlet" or (powers and needs_grad) or system.device.type != "cpu" or system.dtype not in (torch.float32, torch.float64):
         return False
     if system.dofs.struts or system.hinge_term() is None:
         return False
@@ -79,47 +82,53 @@ def _parameters(system, B: int) -> list[torch.Tensor]:
     ]
 
 
-def _prescribed(system, t: torch.Tensor, B: int) -> torch.Tensor:
-    """Prescribed displacements (mm) at the step times ``t`` (M,), as (M, n_prescribed, B)."""
+def _prescribed(system, t: torch.Tensor, B: int, order: int = 1) -> list[torch.Tensor]:
+    """The prescribed displacements (mm), and with ``order`` 3 also velocities (mm/s) and
+    accelerations (mm/s^2), at the step times ``t`` (M,), each (M, n_prescribed, B)."""
     dofs = system.dofs
     M = t.shape[0]
-    cols = []
+    cols: list[list[torch.Tensor]] = [[] for _ in range(order)]
     for j, k in enumerate(dofs.p_sig):
         sig = dofs.signals[k]
-        s = sig.evaluate(t)[0].unsqueeze(-1) if isinstance(sig, Sampled) else sig.evaluate(t.unsqueeze(-1))[0]
-        cols.append(s.expand(M, B) * dofs.p_coef[j])
-    return torch.stack(cols, 1).contiguous() if cols else t.new_zeros(M, 0, B)
+        values = [x.unsqueeze(-1) for x in sig.evaluate(t)] if isinstance(sig, Sampled) else sig.evaluate(t.unsqueeze(-1))
+        for c, x in zip(cols, values):
+            c.append(x.expand(M, B) * dofs.p_coef[j])
+    return [torch.stack(c, 1).contiguous() if c else t.new_zeros(M, 0, B) for c in cols]
 
 
 class _NativeVerlet(torch.autograd.Function):
     """(z0, p0, f0 (nz, B), prescribed values, *parameters) -> states z, p at the output times
-    (K+1, nz, B) and the first diverged output (0-d int64, -1: none; not differentiable)."""
+    (K+1, nz, B), the first diverged output (0-d int64, -1: none) and the energy books (K+1, 2, B;
+    empty without them); the last two are not differentiable."""
 
     @staticmethod
     def forward(ctx, meta, z0, p0, f0, presc, *params):
-        steps, hs, hinges, free_idx, p_idx, consts, bound = meta
-        zs, ps, fs, bad = torch.ops.metarobo.verlet_run(z0, p0, f0, steps, hs, presc, hinges, list(params), free_idx, p_idx, *consts, bound)
+        steps, hs, hinges, free_idx, p_idx, consts, bound, books = meta
+        zs, ps, fs, bad, dw = torch.ops.metarobo.verlet_run(z0, p0, f0, steps, hs, presc, hinges, list(params), free_idx, p_idx,
+                                                           *consts, bound, books)
         ctx.meta = meta
         ctx.save_for_backward(zs, ps, fs, presc, *params)
         first_bad = torch.tensor(bad)
-        ctx.mark_non_differentiable(first_bad)
-        return zs, ps, first_bad
+        ctx.mark_non_differentiable(first_bad, dw)
+        return zs, ps, first_bad, dw
 
     @staticmethod
-    def backward(ctx, gzs, gps, _):
+    def backward(ctx, gzs, gps, *_):
         zs, ps, fs, presc, *params = ctx.saved_tensors
-        steps, hs, hinges, free_idx, p_idx, consts, _ = ctx.meta
+        steps, hs, hinges, free_idx, p_idx, consts = ctx.meta[:6]
         gzs = torch.zeros_like(zs) if gzs is None else gzs.contiguous()
         gps = torch.zeros_like(ps) if gps is None else gps.contiguous()
         grads = torch.ops.metarobo.verlet_adjoint(zs, ps, fs, gzs, gps, steps, hs, presc, hinges, params, free_idx, p_idx, *consts)
         return (None, *grads[:4], *(g if p.numel() else None for g, p in zip(grads[4:], params)))
 
 
-def run(system, z0: torch.Tensor, p0: torch.Tensor, t_out: torch.Tensor, steps: list[int], hs: torch.Tensor, bound: float):
+def run(system, z0: torch.Tensor, p0: torch.Tensor, t_out: torch.Tensor, steps: list[int], hs: torch.Tensor, bound: float,
+        powers: bool = False):
     """Verlet from (z0, p0) (B, nz) at ``t_out[0]`` with ``steps[k]`` steps of ``hs[k]`` (s) in
-    output interval k; returns the states z, p (n_out, B, nz) at the output times, differentiable
-    by the native discrete adjoint, and the first output index whose state is non-finite or has a
-    coordinate beyond +-``bound`` (mm, rad; -1: none; the run stops there, later outputs are NaN)."""
+    output interval k. Returns the states z, p (n_out, B, nz) at the output times, differentiable
+    by the native discrete adjoint; the first output index whose state is non-finite or has a
+    coordinate beyond +-``bound`` (mm, rad; -1: none; the run stops there, later outputs are NaN);
+    and with ``powers`` the dissipated energy and actuator work (n_out, B) mJ, else None."""
     B = z0.shape[0]
     t = t_out.detach()
     steps_t = torch.tensor(steps, dtype=torch.int64)
@@ -128,11 +137,16 @@ def run(system, z0: torch.Tensor, p0: torch.Tensor, t_out: torch.Tensor, steps: 
     first = torch.cumsum(steps_t, 0) - steps_t
     i = (torch.arange(int(steps_t.sum())) - first[k] + 1).to(t)
     t_steps = t[k] + i * hs.detach()[k].to(t)
-    _, f0, _, _ = system.rhs(t_out[0], z0, p0, False)
+    _, f0, _, pw0 = system.rhs(t_out[0], z0, p0, powers)
+    presc, *rates = _prescribed(system, t_steps, B, 3 if powers else 1)
+    books = []
+    if powers:
+        dofs = system.dofs
+        m_p = dofs.mass_full.reshape(dofs.mass_full.shape[0], -1)[:, dofs.p_idx]
+        books = [*rates, fused.batch_last(m_p, B, dofs.p_idx.numel()), torch.stack([x.expand(B) for x in pw0]).contiguous()]
     contact = _term(system, ContactTerm)
     consts = (contact.c, contact.c - contact.m, contact.x_min) if contact else (0.0, 1.0, -1.0)
     meta = (steps_t, hs_d, system.hinges.contiguous(), system.dofs.free_idx.contiguous(), system.dofs.p_idx.contiguous(),
-            (*consts, bool(system.velocity_dependent)), float(bound))
-    zs, ps, bad = _NativeVerlet.apply(meta, z0.T.contiguous(), p0.T.contiguous(), f0.T.contiguous(),
-                                      _prescribed(system, t_steps, B), *_parameters(system, B))
-    return zs.transpose(1, 2), ps.transpose(1, 2), int(bad)
+            (*consts, bool(system.velocity_dependent)), float(bound), [b.detach() for b in books])
+    zs, ps, bad, dw = _NativeVerlet.apply(meta, z0.T.contiguous(), p0.T.contiguous(), f0.T.contiguous(), presc, *_parameters(system, B))
+    return zs.transpose(1, 2), ps.transpose(1, 2), int(bad), (dw[:, 0], dw[:, 1]) if powers else None

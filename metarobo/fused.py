@@ -13,10 +13,13 @@ It is used only where it pays and cannot change a result that matters:
 * nothing that enters the hinge forces requires a gradient (the kernel has no backward; gradient
   runs keep the torch path, which autograd and the adjoint differentiate);
 * the library builds: it is compiled once per machine and torch build with the system's C++
-  compiler (``$CXX``, else ``c++``; about 8 s) into ``$XDG_CACHE_HOME/metarobo/kernels`` and
+  compiler (``$CXX``, else ``c++``; about 25 s with the Verlet operators) into ``$XDG_CACHE_HOME/metarobo/kernels`` and
   registered as the torch operators ``metarobo::hinge_forces`` and ``metarobo::contact_torques``
   (native operators: a compiled graph calls them without Python). Where there is no compiler or no
   libmvec (glibc's vector math library), the torch path runs and a warning says why, once.
+
+The same library holds the native Verlet run and its discrete adjoint (``csrc/verlet_adjoint.cpp``,
+:mod:`metarobo.adjoint`), built with it in about 25 s.
 
 ``METAROBO_FUSED=0`` in the environment (or :func:`set_enabled`) turns the kernels off. They agree
 with the torch path to rounding (tests/test_fused.py). Measured effect: docs/performance.md.
@@ -28,6 +31,7 @@ import hashlib
 import os
 import platform
 import subprocess
+import sys
 import warnings
 from pathlib import Path
 
@@ -71,7 +75,7 @@ def _cpu_signature() -> str:
 
 def _build() -> Path:
     """Compile the operator library against the running torch (cached per source, compiler,
-    torch build and CPU; about 8 s once) and return its path."""
+    torch build and CPU; about 25 s once) and return its path."""
     from torch.utils import cpp_extension
 
     cxx = os.environ.get("CXX", "c++")
@@ -86,6 +90,8 @@ def _build() -> Path:
     if so.exists():
         return so
     cache.mkdir(parents=True, exist_ok=True)
+    print(f"metarobo: compiling the native kernels once for this machine and torch build (about 25 s; cached in {cache})",
+          file=sys.stderr, flush=True)
     tmp = so.with_suffix(f".{os.getpid()}.tmp")
     cmd = [cxx, *_FLAGS, abi, *includes, *map(str, _SOURCES), "-o", str(tmp), *libs]
     try:

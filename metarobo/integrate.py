@@ -189,18 +189,18 @@ def _fixed_step(system, z0, p0, t_out, dt_target, solver, powers, checkpoint, co
         return _fixed_step_loop(system, z0, p0, t_out, dt_target, solver, powers, checkpoint, compile)
 
 
-def _native_verlet(system, z0, p0, t_out, dt_target):
+def _native_verlet(system, z0, p0, t_out, dt_target, powers):
     """Verlet as one native operator (:func:`metarobo.adjoint.run`), with the same steps per output
     interval as :func:`_fixed_step`."""
     t_host = t_out.detach().cpu().tolist()
     plans, hs = _schedule(t_host, t_out, dt_target)
     steps = [n * size for n, size in plans]
-    zs, ps, bad = adjoint_native.run(system, z0, p0, t_out, steps, hs, DIVERGENCE_BOUND)
+    zs, ps, bad, books = adjoint_native.run(system, z0, p0, t_out, steps, hs, DIVERGENCE_BOUND, powers)
     if bad >= 0:
         _check_finite(system, zs, ps, t_host, bad)
-    zero = zs.new_zeros(zs.shape[:2])
+    D, W = books if books is not None else (zs.new_zeros(zs.shape[:2]),) * 2
     n_steps = sum(steps)
-    return IntegrationResult(zs, ps, zero, zero, n_steps, n_steps + 1, extra={"dt_taken_s": float(hs.max()), "native": True})
+    return IntegrationResult(zs, ps, D, W, n_steps, n_steps + 1, extra={"dt_taken_s": float(hs.max()), "native": True})
 
 
 def _fixed_step_loop(system, z0, p0, t_out, dt_target, solver, powers, checkpoint, compile):
@@ -341,7 +341,8 @@ def integrate(system, z0, p0, t_out, solver="verlet", dt=None, rtol=1e-7, atol=1
             raise ValueError(f"solver {solver!r} differentiates by autograd through the steps; adjoint=True needs a torchdiffeq method")
         if dt is None:
             raise ValueError(f"solver {solver!r} needs a step dt")
-        if native and not checkpoint and adjoint_native.applies(system, solver, powers):
-            return _native_verlet(system, z0, p0, t_out, float(dt))
+        needs_grad = torch.is_grad_enabled() and (z0.requires_grad or p0.requires_grad or bool(system.grad_slots()))
+        if native and not checkpoint and adjoint_native.applies(system, solver, powers, needs_grad):
+            return _native_verlet(system, z0, p0, t_out, float(dt), powers)
         return _fixed_step(system, z0, p0, t_out, float(dt), solver, powers, checkpoint, compile)
     return _torchdiffeq(system, z0, p0, t_out, solver, dt, rtol, atol, adjoint, powers, options)

@@ -101,11 +101,11 @@ def simulate(
             graph; others: the force evaluation). Several times faster per step after a one-off
             compile per shape and grad mode (tens of seconds to minutes, cached on disk by torch);
             worth it for long runs, sweeps and optimisation loops.
-        native: run ``verlet`` without the energy books as one native operator with a hand-written
-            discrete adjoint (:mod:`metarobo.adjoint`) where it covers the scene (CPU; hinges,
-            contact, ground damping; clamps and drives): the same trajectory and gradients to
-            rounding, no compilation, memory for the output states only. ``compile`` and the
-            torch path then do not apply; False forces them.
+        native: run ``verlet`` as one native operator with a hand-written discrete adjoint
+            (:mod:`metarobo.adjoint`) where it covers the scene (CPU; hinges, contact, ground
+            damping; clamps and drives; with ``energy`` only when no gradient is recorded): the same
+            trajectory, energies and gradients to rounding, no compilation, memory for the output
+            states only. ``compile`` and the torch path then do not apply; False forces them.
         max_energy_error: raise :class:`SimulationError` when the energy balance is off by more than
             this fraction, or when blocks were pushed through the contact barrier (None: only report).
         q0, qdot0: optional initial full DOFs (n, 3) or (B, n, 3) (mm, rad and rates); only the

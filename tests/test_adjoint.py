@@ -117,12 +117,15 @@ def test_native_gradient_matches_finite_differences_in_the_amplitude():
 def test_scenes_it_does_not_cover_keep_the_torch_path():
     sc = small_scene()
     assert adjoint.applies(System(sc), "verlet", False)
-    assert not adjoint.applies(System(sc), "verlet", True)  # energy books
+    assert adjoint.applies(System(sc), "verlet", True)  # energy books without a gradient
+    assert not adjoint.applies(System(sc), "verlet", True, needs_grad=True)
     assert not adjoint.applies(System(sc), "euler", False)
     assert not adjoint.applies(System(sc.replace(effects=(*sc.effects, Gravity()))), "verlet", False)
     strut = Strut(5, 6, RaisedCosine(20.0, 0.5))
     assert not adjoint.applies(System(sc.replace(struts=(strut,), drives=())), "verlet", False)
-    assert not simulate(sc, 0.002, n_out=3).diagnostics["native"]  # energy on by default
+    assert simulate(sc, 0.002, n_out=3).diagnostics["native"]  # energy books on by default, no gradient
+    scene_fn, leaves = _leaves()
+    assert not simulate(scene_fn(), 0.002, n_out=3).diagnostics["native"]  # energy books and a gradient
     assert simulate(sc, 0.002, n_out=3, energy=False).diagnostics["native"]
     assert not simulate(sc, 0.002, n_out=3, energy=False, checkpoint=True).diagnostics["native"]
     fused.set_enabled(False)
@@ -146,7 +149,7 @@ def test_the_operator_rejects_inconsistent_inputs():
     z = torch.zeros(nz, B, dtype=torch.float64)
     steps, hs = torch.tensor([2]), torch.tensor([1e-5], dtype=torch.float64)
     presc = torch.zeros(2, system.dofs.p_idx.numel(), B, dtype=torch.float64)
-    args = (system.hinges, params, system.dofs.free_idx, system.dofs.p_idx, 0.0, 1.0, -1.0, True, 1e6)
+    args = (system.hinges, params, system.dofs.free_idx, system.dofs.p_idx, 0.0, 1.0, -1.0, True, 1e6, [])
     torch.ops.metarobo.verlet_run(z, z, z, steps, hs, presc, *args)  # consistent: runs
     with pytest.raises(RuntimeError, match="prescribed values must be a contiguous CPU"):
         torch.ops.metarobo.verlet_run(z, z, z, steps, hs, presc[:1], *args)
@@ -173,3 +176,22 @@ def test_threads_split_a_batch_without_changing_results():
     assert torch.allclose(t1.q, t2.q, rtol=0, atol=1e-12)
     for a, b in zip(g1, g2):
         assert torch.allclose(a, b, rtol=1e-11, atol=1e-14)
+
+
+@pytest.mark.parametrize("batch", [1, 3])
+def test_energy_books_equal_the_torch_path(batch):
+    scene_fn, _ = _leaves(batch=batch, amp=4.0, contact=Contact(k_contact=0.5, min_angle_deg=5.0, cutoff_angle_deg=40.0))
+    threads = torch.get_num_threads()
+    torch.set_num_threads(2)  # a batch runs in two groups
+    try:
+        with torch.no_grad():
+            sc = scene_fn()
+            a = simulate(sc, T_END, n_out=9)
+            b = simulate(sc, T_END, n_out=9, native=False)
+    finally:
+        torch.set_num_threads(threads)
+    assert a.diagnostics["native"] and not b.diagnostics["native"]
+    for key in ("kinetic", "stored", "dissipated", "work"):
+        assert torch.allclose(a.energies[key], b.energies[key], rtol=1e-9, atol=1e-12), key
+    assert float(a.energies["work"][..., -1].abs().max()) > 0 and float(a.energies["dissipated"][..., -1].max()) > 0
+    assert a.diagnostics["energy_balance_rel_error"] == pytest.approx(b.diagnostics["energy_balance_rel_error"], abs=1e-9)

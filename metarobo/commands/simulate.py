@@ -45,7 +45,7 @@ def run(args: argparse.Namespace) -> int:
         qdot=traj.qdot[0].cpu().numpy(),
         **{f"energy_{k}": v[0].cpu().numpy() for k, v in traj.energies.items()},
     )
-    result = {k: d[k] for k in ("wall_s", "n_force_evals", "n_steps", "energy_balance_rel_error", "solver", "dtype", "dt_s", "dt_taken_s", "omega_max_rad_s") if k in d}
+    result = {k: d[k] for k in ("wall_s", "n_force_evals", "n_steps", "energy_balance_rel_error", "solver", "dtype", "dt_s", "dt_taken_s", "omega_max_rad_s", "native") if k in d}
     result["t_end_s"] = opts["t_end"]
     result["n_blocks"] = scene.design.n_blocks
     if "max_contact_violation_deg" in d:

@@ -75,8 +75,10 @@ inline HingeGrad<S> hinge_grad(S c_a, S s_a, S c_b, S s_b, S cw, S sw, S uax, S 
                                T cbx, T cby, T rax, T ray, T rbx, T rby, T v0x, T v0y, T l0, T ks, T kg, T kr) {
   const S rpx = c_a * rax - s_a * ray, rpy = s_a * rax + c_a * ray;
   const S rqx = c_b * rbx - s_b * rby, rqy = s_b * rbx + c_b * rby;
-  const S vx = ((ubx + rqx) - (uax + rpx)) + (cbx - cax);
-  const S vy = ((uby + rqy) - (uay + rpy)) + (cby - cay);
+  // the torch path's association (corner = (centroid + u) + arm): a design at rest then has v = v0
+  // exactly, and so no forces
+  const S vx = ((cbx + ubx) + rqx) - ((cax + uax) + rpx);
+  const S vy = ((cby + uby) + rqy) - ((cay + uay) + rpy);
   const S len = dsqrt(vx * vx + vy * vy);
   const S wx = cw * v0x - sw * v0y, wy = sw * v0x + cw * v0y;
   const S cr = wx * vy - wy * vx, dt = wx * vx + wy * vy;
@@ -248,6 +250,27 @@ void step(const Model<T>& M, Scratch<T>& S, T h, const T* presc, T* q, T* p, T* 
       }
     }
   }
+}
+
+// The energy books' powers after a step (S holds its p_pred and conservative forces), per design:
+// dissipated power sum cz (p_pred / m)^2 over the free rows, and actuator power
+// sum_j (m_j a_j - Q_j) v_j over the driven rows (v, a: their prescribed velocity and acceleration).
+template <typename T>
+void powers(const Model<T>& M, const Scratch<T>& S, const T* vel, const T* acc, const T* m_p, T* pd, T* pw) {
+  const int64_t B = M.B;
+  std::fill(pd, pd + B, T(0));
+  std::fill(pw, pw + B, T(0));
+  const T *inv_m = M.inv_m.data(), *cz = M.cz.data(), *pp = S.pp.data(), *Q = S.Q.data();
+  if (M.damping)
+    for (int64_t r = 0; r < M.R; ++r)
+      if (M.free_row[r])
+        for (int64_t b = 0; b < B; ++b) {
+          const T v = pp[r * B + b] * inv_m[r * B + b];
+          pd[b] += cz[r * B + b] * v * v;
+        }
+  for (int64_t j = 0; j < M.np; ++j)
+    for (int64_t b = 0; b < B; ++b)
+      pw[b] += (m_p[j * B + b] * acc[j * B + b] - Q[M.p_idx[j] * B + b]) * vel[j * B + b];
 }
 
 // Reverse of the force evaluation f = F(q, p_pred) at a recorded state: given the cotangent w of f
@@ -454,16 +477,21 @@ void check_schedule(const at::Tensor& steps, const at::Tensor& hs, const at::Ten
 
 // Forward run: states (z, p, f) at every output time, each (n_out, nz, B), and the index of the
 // first output whose state is non-finite or has a coordinate beyond +-bound (-1: none). The run
-// stops there (later outputs are NaN).
-std::tuple<at::Tensor, at::Tensor, at::Tensor, int64_t> run_designs(const at::Tensor& z0, const at::Tensor& p0, const at::Tensor& f0,
+// stops there (later outputs are NaN). With the energy books (books = prescribed velocities and
+// accelerations (steps, np, B), driven masses (np, B), the powers at the start (2, B)), also the
+// dissipated energy and actuator work (n_out, 2, B) by the trapezoidal rule, else an empty tensor.
+using RunResult = std::tuple<at::Tensor, at::Tensor, at::Tensor, int64_t, at::Tensor>;
+
+RunResult run_designs(const at::Tensor& z0, const at::Tensor& p0, const at::Tensor& f0,
                                                              const at::Tensor& steps, const at::Tensor& hs,
                                                              const at::Tensor& presc, const at::Tensor& hinges,
                                                              at::TensorList params, const at::Tensor& free_idx,
                                                              const at::Tensor& p_idx, double cutoff, double width,
-                                                             double x_min, bool predict, double bound) {
+                                                             double x_min, bool predict, double bound, at::TensorList books) {
   const auto dt = z0.scalar_type();
   TORCH_CHECK(dt == at::kDouble || dt == at::kFloat, "metarobo::verlet_run: float32 or float64 states only");
   TORCH_CHECK(z0.dim() == 2, "metarobo::verlet_run: z0 must be (nz, B)");
+  TORCH_CHECK(books.empty() || books.size() == 4, "metarobo::verlet_run: the energy books are 4 tensors or none");
   const int64_t nz = z0.size(0), B = z0.size(1), K = steps.size(0);
   check(z0, "z0", dt, {nz, B});
   check(p0, "p0", dt, {nz, B});
@@ -471,6 +499,15 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, int64_t> run_designs(const at::Te
   check_schedule(steps, hs, presc, p_idx.size(0), B, dt);
   auto opts = z0.options();
   at::Tensor zs = at::empty({K + 1, nz, B}, opts), ps = at::empty({K + 1, nz, B}, opts), fs = at::empty({K + 1, nz, B}, opts);
+  const bool books_on = !books.empty();
+  at::Tensor dw = at::zeros({books_on ? K + 1 : 0, 2, B}, opts);
+  if (books_on) {
+    const int64_t np = p_idx.size(0);
+    check(books[0], "prescribed velocities", dt, presc.sizes());
+    check(books[1], "prescribed accelerations", dt, presc.sizes());
+    check(books[2], "driven masses", dt, {np, B});
+    check(books[3], "initial powers", dt, {2, B});
+  }
   int64_t bad = -1;
   by_dtype(dt, [&](auto zero) {
     using T = decltype(zero);
@@ -489,10 +526,33 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, int64_t> run_designs(const at::Te
     std::copy(z0.data_ptr<T>(), z0.data_ptr<T>() + N, Z);
     std::copy(p0.data_ptr<T>(), p0.data_ptr<T>() + N, P);
     std::copy(f0.data_ptr<T>(), f0.data_ptr<T>() + N, F);
+    // the books: D, W and the powers at the last step
+    std::vector<T> D(B, T(0)), W(B, T(0)), pd(B), pw(B), pd_new(B), pw_new(B);
+    if (books_on) {
+      std::copy(books[3].data_ptr<T>(), books[3].data_ptr<T>() + B, pd.begin());
+      std::copy(books[3].data_ptr<T>() + B, books[3].data_ptr<T>() + 2 * B, pw.begin());
+    }
+    T* DW = books_on ? dw.data_ptr<T>() : nullptr;
     int64_t g = 0;
     for (int64_t k = 0; k < K && bad < 0; ++k) {
       const T h = T(hp[k]);
-      for (int64_t i = 0; i < sp[k]; ++i, ++g) step(M, S, h, pr + g * M.np * B, q.data(), p.data(), f.data());
+      for (int64_t i = 0; i < sp[k]; ++i, ++g) {
+        step(M, S, h, pr + g * M.np * B, q.data(), p.data(), f.data());
+        if (books_on) {
+          const int64_t o = g * M.np * B;
+          powers(M, S, books[0].data_ptr<T>() + o, books[1].data_ptr<T>() + o, books[2].data_ptr<T>(), pd_new.data(), pw_new.data());
+          for (int64_t b = 0; b < B; ++b) {
+            D[b] += T(0.5) * h * (pd[b] + pd_new[b]);
+            W[b] += T(0.5) * h * (pw[b] + pw_new[b]);
+          }
+          std::swap(pd, pd_new);
+          std::swap(pw, pw_new);
+        }
+      }
+      if (books_on) {
+        std::copy(D.begin(), D.end(), DW + (k + 1) * 2 * B);
+        std::copy(W.begin(), W.end(), DW + (k + 1) * 2 * B + B);
+      }
       T* Zk = Z + (k + 1) * N;
       T* Pk = P + (k + 1) * N;
       M.gather(q.data(), Zk);
@@ -504,10 +564,11 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, int64_t> run_designs(const at::Te
         bad = k + 1;
         const T nan = std::numeric_limits<T>::quiet_NaN();
         for (T* X : {Z, P, F}) std::fill(X + (k + 2) * N, X + (K + 1) * N, nan);
+        if (books_on) std::fill(DW + (k + 2) * 2 * B, DW + (K + 1) * 2 * B, nan);
       }
     }
   });
-  return {zs, ps, fs, bad};
+  return {zs, ps, fs, bad, dw};
 }
 
 // Reverse sweep: from the recorded output states (zs, ps, fs) and the cotangents of zs and ps
@@ -660,29 +721,29 @@ std::vector<at::Tensor> join(const std::vector<std::vector<at::Tensor>>& parts) 
   return out;
 }
 
-std::tuple<at::Tensor, at::Tensor, at::Tensor, int64_t> verlet_run_op(const at::Tensor& z0, const at::Tensor& p0, const at::Tensor& f0,
-                                                                      const at::Tensor& steps, const at::Tensor& hs,
-                                                                      const at::Tensor& presc, const at::Tensor& hinges,
-                                                                      at::TensorList params, const at::Tensor& free_idx,
-                                                                      const at::Tensor& p_idx, double cutoff, double width,
-                                                                      double x_min, bool predict, double bound) {
+RunResult verlet_run_op(const at::Tensor& z0, const at::Tensor& p0, const at::Tensor& f0, const at::Tensor& steps,
+                        const at::Tensor& hs, const at::Tensor& presc, const at::Tensor& hinges, at::TensorList params,
+                        const at::Tensor& free_idx, const at::Tensor& p_idx, double cutoff, double width, double x_min,
+                        bool predict, double bound, at::TensorList books) {
   TORCH_CHECK(z0.dim() == 2 && presc.dim() == 3 && presc.size(-1) == z0.size(1),
               "metarobo::verlet_run: z0 must be (nz, B) and the prescribed values (steps, np, B)");
   const auto gs = groups(z0.size(1));
   if (gs.size() == 1)
-    return run_designs(z0, p0, f0, steps, hs, presc, hinges, params, free_idx, p_idx, cutoff, width, x_min, predict, bound);
+    return run_designs(z0, p0, f0, steps, hs, presc, hinges, params, free_idx, p_idx, cutoff, width, x_min, predict, bound, books);
   std::vector<std::vector<at::Tensor>> in, out(gs.size());
   for (const auto& [b0, nb] : gs) {
     auto t = cols(params, b0, nb);
     for (const auto* x : {&z0, &p0, &f0, &presc}) t.push_back(cols(*x, b0, nb));
+    for (const auto& x : books) t.push_back(cols(x, b0, nb));
     in.push_back(std::move(t));
   }
   std::vector<int64_t> bad(gs.size(), -1);
   in_parallel(gs.size(), [&](size_t i) {
     const auto& t = in[i];
-    auto [z, p, f, b] = run_designs(t[kParams], t[kParams + 1], t[kParams + 2], steps, hs, t[kParams + 3], hinges,
-                                    at::TensorList(t).slice(0, kParams), free_idx, p_idx, cutoff, width, x_min, predict, bound);
-    out[i] = {z, p, f};
+    auto [z, p, f, b, dw] = run_designs(t[kParams], t[kParams + 1], t[kParams + 2], steps, hs, t[kParams + 3], hinges,
+                                        at::TensorList(t).slice(0, kParams), free_idx, p_idx, cutoff, width, x_min, predict,
+                                        bound, at::TensorList(t).slice(kParams + 4));
+    out[i] = {z, p, f, dw};
     bad[i] = b;
   });
   // the first diverged output over the groups; outputs after it are NaN in every group
@@ -691,8 +752,9 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, int64_t> verlet_run_op(const at::
     if (b >= 0 && (first < 0 || b < first)) first = b;
   auto joined = join(out);
   if (first >= 0)
-    for (auto& x : joined) x.narrow(0, first + 1, x.size(0) - first - 1).fill_(std::numeric_limits<double>::quiet_NaN());
-  return {joined[0], joined[1], joined[2], first};
+    for (auto& x : joined)
+      if (x.numel()) x.narrow(0, first + 1, x.size(0) - first - 1).fill_(std::numeric_limits<double>::quiet_NaN());
+  return {joined[0], joined[1], joined[2], first, joined[3]};
 }
 
 std::vector<at::Tensor> verlet_adjoint_op(const at::Tensor& zs, const at::Tensor& ps, const at::Tensor& fs,
@@ -724,8 +786,8 @@ std::vector<at::Tensor> verlet_adjoint_op(const at::Tensor& zs, const at::Tensor
 
 TORCH_LIBRARY_FRAGMENT(metarobo, m) {
   m.def("verlet_run(Tensor z0, Tensor p0, Tensor f0, Tensor steps, Tensor hs, Tensor presc, Tensor hinges, Tensor[] params, "
-        "Tensor free_idx, Tensor p_idx, float cutoff, float width, float x_min, bool predict, float bound) "
-        "-> (Tensor, Tensor, Tensor, int)");
+        "Tensor free_idx, Tensor p_idx, float cutoff, float width, float x_min, bool predict, float bound, Tensor[] books) "
+        "-> (Tensor, Tensor, Tensor, int, Tensor)");
   m.def("verlet_adjoint(Tensor zs, Tensor ps, Tensor fs, Tensor gzs, Tensor gps, Tensor steps, Tensor hs, Tensor presc, "
         "Tensor hinges, Tensor[] params, Tensor free_idx, Tensor p_idx, float cutoff, float width, float x_min, bool predict) "
         "-> Tensor[]");
