@@ -67,18 +67,15 @@ def _term(system, kind):
 
 def _parameters(system, B: int) -> list[torch.Tensor]:
     """The operator's 12 batch-last parameter tensors (differentiable functions of the system's)."""
-    h = system.hinge_term()
-    n, nh, nz = system.n_blocks, h.l0.shape[-1], system.dofs.n_free
-    last = lambda x, *shape: fused.batch_last(x, B, *shape)
+    nz = system.dofs.n_free
     empty = system.corners.new_zeros(0)
     contact, damping = _term(system, ContactTerm), _term(system, GroundDampingTerm)
     free = system.dofs.free_idx
     return [
-        last(system.centroids, n, 2), last(system.arms0, n, 4, 2), last(h.v0, nh, 2), last(h.l0, nh), last(h.ks, nh),
-        last(h.ksh_l2, nh), last(h.kr, nh),
-        *((last(contact.k, nh), last(contact.void1, nh), last(contact.void2, nh)) if contact else (empty, empty, empty)),
-        last(damping.c.reshape(damping.c.shape[0], -1)[:, free], nz) if damping else empty,
-        last(system.dofs.m_free, nz),
+        *system.hinge_term().batch_last(system, B),
+        *(contact.batch_last(B) if contact else (empty, empty, empty)),
+        fused.batch_last(damping.c.reshape(damping.c.shape[0], -1)[:, free], B, nz) if damping else empty,
+        fused.batch_last(system.dofs.m_free, B, nz),
     ]
 
 

@@ -61,7 +61,8 @@ DIVERGENCE_BOUND = 1e6
 CHECK_EVERY = 16
 
 
-def _check_finite(system, zs: list[torch.Tensor], ps: list[torch.Tensor], t_host: list[float], first: int) -> None:
+def _check_finite(system, zs: list[torch.Tensor] | torch.Tensor, ps: list[torch.Tensor] | torch.Tensor, t_host: list[float],
+                  first: int) -> None:
     """Raise :class:`SimulationError` naming the first output ``k >= first`` whose state is
     non-finite or beyond ``DIVERGENCE_BOUND``; ``zs[k]``/``ps[k]`` (lists of (B, n_z), or stacked
     tensors) are the states at ``t_host[k]``."""

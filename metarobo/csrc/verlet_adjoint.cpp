@@ -147,6 +147,11 @@ struct Model {
   void gather(const T* src, T* dst) const {
     for (int64_t i = 0; i < nz; ++i) std::copy(src + free_idx[i] * B, src + (free_idx[i] + 1) * B, dst + i * B);
   }
+  // full rows += reduced (nz, B)
+  void scatter_add(const T* src, T* dst) const {
+    for (int64_t i = 0; i < nz; ++i)
+      for (int64_t b = 0; b < B; ++b) dst[free_idx[i] * B + b] += src[i * B + b];
+  }
   void set_prescribed(const T* presc, T* q) const {
     for (int64_t j = 0; j < np; ++j) std::copy(presc + j * B, presc + (j + 1) * B, q + p_idx[j] * B);
   }
@@ -609,7 +614,7 @@ std::vector<at::Tensor> adjoint_designs(const at::Tensor& zs, const at::Tensor& 
     }
     // one interval's recorded steps: q, p_half, p_pred after each step
     std::vector<T> rq(max_steps * RB), rph(max_steps * RB), rpp(max_steps * RB);
-    std::vector<T> q(RB), p(RB), f(RB), gz(RB, T(0)), gp(RB, T(0)), gf(RB, T(0)), buf(N);
+    std::vector<T> q(RB), p(RB), f(RB), gz(RB, T(0)), gp(RB, T(0)), gf(RB, T(0));
     const T *Z = zs.data_ptr<T>(), *P = ps.data_ptr<T>(), *F = fs.data_ptr<T>();
     const T *GZ = gzs.data_ptr<T>(), *GP = gps.data_ptr<T>();
     const T* pr = presc.data_ptr<T>();
@@ -656,12 +661,8 @@ std::vector<at::Tensor> adjoint_designs(const at::Tensor& zs, const at::Tensor& 
           gp[j] = g_half;
         }
       }
-      M.gather(gz.data(), buf.data());
-      for (int64_t j = 0; j < N; ++j) buf[j] += GZ[k * N + j];
-      M.scatter(buf.data(), gz.data());
-      M.gather(gp.data(), buf.data());
-      for (int64_t j = 0; j < N; ++j) buf[j] += GP[k * N + j];
-      M.scatter(buf.data(), gp.data());
+      M.scatter_add(GZ + k * N, gz.data());
+      M.scatter_add(GP + k * N, gp.data());
       g_end = g0;
     }
     M.gather(gz.data(), grads[0].data_ptr<T>());
@@ -682,11 +683,6 @@ std::vector<at::Tensor> adjoint_designs(const at::Tensor& zs, const at::Tensor& 
 // the columns [b0, b0 + nb) of a batch-last tensor (empty ones stay empty)
 at::Tensor cols(const at::Tensor& t, int64_t b0, int64_t nb) { return t.numel() ? t.narrow(-1, b0, nb).contiguous() : t; }
 
-std::vector<at::Tensor> cols(at::TensorList ts, int64_t b0, int64_t nb) {
-  std::vector<at::Tensor> out;
-  for (const auto& t : ts) out.push_back(cols(t, b0, nb));
-  return out;
-}
 
 // (first design, designs) of each group
 std::vector<std::pair<int64_t, int64_t>> groups(int64_t B) {
@@ -696,6 +692,17 @@ std::vector<std::pair<int64_t, int64_t>> groups(int64_t B) {
     const int64_t nb = B / g + (i < B % g ? 1 : 0);
     out.emplace_back(b0, nb);
     b0 += nb;
+  }
+  return out;
+}
+
+// each group's columns of the batch-last tensors ts, in order
+std::vector<std::vector<at::Tensor>> cut(const std::vector<std::pair<int64_t, int64_t>>& gs, const std::vector<at::Tensor>& ts) {
+  std::vector<std::vector<at::Tensor>> out;
+  for (const auto& [b0, nb] : gs) {
+    std::vector<at::Tensor> part;
+    for (const auto& t : ts) part.push_back(cols(t, b0, nb));
+    out.push_back(std::move(part));
   }
   return out;
 }
@@ -730,13 +737,11 @@ RunResult verlet_run_op(const at::Tensor& z0, const at::Tensor& p0, const at::Te
   const auto gs = groups(z0.size(1));
   if (gs.size() == 1)
     return run_designs(z0, p0, f0, steps, hs, presc, hinges, params, free_idx, p_idx, cutoff, width, x_min, predict, bound, books);
-  std::vector<std::vector<at::Tensor>> in, out(gs.size());
-  for (const auto& [b0, nb] : gs) {
-    auto t = cols(params, b0, nb);
-    for (const auto* x : {&z0, &p0, &f0, &presc}) t.push_back(cols(*x, b0, nb));
-    for (const auto& x : books) t.push_back(cols(x, b0, nb));
-    in.push_back(std::move(t));
-  }
+  std::vector<at::Tensor> batched(params.begin(), params.end());
+  batched.insert(batched.end(), {z0, p0, f0, presc});
+  batched.insert(batched.end(), books.begin(), books.end());
+  const auto in = cut(gs, batched);
+  std::vector<std::vector<at::Tensor>> out(gs.size());
   std::vector<int64_t> bad(gs.size(), -1);
   in_parallel(gs.size(), [&](size_t i) {
     const auto& t = in[i];
@@ -767,12 +772,10 @@ std::vector<at::Tensor> verlet_adjoint_op(const at::Tensor& zs, const at::Tensor
   const auto gs = groups(zs.size(2));
   if (gs.size() == 1)
     return adjoint_designs(zs, ps, fs, gzs, gps, steps, hs, presc, hinges, params, free_idx, p_idx, cutoff, width, x_min, predict);
-  std::vector<std::vector<at::Tensor>> in, out(gs.size());
-  for (const auto& [b0, nb] : gs) {
-    auto t = cols(params, b0, nb);
-    for (const auto* x : {&zs, &ps, &fs, &gzs, &gps, &presc}) t.push_back(cols(*x, b0, nb));
-    in.push_back(std::move(t));
-  }
+  std::vector<at::Tensor> batched(params.begin(), params.end());
+  batched.insert(batched.end(), {zs, ps, fs, gzs, gps, presc});
+  const auto in = cut(gs, batched);
+  std::vector<std::vector<at::Tensor>> out(gs.size());
   in_parallel(gs.size(), [&](size_t i) {
     const auto& t = in[i];
     out[i] = adjoint_designs(t[kParams], t[kParams + 1], t[kParams + 2], t[kParams + 3], t[kParams + 4], steps, hs,

@@ -84,9 +84,13 @@ class ContactTerm(Term):
         :func:`metarobo.fused.contact_torques`, when the kernel can run this batch."""
         if not fused.eligible(system.device, system.dtype, batch):
             return
+        self._fused = (system.hinges.contiguous(), *self.batch_last(batch))
+
+    def batch_last(self, batch: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """k (N mm/rad) and the reference void angles (rad), each (H, B): broadcast to ``batch``
+        designs, designs last and contiguous (differentiable), as the native kernels read them."""
         nh = self.a.shape[0]
-        last = lambda x: fused.batch_last(x, batch, nh)
-        self._fused = (system.hinges.contiguous(), last(self.k), last(self.void1), last(self.void2))
+        return tuple(fused.batch_last(x, batch, nh) for x in (self.k, self.void1, self.void2))
 
     def angles(self, kin) -> tuple[torch.Tensor, torch.Tensor]:
         """The two void angles (rad) of every pair; ``kin.q`` is (B, n, 3) or, for a whole

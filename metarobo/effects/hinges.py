@@ -66,10 +66,18 @@ class HingeTerm(Term):
         made once per system when the kernel can run this batch (:func:`metarobo.fused.eligible`)."""
         if not fused.eligible(system.device, system.dtype, batch):
             return
+        centroids, arms0, *per_hinge = self.batch_last(system, batch)
+        self._fused = (centroids, arms0, system.hinges.contiguous(), *per_hinge)
+
+    def batch_last(self, system, batch: int) -> tuple[torch.Tensor, ...]:
+        """The geometry and stiffness the native kernels read, each broadcast to ``batch`` designs
+        with the designs last and contiguous (differentiable): centroids (n, 2, B) mm, arms0
+        (n, 4, 2, B) mm, v0 (H, 2, B) mm, l0 (H, B) mm, k_stretch (H, B) N/mm, k_shear l0^2 (H, B)
+        N mm, k_rot (H, B) N mm/rad."""
         n, nh = system.n_blocks, self.l0.shape[-1]
         last = lambda x, *shape: fused.batch_last(x, batch, *shape)
-        self._fused = (last(system.centroids, n, 2), last(system.arms0, n, 4, 2), system.hinges.contiguous(),
-                       last(self.v0, nh, 2), last(self.l0, nh), last(self.ks, nh), last(self.ksh_l2, nh), last(self.kr, nh))
+        return (last(system.centroids, n, 2), last(system.arms0, n, 4, 2), last(self.v0, nh, 2), last(self.l0, nh),
+                last(self.ks, nh), last(self.ksh_l2, nh), last(self.kr, nh))
 
     def strains(self, kin: Kinematics) -> tuple[torch.Tensor, ...]:
         """Hinge vector v (B, H, 2), its length, shear angle gamma (rad) and relative rotation phi (rad)."""
