@@ -19,10 +19,12 @@ carries them back to corners, stiffness, f and A along the graphs that made thos
 gradients are those of the discrete solution, equal to autograd's to rounding
 (tests/test_adjoint.py).
 
-It runs where it covers the scene exactly: CPU, float32/float64, the ``verlet`` solver, no struts,
-effects among hinges, contact and ground damping (each at most once), drive signals that evaluate
-on a vector of times; with the energy books (dissipated energy and actuator work, trapezoidal rule
-as in the torch path) only in runs that record no gradient. Elsewhere autograd through the steps runs.
+It runs where it covers the scene exactly: CPU, float32/float64, the ``verlet`` solver, effects
+among hinges, contact and ground damping (each at most once), drive signals that evaluate on a
+vector of times; with the energy books (dissipated energy and actuator work, trapezoidal rule as in
+the torch path) only in runs that record no gradient. Runs that record no gradient and keep no books
+may also have the walker's world (``csrc/world.h``): struts, gravity, the floor and its friction
+(friction and damped struts only without driven DOFs). Elsewhere autograd through the steps runs.
 ``METAROBO_FUSED=0`` turns it off with the other native kernels (:mod:`metarobo.fused`).
 """
 
@@ -32,6 +34,8 @@ import torch
 
 from metarobo import fused
 from metarobo.effects.contact import ContactTerm
+from metarobo.effects.floor import FloorFrictionTerm, FloorTerm
+from metarobo.effects.gravity import GravityTerm
 from metarobo.effects.ground_damping import GroundDampingTerm
 from metarobo.effects.hinges import HingeTerm
 from metarobo.signals import Sampled, _Periodic
@@ -39,6 +43,8 @@ from metarobo.signals import Sampled, _Periodic
 __all__ = ["applies", "run"]
 
 _SUPPORTED = (HingeTerm, ContactTerm, GroundDampingTerm)
+#: the world effects of forward runs without gradient or books (csrc/world.h)
+_WORLD = (GravityTerm, FloorTerm, FloorFrictionTerm)
 
 
 def _signal_ok(sig) -> bool:
@@ -51,12 +57,17 @@ def applies(system, solver: str, powers: bool, needs_grad: bool = False) -> bool
     False): the adjoint has no cotangents for them."""
     if solver != "verlet" or (powers and needs_grad) or system.device.type != "cpu" or system.dtype not in (torch.float32, torch.float64):
         return False
-    if system.dofs.struts or system.hinge_term() is None:
+    if system.hinge_term() is None:
         return False
     kinds = [type(t) for t in system.terms]
-    if any(k not in _SUPPORTED for k in kinds) or len(set(kinds)) != len(kinds):
+    world = bool(system.dofs.struts) or any(k in _WORLD for k in kinds)
+    allowed = _SUPPORTED + _WORLD if not (needs_grad or powers) else _SUPPORTED
+    if (world and (needs_grad or powers)) or any(k not in allowed for k in kinds) or len(set(kinds)) != len(kinds):
         return False
-    if not all(_signal_ok(system.dofs.signals[k]) for k in system.dofs.p_sig):
+    velocities = FloorFrictionTerm in kinds or (system.dofs.struts and GroundDampingTerm in kinds)
+    if velocities and system.dofs.p_idx.numel():
+        return False
+    if not all(_signal_ok(sig) for sig in system.dofs.signals):
         return False
     return fused.enabled_and_available()
 
@@ -66,17 +77,61 @@ def _term(system, kind):
 
 
 def _parameters(system, B: int) -> list[torch.Tensor]:
-    """The operator's 12 batch-last parameter tensors (differentiable functions of the system's)."""
-    nz = system.dofs.n_free
+    """The operator's 12 batch-last parameter tensors (differentiable functions of the system's).
+    Strut coordinates (rows after the free ones) get no direct damping and their masses at rest
+    (the angle's time-varying mass is the world's, ``csrc/world.h``)."""
+    dofs = system.dofs
+    nz, nf = dofs.n_z, dofs.n_free
     empty = system.corners.new_zeros(0)
     contact, damping = _term(system, ContactTerm), _term(system, GroundDampingTerm)
-    free = system.dofs.free_idx
+    cz = None
+    if damping:
+        cz = damping.c.reshape(damping.c.shape[0], -1)[:, dofs.free_idx]
+        cz = torch.cat([cz, cz.new_zeros(cz.shape[0], nz - nf)], -1)
+    m = dofs.mass_z(dofs.signal_values(system.corners.new_zeros(()), 1)) if dofs.struts else dofs.m_free
     return [
         *system.hinge_term().batch_last(system, B),
         *(contact.batch_last(B) if contact else (empty, empty, empty)),
-        fused.batch_last(damping.c.reshape(damping.c.shape[0], -1)[:, free], B, nz) if damping else empty,
-        fused.batch_last(system.dofs.m_free, B, nz),
+        fused.batch_last(cz, B, nz) if damping else empty,
+        fused.batch_last(m[:, :nz], B, nz),
     ]
+
+
+def _native_rows(system) -> torch.Tensor:
+    """The full-layout rows of the integrated coordinates: the free DOFs, then the strut rows."""
+    dofs = system.dofs
+    n3 = system.n_blocks * 3
+    return torch.cat([dofs.free_idx.cpu(), torch.arange(n3, n3 + dofs.n_z - dofs.n_free)]).contiguous()
+
+
+def _signal_values(sig, t: torch.Tensor, B: int) -> list[torch.Tensor]:
+    """A drive's value, rate and acceleration at the times ``t`` (M,), each (M, B)."""
+    values = [x.unsqueeze(-1) for x in sig.evaluate(t)] if isinstance(sig, Sampled) else sig.evaluate(t.unsqueeze(-1))
+    return [x.expand(t.shape[0], B) for x in values]
+
+
+def _world(system, B: int, t_end: torch.Tensor, t_mid: torch.Tensor) -> list[torch.Tensor]:
+    """The forward run's world tensors (``csrc/world.h``), or [] when the scene has none of its effects."""
+    dofs = system.dofs
+    gravity, floor, friction = (_term(system, k) for k in _WORLD)
+    if not (dofs.struts or gravity or floor):
+        return []
+    empty = system.corners.new_zeros(0)
+    sidx, sprm, sdamp, ssig = torch.zeros(0, 4, dtype=torch.int64), empty, empty, empty
+    if dofs.struts:
+        sidx, sprm = dofs.strut_batch_last(B)
+        damping = _term(system, GroundDampingTerm)
+        if damping:
+            c = torch.stack([damping.c[:, dofs.s_a, 0], damping.c[:, dofs.s_a, 1], damping.c[:, dofs.s_b, 0], damping.c[:, dofs.s_b, 1]], -1)
+            sdamp = fused.batch_last(c, B, *c.shape[1:])
+        cols = []
+        for k in dofs.s_sig:
+            s, sd, _ = _signal_values(dofs.signals[k], t_end, B)
+            cols.append(torch.stack([s, sd, _signal_values(dofs.signals[k], t_mid, B)[0]], 1))  # (M, 3, B)
+        ssig = torch.stack(cols, 1).contiguous()
+    floor = floor or (friction.floor if friction else None)
+    consts = torch.tensor([floor.delta if floor else 1.0, friction.vs2 if friction else 1.0, float(friction is not None)], dtype=torch.float64)
+    return [sidx, sprm, sdamp, ssig, gravity.batch_last(B) if gravity else empty, floor.batch_last(B, friction) if floor else empty, consts]
 
 
 def _prescribed(system, t: torch.Tensor, B: int, order: int = 1) -> list[torch.Tensor]:
@@ -86,10 +141,8 @@ def _prescribed(system, t: torch.Tensor, B: int, order: int = 1) -> list[torch.T
     M = t.shape[0]
     cols: list[list[torch.Tensor]] = [[] for _ in range(order)]
     for j, k in enumerate(dofs.p_sig):
-        sig = dofs.signals[k]
-        values = [x.unsqueeze(-1) for x in sig.evaluate(t)] if isinstance(sig, Sampled) else sig.evaluate(t.unsqueeze(-1))
-        for c, x in zip(cols, values):
-            c.append(x.expand(M, B) * dofs.p_coef[j])
+        for c, x in zip(cols, _signal_values(dofs.signals[k], t, B)):
+            c.append(x * dofs.p_coef[j])
     return [torch.stack(c, 1).contiguous() if c else t.new_zeros(M, 0, B) for c in cols]
 
 
@@ -100,9 +153,9 @@ class _NativeVerlet(torch.autograd.Function):
 
     @staticmethod
     def forward(ctx, meta, z0, p0, f0, presc, *params):
-        steps, hs, hinges, free_idx, p_idx, consts, bound, books = meta
+        steps, hs, hinges, free_idx, p_idx, consts, bound, books, world = meta
         zs, ps, fs, bad, dw = torch.ops.metarobo.verlet_run(z0, p0, f0, steps, hs, presc, hinges, list(params), free_idx, p_idx,
-                                                           *consts, bound, books)
+                                                           *consts, bound, books, world)
         ctx.meta = meta
         ctx.save_for_backward(zs, ps, fs, presc, *params)
         first_bad = torch.tensor(bad)
@@ -133,7 +186,8 @@ def run(system, z0: torch.Tensor, p0: torch.Tensor, t_out: torch.Tensor, steps: 
     k = torch.repeat_interleave(torch.arange(len(steps)), steps_t)
     first = torch.cumsum(steps_t, 0) - steps_t
     i = (torch.arange(int(steps_t.sum())) - first[k] + 1).to(t)
-    t_steps = t[k] + i * hs.detach()[k].to(t)
+    h_steps = hs.detach()[k].to(t)
+    t_steps = t[k] + i * h_steps
     _, f0, _, pw0 = system.rhs(t_out[0], z0, p0, powers)
     presc, *rates = _prescribed(system, t_steps, B, 3 if powers else 1)
     books = []
@@ -143,7 +197,8 @@ def run(system, z0: torch.Tensor, p0: torch.Tensor, t_out: torch.Tensor, steps: 
         books = [*rates, fused.batch_last(m_p, B, dofs.p_idx.numel()), torch.stack([x.expand(B) for x in pw0]).contiguous()]
     contact = _term(system, ContactTerm)
     consts = (contact.c, contact.c - contact.m, contact.x_min) if contact else (0.0, 1.0, -1.0)
-    meta = (steps_t, hs_d, system.hinges.contiguous(), system.dofs.free_idx.contiguous(), system.dofs.p_idx.contiguous(),
-            (*consts, bool(system.velocity_dependent)), float(bound), [b.detach() for b in books])
+    world = [w.detach() for w in _world(system, B, t_steps, t_steps - 0.5 * h_steps)]
+    meta = (steps_t, hs_d, system.hinges.contiguous(), _native_rows(system), system.dofs.p_idx.contiguous(),
+            (*consts, bool(system.velocity_dependent)), float(bound), [b.detach() for b in books], world)
     zs, ps, bad, dw = _NativeVerlet.apply(meta, z0.T.contiguous(), p0.T.contiguous(), f0.T.contiguous(), presc, *_parameters(system, B))
     return zs.transpose(1, 2), ps.transpose(1, 2), int(bad), (dw[:, 0], dw[:, 1]) if powers else None

@@ -47,7 +47,7 @@ MIN_BATCH = 2
 
 #: the native library: these pair kernels and the Verlet runs with their adjoint (:mod:`metarobo.adjoint`)
 _SOURCES = [Path(__file__).with_name("csrc") / name for name in ("pair_forces.cpp", "verlet_adjoint.cpp")]
-_HEADERS = [Path(__file__).with_name("csrc") / name for name in ("vector_math.h", "contact_barrier.h")]
+_HEADERS = [Path(__file__).with_name("csrc") / name for name in ("vector_math.h", "contact_barrier.h", "world.h")]
 _FLAGS = ["-O3", "-std=c++17", "-march=native", "-fopenmp-simd", "-fno-math-errno", "-fno-builtin-sin", "-fno-builtin-cos",
           "-fno-builtin-sinf", "-fno-builtin-cosf", "-pthread", "-fPIC", "-shared", "-w"]
 

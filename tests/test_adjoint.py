@@ -1,6 +1,7 @@
 """The native Verlet run and its hand-written discrete adjoint (metarobo.adjoint) give the torch
 path's trajectories and autograd's gradients, run only where they cover the scene, and fail loudly."""
 
+from pathlib import Path
 from types import SimpleNamespace
 
 import pytest
@@ -9,7 +10,7 @@ from conftest import Contact, GroundDamping, Hinges, small_scene
 
 from metarobo import adjoint, fused
 from metarobo.actuation import PrescribedMotion, Strut
-from metarobo.effects import Gravity
+from metarobo.effects import Floor, FloorFriction, Gravity
 from metarobo.errors import SimulationError
 from metarobo.signals import RaisedCosine, Sampled
 from metarobo.simulate import simulate
@@ -120,9 +121,15 @@ def test_scenes_it_does_not_cover_keep_the_torch_path():
     assert adjoint.applies(System(sc), "verlet", True)  # energy books without a gradient
     assert not adjoint.applies(System(sc), "verlet", True, needs_grad=True)
     assert not adjoint.applies(System(sc), "euler", False)
-    assert not adjoint.applies(System(sc.replace(effects=(*sc.effects, Gravity()))), "verlet", False)
-    strut = Strut(5, 6, RaisedCosine(20.0, 0.5))
-    assert not adjoint.applies(System(sc.replace(struts=(strut,), drives=())), "verlet", False)
+    # the world effects (gravity, floor, struts) only in forward runs without the energy books
+    heavy = System(sc.replace(effects=(*sc.effects, Gravity())))
+    assert adjoint.applies(heavy, "verlet", False) and not adjoint.applies(heavy, "verlet", True)
+    assert not adjoint.applies(heavy, "verlet", False, needs_grad=True)
+    strut = System(sc.replace(struts=(Strut(5, 6, RaisedCosine(20.0, 0.5)),), drives=()))
+    assert adjoint.applies(strut, "verlet", False) and not adjoint.applies(strut, "verlet", False, needs_grad=True)
+    # friction reads every block's velocity, and driven DOFs' rates are not in the world
+    rubbing = System(sc.replace(effects=(*sc.effects, Gravity(), Floor(), FloorFriction())))
+    assert not adjoint.applies(rubbing, "verlet", False)
     assert simulate(sc, 0.002, n_out=3).diagnostics["native"]  # energy books on by default, no gradient
     scene_fn, leaves = _leaves()
     assert not simulate(scene_fn(), 0.002, n_out=3).diagnostics["native"]  # energy books and a gradient
@@ -149,7 +156,7 @@ def test_the_operator_rejects_inconsistent_inputs():
     z = torch.zeros(nz, B, dtype=torch.float64)
     steps, hs = torch.tensor([2]), torch.tensor([1e-5], dtype=torch.float64)
     presc = torch.zeros(2, system.dofs.p_idx.numel(), B, dtype=torch.float64)
-    args = (system.hinges, params, system.dofs.free_idx, system.dofs.p_idx, 0.0, 1.0, -1.0, True, 1e6, [])
+    args = (system.hinges, params, system.dofs.free_idx, system.dofs.p_idx, 0.0, 1.0, -1.0, True, 1e6, [], [])
     torch.ops.metarobo.verlet_run(z, z, z, steps, hs, presc, *args)  # consistent: runs
     with pytest.raises(RuntimeError, match="prescribed values must be a contiguous CPU"):
         torch.ops.metarobo.verlet_run(z, z, z, steps, hs, presc[:1], *args)
@@ -195,3 +202,48 @@ def test_energy_books_equal_the_torch_path(batch):
         assert torch.allclose(a.energies[key], b.energies[key], rtol=1e-9, atol=1e-12), key
     assert float(a.energies["work"][..., -1].abs().max()) > 0 and float(a.energies["dissipated"][..., -1].max()) > 0
     assert a.diagnostics["energy_balance_rel_error"] == pytest.approx(b.diagnostics["energy_balance_rel_error"], abs=1e-9)
+
+
+def _walker(pinned: bool, batch: int = 1):
+    """The walker on the floor (free strut) or in the optimisation model (pinned strut, no floor),
+    with per-walker drive frequencies."""
+    from metarobo.paths import with_actuation
+    from metarobo.scene import load_config, scene_from_config
+    from metarobo.walker import floor_scene, free_scene
+
+    sc = scene_from_config(load_config(Path(__file__).resolve().parents[1] / "experiments" / "walker_floor.yaml"))
+    sc = free_scene(sc) if pinned else floor_scene(sc)
+    f = torch.linspace(20.0, 26.0, batch, dtype=torch.float64) if batch > 1 else 25.0
+    return with_actuation(sc, f, 2.0)
+
+
+@pytest.mark.parametrize("pinned", [False, True])
+def test_the_walker_world_equals_the_torch_path(pinned):
+    """Struts (pinned and free), gravity, floor and friction in the native run: the torch path's
+    trajectory to rounding, on the floor with corners in contact and sliding; over two threads."""
+    sc = _walker(pinned, batch=3)
+    kw = {"n_out": 6, "cfl": 1.0, "energy": False, "max_energy_error": None}
+    threads = torch.get_num_threads()
+    try:
+        torch.set_num_threads(2)
+        native = simulate(sc, 0.03, native=True, **kw)
+    finally:
+        torch.set_num_threads(threads)
+    torch_path = simulate(sc, 0.03, native=False, **kw)
+    assert native.diagnostics["native"] and not torch_path.diagnostics["native"]
+    moved = float((torch_path.q[:, -1] - torch_path.q[:, 0]).abs().max())
+    assert moved > 0.1  # the scene really moves (mm, rad)
+    assert torch.allclose(native.q, torch_path.q, rtol=0, atol=1e-9)
+    assert torch.allclose(native.qdot, torch_path.qdot, rtol=1e-9, atol=1e-6)
+
+
+def test_walker_gradients_keep_autograd():
+    """The world has no adjoint: a run that records a gradient goes through the torch path."""
+    f = torch.tensor(25.0, dtype=torch.float64, requires_grad=True)
+    from metarobo.paths import with_actuation
+
+    sc = with_actuation(_walker(True), f, 2.0)
+    tr = simulate(sc, 0.002, n_out=3, energy=False, max_energy_error=None)
+    assert not tr.diagnostics["native"]
+    tr.q.sum().backward()
+    assert f.grad is not None and torch.isfinite(f.grad)

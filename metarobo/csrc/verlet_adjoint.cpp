@@ -25,6 +25,7 @@
 
 #include "contact_barrier.h"
 #include "vector_math.h"
+#include "world.h"
 
 namespace {
 
@@ -138,7 +139,8 @@ struct Model {
   T cutoff, width, x_min;
   const int64_t *free_idx, *p_idx;  // (nz), (np): rows of the free and driven DOFs
   std::vector<uint8_t> free_row;    // (R): 1 on the free rows
-  std::vector<T> inv_m, cz;         // (R, B): 1/m and ground damping, 0 off the free rows
+  std::vector<T> inv_m, cz;         // (R, B): 1/m and ground damping, 0 off the free rows (and on strut angle rows)
+  metarobo_world::World<T> world;   // struts, gravity, floor, friction (forward run only)
 
   // reduced (nz, B) -> full rows (others untouched)
   void scatter(const T* src, T* dst) const {
@@ -226,7 +228,7 @@ struct Scratch {
 // One Verlet step of the full-layout state (q, p, f), in place, with step h and the prescribed
 // displacements (np, B) at the end of the step. Leaves p_half and p_pred in S.ph, S.pp.
 template <typename T>
-void step(const Model<T>& M, Scratch<T>& S, T h, const T* presc, T* q, T* p, T* f) {
+void step(const Model<T>& M, Scratch<T>& S, T h, const T* presc, const T* sig, T* q, T* p, T* f) {
   const int64_t N = M.R * M.B, B = M.B;
   const T hh = T(0.5) * h;
   const T* inv_m = M.inv_m.data();
@@ -239,9 +241,14 @@ void step(const Model<T>& M, Scratch<T>& S, T h, const T* presc, T* q, T* p, T* 
     q[k] += h * half * inv_m[k];
     pp[k] = M.predict ? half + hh * f[k] : half;
   }
+  const auto& W = M.world;
+  if (W.S) W.drift(ph, sig, h, q);
   M.set_prescribed(presc, q);
+  if (W.velocities) W.free_velocities(pp, inv_m, M.free_idx, M.nz);
+  if (W.S) W.place(sig, pp, q);
   M.half_angles(q, S.cs.data());
   M.conservative_forces(q, S.cs.data(), S.Q.data());
+  if (W.any()) W.forces(q, S.cs.data(), M.prm.arms0, M.prm.centroids, sig, S.Q.data());
   const T* cz = M.cz.data();
   for (int64_t r = 0; r < M.R; ++r) {
     const int64_t o = r * B;
@@ -410,13 +417,13 @@ void by_dtype(at::ScalarType dt, F&& fn) {
 
 template <typename T>
 Model<T> make_model(const at::Tensor& hinges, at::TensorList params, const at::Tensor& free_idx, const at::Tensor& p_idx,
-                    double cutoff, double width, double x_min, bool predict, int64_t B) {
+                    double cutoff, double width, double x_min, bool predict, int64_t B, int64_t extra_rows = 0) {
   TORCH_CHECK(params.size() == kParams, "metarobo verlet kernels: expected ", kParams, " parameter tensors, got ", params.size());
   const auto dt = params[0].scalar_type();
   Model<T> M;
   M.B = B;
   M.n = params[0].size(0);
-  M.R = 3 * M.n;
+  M.R = 3 * M.n + extra_rows;
   M.H = hinges.size(0);
   M.nz = free_idx.size(0);
   M.np = p_idx.size(0);
@@ -465,6 +472,73 @@ Model<T> make_model(const at::Tensor& hinges, at::TensorList params, const at::T
   return M;
 }
 
+// The forward run's world (see world.h): world = [] or [strut index (S, 4) int64, strut parameters
+// (S, 11, B), strut-row damping (S, 4, B) or empty, strut signals (steps, S, 3, B), gravity weight (n, 2, B)
+// or empty, floor (4, B) or empty, constants (3,) float64: delta (mm), vs^2 (mm^2/s^2), friction (0/1)].
+constexpr int kWorld = 7;
+
+int64_t world_rows(at::TensorList world) {
+  if (world.empty()) return 0;
+  TORCH_CHECK(world.size() == kWorld, "metarobo::verlet_run: the world is ", kWorld, " tensors or none");
+  const at::Tensor& sidx = world[0];
+  TORCH_CHECK(sidx.scalar_type() == at::kLong && sidx.dim() == 2 && sidx.size(1) == 4 && sidx.is_contiguous(),
+              "metarobo::verlet_run: strut index must be a contiguous (S, 4) int64 tensor");
+  int64_t rows = 0;
+  for (int64_t k = 0; k < sidx.size(0); ++k) rows += sidx[k][2].item<int64_t>() ? 1 : 3;
+  return rows;
+}
+
+template <typename T>
+void attach_world(Model<T>& M, at::TensorList world, int64_t total_steps) {
+  if (world.empty()) return;
+  auto& W = M.world;
+  const auto dt = world[1].scalar_type();
+  const int64_t S = world[0].size(0), B = M.B;
+  W.n = M.n;
+  W.B = B;
+  W.S = S;
+  if (S) {
+    W.sidx = world[0].data_ptr<int64_t>();
+    check(world[1], "strut parameters", dt, {S, metarobo_world::kStrutParams, B});
+    check(world[3], "strut signals", dt, {total_steps, S, 3, B});
+    W.sprm = world[1].data_ptr<T>();
+    if (world[2].numel()) {
+      check(world[2], "strut damping", dt, {S, 4, B});
+      W.sdamp = world[2].data_ptr<T>();
+    }
+    int64_t row = 3 * M.n;
+    for (int64_t k = 0; k < S; ++k) {
+      const int64_t* ix = W.sidx + 4 * k;
+      TORCH_CHECK(ix[0] >= 0 && ix[0] < M.n && ix[1] >= 0 && ix[1] < M.n && ix[0] != ix[1] && ix[3] == row,
+                  "metarobo::verlet_run: strut ", k, " has bad blocks or state row");
+      for (int64_t r : {ix[0] * 3, ix[0] * 3 + 1, ix[1] * 3, ix[1] * 3 + 1})
+        TORCH_CHECK(!M.free_row[r], "metarobo::verlet_run: strut ", k, " drives a free DOF (row ", r, ")");
+      const int64_t psi = row + (ix[2] ? 0 : 2);
+      TORCH_CHECK(M.free_row[psi], "metarobo::verlet_run: strut ", k, " state rows are not in free_idx");
+      std::fill(M.inv_m.begin() + psi * B, M.inv_m.begin() + (psi + 1) * B, T(0));  // drift() divides by mr L^2
+      row += ix[2] ? 1 : 3;
+    }
+    TORCH_CHECK(row == M.R, "metarobo::verlet_run: the strut rows do not fill the state");
+  }
+  if (world[4].numel()) {
+    check(world[4], "gravity weight", dt, {M.n, 2, B});
+    W.weight = world[4].data_ptr<T>();
+  }
+  check(world[6], "world constants", at::kDouble, {3});
+  const double* c = world[6].data_ptr<double>();
+  if (world[5].numel()) {
+    check(world[5], "floor parameters", dt, {4, B});
+    W.floor = world[5].data_ptr<T>();
+    W.delta = T(c[0]);
+    W.vs2 = T(c[1]);
+    W.friction = c[2] != 0;
+  }
+  W.velocities = W.friction || (S && W.sdamp);
+  TORCH_CHECK(!W.velocities || M.np == 0, "metarobo::verlet_run: floor friction or damped struts with driven DOFs are not supported");
+  W.V.assign(3 * M.n * B, T(0));
+  W.trig.assign(2 * S * B, T(0));
+}
+
 void check_schedule(const at::Tensor& steps, const at::Tensor& hs, const at::Tensor& presc, int64_t np, int64_t B,
                     at::ScalarType dt) {
   TORCH_CHECK(steps.device().is_cpu() && steps.scalar_type() == at::kLong && steps.dim() == 1 && steps.is_contiguous(),
@@ -492,7 +566,8 @@ RunResult run_designs(const at::Tensor& z0, const at::Tensor& p0, const at::Tens
                                                              const at::Tensor& presc, const at::Tensor& hinges,
                                                              at::TensorList params, const at::Tensor& free_idx,
                                                              const at::Tensor& p_idx, double cutoff, double width,
-                                                             double x_min, bool predict, double bound, at::TensorList books) {
+                                                             double x_min, bool predict, double bound, at::TensorList books,
+                                                             at::TensorList world) {
   const auto dt = z0.scalar_type();
   TORCH_CHECK(dt == at::kDouble || dt == at::kFloat, "metarobo::verlet_run: float32 or float64 states only");
   TORCH_CHECK(z0.dim() == 2, "metarobo::verlet_run: z0 must be (nz, B)");
@@ -516,8 +591,14 @@ RunResult run_designs(const at::Tensor& z0, const at::Tensor& p0, const at::Tens
   int64_t bad = -1;
   by_dtype(dt, [&](auto zero) {
     using T = decltype(zero);
-    const Model<T> M = make_model<T>(hinges, params, free_idx, p_idx, cutoff, width, x_min, predict, B);
+    Model<T> M = make_model<T>(hinges, params, free_idx, p_idx, cutoff, width, x_min, predict, B, world_rows(world));
     TORCH_CHECK(M.nz == nz, "metarobo::verlet_run: z0 has ", nz, " coordinates, free_idx ", M.nz);
+    int64_t total_steps = 0;
+    for (int64_t k = 0; k < K; ++k) total_steps += steps.data_ptr<int64_t>()[k];
+    attach_world(M, world, total_steps);
+    TORCH_CHECK(!books_on || !M.world.any(), "metarobo::verlet_run: no energy books with struts, gravity or floor");
+    const T* sg = M.world.S ? world[3].data_ptr<T>() : nullptr;
+    const int64_t sg_step = 3 * M.world.S * B;
     Scratch<T> S(M);
     const int64_t N = nz * B;
     std::vector<T> q(M.R * B, T(0)), p(M.R * B, T(0)), f(M.R * B, T(0));
@@ -542,7 +623,7 @@ RunResult run_designs(const at::Tensor& z0, const at::Tensor& p0, const at::Tens
     for (int64_t k = 0; k < K && bad < 0; ++k) {
       const T h = T(hp[k]);
       for (int64_t i = 0; i < sp[k]; ++i, ++g) {
-        step(M, S, h, pr + g * M.np * B, q.data(), p.data(), f.data());
+        step<T>(M, S, h, pr + g * M.np * B, sg ? sg + g * sg_step : nullptr, q.data(), p.data(), f.data());
         if (books_on) {
           const int64_t o = g * M.np * B;
           powers(M, S, books[0].data_ptr<T>() + o, books[1].data_ptr<T>() + o, books[2].data_ptr<T>(), pd_new.data(), pw_new.data());
@@ -632,7 +713,7 @@ std::vector<at::Tensor> adjoint_designs(const at::Tensor& zs, const at::Tensor& 
       M.scatter(P + k * N, p.data());
       M.scatter(F + k * N, f.data());
       for (int64_t i = 0; i < ms; ++i) {
-        step(M, S, h, pr + (g0 + i) * np * B, q.data(), p.data(), f.data());
+        step<T>(M, S, h, pr + (g0 + i) * np * B, nullptr, q.data(), p.data(), f.data());
         std::copy(q.begin(), q.end(), rq.begin() + i * RB);
         std::copy(S.ph.begin(), S.ph.end(), rph.begin() + i * RB);
         std::copy(S.pp.begin(), S.pp.end(), rpp.begin() + i * RB);
@@ -680,8 +761,9 @@ std::vector<at::Tensor> adjoint_designs(const at::Tensor& zs, const at::Tensor& 
 // the whole run on its own thread; a single design stays on one thread. Groups are cut and joined
 // on the calling thread; the other threads only run the kernels.
 
-// the columns [b0, b0 + nb) of a batch-last tensor (empty ones stay empty)
-at::Tensor cols(const at::Tensor& t, int64_t b0, int64_t nb) { return t.numel() ? t.narrow(-1, b0, nb).contiguous() : t; }
+// the columns [b0, b0 + nb) of a batch-last tensor (absent ones, 1-D and empty, stay empty; zero-size
+// batch-last ones such as (steps, 0, B) are cut like the others)
+at::Tensor cols(const at::Tensor& t, int64_t b0, int64_t nb) { return t.dim() >= 2 ? t.narrow(-1, b0, nb).contiguous() : t; }
 
 
 // (first design, designs) of each group
@@ -731,23 +813,34 @@ std::vector<at::Tensor> join(const std::vector<std::vector<at::Tensor>>& parts) 
 RunResult verlet_run_op(const at::Tensor& z0, const at::Tensor& p0, const at::Tensor& f0, const at::Tensor& steps,
                         const at::Tensor& hs, const at::Tensor& presc, const at::Tensor& hinges, at::TensorList params,
                         const at::Tensor& free_idx, const at::Tensor& p_idx, double cutoff, double width, double x_min,
-                        bool predict, double bound, at::TensorList books) {
+                        bool predict, double bound, at::TensorList books, at::TensorList world) {
   TORCH_CHECK(z0.dim() == 2 && presc.dim() == 3 && presc.size(-1) == z0.size(1),
               "metarobo::verlet_run: z0 must be (nz, B) and the prescribed values (steps, np, B)");
+  TORCH_CHECK(world.empty() || world.size() == kWorld, "metarobo::verlet_run: the world is ", kWorld, " tensors or none");
   const auto gs = groups(z0.size(1));
   if (gs.size() == 1)
-    return run_designs(z0, p0, f0, steps, hs, presc, hinges, params, free_idx, p_idx, cutoff, width, x_min, predict, bound, books);
+    return run_designs(z0, p0, f0, steps, hs, presc, hinges, params, free_idx, p_idx, cutoff, width, x_min, predict, bound, books,
+                       world);
   std::vector<at::Tensor> batched(params.begin(), params.end());
   batched.insert(batched.end(), {z0, p0, f0, presc});
   batched.insert(batched.end(), books.begin(), books.end());
+  const size_t n_world = world.empty() ? 0 : 5;  // its batch-last tensors: world[1..5]
+  if (n_world) batched.insert(batched.end(), world.begin() + 1, world.begin() + 6);
   const auto in = cut(gs, batched);
   std::vector<std::vector<at::Tensor>> out(gs.size());
   std::vector<int64_t> bad(gs.size(), -1);
   in_parallel(gs.size(), [&](size_t i) {
     const auto& t = in[i];
+    const size_t nb = books.size();
+    std::vector<at::Tensor> w;
+    if (n_world) {
+      w.push_back(world[0]);
+      w.insert(w.end(), t.begin() + kParams + 4 + nb, t.begin() + kParams + 4 + nb + n_world);
+      w.push_back(world[6]);
+    }
     auto [z, p, f, b, dw] = run_designs(t[kParams], t[kParams + 1], t[kParams + 2], steps, hs, t[kParams + 3], hinges,
                                         at::TensorList(t).slice(0, kParams), free_idx, p_idx, cutoff, width, x_min, predict,
-                                        bound, at::TensorList(t).slice(kParams + 4));
+                                        bound, at::TensorList(t).slice(kParams + 4, nb), w);
     out[i] = {z, p, f, dw};
     bad[i] = b;
   });
@@ -789,8 +882,8 @@ std::vector<at::Tensor> verlet_adjoint_op(const at::Tensor& zs, const at::Tensor
 
 TORCH_LIBRARY_FRAGMENT(metarobo, m) {
   m.def("verlet_run(Tensor z0, Tensor p0, Tensor f0, Tensor steps, Tensor hs, Tensor presc, Tensor hinges, Tensor[] params, "
-        "Tensor free_idx, Tensor p_idx, float cutoff, float width, float x_min, bool predict, float bound, Tensor[] books) "
-        "-> (Tensor, Tensor, Tensor, int, Tensor)");
+        "Tensor free_idx, Tensor p_idx, float cutoff, float width, float x_min, bool predict, float bound, Tensor[] books, "
+        "Tensor[] world) -> (Tensor, Tensor, Tensor, int, Tensor)");
   m.def("verlet_adjoint(Tensor zs, Tensor ps, Tensor fs, Tensor gzs, Tensor gps, Tensor steps, Tensor hs, Tensor presc, "
         "Tensor hinges, Tensor[] params, Tensor free_idx, Tensor p_idx, float cutoff, float width, float x_min, bool predict) "
         "-> Tensor[]");

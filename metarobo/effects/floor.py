@@ -28,6 +28,7 @@ from dataclasses import dataclass
 
 import torch
 
+from metarobo import fused
 from metarobo.effects.base import Effect, Term, as_param
 from metarobo.errors import ConfigError
 from metarobo.kinematics import cross2
@@ -84,6 +85,13 @@ class FloorTerm(Term):
     def force(self, kin, out: torch.Tensor) -> None:
         fy = self.normal_force(self.penetration(kin))
         corner_forces_to_blocks(torch.zeros_like(fy), fy, kin.arm, out)
+
+    def batch_last(self, batch: int, friction: FloorFrictionTerm | None = None) -> torch.Tensor:
+        """The native run's floor parameters (4, B): stiffness (N/mm per corner), height (mm) and,
+        from ``friction``, mu and the normal damping (N s/mm per corner) (0 without it)."""
+        zero = self.k.new_zeros(1, 1)
+        cols = (self.k, self.height, friction.mu if friction else zero, friction.c_n if friction else zero)
+        return torch.cat([fused.batch_last(c, batch, 1) for c in cols])
 
     def energy(self, kin) -> torch.Tensor:
         d = self.penetration(kin)

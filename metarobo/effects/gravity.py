@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 import torch
 
+from metarobo import fused
 from metarobo.effects.base import Effect, Term, as_param
 
 __all__ = ["STANDARD_GRAVITY_MM_S2", "Gravity"]
@@ -45,6 +46,10 @@ class GravityTerm(Term):
 
     def force(self, kin, out: torch.Tensor) -> None:
         out[..., :2] += self.weight
+
+    def batch_last(self, batch: int) -> torch.Tensor:
+        """The weights (n, 2, B) N, designs last and contiguous, as the native run reads them."""
+        return fused.batch_last(self.weight, batch, *self.weight.shape[1:])
 
     def energy(self, kin) -> torch.Tensor:
         return -(self.weight * kin.q[..., :2]).sum((-1, -2))
