@@ -10,9 +10,10 @@ import torch
 __all__ = ["bench_env"]
 
 
-def bench_env(n_envs: int = 64, n_steps: int = 200, control_period_s: float = 0.02, warmup_steps: int = 20) -> dict:
+def bench_env(n_envs: int = 64, n_steps: int = 200, control_period_s: float = 0.02, warmup_steps: int = 20, model: str = "full") -> dict:
     """Time ``n_steps`` steps (after ``warmup_steps``) of one :class:`WalkerEnv` and of the
-    batched :class:`WalkerVectorEnv` with ``n_envs`` envs, uniform random actions; return env
+    batched :class:`WalkerVectorEnv` with ``n_envs`` envs, uniform random actions, with the env's
+    ``model`` ("full": the floor model simulated every step; "map": the gait map); return env
     steps per second (wall clock) of each, with the settings and threads used."""
     from envs.vector import WalkerVectorEnv
     from envs.walker import WalkerEnv
@@ -20,7 +21,7 @@ def bench_env(n_envs: int = 64, n_steps: int = 200, control_period_s: float = 0.
     if n_envs < 1 or n_steps < 1:
         raise ValueError(f"n_envs and n_steps must be at least 1, got {n_envs} and {n_steps}")
     rng = np.random.default_rng(0)
-    single = WalkerEnv(control_period_s=control_period_s)
+    single = WalkerEnv(control_period_s=control_period_s, model=model)
     single.reset(seed=0)
     acts = rng.uniform(-1, 1, (warmup_steps + n_steps, 2)).astype(np.float32)
     for k in range(warmup_steps + n_steps):
@@ -30,7 +31,7 @@ def bench_env(n_envs: int = 64, n_steps: int = 200, control_period_s: float = 0.
         if term or trunc:
             single.reset()
     single_s = time.perf_counter() - t0
-    vec = WalkerVectorEnv(num_envs=n_envs, control_period_s=control_period_s)
+    vec = WalkerVectorEnv(num_envs=n_envs, control_period_s=control_period_s, model=model)
     vec.reset(seed=0)
     vacts = rng.uniform(-1, 1, (warmup_steps + n_steps, n_envs, 2)).astype(np.float32)
     for k in range(warmup_steps + n_steps):
@@ -38,7 +39,7 @@ def bench_env(n_envs: int = 64, n_steps: int = 200, control_period_s: float = 0.
             t0 = time.perf_counter()
         vec.step(vacts[k])
     vec_s = time.perf_counter() - t0
-    return {
+    res = {
         "steps_per_s_single": n_steps / single_s,
         "steps_per_s_vector": n_envs * n_steps / vec_s,
         "n_envs": n_envs,
@@ -46,8 +47,13 @@ def bench_env(n_envs: int = 64, n_steps: int = 200, control_period_s: float = 0.
         "simulated_s_per_wall_s_vector": n_envs * n_steps * control_period_s / vec_s,
         "n_steps": n_steps,
         "torch_threads": torch.get_num_threads(),
-        "model": "gait-map reduced model (docs/walker.md)",
+        "model": model,
+        "model_note": {"full": "full floor model: native Verlet run per control period (envs/full_model.py)",
+                       "map": "gait-map reduced model (docs/walker.md)"}[model],
     }
+    if model == "full":
+        res["verlet_steps_per_env_step"] = vec.core.batch.n_sub
+    return res
 
 
 def reduced_model_error(frequencies_hz=(10.5, 16.5, 22.5), amp_fractions=(0.375, 0.875), **env_opts) -> dict:

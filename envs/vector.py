@@ -1,4 +1,5 @@
-"""Batched walkers: every sub-env advances in one torch call of :class:`envs.walker.WalkerBatch`.
+"""Batched walkers: every sub-env advances in one batched call of the env's model (the full floor
+model, :class:`envs.full_model.FullWalkerBatch`, or the gait map, :class:`envs.walker.WalkerBatch`).
 
 Two faces over one core:
 
@@ -26,10 +27,9 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
 from envs.walker import (
-    WalkerBatch,
     WalkerSettings,
     clip_actions,
-    load_gait_map,
+    make_batch,
     make_spaces,
     render_frame,
 )
@@ -41,13 +41,13 @@ class WalkerCore:
     """N walkers with per-env generators, clipped-action counters and same-step autoreset."""
 
     def __init__(self, num_envs: int, config: str | Path | None = None, floor: dict | None = None,
-                 cache_dir: str | Path | None = None, **settings) -> None:
+                 cache_dir: str | Path | None = None, model: str = "full", **settings) -> None:
         if num_envs < 1:
             raise ValueError(f"num_envs must be at least 1, got {num_envs}")
         self.n = int(num_envs)
         self.settings = WalkerSettings(**settings)
-        self.gait_map, self.scene = load_gait_map(config, floor, self.settings, cache_dir)
-        self.batch = WalkerBatch(self.gait_map, self.settings, self.n)
+        self.model = model
+        self.batch, self.scene, self.model_hash = make_batch(model, self.n, config, floor, self.settings, cache_dir)
         self.rngs = [np.random.default_rng() for _ in range(self.n)]
         self.n_clipped = np.zeros(self.n, dtype=np.int64)
 

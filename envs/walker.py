@@ -127,6 +127,28 @@ def load_gait_map(config: str | Path | None = None, floor: dict | None = None, s
     return gmap, scene
 
 
+#: the env's dynamics: "full" simulates the floor model every control period (envs/full_model.py),
+#: "map" interpolates the gait map (the reduced model of the module docstring)
+MODELS = ("full", "map")
+
+
+def make_batch(model: str, n: int, config: str | Path | None = None, floor: dict | None = None, settings: WalkerSettings = WalkerSettings(),
+               cache_dir: str | Path | None = None):
+    """(batch of ``n`` walkers, scene, hash of the design and floor) for ``model`` "full" or "map"."""
+    if model == "map":
+        gmap, scene = load_gait_map(config, floor, settings, cache_dir)
+        return WalkerBatch(gmap, settings, n), scene, gmap.meta.get("design_hash")
+    if model != "full":
+        raise ConfigError(f"model must be one of {MODELS}, got {model!r}")
+    from envs.full_model import FullWalkerBatch
+    from metarobo.scene import load_config, scene_from_config
+
+    scene = scene_from_config(load_config(config or DEFAULT_CONFIG))
+    if not scene.struts:
+        raise ConfigError(f"{config}: the walker config needs a strut (body-mounted actuator)")
+    return FullWalkerBatch(scene, settings, n, floor), scene, design_hash(scene, {**floor_params(scene), **(floor or {})})
+
+
 def _check_covers(gmap: GaitMap, settings: WalkerSettings) -> None:
     lo, hi = settings.frequency_range_hz
     if lo < gmap.frequency_hz[0] - 1e-9 or hi > gmap.frequency_hz[-1] + 1e-9:
@@ -254,14 +276,14 @@ class WalkerEnv(gym.Env):
     metadata: ClassVar[dict] = {"render_modes": ["rgb_array"], "render_fps": 50}
 
     def __init__(self, render_mode: str | None = None, config: str | Path | None = None, floor: dict | None = None,
-                 cache_dir: str | Path | None = None, **settings) -> None:
+                 cache_dir: str | Path | None = None, model: str = "full", **settings) -> None:
         if render_mode not in (None, "rgb_array"):
             raise ConfigError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         self.settings = WalkerSettings(**settings)
-        self.gait_map, self.scene = load_gait_map(config, floor, self.settings, cache_dir)
+        self.model = model
+        self.batch, self.scene, self.model_hash = make_batch(model, 1, config, floor, self.settings, cache_dir)
         self.render_mode = render_mode
         self.observation_space, self.action_space = make_spaces()
-        self.batch = WalkerBatch(self.gait_map, self.settings, 1)
         self.n_clipped = 0
         self.metadata = {**self.metadata, "render_fps": round(1 / self.settings.control_period_s)}
 

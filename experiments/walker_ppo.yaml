@@ -1,24 +1,27 @@
-# PPO walker policy (issue 5): stable-baselines3 PPO on metarobo/Walker-v0 (gait-map reduced model of
-# the path-optimised walker on the floor, envs/walker.py), 16 batched envs, 20 ms control period,
-# 5 s episodes. `metarobo train-policy experiments/walker_ppo.yaml --out out/walker_ppo` (about 5
-# minutes on 2 idle CPU cores; 1.2M steps reach 99.8 % of the best constant schedule, 400k 98.4 %);
-# `--algorithm sac` selects SAC with the `sac` hyperparameters.
+# PPO walker policy (issue 5): stable-baselines3 PPO on metarobo/Walker-v0 with the full floor model
+# (envs/full_model.py: the path-optimised walker on the floor, 415 native Verlet steps per 20 ms
+# control period, all 64 envs in one batched run), 5 s episodes. `metarobo train-policy
+# experiments/walker_ppo.yaml --out out/walker_ppo` (docs/walker.md has the measured time on 2 CPU
+# cores); `--algorithm sac` selects SAC with the `sac` hyperparameters. `env: {model: map}` trains
+# on the gait-map reduced model instead (minutes less, no schedule can beat a constant one there).
 algorithm: ppo
 seed: 0
 total_timesteps: 1200000
-n_envs: 16
+n_envs: 64
 env:
+  model: full
   control_period_s: 0.02
   episode_time_s: 5.0
   forward: 1.0               # walk to the right (+x): the direction the path-optimised design walks on the floor
   smoothness_penalty: 0.1    # mm/s per unit action change squared
 hyperparameters:             # per algorithm, passed to the SB3 class
   ppo:
-    n_steps: 256               # per env: 4096 steps per update
+    n_steps: 64                # per env: 4096 steps per update
     batch_size: 512
     n_epochs: 10
     learning_rate: 3.0e-4
-    gamma: 0.9                 # velocity follows the actuation within ~2 control periods (tau 45 ms)
+    learning_rate_final: 3.0e-5  # linear decay: late updates stop jittering the policy
+    gamma: 0.9                 # velocity follows the actuation within a few control periods
     gae_lambda: 0.95
     ent_coef: 0.0
   sac:

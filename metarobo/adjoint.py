@@ -23,8 +23,10 @@ It runs where it covers the scene exactly: CPU, float32/float64, the ``verlet`` 
 among hinges, contact and ground damping (each at most once), drive signals that evaluate on a
 vector of times; with the energy books (dissipated energy and actuator work, trapezoidal rule as in
 the torch path) only in runs that record no gradient. Runs that record no gradient and keep no books
-may also have the walker's world (``csrc/world.h``): struts, gravity, the floor and its friction
-(friction and damped struts only without driven DOFs). Elsewhere autograd through the steps runs.
+may also have the walker's world (``csrc/world.h``): gravity, the floor and its friction; struts
+(body-mounted actuators, pinned or free) run with and without a gradient (their reverse sweep is in
+``world.h`` too), not with the energy books. Friction and damped struts need a scene without driven
+DOFs. Elsewhere autograd through the steps runs.
 ``METAROBO_FUSED=0`` turns it off with the other native kernels (:mod:`metarobo.fused`).
 """
 
@@ -38,7 +40,7 @@ from metarobo.effects.floor import FloorFrictionTerm, FloorTerm
 from metarobo.effects.gravity import GravityTerm
 from metarobo.effects.ground_damping import GroundDampingTerm
 from metarobo.effects.hinges import HingeTerm
-from metarobo.signals import Sampled, _Periodic
+from metarobo.signals import Sampled, StageStroke, _Periodic
 
 __all__ = ["applies", "run"]
 
@@ -48,7 +50,7 @@ _WORLD = (GravityTerm, FloorTerm, FloorFrictionTerm)
 
 
 def _signal_ok(sig) -> bool:
-    return isinstance(sig, _Periodic) or (isinstance(sig, Sampled) and sig.positions_mm.dim() == 1)
+    return isinstance(sig, (_Periodic, StageStroke)) or (isinstance(sig, Sampled) and sig.positions_mm.dim() == 1)
 
 
 def applies(system, solver: str, powers: bool, needs_grad: bool = False) -> bool:
@@ -60,9 +62,8 @@ def applies(system, solver: str, powers: bool, needs_grad: bool = False) -> bool
     if system.hinge_term() is None:
         return False
     kinds = [type(t) for t in system.terms]
-    world = bool(system.dofs.struts) or any(k in _WORLD for k in kinds)
     allowed = _SUPPORTED + _WORLD if not (needs_grad or powers) else _SUPPORTED
-    if (world and (needs_grad or powers)) or any(k not in allowed for k in kinds) or len(set(kinds)) != len(kinds):
+    if (powers and system.dofs.struts) or any(k not in allowed for k in kinds) or len(set(kinds)) != len(kinds):
         return False
     velocities = FloorFrictionTerm in kinds or (system.dofs.struts and GroundDampingTerm in kinds)
     if velocities and system.dofs.p_idx.numel():
@@ -152,24 +153,41 @@ class _NativeVerlet(torch.autograd.Function):
     empty without them); the last two are not differentiable."""
 
     @staticmethod
-    def forward(ctx, meta, z0, p0, f0, presc, *params):
-        steps, hs, hinges, free_idx, p_idx, consts, bound, books, world = meta
-        zs, ps, fs, bad, dw = torch.ops.metarobo.verlet_run(z0, p0, f0, steps, hs, presc, hinges, list(params), free_idx, p_idx,
-                                                           *consts, bound, books, world)
+    def forward(ctx, meta, z0, p0, f0, presc, *tensors):
+        steps, hs, hinges, free_idx, p_idx, consts, bound, books, fixed = meta
+        params, moving = list(tensors[:_N_PARAMS]), list(tensors[_N_PARAMS:])
+        zs, ps, fs, bad, dw = torch.ops.metarobo.verlet_run(z0, p0, f0, steps, hs, presc, hinges, params, free_idx, p_idx,
+                                                           *consts, bound, books, _world_list(fixed, moving))
         ctx.meta = meta
-        ctx.save_for_backward(zs, ps, fs, presc, *params)
+        ctx.save_for_backward(zs, ps, fs, presc, *params, *moving)
         first_bad = torch.tensor(bad)
         ctx.mark_non_differentiable(first_bad, dw)
         return zs, ps, first_bad, dw
 
     @staticmethod
     def backward(ctx, gzs, gps, *_):
-        zs, ps, fs, presc, *params = ctx.saved_tensors
+        zs, ps, fs, presc, *rest = ctx.saved_tensors
+        params, moving = rest[:_N_PARAMS], rest[_N_PARAMS:]
         steps, hs, hinges, free_idx, p_idx, consts = ctx.meta[:6]
         gzs = torch.zeros_like(zs) if gzs is None else gzs.contiguous()
         gps = torch.zeros_like(ps) if gps is None else gps.contiguous()
-        grads = torch.ops.metarobo.verlet_adjoint(zs, ps, fs, gzs, gps, steps, hs, presc, hinges, params, free_idx, p_idx, *consts)
-        return (None, *grads[:4], *(g if p.numel() else None for g, p in zip(grads[4:], params)))
+        grads = torch.ops.metarobo.verlet_adjoint(zs, ps, fs, gzs, gps, steps, hs, presc, hinges, params, free_idx, p_idx, *consts,
+                                                  _world_list(ctx.meta[8], moving))
+        inputs = [*params, *moving]
+        return (None, *grads[:4], *(g if x.numel() else None for g, x in zip(grads[4:], inputs)))
+
+
+#: the operators' parameter tensors (csrc/verlet_adjoint.cpp, kParams)
+_N_PARAMS = 12
+
+
+def _world_list(fixed, moving: list[torch.Tensor]) -> list[torch.Tensor]:
+    """The operators' world list from its fixed part (strut index, weight, floor, constants) and its
+    differentiable part (strut parameters, strut damping, strut signals); [] without a world."""
+    if fixed is None:
+        return []
+    sidx, weight, floor, consts = fixed
+    return [sidx, *moving, weight, floor, consts]
 
 
 def run(system, z0: torch.Tensor, p0: torch.Tensor, t_out: torch.Tensor, steps: list[int], hs: torch.Tensor, bound: float,
@@ -197,8 +215,10 @@ def run(system, z0: torch.Tensor, p0: torch.Tensor, t_out: torch.Tensor, steps: 
         books = [*rates, fused.batch_last(m_p, B, dofs.p_idx.numel()), torch.stack([x.expand(B) for x in pw0]).contiguous()]
     contact = _term(system, ContactTerm)
     consts = (contact.c, contact.c - contact.m, contact.x_min) if contact else (0.0, 1.0, -1.0)
-    world = [w.detach() for w in _world(system, B, t_steps, t_steps - 0.5 * h_steps)]
+    world = _world(system, B, t_steps, t_steps - 0.5 * h_steps)
+    fixed = (world[0], world[4].detach(), world[5].detach(), world[6]) if world else None
     meta = (steps_t, hs_d, system.hinges.contiguous(), _native_rows(system), system.dofs.p_idx.contiguous(),
-            (*consts, bool(system.velocity_dependent)), float(bound), [b.detach() for b in books], world)
-    zs, ps, bad, dw = _NativeVerlet.apply(meta, z0.T.contiguous(), p0.T.contiguous(), f0.T.contiguous(), presc, *_parameters(system, B))
+            (*consts, bool(system.velocity_dependent)), float(bound), [b.detach() for b in books], fixed)
+    zs, ps, bad, dw = _NativeVerlet.apply(meta, z0.T.contiguous(), p0.T.contiguous(), f0.T.contiguous(), presc, *_parameters(system, B),
+                                          *world[1:4])
     return zs.transpose(1, 2), ps.transpose(1, 2), int(bad), (dw[:, 0], dw[:, 1]) if powers else None

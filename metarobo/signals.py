@@ -14,7 +14,7 @@ from typing import ClassVar
 import numpy as np
 import torch
 
-__all__ = ["SIGNALS", "RaisedCosine", "Sampled", "Signal", "Sine", "Triangle", "make_signal"]
+__all__ = ["SIGNALS", "RaisedCosine", "Sampled", "Signal", "Sine", "StageStroke", "Triangle", "make_signal"]
 
 Tensorish = float | torch.Tensor
 
@@ -116,6 +116,47 @@ class Triangle(_Periodic):
         w = u - torch.floor(u) - 0.5
         slope = -4.0 * torch.sign(w)
         return a * (1 - 4 * w.abs()), a * f * slope, torch.zeros_like(w * a)
+
+
+@dataclass
+class StageStroke(Signal):
+    """One command segment of the stage's stroke: from ``start_mm`` (mm) moving in ``direction``
+    (+1 up, -1 down) towards +-``amplitude_mm`` at the constant speed 4 f A (mm/s), turning at each
+    target, so that once the first target is reached it is :class:`Triangle`'s wave of frequency
+    ``frequency_hz``. This is how the Xeryon moves when it is alternately sent to +-A and (f, A)
+    change mid-stroke (a schedule, a policy): the position stays continuous, the speed changes at
+    the command. A start beyond the target in the direction of travel turns at once. Parameters are
+    scalars or (B,) tensors; t (s) counts from the segment's start."""
+
+    start_mm: Tensorish
+    direction: Tensorish
+    frequency_hz: Tensorish
+    amplitude_mm: Tensorish
+    smooth = False
+
+    def parameters(self) -> dict[str, torch.Tensor]:
+        names = ("start_mm", "direction", "frequency_hz", "amplitude_mm")
+        return {k: getattr(self, k) for k in names if isinstance(getattr(self, k), torch.Tensor)}
+
+    def _legs(self, t: torch.Tensor):
+        s0, d0, f, a = (_t(getattr(self, k), t) for k in ("start_mm", "direction", "frequency_hz", "amplitude_mm"))
+        d = torch.where(d0 * s0 >= a, -d0, d0)
+        v = (4.0 * f * a).clamp_min(1e-12)
+        t1 = (a - d * s0) / v  # reaches its first target
+        w = torch.remainder((t - t1).clamp_min(0.0) * f, 1.0)
+        first = t < t1
+        s = torch.where(first, s0 + d * v * t, d * a * (1 - 4 * torch.minimum(w, 1 - w)))
+        sd = torch.where(first, d * v, torch.where(w < 0.5, -d * v, d * v))
+        return s, sd
+
+    def evaluate(self, t):
+        s, sd = self._legs(t)
+        return s, sd, torch.zeros_like(s)
+
+    def end_state(self, t: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Position (mm) and direction of travel (+-1) at ``t``: the next segment's start."""
+        s, sd = self._legs(t)
+        return s, torch.where(sd >= 0, 1.0, -1.0).to(s)
 
 
 @dataclass

@@ -9,7 +9,7 @@ from conftest import GroundDamping, Hinges
 from metarobo.actuation import Clamp, PrescribedMotion, Strut
 from metarobo.geometry import rotating_squares
 from metarobo.scene import Scene
-from metarobo.signals import RaisedCosine, Sampled, Sine, Triangle
+from metarobo.signals import RaisedCosine, Sampled, Sine, StageStroke, Triangle
 from metarobo.simulate import simulate
 from metarobo.system import System
 
@@ -78,3 +78,27 @@ def test_bad_inputs():
         System(Scene(d, (Hinges(),), clamps=(Clamp(4),), drives=(PrescribedMotion(4, Sine(1.0, 1.0)),)))
     with pytest.raises(ValueError, match="frequency_hz must be positive"):
         Sine(-1.0, 1.0)
+
+
+def test_stage_stroke_is_the_triangle_from_rest_and_stays_continuous_across_commands():
+    """The stage's stroke: from 0 upwards it is the triangle wave; chained segments with new (f, A)
+    (what a schedule or policy commands) start where the last ended, move at 4 f A and turn at +-A."""
+    t = torch.linspace(0.0, 0.2, 4001, dtype=torch.float64)
+    tri = Triangle(12.0, 1.5).evaluate(t)
+    first = StageStroke(0.0, 1.0, 12.0, 1.5).evaluate(t)
+    inside = tri[0].abs() < 1.5 - 1e-9  # at the turns themselves the two pick either side
+    assert torch.allclose(first[0], tri[0], atol=1e-12) and torch.equal(first[1][inside], tri[1][inside])
+    pos, direction, T = torch.tensor(0.0, dtype=torch.float64), torch.tensor(1.0, dtype=torch.float64), 0.02
+    tt = torch.linspace(0.0, T, 401, dtype=torch.float64)
+    path = []
+    for f, a in ((10.0, 2.0), (25.0, 0.3), (6.0, 3.0), (30.0, 1.0), (15.0, 0.5)):
+        seg = StageStroke(pos, direction, f, a)
+        s, v, _ = seg.evaluate(tt)
+        assert float(s[0]) == pytest.approx(float(pos), abs=1e-12)  # continuous at the command
+        assert torch.allclose(v.abs(), torch.full_like(v, 4 * f * a))  # constant speed
+        assert float(s.abs().max()) <= max(abs(float(pos)), a) + 1e-12  # never beyond the start or the target
+        path.append(s)
+        pos, direction = seg.end_state(torch.tensor(T, dtype=torch.float64))
+        assert float(pos) == pytest.approx(float(s[-1]), abs=1e-12)
+    jumps = torch.cat(path).diff().abs()
+    assert float(jumps.max()) <= 4 * 30.0 * 1.0 * (T / 400) + 1e-9  # no step larger than the fastest speed allows

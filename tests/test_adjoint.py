@@ -121,12 +121,13 @@ def test_scenes_it_does_not_cover_keep_the_torch_path():
     assert adjoint.applies(System(sc), "verlet", True)  # energy books without a gradient
     assert not adjoint.applies(System(sc), "verlet", True, needs_grad=True)
     assert not adjoint.applies(System(sc), "euler", False)
-    # the world effects (gravity, floor, struts) only in forward runs without the energy books
+    # gravity and the floor only in forward runs without the energy books; struts also with a gradient
     heavy = System(sc.replace(effects=(*sc.effects, Gravity())))
     assert adjoint.applies(heavy, "verlet", False) and not adjoint.applies(heavy, "verlet", True)
     assert not adjoint.applies(heavy, "verlet", False, needs_grad=True)
     strut = System(sc.replace(struts=(Strut(5, 6, RaisedCosine(20.0, 0.5)),), drives=()))
-    assert adjoint.applies(strut, "verlet", False) and not adjoint.applies(strut, "verlet", False, needs_grad=True)
+    assert adjoint.applies(strut, "verlet", False) and adjoint.applies(strut, "verlet", False, needs_grad=True)
+    assert not adjoint.applies(strut, "verlet", True)  # no books with struts
     # friction reads every block's velocity, and driven DOFs' rates are not in the world
     rubbing = System(sc.replace(effects=(*sc.effects, Gravity(), Floor(), FloorFriction())))
     assert not adjoint.applies(rubbing, "verlet", False)
@@ -237,13 +238,37 @@ def test_the_walker_world_equals_the_torch_path(pinned):
     assert torch.allclose(native.qdot, torch_path.qdot, rtol=1e-9, atol=1e-6)
 
 
-def test_walker_gradients_keep_autograd():
-    """The world has no adjoint: a run that records a gradient goes through the torch path."""
-    f = torch.tensor(25.0, dtype=torch.float64, requires_grad=True)
+@pytest.mark.parametrize("pinned", [True, False])
+def test_strut_gradients_equal_autograd(pinned):
+    """The struts' reverse sweep (csrc/world.h): gradients w.r.t. corners, f and A through a strut
+    (time-varying angle mass, damped derived rows) equal autograd's, pinned and free."""
+    import dataclasses
+
+    from metarobo.paths import with_actuation
+    from metarobo.scene import load_config, scene_from_config
+
+    base = scene_from_config(load_config(Path(__file__).resolve().parents[1] / "experiments" / "walker.yaml"))
+    base = base.replace(struts=tuple(dataclasses.replace(st, pinned_midpoint=pinned) for st in base.struts))
+    corners = base.design.corners.clone().requires_grad_(True)
+    f = torch.tensor([14.0, 17.0, 21.0], dtype=torch.float64, requires_grad=True)  # a batch: split over two threads
+    a = torch.tensor(2.0, dtype=torch.float64, requires_grad=True)
+    leaves = [corners, f, a]
+    scene_fn = lambda: with_actuation(base.replace(design=base.design.with_corners(corners)), f, a)
+    threads = torch.get_num_threads()
+    try:
+        torch.set_num_threads(2)
+        _compare(scene_fn, leaves, cfl=1.0, max_energy_error=None)
+    finally:
+        torch.set_num_threads(threads)
+
+
+def test_floor_gradients_keep_autograd():
+    """Gravity, floor and friction have no reverse sweep: a run that records a gradient goes through
+    the torch path."""
     from metarobo.paths import with_actuation
 
-    sc = with_actuation(_walker(True), f, 2.0)
-    tr = simulate(sc, 0.002, n_out=3, energy=False, max_energy_error=None)
+    f = torch.tensor(25.0, dtype=torch.float64, requires_grad=True)
+    tr = simulate(with_actuation(_walker(False), f, 2.0), 0.002, n_out=3, energy=False, max_energy_error=None)
     assert not tr.diagnostics["native"]
     tr.q.sum().backward()
     assert f.grad is not None and torch.isfinite(f.grad)

@@ -153,9 +153,10 @@ def train_policy(cfg: PolicyConfig, out: Path, progress: bool = True) -> dict:
     model.learn(total_timesteps=cfg.total_timesteps, callback=callbacks)
     wall = time.perf_counter() - start
     model.save(out / "model.zip")
-    gm = train_env.core.gait_map
+    core = train_env.core
     info = {"algorithm": cfg.algorithm, "env_id": ENV_ID, "seed": cfg.seed, "total_timesteps": int(model.num_timesteps), "n_envs": cfg.n_envs,
-            "train_wall_s": wall, "env": cfg.env, "gait_map_hash": gm.meta.get("design_hash"), "hyperparameters": cfg.algorithm_hyperparameters,
+            "train_wall_s": wall, "env": {**cfg.env, "model": core.model}, "design_hash": core.model_hash,
+            "hyperparameters": cfg.algorithm_hyperparameters,
             "policy_kwargs": cfg.policy_kwargs}
     write_json(out / "train.json", info)
     return info
@@ -236,7 +237,8 @@ def compare_with_baseline(checkpoint: Path, out: Path, n_episodes: int, grid: in
         "baseline_action": a_best.tolist(), "n_episodes": n_episodes, "seeds": [seed, seed + n_episodes - 1],
         "sweep_points": len(sweep["velocity_mm_s"]), "episode_time_s": float(t[-1]), "checkpoint": str(model_path),
         "policy_beats_baseline": bool(v_pol.mean() >= v_base.mean()), "policy_falls": int(pol_fell.sum()),
-        "sweep_points_falling": int(sweep["fell"].sum()), "gait_map_hash": train.get("gait_map_hash"),
+        "sweep_points_falling": int(sweep["fell"].sum()), "model": env_opts.get("model", "full"),
+        "design_hash": train.get("design_hash", train.get("gait_map_hash")),
     }
     with (out / "comparison.csv").open("w") as fh:
         fh.write("schedule,velocity_mean_mm_s,velocity_std_mm_s,frequency_hz,amplitude_mm\n")
@@ -270,7 +272,8 @@ def write_model_card(out: Path, info: dict, result: dict | None, command: str) -
     """MODEL_CARD.md next to the policy: env, seeds, steps, result and how to reproduce it."""
     lines = [
         f"# walker_{info['algorithm']}: {info['algorithm'].upper()} policy for `{info['env_id']}`", "",
-        f"- env: `{info['env_id']}` (envs/walker.py, gait-map reduced model, map hash `{info.get('gait_map_hash')}`), options {info['env']}",
+        f"- env: `{info['env_id']}` (envs/walker.py, {_MODEL_NAMES[info['env'].get('model', 'full')]}, design hash `{info.get('design_hash')}`),"
+        f" options {info['env']}",
         f"- algorithm: stable-baselines3 {info['algorithm'].upper()}, MlpPolicy, policy_kwargs {info.get('policy_kwargs')}, hyperparameters {info['hyperparameters']}",
         f"- seed {info['seed']}, {info['total_timesteps']} env steps over {info['n_envs']} parallel envs, {info['train_wall_s']:.0f} s training wall time",
         f"- reproduce: `{command}`", "",
@@ -285,8 +288,12 @@ def write_model_card(out: Path, info: dict, result: dict | None, command: str) -
             (f"{result['n_episodes']} episodes of {result['episode_time_s']:g} s, seeds {result['seeds'][0]}..{result['seeds'][1]};"
             f" the sweep tried {result['sweep_points']} constant actions."), "",
         ]
-    lines += ["Limits: trained and evaluated on the reduced (gait-map) model of the full floor simulation, not on hardware; see docs/walker.md."]
+    lines += [f"Limits: trained and evaluated in simulation ({_MODEL_NAMES[info['env'].get('model', 'full')]}), not on hardware;"
+              " the floor's stiffness and friction are assumed values; see docs/walker.md."]
     (out / "MODEL_CARD.md").write_text("\n".join(lines) + "\n")
+
+
+_MODEL_NAMES = {"full": "full floor model simulated every control period", "map": "gait-map reduced model of the floor simulation"}
 
 
 def publish(out: Path, target: Path) -> None:

@@ -29,6 +29,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     v.add_argument("--n-envs", type=int, default=64, help="parallel envs in the vector env")
     v.add_argument("--steps", type=int, default=200, help="env steps timed per measurement")
     v.add_argument("--control-period-s", type=float, default=0.02, help="simulated time per env step (s)")
+    v.add_argument("--model", choices=("full", "map"), default="full",
+                   help="the env's dynamics: the full floor model (default) or the gait map (reduced model)")
     v.add_argument("--json", action="store_true", help="print one JSON object")
     v.set_defaults(func=run_env)
     register_harnesses(bsub)
@@ -60,7 +62,7 @@ def run_speed(args: argparse.Namespace) -> int:
 def run_env(args: argparse.Namespace) -> int:
     from envs.bench import bench_env
 
-    res = bench_env(n_envs=args.n_envs, n_steps=args.steps, control_period_s=args.control_period_s)
+    res = bench_env(n_envs=args.n_envs, n_steps=args.steps, control_period_s=args.control_period_s, model=args.model)
     print(json.dumps(res) if args.json else "\n".join(f"{k}: {v}" for k, v in res.items()))
     return 0
 

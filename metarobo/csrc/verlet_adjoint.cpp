@@ -139,6 +139,7 @@ struct Model {
   T cutoff, width, x_min;
   const int64_t *free_idx, *p_idx;  // (nz), (np): rows of the free and driven DOFs
   std::vector<uint8_t> free_row;    // (R): 1 on the free rows
+  std::vector<uint8_t> seeded;      // (R): rows whose forces carry a cotangent: the free and strut-derived rows
   std::vector<T> inv_m, cz;         // (R, B): 1/m and ground damping, 0 off the free rows (and on strut angle rows)
   metarobo_world::World<T> world;   // struts, gravity, floor, friction (forward run only)
 
@@ -286,7 +287,7 @@ void powers(const Model<T>& M, const Scratch<T>& S, const T* vel, const T* acc, 
 }
 
 // Reverse of the force evaluation f = F(q, p_pred) at a recorded state: given the cotangent w of f
-// (R, B; used on the free rows only), set S.gq = (dF/dq)^T w on every row (driven rows included),
+// (R, B; used on the free and strut-derived rows), set S.gq = (dF/dq)^T w on every row (driven rows included),
 // S.gpp = (dF/dp_pred)^T w, and add the parameter cotangents to G.
 template <typename T>
 void force_vjp(const Model<T>& M, Scratch<T>& S, const T* q, const T* pp, const T* w, const ParamPtrs<T>& G) {
@@ -297,15 +298,15 @@ void force_vjp(const Model<T>& M, Scratch<T>& S, const T* q, const T* pp, const 
   std::fill(S.gq.begin(), S.gq.end(), T(0));
   const T* cs = S.cs.data();
   // seed: w on the free rows, 0 elsewhere (forces on clamped and driven rows are not integrated)
-  auto seed = [&](int64_t row, int64_t b) { return M.free_row[row] ? w[row * B + b] : T(0); };
+  auto seed = [&](int64_t row, int64_t b) { return M.seeded[row] ? w[row * B + b] : T(0); };
   // hinges: gq -= eps(dE/dq), parameter cotangents -= eps(dE/dparam), q seeded with w
   for (int64_t h = 0; h < H; ++h) {
     const typename Model<T>::HingeRows r = M.rows(h, q, cs);
     const T *ra = r.ra, *rb = r.rb, *ca = r.ca, *cb = r.cb, *ua = r.ua, *ub = r.ub, *csa = r.csa, *csb = r.csb, *w0 = r.w0;
     const T *l0 = r.l0, *ks = r.ks, *kg = r.kg, *kr = r.kr;
     const int64_t a = r.a, bb = r.b, p = M.hinges[h * 4 + 1], qc = M.hinges[h * 4 + 3];
-    const bool fa[3] = {bool(M.free_row[a * 3]), bool(M.free_row[a * 3 + 1]), bool(M.free_row[a * 3 + 2])};
-    const bool fb[3] = {bool(M.free_row[bb * 3]), bool(M.free_row[bb * 3 + 1]), bool(M.free_row[bb * 3 + 2])};
+    const bool fa[3] = {bool(M.seeded[a * 3]), bool(M.seeded[a * 3 + 1]), bool(M.seeded[a * 3 + 2])};
+    const bool fb[3] = {bool(M.seeded[bb * 3]), bool(M.seeded[bb * 3 + 1]), bool(M.seeded[bb * 3 + 2])};
     const T* wa = w + a * 3 * B;
     const T* wb = w + bb * 3 * B;
     T* ga = gq + a * 3 * B;
@@ -455,6 +456,7 @@ Model<T> make_model(const at::Tensor& hinges, at::TensorList params, const at::T
     }
   }
   for (auto& r : M.free_row) r = r == 1;
+  M.seeded = M.free_row;
   M.hinges = hp;
   M.prm = param_ptrs<const T>([&](int i) { return params[i].numel() ? params[i].template data_ptr<T>() : nullptr; });
   M.free_idx = free_idx.data_ptr<int64_t>();
@@ -516,6 +518,7 @@ void attach_world(Model<T>& M, at::TensorList world, int64_t total_steps) {
       const int64_t psi = row + (ix[2] ? 0 : 2);
       TORCH_CHECK(M.free_row[psi], "metarobo::verlet_run: strut ", k, " state rows are not in free_idx");
       std::fill(M.inv_m.begin() + psi * B, M.inv_m.begin() + (psi + 1) * B, T(0));  // drift() divides by mr L^2
+      for (int64_t r : {ix[0] * 3, ix[0] * 3 + 1, ix[1] * 3, ix[1] * 3 + 1}) M.seeded[r] = 1;
       row += ix[2] ? 1 : 3;
     }
     TORCH_CHECK(row == M.R, "metarobo::verlet_run: the strut rows do not fill the state");
@@ -537,6 +540,9 @@ void attach_world(Model<T>& M, at::TensorList world, int64_t total_steps) {
   TORCH_CHECK(!W.velocities || M.np == 0, "metarobo::verlet_run: floor friction or damped struts with driven DOFs are not supported");
   W.V.assign(3 * M.n * B, T(0));
   W.trig.assign(2 * S * B, T(0));
+  W.last_F.assign(4 * S * B, T(0));
+  W.g_rows_pp.assign((M.R - 3 * M.n) * B, T(0));
+  W.g_e.assign(2 * S * B, T(0));
 }
 
 void check_schedule(const at::Tensor& steps, const at::Tensor& hs, const at::Tensor& presc, int64_t np, int64_t B,
@@ -659,12 +665,13 @@ RunResult run_designs(const at::Tensor& z0, const at::Tensor& p0, const at::Tens
 
 // Reverse sweep: from the recorded output states (zs, ps, fs) and the cotangents of zs and ps
 // (each (n_out, nz, B)), the cotangents of z0, p0, f0, the prescribed values (total steps, np, B)
-// and every parameter (same shapes as params; zero-size ones stay empty).
+// and every parameter (same shapes as params; zero-size ones stay empty); with a world of struts
+// (no gravity or floor), also those of the strut parameters, strut damping and strut signals.
 std::vector<at::Tensor> adjoint_designs(const at::Tensor& zs, const at::Tensor& ps, const at::Tensor& fs,
                                           const at::Tensor& gzs, const at::Tensor& gps, const at::Tensor& steps,
                                           const at::Tensor& hs, const at::Tensor& presc, const at::Tensor& hinges,
                                           at::TensorList params, const at::Tensor& free_idx, const at::Tensor& p_idx,
-                                          double cutoff, double width, double x_min, bool predict) {
+                                          double cutoff, double width, double x_min, bool predict, at::TensorList world) {
   const auto dt = zs.scalar_type();
   TORCH_CHECK(dt == at::kDouble || dt == at::kFloat, "metarobo::verlet_adjoint: float32 or float64 states only");
   TORCH_CHECK(zs.dim() == 3, "metarobo::verlet_adjoint: zs must be (n_out, nz, B)");
@@ -675,10 +682,23 @@ std::vector<at::Tensor> adjoint_designs(const at::Tensor& zs, const at::Tensor& 
   for (int i = 0; i < 3; ++i) grads.push_back(at::zeros({nz, B}, zs.options()));  // z0, p0, f0
   grads.push_back(at::zeros(presc.sizes(), zs.options()));
   for (const auto& p : params) grads.push_back(at::zeros(p.sizes(), p.options()));
+  const size_t g_world = grads.size();
+  if (!world.empty())
+    for (int i : {1, 2, 3}) grads.push_back(at::zeros(world[i].sizes(), world[i].options()));
   by_dtype(dt, [&](auto zero) {
     using T = decltype(zero);
-    const Model<T> M = make_model<T>(hinges, params, free_idx, p_idx, cutoff, width, x_min, predict, B);
+    Model<T> M = make_model<T>(hinges, params, free_idx, p_idx, cutoff, width, x_min, predict, B, world_rows(world));
     TORCH_CHECK(M.nz == nz, "metarobo::verlet_adjoint: states have ", nz, " coordinates, free_idx ", M.nz);
+    int64_t n_steps = 0;
+    for (int64_t k = 0; k < K; ++k) n_steps += steps.data_ptr<int64_t>()[k];
+    attach_world(M, world, n_steps);
+    const auto& W = M.world;
+    TORCH_CHECK(!W.weight && !W.floor, "metarobo::verlet_adjoint: no reverse sweep with gravity or the floor");
+    const int64_t SB = 4 * W.S * B, sg_step = 3 * W.S * B;
+    const T* sg = W.S ? world[3].data_ptr<T>() : nullptr;
+    T* gsprm = W.S ? grads[g_world].template data_ptr<T>() : nullptr;
+    T* gsdamp = W.S && W.sdamp ? grads[g_world + 1].template data_ptr<T>() : nullptr;
+    T* gssig = W.S ? grads[g_world + 2].template data_ptr<T>() : nullptr;
     const int64_t RB = M.R * B, N = nz * B, np = M.np;
     // damping and mass cotangents accumulate in the full layout, gathered at the end
     std::vector<T> gcz_full(RB, T(0)), gm_full(RB, T(0));
@@ -693,8 +713,9 @@ std::vector<at::Tensor> adjoint_designs(const at::Tensor& zs, const at::Tensor& 
       max_steps = sp[k] > max_steps ? sp[k] : max_steps;
       g_end += sp[k];
     }
-    // one interval's recorded steps: q, p_half, p_pred after each step
-    std::vector<T> rq(max_steps * RB), rph(max_steps * RB), rpp(max_steps * RB);
+    // one interval's recorded steps: q, p_half, p_pred after each step (and the strut-derived rows'
+    // forces and velocities)
+    std::vector<T> rq(max_steps * RB), rph(max_steps * RB), rpp(max_steps * RB), rF(max_steps * SB), rV(max_steps * SB), ws(RB);
     std::vector<T> q(RB), p(RB), f(RB), gz(RB, T(0)), gp(RB, T(0)), gf(RB, T(0));
     const T *Z = zs.data_ptr<T>(), *P = ps.data_ptr<T>(), *F = fs.data_ptr<T>();
     const T *GZ = gzs.data_ptr<T>(), *GP = gps.data_ptr<T>();
@@ -713,18 +734,33 @@ std::vector<at::Tensor> adjoint_designs(const at::Tensor& zs, const at::Tensor& 
       M.scatter(P + k * N, p.data());
       M.scatter(F + k * N, f.data());
       for (int64_t i = 0; i < ms; ++i) {
-        step<T>(M, S, h, pr + (g0 + i) * np * B, nullptr, q.data(), p.data(), f.data());
+        step<T>(M, S, h, pr + (g0 + i) * np * B, sg ? sg + (g0 + i) * sg_step : nullptr, q.data(), p.data(), f.data());
         std::copy(q.begin(), q.end(), rq.begin() + i * RB);
         std::copy(S.ph.begin(), S.ph.end(), rph.begin() + i * RB);
         std::copy(S.pp.begin(), S.pp.end(), rpp.begin() + i * RB);
+        if (W.S) {
+          std::copy(W.last_F.begin(), W.last_F.end(), rF.begin() + i * SB);
+          if (W.velocities) W.derived_velocities(rV.data() + i * SB);
+        }
       }
       for (int64_t i = ms - 1; i >= 0; --i) {
+        const T* qi = rq.data() + i * RB;
+        const T* ppi = rpp.data() + i * RB;
+        const T* sgi = sg ? sg + (g0 + i) * sg_step : nullptr;
+        T* gsgi = gssig ? gssig + (g0 + i) * sg_step : nullptr;
         // p_i = p_half + h/2 f_i
 #pragma omp simd
         for (int64_t j = 0; j < RB; ++j) gf[j] += hh * gp[j];
         // f_i = F(q_i, p_pred): state rows take the free rows of (dF/dq)^T gf, driven rows go to the
-        // prescribed values
-        force_vjp(M, S, rq.data() + i * RB, rpp.data() + i * RB, gf.data(), G);
+        // prescribed values; the struts' generalised forces seed their derived rows first
+        const T* seeds = gf.data();
+        if (W.S) {
+          std::copy(gf.begin(), gf.end(), ws.begin());
+          W.reduce_vjp(qi, ppi, sgi, rF.data() + i * SB, rV.data() + i * SB, gf.data(), ws.data(), gsprm, gsdamp, gsgi);
+          seeds = ws.data();
+        }
+        force_vjp(M, S, qi, ppi, seeds, G);
+        if (W.S) W.place_vjp(qi, sgi, S.gq.data(), S.gpp.data(), gsprm, gsgi);
         for (int64_t r = 0; r < M.R; ++r)
           if (M.free_row[r])
             for (int64_t b = 0; b < B; ++b) gz[r * B + b] += S.gq[r * B + b];
@@ -741,6 +777,7 @@ std::vector<at::Tensor> adjoint_designs(const at::Tensor& zs, const at::Tensor& 
           gf[j] = hh * g_half + (M.predict ? hh * gpp[j] : T(0));
           gp[j] = g_half;
         }
+        if (W.S) W.drift_vjp(phi, sgi, h, gz.data(), gp.data(), gf.data(), gsprm, gsgi);
       }
       M.scatter_add(GZ + k * N, gz.data());
       M.scatter_add(GP + k * N, gp.data());
@@ -859,21 +896,31 @@ std::vector<at::Tensor> verlet_adjoint_op(const at::Tensor& zs, const at::Tensor
                                           const at::Tensor& gzs, const at::Tensor& gps, const at::Tensor& steps,
                                           const at::Tensor& hs, const at::Tensor& presc, const at::Tensor& hinges,
                                           at::TensorList params, const at::Tensor& free_idx, const at::Tensor& p_idx,
-                                          double cutoff, double width, double x_min, bool predict) {
+                                          double cutoff, double width, double x_min, bool predict, at::TensorList world) {
   TORCH_CHECK(zs.dim() == 3 && presc.dim() == 3 && presc.size(-1) == zs.size(2),
               "metarobo::verlet_adjoint: zs must be (n_out, nz, B) and the prescribed values (steps, np, B)");
+  TORCH_CHECK(world.empty() || world.size() == kWorld, "metarobo::verlet_adjoint: the world is ", kWorld, " tensors or none");
   const auto gs = groups(zs.size(2));
   if (gs.size() == 1)
-    return adjoint_designs(zs, ps, fs, gzs, gps, steps, hs, presc, hinges, params, free_idx, p_idx, cutoff, width, x_min, predict);
+    return adjoint_designs(zs, ps, fs, gzs, gps, steps, hs, presc, hinges, params, free_idx, p_idx, cutoff, width, x_min, predict,
+                           world);
   std::vector<at::Tensor> batched(params.begin(), params.end());
   batched.insert(batched.end(), {zs, ps, fs, gzs, gps, presc});
+  const size_t n_world = world.empty() ? 0 : 5;  // its batch-last tensors: world[1..5]
+  if (n_world) batched.insert(batched.end(), world.begin() + 1, world.begin() + 6);
   const auto in = cut(gs, batched);
   std::vector<std::vector<at::Tensor>> out(gs.size());
   in_parallel(gs.size(), [&](size_t i) {
     const auto& t = in[i];
+    std::vector<at::Tensor> w;
+    if (n_world) {
+      w.push_back(world[0]);
+      w.insert(w.end(), t.begin() + kParams + 6, t.begin() + kParams + 6 + n_world);
+      w.push_back(world[6]);
+    }
     out[i] = adjoint_designs(t[kParams], t[kParams + 1], t[kParams + 2], t[kParams + 3], t[kParams + 4], steps, hs,
                              t[kParams + 5], hinges, at::TensorList(t).slice(0, kParams), free_idx, p_idx, cutoff, width,
-                             x_min, predict);
+                             x_min, predict, w);
   });
   return join(out);
 }
@@ -885,8 +932,8 @@ TORCH_LIBRARY_FRAGMENT(metarobo, m) {
         "Tensor free_idx, Tensor p_idx, float cutoff, float width, float x_min, bool predict, float bound, Tensor[] books, "
         "Tensor[] world) -> (Tensor, Tensor, Tensor, int, Tensor)");
   m.def("verlet_adjoint(Tensor zs, Tensor ps, Tensor fs, Tensor gzs, Tensor gps, Tensor steps, Tensor hs, Tensor presc, "
-        "Tensor hinges, Tensor[] params, Tensor free_idx, Tensor p_idx, float cutoff, float width, float x_min, bool predict) "
-        "-> Tensor[]");
+        "Tensor hinges, Tensor[] params, Tensor free_idx, Tensor p_idx, float cutoff, float width, float x_min, bool predict, "
+        "Tensor[] world) -> Tensor[]");
 }
 
 TORCH_LIBRARY_IMPL(metarobo, CPU, m) {

@@ -38,6 +38,9 @@ struct World {
   bool friction = false, velocities = false;
   T delta = T(1), vs2 = T(1);
   mutable std::vector<T> V, trig;  // block velocities (3n, B); cos, sin psi (S, 2, B)
+  mutable std::vector<T> last_F;   // the derived rows' forces of the last evaluation, damping included (S, 4, B)
+  // the reverse sweep's per-step cotangents of the strut rows' p_pred ((R - 3n), B) and of e (S, 2, B)
+  mutable std::vector<T> g_rows_pp, g_e;
 
   bool any() const { return S > 0 || weight || floor; }
   const T* prm(int64_t k, int i) const { return sprm + (k * kStrutParams + i) * B; }
@@ -126,6 +129,7 @@ struct World {
       T *fax = Q + a * 3 * B, *fay = fax + B, *fbx = Q + bb * 3 * B, *fby = fbx + B;
       const T *vax = V.data() + a * 3 * B, *vay = vax + B, *vbx = V.data() + bb * 3 * B, *vby = vbx + B;
       T *qc = Q + row * B, *qpsi = Q + (row + (pinned ? 0 : 2)) * B;
+      T* lf = last_F.data() + k * 4 * B;
       const bool damped = velocities && sdamp;
 #pragma omp simd
       for (int64_t b = 0; b < B; ++b) {
@@ -139,11 +143,183 @@ struct World {
         const T ex = cp[b] * ex0[b] - sp[b] * ey0[b], ey = sp[b] * ex0[b] + cp[b] * ey0[b];
         const T L = l0[b] + s[b];
         const T rx = wb[b] * gbx - wa[b] * gax, ry = wb[b] * gby - wa[b] * gay;
+        lf[b] = gax;
+        lf[B + b] = gay;
+        lf[2 * B + b] = gbx;
+        lf[3 * B + b] = gby;
         if (!pinned) {
           qc[b] = gax + gbx;
           qc[B + b] = gay + gby;
         }
         qpsi[b] = L * (-ey * rx + ex * ry);
+      }
+    }
+  }
+
+  // ---------------------------------------------------------------- reverse (struts only; no floor)
+  // The derived rows' velocities (S, 4, B) of the last place(), for the recording of a step.
+  void derived_velocities(T* out) const {
+    for (int64_t k = 0; k < S; ++k) {
+      const int64_t a = sidx[4 * k], bb = sidx[4 * k + 1];
+      for (int d = 0; d < 2; ++d) {
+        std::copy(V.begin() + (a * 3 + d) * B, V.begin() + (a * 3 + d + 1) * B, out + (k * 4 + d) * B);
+        std::copy(V.begin() + (bb * 3 + d) * B, V.begin() + (bb * 3 + d + 1) * B, out + (k * 4 + 2 + d) * B);
+      }
+    }
+  }
+
+  // Part 1, before the force VJP. Given the cotangent w of f on the strut rows, write the seeds of the
+  // derived rows' conservative forces into ws (block rows of a and b), and keep in g_rows_q / g_rows_pp /
+  // g_e the cotangents the reduction Q_c = Fa + Fb, Q_psi = L ep . (wb Fb - wa Fa) and the strut-row damping
+  // F = Q - c v (v from p_pred) give. F, Vd: the step's recorded forces (after damping) and velocities of the
+  // derived rows (S, 4, B); q, pp: its state; gprm, gdamp, gsig: parameter and signal cotangents (+=).
+  // (psi's own cotangent from the reduction comes through e, in place_vjp.)
+  void reduce_vjp(const T* q, const T* pp, const T* sig, const T* F, const T* Vd, const T* w, T* ws, T* gprm, T* gdamp,
+                  T* gsig) const {
+    const int64_t r0 = 3 * n;
+    std::fill(g_rows_pp.begin(), g_rows_pp.end(), T(0));
+    std::fill(g_e.begin(), g_e.end(), T(0));
+    for (int64_t k = 0; k < S; ++k) {
+      const int64_t a = sidx[4 * k], bb = sidx[4 * k + 1], pinned = sidx[4 * k + 2], row = sidx[4 * k + 3];
+      const int64_t rpsi = row + (pinned ? 0 : 2);
+      const T *wa = prm(k, WA), *wb = prm(k, WB), *l0 = prm(k, L0), *ex0 = prm(k, E0X), *ey0 = prm(k, E0Y);
+      const T *mr = prm(k, MR), *mt = prm(k, MT);
+      const T *s = sig + (k * 3 + S_END) * B, *sd = sig + (k * 3 + SD_END) * B;
+      const T *fk = F + k * 4 * B, *vk = Vd + k * 4 * B;
+      const T* cd = sdamp ? sdamp + k * 4 * B : nullptr;
+      const T *wc = w + row * B, *wpsi = w + rpsi * B;
+      T *sax = ws + a * 3 * B, *say = sax + B, *sbx = ws + bb * 3 * B, *sby = sbx + B;
+      T* gppsi = g_rows_pp.data() + (rpsi - r0) * B;
+      T* gppc = g_rows_pp.data() + (row - r0) * B;
+      T *gex = g_e.data() + k * 2 * B, *gey = gex + B;
+      T *gwa = gprm + (k * kStrutParams + WA) * B, *gwb = gprm + (k * kStrutParams + WB) * B;
+      T *gl0 = gprm + (k * kStrutParams + L0) * B, *gmr = gprm + (k * kStrutParams + MR) * B, *gmt = gprm + (k * kStrutParams + MT) * B;
+      T *gs = gsig + (k * 3 + S_END) * B, *gsd = gsig + (k * 3 + SD_END) * B;
+      T* gd = gdamp ? gdamp + k * 4 * B : nullptr;
+      const bool vel = velocities && sdamp;
+      for (int64_t b = 0; b < B; ++b) {
+        const T psi = q[rpsi * B + b], c = metarobo_vm::vcos(psi), sn = metarobo_vm::vsin(psi);
+        const T ex = c * ex0[b] - sn * ey0[b], ey = sn * ex0[b] + c * ey0[b];  // e; ep = (-ey, ex)
+        const T L = l0[b] + s[b];
+        const T fax = fk[b], fay = fk[B + b], fbx = fk[2 * B + b], fby = fk[3 * B + b];
+        const T rx = wb[b] * fbx - wa[b] * fax, ry = wb[b] * fby - wa[b] * fay;
+        const T cx = pinned ? T(0) : wc[b], cy = pinned ? T(0) : wc[B + b], wp = wpsi[b];
+        // cotangents of the damped derived-row forces
+        const T gfax = cx - wa[b] * L * -ey * wp, gfay = cy - wa[b] * L * ex * wp;
+        const T gfbx = cx + wb[b] * L * -ey * wp, gfby = cy + wb[b] * L * ex * wp;
+        T gL = wp * (-ey * rx + ex * ry);
+        T gex_ = wp * L * ry, gey_ = -wp * L * rx;  // Q_psi = L e . R90^T rel_f
+        gwa[b] -= wp * L * (-ey * fax + ex * fay);
+        gwb[b] += wp * L * (-ey * fbx + ex * fby);
+        sax[b] = gfax;
+        say[b] = gfay;
+        sbx[b] = gfbx;
+        sby[b] = gfby;
+        if (vel) {
+          // F = Q - c v: the seeds above are those of Q too; v = cd -/+ w reld
+          const T vax = vk[b], vay = vk[B + b], vbx = vk[2 * B + b], vby = vk[3 * B + b];
+          gd[b] -= gfax * vax;
+          gd[B + b] -= gfay * vay;
+          gd[2 * B + b] -= gfbx * vbx;
+          gd[3 * B + b] -= gfby * vby;
+          const T gvax = -cd[b] * gfax, gvay = -cd[B + b] * gfay, gvbx = -cd[2 * B + b] * gfbx, gvby = -cd[3 * B + b] * gfby;
+          const T psid = pp[rpsi * B + b] / (mr[b] * L * L);
+          const T rdx = sd[b] * ex + L * psid * -ey, rdy = sd[b] * ey + L * psid * ex;
+          const T grx = -wa[b] * gvax + wb[b] * gvbx, gry = -wa[b] * gvay + wb[b] * gvby;
+          gwa[b] -= gvax * rdx + gvay * rdy;
+          gwb[b] += gvbx * rdx + gvby * rdy;
+          if (!pinned) {
+            const T gcdx = gvax + gvbx, gcdy = gvay + gvby;
+            gppc[b] += gcdx / mt[b];
+            gppc[B + b] += gcdy / mt[b];
+            gmt[b] -= (gcdx * pp[row * B + b] + gcdy * pp[(row + 1) * B + b]) / (mt[b] * mt[b]);
+          }
+          // reld = sd e + L psid R90 e
+          gsd[b] += grx * ex + gry * ey;
+          gex_ += sd[b] * grx + L * psid * gry;
+          gey_ += sd[b] * gry - L * psid * grx;
+          const T gpsid = L * (-ey * grx + ex * gry);
+          gL += psid * (-ey * grx + ex * gry);
+          gppsi[b] += gpsid / (mr[b] * L * L);
+          gmr[b] -= gpsid * psid / mr[b];
+          gL -= T(2) * gpsid * psid / L;
+        }
+        gex[b] += gex_;
+        gey[b] += gey_;
+        gl0[b] += gL;
+        gs[b] += gL;
+      }
+    }
+  }
+
+  // Part 2, after the force VJP: gq holds the cotangents of every block row (the derived ones included).
+  // Carry the derived rows' through place() to psi, the centre and the parameters, finish e's (into psi
+  // and e0), and add the strut rows' cotangents of q and p_pred into gq and gpp.
+  void place_vjp(const T* q, const T* sig, T* gq, T* gpp, T* gprm, T* gsig) const {
+    const int64_t r0 = 3 * n;
+    for (int64_t k = 0; k < S; ++k) {
+      const int64_t a = sidx[4 * k], bb = sidx[4 * k + 1], pinned = sidx[4 * k + 2], row = sidx[4 * k + 3];
+      const int64_t rpsi = row + (pinned ? 0 : 2);
+      const T *wa = prm(k, WA), *wb = prm(k, WB), *l0 = prm(k, L0), *ex0 = prm(k, E0X), *ey0 = prm(k, E0Y);
+      const T *xax = prm(k, XAX), *xay = prm(k, XAY), *xbx = prm(k, XBX), *xby = prm(k, XBY);
+      const T* s = sig + (k * 3 + S_END) * B;
+      const T *gax = gq + a * 3 * B, *gay = gax + B, *gbx = gq + bb * 3 * B, *gby = gbx + B;
+      T *gex = g_e.data() + k * 2 * B, *gey = gex + B;
+      auto G = [&](int i) { return gprm + (k * kStrutParams + i) * B; };
+      T *gwa = G(WA), *gwb = G(WB), *gl0 = G(L0), *ge0x = G(E0X), *ge0y = G(E0Y);
+      T *gxax = G(XAX), *gxay = G(XAY), *gxbx = G(XBX), *gxby = G(XBY);
+      T* gs = gsig + (k * 3 + S_END) * B;
+      for (int64_t b = 0; b < B; ++b) {
+        const T psi = q[rpsi * B + b], c = metarobo_vm::vcos(psi), sn = metarobo_vm::vsin(psi);
+        const T ex = c * ex0[b] - sn * ey0[b], ey = sn * ex0[b] + c * ey0[b];
+        const T L = l0[b] + s[b];
+        const T uax = gax[b], uay = gay[b], ubx = gbx[b], uby = gby[b];
+        const T sx = uax + ubx, sy = uay + uby;
+        // ua = c0 + cc - wa L e - xa, ub = c0 + cc + wb L e - xb, c0 = wa xa + wb xb
+        const T gx = -wa[b] * uax + wb[b] * ubx, gy = -wa[b] * uay + wb[b] * uby;
+        gex[b] += L * gx;
+        gey[b] += L * gy;
+        const T gL = ex * gx + ey * gy;
+        gl0[b] += gL;
+        gs[b] += gL;
+        gwa[b] += xax[b] * sx + xay[b] * sy - L * (ex * uax + ey * uay);
+        gwb[b] += xbx[b] * sx + xby[b] * sy + L * (ex * ubx + ey * uby);
+        gxax[b] += wa[b] * sx - uax;
+        gxay[b] += wa[b] * sy - uay;
+        gxbx[b] += wb[b] * sx - ubx;
+        gxby[b] += wb[b] * sy - uby;
+        // e = R(psi) e0: de/dpsi = ep = (-ey, ex)
+        const T gpsi = gex[b] * -ey + gey[b] * ex;
+        ge0x[b] += c * gex[b] + sn * gey[b];
+        ge0y[b] += -sn * gex[b] + c * gey[b];
+        T* gqs = gq + rpsi * B;
+        gqs[b] += gpsi;
+        if (!pinned) {
+          gq[row * B + b] += sx;
+          gq[(row + 1) * B + b] += sy;
+        }
+      }
+      for (int64_t r = row; r <= rpsi; ++r)
+        for (int64_t b = 0; b < B; ++b) gpp[r * B + b] += g_rows_pp[(r - r0) * B + b];
+    }
+  }
+
+  // Reverse of drift(): gz holds the cotangent of the new psi rows. Their p_half = p + h/2 f gets h gz /
+  // (mr L^2), added into gp and, times h/2, into gf; and the mass and signal cotangents.
+  void drift_vjp(const T* ph, const T* sig, T h, const T* gz, T* gp, T* gf, T* gprm, T* gsig) const {
+    for (int64_t k = 0; k < S; ++k) {
+      const int64_t r = (sidx[4 * k + 3] + (sidx[4 * k + 2] ? 0 : 2)) * B;
+      const T *mr = prm(k, MR), *l0 = prm(k, L0), *sm = sig + (k * 3 + S_MID) * B;
+      T *gmr = gprm + (k * kStrutParams + MR) * B, *gl0 = gprm + (k * kStrutParams + L0) * B, *gsm = gsig + (k * 3 + S_MID) * B;
+      for (int64_t b = 0; b < B; ++b) {
+        const T L = l0[b] + sm[b], m = mr[b] * L * L, g = gz[r + b];
+        const T dq = h * ph[r + b] / m;
+        gp[r + b] += h * g / m;
+        gf[r + b] += T(0.5) * h * h * g / m;
+        gmr[b] -= g * dq / mr[b];
+        const T gL = -T(2) * g * dq / L;
+        gl0[b] += gL;
+        gsm[b] += gL;
       }
     }
   }

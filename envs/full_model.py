@@ -1,0 +1,179 @@
+"""The env's full model: every sub-env is the walker on the floor (metarobo.walker.floor_scene: 11 x 5
+blocks, hinges, contact, ground damping, gravity, penalty floor, regularised friction, free strut),
+all of them advanced over each control period in one batched native Verlet run
+(metarobo.adjoint, ``csrc/world.h``; the torch path where the native library is unavailable).
+
+The actuator follows the stage's own motion (:class:`metarobo.signals.StageStroke`): at each control
+period the commanded (f, A) take effect from the stroke's current position and direction, so the
+strut length stays continuous when a policy changes the actuation mid-stroke. A walker starts each
+episode from the design settled on the floor with the actuator idle at mid-stroke, given a small
+horizontal push as it is put down; its seed draws the first direction of travel and the push.
+
+:class:`FullWalkerBatch` has the interface of :class:`envs.walker.WalkerBatch` (reset, observe,
+step and the x, f_hz, amp_mm, a_prev attributes), so the envs take either model.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import torch
+
+from metarobo import adjoint as native
+from metarobo.errors import ConfigError
+from metarobo.integrate import DIVERGENCE_BOUND, integrate
+from metarobo.scene import Scene
+from metarobo.signals import StageStroke
+from metarobo.system import System
+from metarobo.walker import STAND_TILT_LIMIT_RAD, amplitude_limit_mm, body_state, check_stands, floor_scene
+
+__all__ = ["PUSH_MM_S", "SETTLE_S", "FullWalkerBatch"]
+
+#: seconds the design settles on the floor (actuator idle) before the first episode
+SETTLE_S = 0.3
+#: largest horizontal body velocity (mm/s) of the placement push a walker gets at reset
+PUSH_MM_S = 5.0
+
+
+class FullWalkerBatch:
+    """B walkers of the full floor model (float32 by default, Verlet at ``cfl``), batched.
+
+    Args:
+        scene: the walker scene (design, effects, strut) as loaded from its config.
+        settings: the env's :class:`envs.walker.WalkerSettings`.
+        n: number of walkers.
+        floor: floor parameters over the config's (metarobo.walker.floor_scene).
+        cfl: dt * omega_max of the Verlet steps (1.0: the walker configs' setting).
+    """
+
+    def __init__(self, scene: Scene, settings, n: int, floor: dict | None = None, cfl: float = 1.0,
+                 dtype: torch.dtype = torch.float32) -> None:
+        self.s, self.n = settings, n
+        check_stands(scene, floor)  # a design that falls over at rest is refused by name
+        fs = floor_scene(scene, floor)
+        if len(fs.struts) != 1:
+            raise ConfigError(f"the walker needs exactly one strut (the body-mounted actuator), got {len(fs.struts)}")
+        zeros = torch.zeros(n, dtype=dtype)
+        self.stroke = StageStroke(zeros.clone(), zeros + 1, zeros + 10.0, zeros + settings.amplitude_min_mm)
+        self.scene = fs.replace(struts=(dataclasses.replace(fs.struts[0], signal=self.stroke),))
+        self.system = System(self.scene, dtype=dtype)
+        T = settings.control_period_s
+        self.dt = cfl / self.system.omega_max()
+        self.n_sub = max(1, math.ceil(T / self.dt))
+        self.t_out = torch.tensor([0.0, T], dtype=dtype)
+        self.hs = torch.tensor([T / self.n_sub], dtype=torch.float64)
+        self.foot_block = fs.endeffector
+        if self.foot_block is None:
+            raise ConfigError("the walker config needs an endeffector (the foot block)")
+        self.z_rest, self.p_rest = self._settle(dtype)
+        self.z = self.z_rest.expand(n, -1).clone()
+        self.p = self.p_rest.expand(n, -1).clone()
+        x_rest, _, foot_rest = self._body(self.z, self.p)
+        self.x_rest, self.foot_rest = x_rest[0], foot_rest[0]
+        self.x = torch.zeros(n)
+        self.v = torch.zeros(n)
+        self.tilt = torch.zeros(n)
+        self.foot = torch.zeros(n, 2)
+        self.a_prev = torch.zeros(n, 2)
+        self.steps = torch.zeros(n, dtype=torch.int64)
+        self.f_hz, self.amp_mm, self.u = torch.zeros(n), torch.zeros(n), torch.zeros(n)
+        f_lo, f_hi = settings.frequency_range_hz
+        self.f_lo, self.f_span = float(f_lo), float(f_hi - f_lo)
+        self.s_pos, self.s_dir = zeros.clone(), zeros + 1  # stroke position (mm) and direction
+
+    # --- the model
+    def _settle(self, dtype) -> tuple[torch.Tensor, torch.Tensor]:
+        """(z, p) (1, nz) of the design after SETTLE_S on the floor with the actuator idle."""
+        idle = StageStroke(0.0, 1.0, 10.0, 0.0)
+        sc = self.scene.replace(struts=(dataclasses.replace(self.scene.struts[0], signal=idle),))
+        system = System(sc, dtype=dtype)
+        z0 = torch.zeros(1, system.dofs.n_z, dtype=dtype)
+        t_out = torch.tensor([0.0, SETTLE_S], dtype=dtype)
+        res = integrate(system, z0, torch.zeros_like(z0), t_out, dt=self.dt, powers=False)
+        return res.z[-1], res.p[-1]
+
+    def _body(self, z: torch.Tensor, p: torch.Tensor):
+        """Body x (mm), tilt (rad) and foot displacement relative to the body (B, 2) mm."""
+        t = self.t_out[-1]
+        ex = self.system.state_at(t, z, p)
+        pos, tilt = body_state(self.scene, ex.q)
+        return pos[:, 0], tilt, ex.q[:, self.foot_block, :2] - pos
+
+    def _run(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """One control period from (z, p) under the stroke's current segment: the end state, with
+        walkers whose state went non-finite left NaN (the others are unaffected)."""
+        system = self.system
+        with torch.no_grad():
+            if native.applies(system, "verlet", False):
+                zs, ps, _, _ = native.run(system, self.z, self.p, self.t_out, [self.n_sub], self.hs, DIVERGENCE_BOUND)
+            else:  # no native library: the torch path (slow; raises on a non-finite state)
+                res = integrate(system, self.z, self.p, self.t_out, dt=float(self.hs[0]), powers=False)
+                zs, ps = res.z, res.p
+        return zs[-1], ps[-1]
+
+    # --- actuation
+    def _actuation(self, a: torch.Tensor) -> None:
+        self.f_hz = self.f_lo + 0.5 * (a[:, 0] + 1) * self.f_span
+        self.u = 0.5 * (a[:, 1] + 1)
+        a_lim = amplitude_limit_mm(self.f_hz, self.s.moving_mass_g, self.s.amplitude_cap_mm)
+        self.amp_mm = self.s.amplitude_min_mm + self.u * (a_lim - self.s.amplitude_min_mm)
+
+    def phase(self) -> torch.Tensor:
+        """Drive phase (rad) of the stroke: position s = A tri(phase), rising for phase in
+        (-pi/2, pi/2), as :class:`metarobo.signals.Triangle`."""
+        r = (self.s_pos.to(self.amp_mm) / self.amp_mm.clamp_min(1e-9)).clamp(-1, 1)
+        return torch.where(self.s_dir > 0, 0.5 * math.pi * r, math.pi - 0.5 * math.pi * r)
+
+    # --- state
+    def reset(self, idx: torch.Tensor, phase: torch.Tensor, action: torch.Tensor) -> None:
+        """Reset walkers ``idx`` to the settled design with the actuator at mid-stroke: its first
+        direction of travel is up for a drawn ``phase`` (rad, uniform in [0, 2 pi)) below pi, else
+        down, and the body starts with the horizontal velocity PUSH_MM_S cos(phase) (mm/s);
+        ``action`` is the previous action the first step's smoothness penalty compares with."""
+        self.z[idx], self.p[idx] = self.z_rest.to(self.z), self.p_rest.to(self.p)
+        dofs = self.system.dofs
+        push = PUSH_MM_S * torch.cos(phase).to(self.p)
+        self.p[idx, dofs.s_off[0]] += dofs.s_M[:, 0].to(self.p) * push  # the free strut's centre, x
+        self.s_pos[idx] = 0.0
+        self.s_dir[idx] = torch.where(torch.remainder(phase, 2 * math.pi) < math.pi, 1.0, -1.0).to(self.s_dir)
+        self.x[idx], self.v[idx], self.tilt[idx], self.steps[idx] = 0.0, 0.0, 0.0, 0
+        self.foot[idx] = 0.0
+        self.a_prev[idx] = action
+        self._actuation(self.a_prev.clone())
+
+    def observe(self) -> torch.Tensor:
+        ph = self.phase()
+        obs = torch.stack([
+            self.s.forward * self.v / 10.0, self.tilt / 0.01, torch.sin(ph), torch.cos(ph), self.s_pos.float() / self.s.amplitude_cap_mm,
+            self.a_prev[:, 0], self.a_prev[:, 1], self.foot[:, 0], self.foot[:, 1],
+        ], -1)
+        from envs.walker import OBS_BOUND
+
+        return torch.nan_to_num(obs, nan=0.0).clamp(-OBS_BOUND, OBS_BOUND)
+
+    def step(self, a: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Simulate one control period for all walkers under actions ``a`` (B, 2) in [-1, 1];
+        return (reward (B,), forward velocity mm/s (B,), terminated (B,), truncated (B,))."""
+        self._actuation(a)
+        st = self.stroke
+        st.start_mm.copy_(self.s_pos)
+        st.direction.copy_(self.s_dir)
+        st.frequency_hz.copy_(self.f_hz)
+        st.amplitude_mm.copy_(self.amp_mm)
+        x_start = self.x.clone()
+        self.z, self.p = self._run()
+        self.s_pos, self.s_dir = (v.clone() for v in st.end_state(self.t_out[-1]))
+        x, tilt, foot = self._body(self.z, self.p)
+        self.x = (x - self.x_rest).float()
+        self.v = (self.x - x_start) / self.s.control_period_s
+        self.tilt = tilt.float()
+        self.foot = (foot - self.foot_rest).float()
+        self.steps += 1
+        fwd = self.s.forward * self.v
+        ok = torch.isfinite(self.z).all(-1) & torch.isfinite(self.p).all(-1)
+        fallen = ~ok | (self.tilt.abs() > STAND_TILT_LIMIT_RAD)
+        fwd = torch.where(ok, fwd, torch.zeros_like(fwd))
+        reward = fwd - self.s.smoothness_penalty * ((a - self.a_prev) ** 2).sum(-1) - self.s.fall_penalty * fallen.float()
+        self.a_prev = a.clone()
+        return reward, fwd, fallen, self.steps >= self.s.max_steps
