@@ -4,13 +4,17 @@
 # Drive: Xeryon-style triangle wave (piecewise linear, crossings at t = 0, T/2, T), start
 # (f, A) = (14 Hz, 2 mm); thesis optimum (15.35 Hz, 2.0 mm), cost ~4 mm.
 # Endeffector: lower-right block; target: horizontal ellipse ra/rb = 6/3 mm, 51 points, CCW.
+# Hinges: the thesis's STATIC stiffness set (SI Table 1): first elastic mode 18.6 Hz, inside the drive
+# band, as the thesis's 15.35 Hz optimum implies. With the dynamic set (first mode 69 Hz) the response
+# stays quasi-static and MMA levels off at 14.8 mm after 500 evaluations (docs/walker.md).
 # Masses: PLA blocks from the polygon (areal density 6.18e-9 Mg/mm^2 = 5 mm PLA). The actuator's
 # moving parts are shared by the two metamaterials; each planar model carries half of them,
 # split equally over its two actuated blocks (actuator_mass is the per-metamaterial share, Mg):
 # 5 g per metamaterial (docs/walker.md).
+# `metarobo optimize experiments/walker.yaml --out DIR`: about 2 minutes on 2 cores (native strut adjoint).
 grid: {n_cols: 11, n_rows: 5}
 design: {type: rotating_squares, angle_deg: 15, spacing_mm: 15, hinge_ratio: 0.15}
-material: {stiffness: dynamic}
+material: {stiffness: static}
 effects:
   - hinges
   - {type: ground_damping, zeta: 0.0186}
@@ -23,9 +27,10 @@ struts:
     signal: {type: triangle, frequency_hz: 14.0, amplitude_mm: 2.0}
 endeffector: lower_right
 target: {type: ellipse, ra_mm: 6.0, rb_mm: 3.0, direction: ccw, n_points: 51, phase0: 4.71238898038469}   # phase0 3 pi/2: best quarter offset for the start design
-simulation: {n_periods: 8, solver: verlet, cfl: 1.0, dtype: float64}   # cfl 1.0 (stable below 2); 8 periods reach the limit cycle (periodicity < 1e-4)
+simulation: {n_periods: 20, solver: verlet, cfl: 1.0, dtype: float64}   # cfl 1.0 (stable below 2); the 20th period: the limit cycle near the resonance (the 8th is not yet)
 optimizer:
-  maxeval: 40
+  maxeval: 600
+  frequency_scan: 31                 # score the start design at 31 frequencies over 10-25 Hz first; MMA starts from the best
   ftol_rel: 1.0e-6
   xtol_rel: 1.0e-6
   parametrisation: free_corners

@@ -1,8 +1,8 @@
 # The walker path optimisation of walker.yaml with the thesis's STATIC hinge stiffness set (SI
 # Table 1): first elastic mode 18.6 Hz instead of 69 Hz, so the drive can sit near a resonance as
-# the thesis's 15.35 Hz optimum implies (docs/walker.md). Compiled steps: each new chunk size (f moves
-# the steps per output interval) compiles for 6-7.5 min the first time on this VM, after that an
-# evaluation takes 1-5 s instead of 33-40 s eager (session 5; the inductor cache keeps the graphs).
+# the thesis's 15.35 Hz optimum implies (docs/walker.md). Session 5 ran it with compiled torch steps
+# (1-5 s per evaluation after 6-7.5 min compiles); the native strut adjoint now runs it at 0.2-0.4 s per
+# evaluation without compiling. experiments/walker.yaml is the same case from 14 Hz with a frequency scan.
 # Session 5: 26.7 -> 6.15 mm in 200 evaluations, then '--resume --maxeval 500': 3.03 mm at 21.12 Hz
 # (C <= 4 mm; 1241 s in all; design in envs/data/walker_static_design.npy). Caveat: period 8 is
 # not yet the limit cycle near this resonance: the 20th period of that design costs 7.19 mm.
@@ -31,7 +31,7 @@ struts:
     signal: {type: triangle, frequency_hz: 15.35, amplitude_mm: 2.0}   # start at the thesis's optimum frequency (from 14 Hz this MMA ran to the 10 Hz bound: 12.3 mm)
 endeffector: lower_right
 target: {type: ellipse, ra_mm: 6.0, rb_mm: 3.0, direction: ccw, n_points: 51, phase0: 4.71238898038469}   # phase0 3 pi/2: best quarter offset for the start design
-simulation: {n_periods: 8, solver: verlet, cfl: 1.0, dtype: float64, compile: true}   # cfl 1.0 (stable below 2); 8 periods reach the limit cycle (periodicity < 1e-4)
+simulation: {n_periods: 8, solver: verlet, cfl: 1.0, dtype: float64}   # cfl 1.0 (stable below 2); 8 periods reach the limit cycle (periodicity < 1e-4)
 optimizer:
   maxeval: 200
   ftol_rel: 1.0e-6

@@ -19,7 +19,7 @@ struts:
     signal: {type: triangle, frequency_hz: 21.124, amplitude_mm: 2.0}   # the 8-period optimum
 endeffector: lower_right
 target: {type: ellipse, ra_mm: 6.0, rb_mm: 3.0, direction: ccw, n_points: 51, phase0: 4.71238898038469}   # phase0 3 pi/2: best quarter offset for the start design
-simulation: {n_periods: 20, solver: verlet, cfl: 1.0, dtype: float64, compile: true}   # period 20: the limit cycle
+simulation: {n_periods: 20, solver: verlet, cfl: 1.0, dtype: float64}   # period 20: the limit cycle
 optimizer:
   maxeval: 150
   ftol_rel: 1.0e-6

@@ -143,10 +143,21 @@ class OptimizerSettings:
     cost: str = "l2"
     cost_options: dict = field(default_factory=dict)
     constraints: ConstraintSettings = ConstraintSettings()
+    #: 0, or the number of drive frequencies (evenly over the frequency bounds) at which a fresh run
+    #: first scores the start design, in one batched simulation; MMA then starts from the best of
+    #: them. MMA is local, and the cost of a dynamic path has a basin per resonance: the scan picks
+    #: the basin. Its evaluations count towards maxeval and are in the history (``"scan": true``).
+    frequency_scan: int = 0
 
     def __post_init__(self) -> None:
         if self.maxeval < 1:
             raise ConfigError(f"optimizer.maxeval must be at least 1, got {self.maxeval}")
+        if self.frequency_scan < 0 or self.frequency_scan == 1:
+            raise ConfigError(f"optimizer.frequency_scan must be 0 (off) or at least 2 frequencies, got {self.frequency_scan}")
+        if self.frequency_scan and not self.optimize_frequency:
+            raise ConfigError("optimizer.frequency_scan needs optimize_frequency: true (the scan chooses MMA's start frequency)")
+        if self.frequency_scan >= self.maxeval:
+            raise ConfigError(f"optimizer.frequency_scan ({self.frequency_scan}) leaves no evaluations of maxeval ({self.maxeval}) for MMA")
         if self.parametrisation not in PARAMETRISATIONS:
             raise ConfigError(f"optimizer.parametrisation must be one of {sorted(PARAMETRISATIONS)}, got {self.parametrisation!r}")
         if not self.max_shift_mm > 0:
@@ -336,6 +347,29 @@ class PathProblem:
         per = [float(periodicity(phases.samples[c].detach(), c_.target.size_mm)) for c, c_ in enumerate(self.conditions)]
         return Evaluation(float(total.detach()), costs.detach().tolist(), per, grad, phases, time.perf_counter() - start)
 
+    def frequency_scan(self, n: int) -> list[dict]:
+        """History records of the start design's cost (mm) at ``n`` frequencies evenly over the
+        frequency bounds, simulated in one batch without gradients (one condition only)."""
+        if len(self.conditions) != 1:
+            raise ConfigError("optimizer.frequency_scan works with one condition (the multi-gait search has its own start)")
+        start = time.perf_counter()
+        i = self.n_geom
+        xf = np.linspace(self.lower[i], self.upper[i], n)
+        with torch.no_grad():
+            design, _, a = self.checked_unpack(torch.tensor(self.x0))
+            f = self.f0[0] * torch.tensor(xf)
+            ph = simulate_phases(self.scene.replace(design=design), f, a[0], self.conditions[0].target.n_points, self.sim.n_periods,
+                                 **self.sim.kwargs(self.step()))
+            costs = COSTS[self.opt.cost](ph.last.to(torch.float64), self.targets[0], **self.opt.cost_options)
+        wall = (time.perf_counter() - start) / n
+        out = []
+        for k in range(n):
+            x = self.x0.copy()
+            x[i] = xf[k]
+            out.append({"eval": k, "cost_mm": float(costs[k]), "costs_mm": [float(costs[k])], "violation": self.violation(x),
+                        "periodicity": None, "wall_s": wall, "x": x.tolist(), "scan": True})
+        return out
+
     # --- constraints
     def _constraint_names(self) -> list[str]:
         c = self.opt.constraints
@@ -509,6 +543,10 @@ def optimize(
     x_start = np.asarray(_best(records, tol)["x"], dtype=float) if records else problem.x0.copy()
     if x_start.size != problem.size:
         raise ConfigError(f"{history_path}: recorded design vectors have {x_start.size} entries but this problem has {problem.size}")
+    if not records and problem.opt.frequency_scan:
+        records = problem.frequency_scan(problem.opt.frequency_scan)
+        append_history(history_path, records)
+        x_start = np.asarray(_best(records, tol)["x"], dtype=float)
     x_start = np.clip(x_start, problem.lower, problem.upper)
     remaining = problem.opt.maxeval - len(records)
     state: dict = {"error": None, "wall": sum(r["wall_s"] for r in records)}

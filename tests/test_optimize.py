@@ -194,6 +194,26 @@ def test_failed_trial_simulation_is_rejected_not_fatal(problem, tmp_path, monkey
     cmd.plot.plot_history(tmp_path / "history.png", records)
 
 
+def test_frequency_scan_starts_mma_from_the_best_frequency(tmp_path):
+    """A fresh run scores the start design at evenly spread frequencies in one batch (recorded, and
+    counted in maxeval), and MMA's first evaluation is at the best of them."""
+    cfg = tiny_config(optimizer={"maxeval": 6, "max_shift_mm": 1.0, "frequency_scan": 4, "bounds": {"frequency_hz": [40.0, 120.0]}})
+    pb = problem_from_config(cfg)
+    hist = tmp_path / "history.jsonl"
+    res = optimize(pb, hist, progress=False)
+    records = load_history(hist)
+    scan = [r for r in records if r.get("scan")]
+    assert len(scan) == 4 and res.n_evaluations == 6 and len(records) == 6
+    f_scan = [pb.unpack(torch.tensor(r["x"]))[1].item() for r in scan]
+    assert f_scan == pytest.approx([40.0, 200.0 / 3, 280.0 / 3, 120.0])
+    best = min(scan, key=lambda r: r["cost_mm"])
+    assert records[4]["x"] == pytest.approx(best["x"])  # MMA starts there
+    # the batched scan equals a single run at that frequency, to the time discretisation (a batch's
+    # output times are the union of all its frequencies' sample times, which splits the steps differently)
+    single = _costs(pb, f=f_scan[2])
+    assert scan[2]["cost_mm"] == pytest.approx(float(single[0]), rel=1e-4)
+
+
 @pytest.mark.parametrize(
     "changes, message",
     [
@@ -206,6 +226,9 @@ def test_failed_trial_simulation_is_rejected_not_fatal(problem, tmp_path, monkey
         ({"optimizer": {"maxeval": 0}}, "maxeval"),
         ({"simulation": {"n_periods": 1}}, "n_periods"),
         ({"optimizer": {"colour": "red"}}, "unknown keys"),
+        ({"optimizer": {"frequency_scan": 1}}, "at least 2 frequencies"),
+        ({"optimizer": {"frequency_scan": 3}}, "leaves no evaluations"),
+        ({"optimizer": {"frequency_scan": 2, "maxeval": 5, "optimize_frequency": False}}, "needs optimize_frequency"),
     ],
 )
 def test_bad_input_clear_errors(changes, message):

@@ -221,6 +221,8 @@ def compare_with_baseline(checkpoint: Path, out: Path, n_episodes: int, grid: in
     meta_path = model_path.parent / "train.json"
     train = json.loads(meta_path.read_text()) if meta_path.exists() else {}
     env_opts = dict(train.get("env", {}))
+    # policies trained before the full model was the default name a gait map instead of a model
+    env_opts.setdefault("model", "map" if "gait_map_hash" in train else "full")
     algo = _algo_class(train.get("algorithm", "ppo"))
     model = algo.load(model_path, device="cpu")
     v_pol, t, x_pol, pol_fell = evaluate_policy_velocity(model, n_episodes, env_opts, seed)
