@@ -1,16 +1,18 @@
 """``metarobo/Walker-v0``: the metamaterial walker on a floor, steered by its actuator's (f, A).
 
-Reduced model (documented in docs/walker.md): the full floor model (metarobo.walker: 11 x 5 blocks,
-hinges, gravity, penalty floor, regularised friction; thousands of force evaluations per 20 ms) is
-tabulated once per design and floor as a *gait map*: for a grid of drive frequencies and
-amplitudes, the steady body velocity, the body tilt (mean and oscillation) and the foot's path
-relative to the body over the drive phase. The env integrates, per control period and for all
-sub-envs in one batched torch call,
+Two models of its dynamics (``model=``):
 
-* the drive phase: phi += 2 pi f dt (continuous across changes of f),
-* the body velocity as a first-order lag towards the map's steady velocity at the current (f, A),
-  v' = v_ss + (v - v_ss) exp(-dt / tau) (tau fitted to the full model's spin-ups), and x += mean v dt,
-* tilt = tilt_mean + tilt_amp sin(phi) and the foot from the map's Fourier series at phi.
+* ``"full"`` (default): the full floor model (metarobo.walker: 11 x 5 blocks, hinges, contact,
+  gravity, penalty floor, regularised friction, free strut) simulated over every control period for
+  all sub-envs in one batched native Verlet run, with the stage's own stroke
+  (:class:`envs.full_model.FullWalkerBatch`).
+* ``"map"``: a reduced model. The full model is tabulated once per design and floor as a *gait map*:
+  for a grid of drive frequencies and amplitudes, the steady body velocity, the body tilt (mean and
+  oscillation) and the foot's path relative to the body over the drive phase. The env integrates,
+  per control period and for all sub-envs in one batched torch call, the drive phase
+  (phi += 2 pi f dt), the body velocity as a first-order lag towards the map's steady velocity at
+  the current (f, A) (v' = v_ss + (v - v_ss) exp(-dt / tau), x += mean v dt), tilt = tilt_mean +
+  tilt_amp sin(phi) and the foot from the map's Fourier series at phi (:class:`WalkerBatch`).
 
 Action (float32 Box(-1, 1), shape (2,)): a0 -> frequency f = f_min + (a0 + 1)/2 (f_max - f_min) (Hz);
 a1 -> amplitude fraction u = (a1 + 1)/2 and A = A_min + u (A_lim(f) - A_min) (mm), A_lim(f) the
@@ -19,14 +21,15 @@ so every action is a feasible stage command. Out-of-range actions are clipped an
 (``info["n_clipped_actions"]``), non-finite entries replaced by 0 and counted.
 
 Observation (float32, shape (9,)), all from quantities a user can measure on the robot:
-0 forward body velocity / 10 mm/s; 1 body tilt / 0.01 rad; 2, 3 sin and cos of the drive phase;
+0 forward body velocity / 10 mm/s (full model: the mean over the last control period); 1 body tilt /
+0.01 rad; 2, 3 sin and cos of the drive phase;
 4 actuator stroke s / A_cap (s in mm, triangle wave); 5 frequency, 6 amplitude fraction, both
 rescaled to [-1, 1] as the action; 7, 8 foot displacement from the body's rest offset, x and y in mm.
 
 Reward (per step): forward velocity (mm/s, mean over the control period) minus
 ``smoothness_penalty`` * |a - a_prev|^2 (mm/s per unit action change squared) minus
-``fall_penalty`` (mm/s) on the step that terminates by falling. Termination: the map marks the
-current actuation as falling (|tilt| > 60 deg in the full model) or a non-finite state.
+``fall_penalty`` (mm/s) on the step that terminates by falling. Termination: the body tilts past
+60 deg (map: the map marks the current actuation as falling) or the state goes non-finite.
 Truncation: after ``episode_time_s``.
 """
 
@@ -51,7 +54,7 @@ from metarobo.walker import (
     floor_params,
 )
 
-__all__ = ["DEFAULT_CONFIG", "DEFAULT_MAP", "OBS_DIM", "WalkerBatch", "WalkerEnv", "WalkerSettings", "clip_actions", "load_gait_map", "make_spaces", "render_frame"]
+__all__ = ["DEFAULT_CONFIG", "DEFAULT_MAP", "MODELS", "OBS_DIM", "WalkerBatch", "WalkerEnv", "WalkerSettings", "clip_actions", "load_gait_map", "make_batch", "make_spaces", "render_frame"]
 
 _ROOT = Path(__file__).resolve().parents[1]
 #: the walker design the env uses by default (the path-optimised design on the floor)
@@ -267,9 +270,11 @@ class WalkerEnv(gym.Env):
         config: walker experiment config (YAML/TOML) with the design and strut; default
             experiments/walker_floor.yaml.
         floor: floor parameters overriding the config's (stiffness_n_mm, delta_mm, mu,
-            slip_velocity_mm_s, damping_n_s_mm); a new design or floor builds its gait map with
-            the full model once (minutes) and caches it.
+            slip_velocity_mm_s, damping_n_s_mm); with ``model="map"`` a new design or floor builds
+            its gait map with the full model once (minutes) and caches it.
         cache_dir: where built gait maps are cached (default ~/.cache/metarobo).
+        model: "full" (default: the floor model simulated every control period) or "map" (the
+            gait-map reduced model).
         **settings: fields of :class:`WalkerSettings` (control_period_s, episode_time_s, ...).
     """
 

@@ -359,7 +359,7 @@ class PathProblem:
             design, _, a = self.checked_unpack(torch.tensor(self.x0))
             f = self.f0[0] * torch.tensor(xf)
             ph = simulate_phases(self.scene.replace(design=design), f, a[0], self.conditions[0].target.n_points, self.sim.n_periods,
-                                 **self.sim.kwargs(self.step()))
+                                 n_keep=1, **self.sim.kwargs(self.step()))
             costs = COSTS[self.opt.cost](ph.last.to(torch.float64), self.targets[0], **self.opt.cost_options)
         wall = (time.perf_counter() - start) / n
         out = []

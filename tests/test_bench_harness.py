@@ -158,3 +158,15 @@ def test_memory_bench_tiny(tmp_path):
     assert all(r["note"].startswith("skipped") for r in rows[4:])
     assert rows[1]["grad_rel_diff_vs_autograd"] < 1e-8 and rows[2]["grad_rel_diff_vs_autograd"] < 1e-8
     assert "at 0.02 periods" in summary["recommendation"]
+
+
+def test_bench_walker_reports_native_times():
+    """``metarobo bench walker`` without the torch-path comparison (which takes minutes)."""
+    from metarobo import fused
+    from metarobo.bench_walker import walker_speed
+
+    if not fused.available():
+        pytest.skip("no C++ compiler / libmvec: the native library cannot build here")
+    res = walker_speed(repeats=1, torch_path=False, floor_time_s=0.01)
+    assert res["path_evaluation_native_s"] > 0 and res["floor_forward_native_s"] > 0
+    assert res["floor_forward_steps"] > 100 and "path_evaluation_torch_s" not in res

@@ -1,4 +1,4 @@
-"""``metarobo bench effects|speed|env|accuracy|scaling|memory``: benchmarks that write tables, never timed tests."""
+"""``metarobo bench effects|speed|env|walker|accuracy|scaling|memory``: benchmarks that write tables, never timed tests."""
 
 from __future__ import annotations
 
@@ -33,6 +33,11 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="the env's dynamics: the full floor model (default) or the gait map (reduced model)")
     v.add_argument("--json", action="store_true", help="print one JSON object")
     v.set_defaults(func=run_env)
+    w = bsub.add_parser("walker", help="walker path evaluation and floor run: native Verlet operator vs the torch path")
+    w.add_argument("--repeats", type=int, default=5, help="timed native calls (medians reported)")
+    w.add_argument("--native-only", action="store_true", help="skip the torch-path comparison (its path evaluation takes minutes)")
+    w.add_argument("--json", action="store_true", help="print one JSON object")
+    w.set_defaults(func=run_walker)
     register_harnesses(bsub)
 
 
@@ -63,6 +68,16 @@ def run_env(args: argparse.Namespace) -> int:
     from envs.bench import bench_env
 
     res = bench_env(n_envs=args.n_envs, n_steps=args.steps, control_period_s=args.control_period_s, model=args.model)
+    print(json.dumps(res) if args.json else "\n".join(f"{k}: {v}" for k, v in res.items()))
+    return 0
+
+
+def run_walker(args: argparse.Namespace) -> int:
+    from metarobo.bench_walker import walker_speed
+
+    if args.repeats < 1:
+        raise SystemExit("metarobo bench walker: --repeats must be at least 1")
+    res = walker_speed(repeats=args.repeats, torch_path=not args.native_only)
     print(json.dumps(res) if args.json else "\n".join(f"{k}: {v}" for k, v in res.items()))
     return 0
 
