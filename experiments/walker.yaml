@@ -11,7 +11,8 @@
 # moving parts are shared by the two metamaterials; each planar model carries half of them,
 # split equally over its two actuated blocks (actuator_mass is the per-metamaterial share, Mg):
 # 5 g per metamaterial (docs/walker.md).
-# `metarobo optimize experiments/walker.yaml --out DIR`: about 2 minutes on 2 cores (native strut adjoint).
+# `metarobo optimize experiments/walker.yaml --out DIR`: 26.74 -> 3.74 mm in 237 evaluations, about 1 minute on 2 cores
+# (native strut adjoint; docs/walker.md).
 grid: {n_cols: 11, n_rows: 5}
 design: {type: rotating_squares, angle_deg: 15, spacing_mm: 15, hinge_ratio: 0.15}
 material: {stiffness: static}

@@ -98,6 +98,20 @@ def test_design_that_cannot_stand_is_refused():
     assert check_stands(scene_from_config(_cfg()), t_settle_s=0.02)["tilt_deg"] < 1.0
 
 
+def test_env_refuses_a_design_that_cannot_stand(tmp_path):
+    """The full-model env settles the design at construction and names the problem."""
+    import yaml
+
+    from envs.walker import WalkerEnv
+
+    cfg = _cfg(n_cols=1, n_rows=3)
+    cfg["effects"][1] = {"type": "ground_damping", "zeta": 0.0}
+    path = tmp_path / "tower.yaml"
+    path.write_text(yaml.safe_dump(cfg))
+    with pytest.raises(ConfigError, match="cannot stand"):
+        WalkerEnv(config=path)
+
+
 def test_amplitude_limit_respects_the_stage():
     f = np.linspace(5.0, 40.0, 36)
     a = amplitude_limit_mm(f, 40.0, 3.0)
