@@ -20,13 +20,20 @@ import math
 
 import torch
 
+from envs.walker import OBS_BOUND
 from metarobo import adjoint as native
 from metarobo.errors import ConfigError
 from metarobo.integrate import DIVERGENCE_BOUND, integrate
 from metarobo.scene import Scene
 from metarobo.signals import StageStroke
 from metarobo.system import System
-from metarobo.walker import STAND_TILT_LIMIT_RAD, amplitude_limit_mm, body_state, check_stands, floor_scene
+from metarobo.walker import (
+    STAND_TILT_LIMIT_RAD,
+    amplitude_limit_mm,
+    body_state,
+    check_stands,
+    floor_scene,
+)
 
 __all__ = ["PUSH_MM_S", "SETTLE_S", "FullWalkerBatch"]
 
@@ -148,8 +155,6 @@ class FullWalkerBatch:
             self.s.forward * self.v / 10.0, self.tilt / 0.01, torch.sin(ph), torch.cos(ph), self.s_pos.float() / self.s.amplitude_cap_mm,
             self.a_prev[:, 0], self.a_prev[:, 1], self.foot[:, 0], self.foot[:, 1],
         ], -1)
-        from envs.walker import OBS_BOUND
-
         return torch.nan_to_num(obs, nan=0.0).clamp(-OBS_BOUND, OBS_BOUND)
 
     def step(self, a: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:

@@ -11,8 +11,8 @@
 # moving parts are shared by the two metamaterials; each planar model carries half of them,
 # split equally over its two actuated blocks (actuator_mass is the per-metamaterial share, Mg):
 # 5 g per metamaterial (docs/walker.md).
-# `metarobo optimize experiments/walker.yaml --out DIR`: 26.74 -> 3.74 mm in 237 evaluations, about 1 minute on 2 cores
-# (native strut adjoint; docs/walker.md).
+# `metarobo optimize experiments/walker.yaml --out DIR`: 26.6 -> 2.28 mm at 19.05 Hz in 1,091 evaluations, about 6 minutes
+# on 2 cores (native strut adjoint; docs/walker.md).
 grid: {n_cols: 11, n_rows: 5}
 design: {type: rotating_squares, angle_deg: 15, spacing_mm: 15, hinge_ratio: 0.15}
 material: {stiffness: static}
@@ -30,8 +30,9 @@ endeffector: lower_right
 target: {type: ellipse, ra_mm: 6.0, rb_mm: 3.0, direction: ccw, n_points: 51, phase0: 4.71238898038469}   # phase0 3 pi/2: best quarter offset for the start design
 simulation: {n_periods: 20, solver: verlet, cfl: 1.0, dtype: float64}   # cfl 1.0 (stable below 2); the 20th period: the limit cycle near the resonance (the 8th is not yet)
 optimizer:
-  maxeval: 600
-  frequency_scan: 31                 # score the start design at 31 frequencies over 10-25 Hz first; MMA starts from the best
+  maxeval: 1500
+  frequency_scan: 31                 # score the start design at 31 frequencies over 10-25 Hz first ...
+  scan_starts: 3                     # ... and run MMA from the 3 best of them in turn (MMA is local: outcomes differ by start)
   ftol_rel: 1.0e-6
   xtol_rel: 1.0e-6
   parametrisation: free_corners

@@ -1,12 +1,14 @@
 # Design for velocity (issue 5, beyond the thesis): start from the path-optimised walker
-# (envs/data/walker_design.npy, from `metarobo optimize experiments/walker.yaml`) on the floor
+# (envs/data/walker_path_design.npy, from `metarobo optimize experiments/walker.yaml`) on the floor
 # (gravity, penalty contact, friction; strut midpoint free) and let MMA move the corners (and f)
-# to maximise the mean forward (+x, the direction it walks) body velocity over the last 4 of 12 drive periods.
+# to maximise the mean forward (-x, the direction it walks) body velocity over the last 4 of 12 drive periods.
 # `metarobo optimize-velocity experiments/walker_velocity.yaml --out out/walker_velocity`.
-# The history's cost_mm column is then minus the velocity in mm/s.
+# The history's cost_mm column is then minus the velocity in mm/s. No frequency_scan here: on the floor the
+# mean velocity over a few periods is sensitive at the level of the time discretisation (docs/walker.md), so a
+# batched scan's values are not comparable with single runs.
 grid: {n_cols: 11, n_rows: 5}
-design: {type: file, path: ../envs/data/walker_design.npy}
-material: {stiffness: dynamic}
+design: {type: file, path: ../envs/data/walker_path_design.npy}
+material: {stiffness: static}   # as experiments/walker.yaml
 effects:
   - hinges
   - {type: ground_damping, zeta: 0.0186}
@@ -19,13 +21,13 @@ struts:
     block_b: top_middle
     pinned_midpoint: false
     actuator_mass: 5.0e-6
-    signal: {type: triangle, frequency_hz: 25.0, amplitude_mm: 2.0}   # the path optimum
+    signal: {type: triangle, frequency_hz: 19.0547, amplitude_mm: 2.0}   # the path optimum
 endeffector: lower_right
 target: {type: ellipse, ra_mm: 6.0, rb_mm: 3.0, direction: ccw, n_points: 24}   # only sets 24 samples per period
-velocity: {n_cycles: 4, forward: 1}         # +x: the direction this design walks on the floor (walker-floor)
+velocity: {n_cycles: 4, forward: -1}        # -x: the direction this design walks on the floor (walker-floor_path)
 simulation: {n_periods: 12, solver: verlet, cfl: 1.0, dtype: float64}
 optimizer:
-  maxeval: 12
+  maxeval: 150
   ftol_rel: 1.0e-6
   xtol_rel: 1.0e-6
   parametrisation: free_corners

@@ -22,11 +22,11 @@ gradients are those of the discrete solution, equal to autograd's to rounding
 It runs where it covers the scene exactly: CPU, float32/float64, the ``verlet`` solver, effects
 among hinges, contact and ground damping (each at most once), drive signals that evaluate on a
 vector of times; with the energy books (dissipated energy and actuator work, trapezoidal rule as in
-the torch path) only in runs that record no gradient. Runs that record no gradient and keep no books
-may also have the walker's world (``csrc/world.h``): gravity, the floor and its friction; struts
-(body-mounted actuators, pinned or free) run with and without a gradient (their reverse sweep is in
-``world.h`` too), not with the energy books. Friction and damped struts need a scene without driven
-DOFs. Elsewhere autograd through the steps runs.
+the torch path) only in runs that record no gradient. It also covers the walker's world
+(``csrc/world.h``): struts (body-mounted actuators, pinned or free), gravity,
+the floor and its friction, with and without a gradient (their reverse sweep is in ``world.h`` too),
+not with the energy books. Friction and damped struts need a scene without driven DOFs. Elsewhere
+autograd through the steps runs.
 ``METAROBO_FUSED=0`` turns it off with the other native kernels (:mod:`metarobo.fused`).
 """
 
@@ -62,8 +62,8 @@ def applies(system, solver: str, powers: bool, needs_grad: bool = False) -> bool
     if system.hinge_term() is None:
         return False
     kinds = [type(t) for t in system.terms]
-    allowed = _SUPPORTED + _WORLD if not (needs_grad or powers) else _SUPPORTED
-    if (powers and system.dofs.struts) or any(k not in allowed for k in kinds) or len(set(kinds)) != len(kinds):
+    world = bool(system.dofs.struts) or any(k in _WORLD for k in kinds)
+    if (powers and world) or any(k not in _SUPPORTED + _WORLD for k in kinds) or len(set(kinds)) != len(kinds):
         return False
     velocities = FloorFrictionTerm in kinds or (system.dofs.struts and GroundDampingTerm in kinds)
     if velocities and system.dofs.p_idx.numel():
@@ -182,12 +182,12 @@ _N_PARAMS = 12
 
 
 def _world_list(fixed, moving: list[torch.Tensor]) -> list[torch.Tensor]:
-    """The operators' world list from its fixed part (strut index, weight, floor, constants) and its
-    differentiable part (strut parameters, strut damping, strut signals); [] without a world."""
+    """The operators' world list from its fixed part (strut index, constants) and its differentiable
+    part (strut parameters, strut damping, strut signals, gravity weight, floor); [] without a world."""
     if fixed is None:
         return []
-    sidx, weight, floor, consts = fixed
-    return [sidx, *moving, weight, floor, consts]
+    sidx, consts = fixed
+    return [sidx, *moving, consts]
 
 
 def run(system, z0: torch.Tensor, p0: torch.Tensor, t_out: torch.Tensor, steps: list[int], hs: torch.Tensor, bound: float,
@@ -216,9 +216,9 @@ def run(system, z0: torch.Tensor, p0: torch.Tensor, t_out: torch.Tensor, steps: 
     contact = _term(system, ContactTerm)
     consts = (contact.c, contact.c - contact.m, contact.x_min) if contact else (0.0, 1.0, -1.0)
     world = _world(system, B, t_steps, t_steps - 0.5 * h_steps)
-    fixed = (world[0], world[4].detach(), world[5].detach(), world[6]) if world else None
+    fixed = (world[0], world[6]) if world else None
     meta = (steps_t, hs_d, system.hinges.contiguous(), _native_rows(system), system.dofs.p_idx.contiguous(),
             (*consts, bool(system.velocity_dependent)), float(bound), [b.detach() for b in books], fixed)
     zs, ps, bad, dw = _NativeVerlet.apply(meta, z0.T.contiguous(), p0.T.contiguous(), f0.T.contiguous(), presc, *_parameters(system, B),
-                                          *world[1:4])
+                                          *world[1:6])
     return zs.transpose(1, 2), ps.transpose(1, 2), int(bad), (dw[:, 0], dw[:, 1]) if powers else None

@@ -144,10 +144,18 @@ class OptimizerSettings:
     cost_options: dict = field(default_factory=dict)
     constraints: ConstraintSettings = ConstraintSettings()
     #: 0, or the number of drive frequencies (evenly over the frequency bounds) at which a fresh run
-    #: first scores the start design, in one batched simulation; MMA then starts from the best of
-    #: them. MMA is local, and the cost of a dynamic path has a basin per resonance: the scan picks
-    #: the basin. Its evaluations count towards maxeval and are in the history (``"scan": true``).
+    #: first scores the start design (besides its start frequency), in one batched simulation; MMA
+    #: then starts from the best of them. MMA is local, and the cost of a dynamic path has a basin per
+    #: resonance: the scan picks the basin. Its n + 1 evaluations count towards maxeval and are in
+    #: the history (``"scan": true``; the first is the start point). The batch's values equal single
+    #: runs' to the time discretisation (its output times are the union of all frequencies' sample
+    #: times): 1e-6 relative for path costs, but not for chaotic objectives such as the walker's
+    #: velocity on the floor.
     frequency_scan: int = 0
+    #: with ``frequency_scan``: MMA runs from this many of the scan's best points in turn (fresh
+    #: asymptotes each), each with an equal share of the evaluations left (a run that stops early
+    #: leaves the rest of its share to the next); the result is the best design of all of them
+    scan_starts: int = 1
 
     def __post_init__(self) -> None:
         if self.maxeval < 1:
@@ -156,7 +164,10 @@ class OptimizerSettings:
             raise ConfigError(f"optimizer.frequency_scan must be 0 (off) or at least 2 frequencies, got {self.frequency_scan}")
         if self.frequency_scan and not self.optimize_frequency:
             raise ConfigError("optimizer.frequency_scan needs optimize_frequency: true (the scan chooses MMA's start frequency)")
-        if self.frequency_scan >= self.maxeval:
+        if self.scan_starts < 1 or (self.scan_starts > 1 and self.scan_starts > self.frequency_scan):
+            raise ConfigError(f"optimizer.scan_starts must be at least 1 and, above 1, at most frequency_scan ({self.frequency_scan}),"
+                              f" got {self.scan_starts}")
+        if self.frequency_scan and self.frequency_scan + 1 >= self.maxeval:
             raise ConfigError(f"optimizer.frequency_scan ({self.frequency_scan}) leaves no evaluations of maxeval ({self.maxeval}) for MMA")
         if self.parametrisation not in PARAMETRISATIONS:
             raise ConfigError(f"optimizer.parametrisation must be one of {sorted(PARAMETRISATIONS)}, got {self.parametrisation!r}")
@@ -325,8 +336,12 @@ class PathProblem:
         n = self.conditions[0].target.n_points
         return simulate_phases(self.scene.replace(design=design), f, a, n, self.sim.n_periods, **self.sim.kwargs(self.step()))
 
+    #: the last periods the cost reads (a frequency scan outputs only those)
+    periods_scored: int = 1
+
     def costs(self, phases: PhaseSamples) -> torch.Tensor:
-        """Per-condition cost (C,) in mm of the last period."""
+        """Per-condition cost (C,) in mm of the last period (or one per batch element of a
+        single-condition scan)."""
         last = phases.last.to(torch.float64)
         return COSTS[self.opt.cost](last, self.targets, **self.opt.cost_options)
 
@@ -348,10 +363,13 @@ class PathProblem:
         return Evaluation(float(total.detach()), costs.detach().tolist(), per, grad, phases, time.perf_counter() - start)
 
     def frequency_scan(self, n: int) -> list[dict]:
-        """History records of the start design's cost (mm) at ``n`` frequencies evenly over the
-        frequency bounds, simulated in one batch without gradients (one condition only)."""
+        """History records of the start design's cost (:meth:`costs`: mm, or minus mm/s for the
+        walker's velocity) at its start frequency (simulated on its own, as a run without the scan
+        starts) and at ``n`` frequencies evenly over the frequency bounds (in one batch), without
+        gradients: n + 1 records, the start first (one condition only)."""
         if len(self.conditions) != 1:
             raise ConfigError("optimizer.frequency_scan works with one condition (the multi-gait search has its own start)")
+        first = self.evaluate(self.x0, gradient=False)  # the start point on its own: what a run without the scan reports
         start = time.perf_counter()
         i = self.n_geom
         xf = np.linspace(self.lower[i], self.upper[i], n)
@@ -359,14 +377,15 @@ class PathProblem:
             design, _, a = self.checked_unpack(torch.tensor(self.x0))
             f = self.f0[0] * torch.tensor(xf)
             ph = simulate_phases(self.scene.replace(design=design), f, a[0], self.conditions[0].target.n_points, self.sim.n_periods,
-                                 n_keep=1, **self.sim.kwargs(self.step()))
-            costs = COSTS[self.opt.cost](ph.last.to(torch.float64), self.targets[0], **self.opt.cost_options)
+                                 n_keep=self.periods_scored, **self.sim.kwargs(self.step()))
+            costs = self.costs(ph)
         wall = (time.perf_counter() - start) / n
-        out = []
+        out = [{"eval": 0, "cost_mm": first.cost_mm, "costs_mm": first.costs_mm, "violation": self.violation(self.x0),
+                "periodicity": first.periodicity, "wall_s": first.wall_s, "x": self.x0.tolist(), "scan": True}]
         for k in range(n):
             x = self.x0.copy()
             x[i] = xf[k]
-            out.append({"eval": k, "cost_mm": float(costs[k]), "costs_mm": [float(costs[k])], "violation": self.violation(x),
+            out.append({"eval": k + 1, "cost_mm": float(costs[k]), "costs_mm": [float(costs[k])], "violation": self.violation(x),
                         "periodicity": None, "wall_s": wall, "x": x.tolist(), "scan": True})
         return out
 
@@ -543,23 +562,20 @@ def optimize(
     x_start = np.asarray(_best(records, tol)["x"], dtype=float) if records else problem.x0.copy()
     if x_start.size != problem.size:
         raise ConfigError(f"{history_path}: recorded design vectors have {x_start.size} entries but this problem has {problem.size}")
+    starts = [x_start]
     if not records and problem.opt.frequency_scan:
         records = problem.frequency_scan(problem.opt.frequency_scan)
         append_history(history_path, records)
-        x_start = np.asarray(_best(records, tol)["x"], dtype=float)
-    x_start = np.clip(x_start, problem.lower, problem.upper)
+        ranked = sorted((r for r in records[1:] if r["violation"] <= tol), key=lambda r: r["cost_mm"])
+        starts = [np.asarray(r["x"], dtype=float) for r in ranked[: problem.opt.scan_starts]] or [np.asarray(_best(records, tol)["x"])]
+    starts = [np.clip(x, problem.lower, problem.upper) for x in starts]
     remaining = problem.opt.maxeval - len(records)
     state: dict = {"error": None, "wall": sum(r["wall_s"] for r in records)}
     if remaining <= 0:
         return _result(records, state["wall"], "maxeval reached (resumed run had nothing left to do)", problem)
 
-    opt = nlopt.opt(nlopt.LD_MMA, problem.size)
-    opt.set_lower_bounds(problem.lower)
-    opt.set_upper_bounds(problem.upper)
-    opt.set_maxeval(remaining)
-    opt.set_ftol_rel(problem.opt.ftol_rel)
-    opt.set_xtol_rel(problem.opt.xtol_rel)
     bar = tqdm(total=remaining, desc="optimize", unit="eval", disable=not progress, dynamic_ncols=True)
+    opt = None  # the MMA run in progress
 
     def record(rec: dict) -> None:
         records.append(rec)
@@ -598,6 +614,8 @@ def optimize(
             viol = problem.violation(x)
             rec = {"eval": len(records), "cost_mm": ev.cost_mm, "costs_mm": ev.costs_mm, "violation": viol,
                    "periodicity": ev.periodicity, "wall_s": ev.wall_s, "x": x.tolist()}
+            if len(starts) > 1:
+                rec["start"] = state["start"]
             record(rec)
             bar.set_postfix(cost_mm=f"{ev.cost_mm:.4g}", viol=f"{viol:.2g}", s_per_eval=f"{ev.wall_s:.2f}")
             if callback is not None:
@@ -612,22 +630,49 @@ def optimize(
         if grad.size:
             grad[:] = jac
 
-    opt.set_min_objective(objective)
-    if problem.constraint_names:
-        opt.add_inequality_mconstraint(constraints, [tol] * len(problem.constraint_names))
-    reason = "forced stop"
+    def run_mma(x0: np.ndarray, budget: int) -> str:
+        nonlocal opt
+        opt = nlopt.opt(nlopt.LD_MMA, problem.size)
+        opt.set_lower_bounds(problem.lower)
+        opt.set_upper_bounds(problem.upper)
+        opt.set_maxeval(budget)
+        opt.set_ftol_rel(problem.opt.ftol_rel)
+        opt.set_xtol_rel(problem.opt.xtol_rel)
+        opt.set_min_objective(objective)
+        if problem.constraint_names:
+            opt.add_inequality_mconstraint(constraints, [tol] * len(problem.constraint_names))
+        try:
+            opt.optimize(x0)
+            return _REASONS.get(opt.last_optimize_result(), str(opt.last_optimize_result()))
+        except nlopt.ForcedStop:
+            return "forced stop"
+        except KeyboardInterrupt as exc:  # Ctrl-C outside the objective (in NLopt or a constraint)
+            state["error"] = state["error"] or exc
+        except Exception:
+            if state["error"] is None:
+                raise
+        return "forced stop"
+
+    reasons = []
     try:
-        opt.optimize(x_start)
-        reason = _REASONS.get(opt.last_optimize_result(), str(opt.last_optimize_result()))
-    except nlopt.ForcedStop:
-        pass
-    except KeyboardInterrupt as exc:  # Ctrl-C outside the objective (in NLopt or a constraint)
-        state["error"] = state["error"] or exc
-    except Exception:
-        if state["error"] is None:
-            raise
+        for j, x0 in enumerate(starts):
+            state["start"] = j
+            budget = (problem.opt.maxeval - len(records)) // (len(starts) - j)
+            if budget < 1 or state["error"] is not None:
+                break
+            reasons.append(run_mma(x0, budget))
+            if isinstance(state["error"], DesignError) and j + 1 < len(starts) and records:
+                # an invalid proposed design ends this start only; the next one begins afresh
+                reasons[-1] = f"stopped: MMA proposed an invalid design ({state['error']})"
+                state["error"] = None
     finally:
         bar.close()
+    if not reasons:
+        reason = "forced stop"
+    elif len(reasons) == 1:
+        reason = reasons[0]
+    else:
+        reason = f"{len(reasons)} MMA starts: " + ", ".join(reasons)
     err = state["error"]
     if isinstance(err, KeyboardInterrupt):
         reason = "interrupted (Ctrl-C)"

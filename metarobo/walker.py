@@ -138,6 +138,10 @@ class VelocityProblem(PathProblem):
         self.__dict__.update(problem.__dict__)
         self.n_cycles, self.forward = int(n_cycles), float(forward)
 
+    @property
+    def periods_scored(self) -> int:  # type: ignore[override]
+        return self.n_cycles + 1
+
     def costs(self, phases: PhaseSamples) -> torch.Tensor:
         """Minus the forward velocity (C,) mm/s, with the first-order shift of the sampled times
         when the frequency carries a gradient (as for the endeffector samples)."""

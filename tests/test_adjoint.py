@@ -12,6 +12,7 @@ from metarobo import adjoint, fused
 from metarobo.actuation import PrescribedMotion, Strut
 from metarobo.effects import Floor, FloorFriction, Gravity
 from metarobo.errors import SimulationError
+from metarobo.scene import load_config, scene_from_config
 from metarobo.signals import RaisedCosine, Sampled
 from metarobo.simulate import simulate
 from metarobo.system import System
@@ -41,10 +42,10 @@ def _leaves(batch=1, effects=None, amp=2.0, signal=None, seed=0, contact=None):
     return scene, leaves
 
 
-def _value_and_grads(scene_fn, leaves, native, **kw):
+def _value_and_grads(scene_fn, leaves, native, t_end=T_END, **kw):
     for x in leaves:
         x.grad = None
-    tr = simulate(scene_fn(), T_END, n_out=9, energy=False, native=native, **kw)
+    tr = simulate(scene_fn(), t_end, n_out=9, energy=False, native=native, **kw)
     loss = (tr.endeffector_path() ** 2).sum() + tr.q[..., 2].square().sum()
     loss.backward()
     return tr, [None if x.grad is None else x.grad.clone() for x in leaves]
@@ -121,10 +122,10 @@ def test_scenes_it_does_not_cover_keep_the_torch_path():
     assert adjoint.applies(System(sc), "verlet", True)  # energy books without a gradient
     assert not adjoint.applies(System(sc), "verlet", True, needs_grad=True)
     assert not adjoint.applies(System(sc), "euler", False)
-    # gravity and the floor only in forward runs without the energy books; struts also with a gradient
+    # the world (gravity, floor, struts) with and without a gradient, never with the energy books
     heavy = System(sc.replace(effects=(*sc.effects, Gravity())))
     assert adjoint.applies(heavy, "verlet", False) and not adjoint.applies(heavy, "verlet", True)
-    assert not adjoint.applies(heavy, "verlet", False, needs_grad=True)
+    assert adjoint.applies(heavy, "verlet", False, needs_grad=True)
     strut = System(sc.replace(struts=(Strut(5, 6, RaisedCosine(20.0, 0.5)),), drives=()))
     assert adjoint.applies(strut, "verlet", False) and adjoint.applies(strut, "verlet", False, needs_grad=True)
     assert not adjoint.applies(strut, "verlet", True)  # no books with struts
@@ -209,7 +210,6 @@ def _walker(pinned: bool, batch: int = 1):
     """The walker on the floor (free strut) or in the optimisation model (pinned strut, no floor),
     with per-walker drive frequencies."""
     from metarobo.paths import with_actuation
-    from metarobo.scene import load_config, scene_from_config
     from metarobo.walker import floor_scene, free_scene
 
     sc = scene_from_config(load_config(Path(__file__).resolve().parents[1] / "experiments" / "walker_floor.yaml"))
@@ -245,7 +245,6 @@ def test_strut_gradients_equal_autograd(pinned):
     import dataclasses
 
     from metarobo.paths import with_actuation
-    from metarobo.scene import load_config, scene_from_config
 
     base = scene_from_config(load_config(Path(__file__).resolve().parents[1] / "experiments" / "walker.yaml"))
     base = base.replace(struts=tuple(dataclasses.replace(st, pinned_midpoint=pinned) for st in base.struts))
@@ -262,13 +261,21 @@ def test_strut_gradients_equal_autograd(pinned):
         torch.set_num_threads(threads)
 
 
-def test_floor_gradients_keep_autograd():
-    """Gravity, floor and friction have no reverse sweep: a run that records a gradient goes through
-    the torch path."""
+def test_floor_gradients_equal_autograd():
+    """The floor's reverse sweep (csrc/world.h: penalty force, normal damping, regularised friction,
+    gravity): gradients w.r.t. corners, f and A of the walker on the floor, corners in contact and
+    sliding, equal autograd's; batch of 2 over two threads."""
     from metarobo.paths import with_actuation
+    from metarobo.walker import floor_scene
 
-    f = torch.tensor(25.0, dtype=torch.float64, requires_grad=True)
-    tr = simulate(with_actuation(_walker(False), f, 2.0), 0.002, n_out=3, energy=False, max_energy_error=None)
-    assert not tr.diagnostics["native"]
-    tr.q.sum().backward()
-    assert f.grad is not None and torch.isfinite(f.grad)
+    base = floor_scene(scene_from_config(load_config(Path(__file__).resolve().parents[1] / "experiments" / "walker_floor.yaml")))
+    corners = base.design.corners.clone().requires_grad_(True)
+    f = torch.tensor([22.0, 25.0], dtype=torch.float64, requires_grad=True)
+    a = torch.tensor(2.0, dtype=torch.float64, requires_grad=True)
+    scene_fn = lambda: with_actuation(base.replace(design=base.design.with_corners(corners)), f, a)
+    threads = torch.get_num_threads()
+    try:
+        torch.set_num_threads(2)
+        _compare(scene_fn, [corners, f, a], cfl=1.0, max_energy_error=None, t_end=0.03)
+    finally:
+        torch.set_num_threads(threads)

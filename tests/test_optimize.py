@@ -203,15 +203,24 @@ def test_frequency_scan_starts_mma_from_the_best_frequency(tmp_path):
     res = optimize(pb, hist, progress=False)
     records = load_history(hist)
     scan = [r for r in records if r.get("scan")]
-    assert len(scan) == 4 and res.n_evaluations == 6 and len(records) == 6
+    assert len(scan) == 5 and res.n_evaluations == 6 and len(records) == 6
     f_scan = [pb.unpack(torch.tensor(r["x"]))[1].item() for r in scan]
-    assert f_scan == pytest.approx([40.0, 200.0 / 3, 280.0 / 3, 120.0])
+    assert f_scan == pytest.approx([80.0, 40.0, 200.0 / 3, 280.0 / 3, 120.0])  # the start point first
+    assert res.cost_initial_mm == scan[0]["cost_mm"]
     best = min(scan, key=lambda r: r["cost_mm"])
-    assert records[4]["x"] == pytest.approx(best["x"])  # MMA starts there
+    assert records[5]["x"] == pytest.approx(best["x"])  # MMA starts there
+    # several starts: MMA from the two best scan points in turn, each with its share of the budget
+    cfg["optimizer"] = {**cfg["optimizer"], "maxeval": 11, "scan_starts": 2}
+    res2 = optimize(problem_from_config(cfg), tmp_path / "two.jsonl", progress=False)
+    recs2 = load_history(tmp_path / "two.jsonl")
+    ranked = sorted(scan[1:], key=lambda r: r["cost_mm"])
+    firsts = [next(r for r in recs2 if r.get("start") == j) for j in (0, 1)]
+    assert [f["x"] for f in firsts] == [pytest.approx(ranked[0]["x"]), pytest.approx(ranked[1]["x"])]
+    assert res2.n_evaluations <= 11 and res2.cost_best_mm == min(r["cost_mm"] for r in recs2 if r["violation"] <= pb.opt.constraints.tol)
     # the batched scan equals a single run at that frequency, to the time discretisation (a batch's
     # output times are the union of all its frequencies' sample times, which splits the steps differently)
-    single = _costs(pb, f=f_scan[2])
-    assert scan[2]["cost_mm"] == pytest.approx(float(single[0]), rel=1e-4)
+    single = _costs(pb, f=f_scan[3])
+    assert scan[3]["cost_mm"] == pytest.approx(float(single[0]), rel=1e-4)
 
 
 @pytest.mark.parametrize(
@@ -227,7 +236,8 @@ def test_frequency_scan_starts_mma_from_the_best_frequency(tmp_path):
         ({"simulation": {"n_periods": 1}}, "n_periods"),
         ({"optimizer": {"colour": "red"}}, "unknown keys"),
         ({"optimizer": {"frequency_scan": 1}}, "at least 2 frequencies"),
-        ({"optimizer": {"frequency_scan": 3}}, "leaves no evaluations"),
+        ({"optimizer": {"frequency_scan": 2}}, "leaves no evaluations"),
+        ({"optimizer": {"frequency_scan": 2, "maxeval": 9, "scan_starts": 3}}, "scan_starts"),
         ({"optimizer": {"frequency_scan": 2, "maxeval": 5, "optimize_frequency": False}}, "needs optimize_frequency"),
     ],
 )

@@ -543,6 +543,7 @@ void attach_world(Model<T>& M, at::TensorList world, int64_t total_steps) {
   W.last_F.assign(4 * S * B, T(0));
   W.g_rows_pp.assign((M.R - 3 * M.n) * B, T(0));
   W.g_e.assign(2 * S * B, T(0));
+  W.g_V.assign(3 * M.n * B, T(0));
 }
 
 void check_schedule(const at::Tensor& steps, const at::Tensor& hs, const at::Tensor& presc, int64_t np, int64_t B,
@@ -684,7 +685,7 @@ std::vector<at::Tensor> adjoint_designs(const at::Tensor& zs, const at::Tensor& 
   for (const auto& p : params) grads.push_back(at::zeros(p.sizes(), p.options()));
   const size_t g_world = grads.size();
   if (!world.empty())
-    for (int i : {1, 2, 3}) grads.push_back(at::zeros(world[i].sizes(), world[i].options()));
+    for (int i : {1, 2, 3, 4, 5}) grads.push_back(at::zeros(world[i].sizes(), world[i].options()));
   by_dtype(dt, [&](auto zero) {
     using T = decltype(zero);
     Model<T> M = make_model<T>(hinges, params, free_idx, p_idx, cutoff, width, x_min, predict, B, world_rows(world));
@@ -693,12 +694,14 @@ std::vector<at::Tensor> adjoint_designs(const at::Tensor& zs, const at::Tensor& 
     for (int64_t k = 0; k < K; ++k) n_steps += steps.data_ptr<int64_t>()[k];
     attach_world(M, world, n_steps);
     const auto& W = M.world;
-    TORCH_CHECK(!W.weight && !W.floor, "metarobo::verlet_adjoint: no reverse sweep with gravity or the floor");
     const int64_t SB = 4 * W.S * B, sg_step = 3 * W.S * B;
     const T* sg = W.S ? world[3].data_ptr<T>() : nullptr;
-    T* gsprm = W.S ? grads[g_world].template data_ptr<T>() : nullptr;
-    T* gsdamp = W.S && W.sdamp ? grads[g_world + 1].template data_ptr<T>() : nullptr;
-    T* gssig = W.S ? grads[g_world + 2].template data_ptr<T>() : nullptr;
+    auto world_grad = [&](size_t i, bool on) { return on ? grads[g_world + i].template data_ptr<T>() : nullptr; };
+    T* gsprm = world_grad(0, W.S);
+    T* gsdamp = world_grad(1, W.S && W.sdamp);
+    T* gssig = world_grad(2, W.S);
+    T* gweight = world_grad(3, W.weight != nullptr);
+    T* gfloor = world_grad(4, W.floor != nullptr);
     const int64_t RB = M.R * B, N = nz * B, np = M.np;
     // damping and mass cotangents accumulate in the full layout, gathered at the end
     std::vector<T> gcz_full(RB, T(0)), gm_full(RB, T(0));
@@ -754,13 +757,20 @@ std::vector<at::Tensor> adjoint_designs(const at::Tensor& zs, const at::Tensor& 
         // f_i = F(q_i, p_pred): state rows take the free rows of (dF/dq)^T gf, driven rows go to the
         // prescribed values; the struts' generalised forces seed their derived rows first
         const T* seeds = gf.data();
+        const T* rVi = rV.data() + i * SB;
+        if (W.any()) W.begin_vjp(ppi, inv_m, M.free_idx, M.nz, rVi);
         if (W.S) {
           std::copy(gf.begin(), gf.end(), ws.begin());
-          W.reduce_vjp(qi, ppi, sgi, rF.data() + i * SB, rV.data() + i * SB, gf.data(), ws.data(), gsprm, gsdamp, gsgi);
+          W.reduce_vjp(qi, sgi, rF.data() + i * SB, rVi, gf.data(), ws.data(), gsprm, gsdamp, gsgi);
           seeds = ws.data();
         }
-        force_vjp(M, S, qi, ppi, seeds, G);
-        if (W.S) W.place_vjp(qi, sgi, S.gq.data(), S.gpp.data(), gsprm, gsgi);
+        force_vjp(M, S, qi, ppi, seeds, G);  // leaves the half angles of q_i in S.cs
+        if (W.any()) {
+          W.forces_vjp(qi, S.cs.data(), M.prm.arms0, seeds, M.seeded.data(), S.gq.data(), G.arms0, G.centroids, gweight, gfloor,
+                       M.prm.centroids);
+          if (W.velocities) W.velocity_vjp(ppi, inv_m, M.free_idx, M.nz, S.gpp.data(), gm_full.data());
+        }
+        if (W.S) W.place_vjp(qi, ppi, sgi, S.gq.data(), S.gpp.data(), gsprm, gsgi);
         for (int64_t r = 0; r < M.R; ++r)
           if (M.free_row[r])
             for (int64_t b = 0; b < B; ++b) gz[r * B + b] += S.gq[r * B + b];
