@@ -29,7 +29,6 @@ from metarobo.signals import StageStroke
 from metarobo.system import System
 from metarobo.walker import (
     STAND_TILT_LIMIT_RAD,
-    amplitude_limit_mm,
     body_state,
     check_stands,
     floor_scene,
@@ -85,8 +84,6 @@ class FullWalkerBatch:
         self.a_prev = torch.zeros(n, 2)
         self.steps = torch.zeros(n, dtype=torch.int64)
         self.f_hz, self.amp_mm, self.u = torch.zeros(n), torch.zeros(n), torch.zeros(n)
-        f_lo, f_hi = settings.frequency_range_hz
-        self.f_lo, self.f_span = float(f_lo), float(f_hi - f_lo)
         self.s_pos, self.s_dir = zeros.clone(), zeros + 1  # stroke position (mm) and direction
 
     # --- the model
@@ -121,10 +118,7 @@ class FullWalkerBatch:
 
     # --- actuation
     def _actuation(self, a: torch.Tensor) -> None:
-        self.f_hz = self.f_lo + 0.5 * (a[:, 0] + 1) * self.f_span
-        self.u = 0.5 * (a[:, 1] + 1)
-        a_lim = amplitude_limit_mm(self.f_hz, self.s.moving_mass_g, self.s.amplitude_cap_mm)
-        self.amp_mm = self.s.amplitude_min_mm + self.u * (a_lim - self.s.amplitude_min_mm)
+        self.f_hz, self.u, self.amp_mm = self.s.actuation(a)
 
     def phase(self) -> torch.Tensor:
         """Drive phase (rad) of the stroke: position s = A tri(phase), rising for phase in

@@ -99,6 +99,16 @@ class WalkerSettings:
     def max_steps(self) -> int:
         return round(self.episode_time_s / self.control_period_s)
 
+    def actuation(self, a: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Frequency f (Hz), amplitude fraction u and amplitude A (mm) of actions ``a`` (B, 2) in
+        [-1, 1]: f over ``frequency_range_hz``, A = A_min + u (A_lim(f) - A_min) inside the stage's
+        envelope for the moving mass."""
+        lo, hi = self.frequency_range_hz
+        f = lo + 0.5 * (a[:, 0] + 1) * (hi - lo)
+        u = 0.5 * (a[:, 1] + 1)
+        a_lim = amplitude_limit_mm(f, self.moving_mass_g, self.amplitude_cap_mm)
+        return f, u, self.amplitude_min_mm + u * (a_lim - self.amplitude_min_mm)
+
 
 def load_gait_map(config: str | Path | None = None, floor: dict | None = None, settings: WalkerSettings = WalkerSettings(),
                   cache_dir: str | Path | None = None) -> tuple[GaitMap, object]:
@@ -186,8 +196,6 @@ class WalkerBatch:
         self.steps = torch.zeros(n, dtype=torch.int64)
         self.lut = self._sample(torch.zeros(n), torch.zeros(n))
         self.f_hz, self.amp_mm, self.u = torch.zeros(n), torch.zeros(n), torch.zeros(n)
-        f_lo, f_hi = settings.frequency_range_hz
-        self.f_lo, self.f_span = float(f_lo), float(f_hi - f_lo)
 
     # --- map lookup
     def _sample(self, f: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
@@ -200,10 +208,7 @@ class WalkerBatch:
         return (t[i, j] * (1 - wf) + t[i + 1, j] * wf) * (1 - wu) + (t[i, j + 1] * (1 - wf) + t[i + 1, j + 1] * wf) * wu
 
     def _actuation(self, a: torch.Tensor) -> None:
-        self.f_hz = self.f_lo + 0.5 * (a[:, 0] + 1) * self.f_span
-        self.u = 0.5 * (a[:, 1] + 1)
-        a_lim = amplitude_limit_mm(self.f_hz, self.s.moving_mass_g, self.s.amplitude_cap_mm)
-        self.amp_mm = self.s.amplitude_min_mm + self.u * (a_lim - self.s.amplitude_min_mm)
+        self.f_hz, self.u, self.amp_mm = self.s.actuation(a)
 
     # --- state
     def reset(self, idx: torch.Tensor, phase: torch.Tensor, action: torch.Tensor) -> None:

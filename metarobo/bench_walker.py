@@ -19,14 +19,15 @@ __all__ = ["walker_speed"]
 _EXPERIMENTS = Path(__file__).resolve().parents[1] / "experiments"
 
 
-def _median_s(fn, repeats: int) -> float:
-    fn()  # warm-up: the library build, omega_max, lazy imports
+def _median_s(fn, repeats: int):
+    """(median wall time (s) of ``repeats`` calls after a warm-up, the last call's result)."""
+    result = fn()  # warm-up: the library build, omega_max, lazy imports
     times = []
     for _ in range(repeats):
         start = time.perf_counter()
-        fn()
+        result = fn()
         times.append(time.perf_counter() - start)
-    return statistics.median(times)
+    return statistics.median(times), result
 
 
 def walker_speed(repeats: int = 5, torch_path: bool = True, floor_time_s: float = 0.2) -> dict:
@@ -41,16 +42,14 @@ def walker_speed(repeats: int = 5, torch_path: bool = True, floor_time_s: float 
     out: dict = {"threads": torch.get_num_threads(), "repeats": repeats}
     problem = problem_from_config(load_config(_EXPERIMENTS / "walker.yaml"))
     x = problem.x0.copy()
-    out["path_evaluation_native_s"] = _median_s(lambda: problem.evaluate(x, gradient=True), repeats)
+    out["path_evaluation_native_s"], native_eval = _median_s(lambda: problem.evaluate(x, gradient=True), repeats)
     floor = scene_from_config(load_config(_EXPERIMENTS / "walker_floor.yaml"))
     kw = {"cfl": 1.0, "dtype": torch.float32, "energy": False, "max_energy_error": None, "n_out": 11}
     run = lambda native: simulate(floor, floor_time_s, native=native, **kw)
-    out["floor_forward_native_s"] = _median_s(lambda: run(True), repeats)
-    out["floor_forward_steps"] = run(True).diagnostics["n_steps"]
+    out["floor_forward_native_s"], native_traj = _median_s(lambda: run(True), repeats)
+    out["floor_forward_steps"] = native_traj.diagnostics["n_steps"]
     out["floor_simulated_s"] = floor_time_s
     if torch_path:
-        native_eval = problem.evaluate(x, gradient=True)
-        native_traj = run(True)
         fused.set_enabled(False)
         try:
             start = time.perf_counter()

@@ -857,6 +857,23 @@ std::vector<at::Tensor> join(const std::vector<std::vector<at::Tensor>>& parts) 
   return out;
 }
 
+// The world's batch-last tensors (world[1..5]) appended to a batch to cut into thread groups; how many.
+size_t append_world(std::vector<at::Tensor>& batched, at::TensorList world) {
+  if (world.empty()) return 0;
+  batched.insert(batched.end(), world.begin() + 1, world.begin() + 6);
+  return 5;
+}
+
+// A thread group's world: the shared index and constants around its columns of the batch-last
+// tensors, which start at t[first] ([] without a world).
+std::vector<at::Tensor> group_world(at::TensorList world, const std::vector<at::Tensor>& t, size_t first) {
+  if (world.empty()) return {};
+  std::vector<at::Tensor> w{world[0]};
+  w.insert(w.end(), t.begin() + first, t.begin() + first + 5);
+  w.push_back(world[6]);
+  return w;
+}
+
 RunResult verlet_run_op(const at::Tensor& z0, const at::Tensor& p0, const at::Tensor& f0, const at::Tensor& steps,
                         const at::Tensor& hs, const at::Tensor& presc, const at::Tensor& hinges, at::TensorList params,
                         const at::Tensor& free_idx, const at::Tensor& p_idx, double cutoff, double width, double x_min,
@@ -871,20 +888,14 @@ RunResult verlet_run_op(const at::Tensor& z0, const at::Tensor& p0, const at::Te
   std::vector<at::Tensor> batched(params.begin(), params.end());
   batched.insert(batched.end(), {z0, p0, f0, presc});
   batched.insert(batched.end(), books.begin(), books.end());
-  const size_t n_world = world.empty() ? 0 : 5;  // its batch-last tensors: world[1..5]
-  if (n_world) batched.insert(batched.end(), world.begin() + 1, world.begin() + 6);
+  append_world(batched, world);
   const auto in = cut(gs, batched);
   std::vector<std::vector<at::Tensor>> out(gs.size());
   std::vector<int64_t> bad(gs.size(), -1);
   in_parallel(gs.size(), [&](size_t i) {
     const auto& t = in[i];
     const size_t nb = books.size();
-    std::vector<at::Tensor> w;
-    if (n_world) {
-      w.push_back(world[0]);
-      w.insert(w.end(), t.begin() + kParams + 4 + nb, t.begin() + kParams + 4 + nb + n_world);
-      w.push_back(world[6]);
-    }
+    const auto w = group_world(world, t, kParams + 4 + nb);
     auto [z, p, f, b, dw] = run_designs(t[kParams], t[kParams + 1], t[kParams + 2], steps, hs, t[kParams + 3], hinges,
                                         at::TensorList(t).slice(0, kParams), free_idx, p_idx, cutoff, width, x_min, predict,
                                         bound, at::TensorList(t).slice(kParams + 4, nb), w);
@@ -916,18 +927,12 @@ std::vector<at::Tensor> verlet_adjoint_op(const at::Tensor& zs, const at::Tensor
                            world);
   std::vector<at::Tensor> batched(params.begin(), params.end());
   batched.insert(batched.end(), {zs, ps, fs, gzs, gps, presc});
-  const size_t n_world = world.empty() ? 0 : 5;  // its batch-last tensors: world[1..5]
-  if (n_world) batched.insert(batched.end(), world.begin() + 1, world.begin() + 6);
+  append_world(batched, world);
   const auto in = cut(gs, batched);
   std::vector<std::vector<at::Tensor>> out(gs.size());
   in_parallel(gs.size(), [&](size_t i) {
     const auto& t = in[i];
-    std::vector<at::Tensor> w;
-    if (n_world) {
-      w.push_back(world[0]);
-      w.insert(w.end(), t.begin() + kParams + 6, t.begin() + kParams + 6 + n_world);
-      w.push_back(world[6]);
-    }
+    const auto w = group_world(world, t, kParams + 6);
     out[i] = adjoint_designs(t[kParams], t[kParams + 1], t[kParams + 2], t[kParams + 3], t[kParams + 4], steps, hs,
                              t[kParams + 5], hinges, at::TensorList(t).slice(0, kParams), free_idx, p_idx, cutoff, width,
                              x_min, predict, w);
