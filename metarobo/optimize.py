@@ -389,6 +389,26 @@ class PathProblem:
                         "periodicity": None, "wall_s": wall, "x": x.tolist(), "scan": True})
         return out
 
+    def verify(self, x: np.ndarray) -> dict:
+        """Checks of a result ``x`` that the optimisation itself does not make: the limit cycle
+        (largest distance, mm, between a sample of the scored period and the same phase one period
+        earlier), the cost (mm) re-simulated at half the step, and the lowest natural frequency (Hz)
+        of the design at rest with its clamps and drives held."""
+        with torch.no_grad():
+            design, f, a = self.unpack(torch.as_tensor(np.asarray(x, dtype=float)))
+            scene = self.scene.replace(design=design)
+            n = self.conditions[0].target.n_points
+            runs = {}
+            for name, dt in (("step", self.step()), ("half_step", self.step() / 2)):
+                ph = simulate_phases(scene, f, a, n, self.sim.n_periods, n_keep=2, **self.sim.kwargs(dt))
+                runs[name] = ph
+            drift = (runs["step"].samples[..., -1, :, :] - runs["step"].samples[..., -2, :, :]).norm(dim=-1).amax(-1)
+            cost, cost_half = ((self.weights * self.costs(runs[k])).sum() for k in ("step", "half_step"))
+            modes = System(scene, dtype=torch.float64).natural_frequencies_hz(1)[0]
+        return {"periodicity_max_mm": float(drift.max()), "cost_mm": float(cost), "cost_half_step_mm": float(cost_half),
+                "cost_change_half_step_mm": float(cost_half - cost), "dt_s": self.step(),
+                "first_natural_frequency_hz": float(modes[0])}
+
     # --- constraints
     def _constraint_names(self) -> list[str]:
         c = self.opt.constraints
@@ -541,6 +561,8 @@ def optimize(
     resume: bool = False,
     progress: bool = True,
     callback: Callable[[int, Evaluation], None] | None = None,
+    x0: np.ndarray | None = None,
+    label: str = "optimize",
 ) -> OptimizationResult:
     """Run NLopt LD_MMA on ``problem`` until ``maxeval`` evaluations (counted over resumed runs),
     ``ftol_rel`` or ``xtol_rel``. Every evaluation is appended to ``history_path`` (JSON lines);
@@ -549,7 +571,9 @@ def optimize(
     DesignError, named in ``stop_reason``). A trial point whose simulation fails (SimulationError,
     after a successful first evaluation) is recorded with ``cost_mm: null`` and its message and
     reported to MMA as ``_FAILED_COST_FACTOR`` x the largest recorded cost, which makes MMA
-    shorten the step; any other exception raised in an evaluation reaches the caller unchanged."""
+    shorten the step; any other exception raised in an evaluation reaches the caller unchanged.
+    ``x0`` (scaled vector) replaces the problem's start point of a fresh run; ``label`` names the
+    progress bar."""
     import nlopt
     from tqdm import tqdm
 
@@ -559,7 +583,8 @@ def optimize(
     if not resume:
         history_path.write_text("")
     tol = problem.opt.constraints.tol
-    x_start = np.asarray(_best(records, tol)["x"], dtype=float) if records else problem.x0.copy()
+    fresh = problem.x0.copy() if x0 is None else np.asarray(x0, dtype=float).copy()
+    x_start = np.asarray(_best(records, tol)["x"], dtype=float) if records else fresh
     if x_start.size != problem.size:
         raise ConfigError(f"{history_path}: recorded design vectors have {x_start.size} entries but this problem has {problem.size}")
     starts = [x_start]
@@ -574,7 +599,7 @@ def optimize(
     if remaining <= 0:
         return _result(records, state["wall"], "maxeval reached (resumed run had nothing left to do)", problem)
 
-    bar = tqdm(total=remaining, desc="optimize", unit="eval", disable=not progress, dynamic_ncols=True)
+    bar = tqdm(total=remaining, desc=label, unit="eval", disable=not progress, dynamic_ncols=True)
     opt = None  # the MMA run in progress
 
     def record(rec: dict) -> None:

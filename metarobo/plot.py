@@ -56,6 +56,23 @@ def plot_geometry(path: str | Path, initial: np.ndarray, final: np.ndarray, scen
     plt.close(fig)
 
 
+def plot_design_path(path: str | Path, samples: np.ndarray, target: np.ndarray, initial: np.ndarray, final: np.ndarray, scene,
+                     title: str) -> None:
+    """One figure of a path design: the optimised geometry (filled, the start outlined) with its
+    clamps, drive and endeffector, and the endeffector's periods (mm) against the target (mm)."""
+    fig, (ax_g, ax_p) = plt.subplots(1, 2, figsize=(12, 4.8), gridspec_kw={"width_ratios": [1.6, 1]})
+    _blocks(ax_g, final, _FINAL)
+    _blocks(ax_g, initial, _INITIAL, outline=True)
+    _marks(ax_g, final, scene)
+    _frame(ax_g, "design: start (outline), optimised (filled)")
+    _path_axes(ax_p, samples, target, "endeffector path (last period opaque)")
+    ax_p.legend(fontsize=8, loc="best")
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
 def _path_axes(ax, samples: np.ndarray, target: np.ndarray, title: str) -> None:
     """Every period of ``samples`` (P, n, 2) with fading alpha (last opaque) against the target points."""
     P = samples.shape[0]

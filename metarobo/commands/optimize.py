@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import copy
+import math
 import time
 from pathlib import Path
 
@@ -14,13 +15,15 @@ import yaml
 
 from metarobo import plot
 from metarobo.errors import ConfigError
-from metarobo.optimize import PathProblem, load_history, optimize, problem_from_config
+from metarobo.optimize import PathProblem, append_history, load_history, optimize, problem_from_config
 from metarobo.outputs import prepare_out_dir, write_json
 from metarobo.paths import signed_area
 from metarobo.scene import load_config
+from metarobo.search import run_search, search_from_config
 from metarobo.studies import PERTURBATION_MODES, fa_sweep, robustness
 
 HISTORY = "history.jsonl"
+SEARCH = "search"
 OPTIMIZED = "design_optimized.yaml"
 _GIF_FRAMES = 40
 
@@ -65,10 +68,17 @@ def _portable(cfg: dict) -> dict:
     return out
 
 
-def _optimized_config(cfg: dict, f: list[float], a: list[float]) -> dict:
-    """A config that simulates the optimised design (``design.npy`` next to it) at the final f, A."""
+def _optimized_config(cfg: dict, f: list[float], a: list[float], target_shift: int = 0) -> dict:
+    """A config that simulates the optimised design (``design.npy`` next to it) at the final f, A
+    (and, after a search, scores it with Eq. 1 on the target at the drive phase it chose)."""
     out = _portable(cfg)
     out["design"] = {"type": "file", "path": "design.npy"}
+    if "search" in out:
+        del out["search"]
+        out.setdefault("optimizer", {})["cost"] = "l2"
+        tgt = out["target"]
+        n, sign = int(tgt.get("n_points", 51)), (1.0 if str(tgt.get("direction", "ccw")).lower() == "ccw" else -1.0)
+        tgt["phase0"] = float(tgt.get("phase0", 0.0)) - sign * 2 * math.pi * target_shift / n
     for key in ("drives", "struts"):
         for act in out.get(key, []):
             act.setdefault("signal", {}).update(frequency_hz=f[0], amplitude_mm=a[0])
@@ -81,9 +91,9 @@ def _write_yaml(path: Path, data: dict) -> None:
     path.write_text(yaml.safe_dump(data, sort_keys=False))
 
 
-def _out_dir(args: argparse.Namespace) -> Path:
+def _out_dir(args: argparse.Namespace, progress_file: str) -> Path:
     out = Path(args.out)
-    if args.resume and (out / HISTORY).exists():
+    if args.resume and (out / progress_file).exists():
         return out
     return prepare_out_dir(out, force=args.force)
 
@@ -91,15 +101,28 @@ def _out_dir(args: argparse.Namespace) -> Path:
 def run_optimize(args: argparse.Namespace) -> int:
     cfg = load_config(args.config)
     problem = problem_from_config(cfg, maxeval=args.maxeval)
-    out = _out_dir(args)
-    resume = args.resume and bool(load_history(out / HISTORY))
+    settings = search_from_config(cfg.get("search"))
+    if settings is not None and settings.free_phase and cfg.get("target", {}).get("type") not in ("figure8", "ellipse"):
+        raise ConfigError("search.free_phase needs a figure8 or ellipse target (its drive phase is the target's phase0)")
+    out = _out_dir(args, SEARCH if settings else HISTORY)
+    resume = args.resume and ((out / SEARCH).is_dir() if settings else bool(load_history(out / HISTORY)))
     if not resume:
         _write_yaml(out / "config.yaml", _portable(cfg))
     start = time.perf_counter()
-    res = optimize(problem, out / HISTORY, resume=resume, progress=not args.quiet)
+    if settings is None:
+        res = optimize(problem, out / HISTORY, resume=resume, progress=not args.quiet)
+        search = None
+    else:
+        try:
+            found = run_search(problem, settings, out / SEARCH, design_spec=cfg.get("design"), progress=not args.quiet)
+        except KeyboardInterrupt:
+            print(f"metarobo optimize: interrupted (Ctrl-C); the search's stages so far are kept in {out / SEARCH}: --resume continues")
+            return 130
+        problem, res, search = found.problem, found.result, found.summary
+        append_history(out / HISTORY, found.records)
     if res.stop_reason.startswith(("stopped", "interrupted")):
         print(f"metarobo optimize: {res.stop_reason}; keeping the best design of {res.n_evaluations} evaluations")
-    summary = write_optimize_outputs(out, cfg, problem, res)
+    summary = write_optimize_outputs(out, cfg, problem, res, search)
     print(f"cost {summary['cost_initial_mm']:.4g} mm -> {summary['cost_final_mm']:.4g} mm after {res.n_evaluations} evaluations"
           f" ({res.stop_reason}); f = {summary['frequency_hz']} Hz, A = {summary['amplitude_mm']} mm;"
           f" {time.perf_counter() - start:.1f} s; outputs in {out}")
@@ -110,14 +133,15 @@ def _one_or_list(values: list[float]) -> float | list[float]:
     return values[0] if len(values) == 1 else values
 
 
-def write_optimize_outputs(out: Path, cfg: dict, problem: PathProblem, res) -> dict:
-    """Final evaluation of the best design and every output file; returns the result summary."""
+def write_optimize_outputs(out: Path, cfg: dict, problem: PathProblem, res, search: dict | None = None) -> dict:
+    """Final evaluation of the best design and every output file; returns the result summary
+    (with the search's summary, if a search ran)."""
     final = problem.evaluate(res.x_best, gradient=False)
     initial = problem.evaluate(problem.x0, gradient=False)
     design, f, a = problem.unpack(torch.as_tensor(res.x_best))
     design.save(out / "design.npy")
     fl, al = f.tolist(), a.tolist()
-    _write_yaml(out / OPTIMIZED, _optimized_config(cfg, fl, al))
+    _write_yaml(out / OPTIMIZED, _optimized_config(cfg, fl, al, search["winner"]["target_shift"] if search else 0))
     last = final.phases.last.detach()
     summary = {
         "cost_initial_mm": res.cost_initial_mm,
@@ -141,7 +165,10 @@ def write_optimize_outputs(out: Path, cfg: dict, problem: PathProblem, res) -> d
         "target_signed_area_mm2": _one_or_list(signed_area(problem.targets).tolist()),
         "dt_s": problem.dt,
         "n_periods": problem.sim.n_periods,
+        "verification": problem.verify(res.x_best),
     }
+    if search is not None:
+        summary["search"] = search
     write_json(out / "result.json", summary)
     _figures(out, problem, design, res, final, initial)
     return summary
@@ -155,6 +182,9 @@ def _figures(out: Path, problem: PathProblem, design, res, final, initial) -> No
     plot.plot_trajectory(out / "trajectory.png", final.phases.samples[0].detach().numpy(), target,
                          f"optimised: cost {final.costs_mm[0]:.3g} mm", initial.phases.samples[0].detach().numpy())
     plot.plot_history(out / "history.png", res.history)
+    f, a = problem.unpack(torch.as_tensor(res.x_best))[1:]
+    plot.plot_design_path(out / "design_path.png", final.phases.samples[0].detach().numpy(), target, problem.base.corners.numpy(), corners, scene,
+                          f"C = {final.costs_mm[0]:.3g} mm (Eq. 1, {target.shape[0]} points) at f = {float(f[0]):.4g} Hz, A = {float(a[0]):.4g} mm")
     ph = final.phases
     n = problem.conditions[0].target.n_points
     idx = ph.index[0, -n:]

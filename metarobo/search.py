@@ -1,0 +1,412 @@
+"""Global design search before MMA: batched scans over start families, f and A, multi-start MMA
+with continuation, and a final refinement (config section ``search:``, docs/optimization.md).
+
+MMA is local, and the cost of a dynamic path has a basin per resonance and per start geometry
+(rotating-squares angle, hinge ratio, spacing): the start decides the result. The search
+
+1. **scans**: for every start family (the Cartesian product of the configured rotating-squares
+   parameters) it simulates the start design at an ``n_frequencies x n_amplitudes`` grid over the
+   optimiser's (f, A) bounds in ONE batched simulation without gradients, and scores each point
+   with the Eq. 1 cost (and, with ``free_phase``, its minimum over the target's n cyclic shifts);
+   points whose simulation fails (blocks crushed, non-finite) or that break a constraint (e.g. the
+   actuator limits) are recorded and skipped;
+2. **starts** MMA from the best distinct scan points, each through the configured continuation
+   stages (e.g. a phase-free cost first, then Eq. 1; targets grown from small to full size); a
+   start whose first evaluation fails is recorded and skipped;
+3. **refines** the best start's design with Eq. 1 and the evaluations left.
+
+Every stage writes its own history under ``DIR/search/`` and a state file, so ``--resume``
+continues where the run stopped. With ``free_phase`` the target's drive phase (which target point
+belongs to drive phase 0, a convention the thesis does not state) is chosen by the search: the
+cyclic shift that fits the current best path, re-chosen before every stage.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import json
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from metarobo.errors import ConfigError, SimulationError
+from metarobo.geometry import DesignError, rotating_squares
+from metarobo.optimize import (
+    Condition,
+    OptimizationResult,
+    PathProblem,
+    actuator_peaks,
+    load_history,
+    optimize,
+)
+from metarobo.paths import COSTS, Target, l2_cost, simulate_phases
+from metarobo.studies import failed_elements
+
+__all__ = ["SearchResult", "SearchSettings", "Stage", "best_shift", "run_search", "search_from_config", "shifted_target"]
+
+#: the family parameters a search may vary (keys of ``search.families``), rotating-squares designs
+FAMILY_KEYS = ("angle_deg", "hinge_ratio", "spacing_mm")
+_STATE = "state.json"
+
+
+@dataclass(frozen=True)
+class Stage:
+    """One continuation stage of a start: its cost (``l2``, ``phase_free``, ``fourier``), the share
+    of the start's evaluations it gets, and the target's scale (1 = full size)."""
+
+    cost: str = "l2"
+    share: float = 1.0
+    target_scale: float = 1.0
+    cost_options: dict = dataclasses.field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.cost not in COSTS:
+            raise ConfigError(f"search.stages: cost must be one of {sorted(COSTS)}, got {self.cost!r}")
+        if not self.share > 0:
+            raise ConfigError(f"search.stages: share must be positive, got {self.share}")
+        if not self.target_scale > 0:
+            raise ConfigError(f"search.stages: target_scale must be positive, got {self.target_scale}")
+
+
+@dataclass(frozen=True)
+class SearchSettings:
+    """The global search (see the module docstring). ``families`` maps rotating-squares parameters
+    (``angle_deg`` deg, ``hinge_ratio``, ``spacing_mm`` mm) to lists of values; missing keys keep the
+    config's design. ``start_maxeval`` MMA evaluations per start (over its stages); the refinement
+    gets the rest of ``optimizer.maxeval``."""
+
+    families: dict = dataclasses.field(default_factory=dict)
+    n_frequencies: int = 16
+    n_amplitudes: int = 6
+    free_phase: bool = False
+    starts: int = 3
+    start_maxeval: int = 150
+    stages: tuple[Stage, ...] = (Stage("l2"),)
+
+    def __post_init__(self) -> None:
+        unknown = set(self.families) - set(FAMILY_KEYS)
+        if unknown:
+            raise ConfigError(f"search.families: unknown keys {sorted(unknown)}; known: {list(FAMILY_KEYS)}")
+        for key, values in self.families.items():
+            if not isinstance(values, (list, tuple)) or not values:
+                raise ConfigError(f"search.families.{key} must be a non-empty list, got {values!r}")
+        if self.n_frequencies < 1 or self.n_amplitudes < 1:
+            raise ConfigError(f"search.n_frequencies and n_amplitudes must be at least 1, got {self.n_frequencies}, {self.n_amplitudes}")
+        if self.starts < 1:
+            raise ConfigError(f"search.starts must be at least 1, got {self.starts}")
+        if self.start_maxeval < len(self.stages):
+            raise ConfigError(f"search.start_maxeval ({self.start_maxeval}) must give each of the {len(self.stages)} stages an evaluation")
+        if not self.stages:
+            raise ConfigError("search.stages must list at least one stage")
+
+    def family_list(self) -> list[dict]:
+        """Every start family: the Cartesian product of the configured values (one empty family
+        when none are configured: the config's own design)."""
+        keys = [k for k in FAMILY_KEYS if k in self.families]
+        return [dict(zip(keys, vals)) for vals in itertools.product(*(self.families[k] for k in keys))]
+
+    def budgets(self) -> list[int]:
+        """Evaluations per stage of one start (shares of ``start_maxeval``, each at least 1)."""
+        total = sum(s.share for s in self.stages)
+        out = [max(1, int(round(self.start_maxeval * s.share / total))) for s in self.stages]
+        out[-1] = max(1, self.start_maxeval - sum(out[:-1]))
+        return out
+
+
+def search_from_config(spec: dict | None) -> SearchSettings | None:
+    """The ``search:`` section (None when absent); every key is checked."""
+    if spec is None:
+        return None
+    if not isinstance(spec, dict):
+        raise ConfigError(f"search must be a mapping, got {type(spec).__name__}")
+    spec = dict(spec)
+    known = set(SearchSettings.__dataclass_fields__)
+    unknown = set(spec) - known
+    if unknown:
+        raise ConfigError(f"search: unknown keys {sorted(unknown)}; known: {sorted(known)}")
+    stages = []
+    for i, st in enumerate(spec.pop("stages", None) or [{"cost": "l2"}]):
+        if not isinstance(st, dict) or set(st) - set(Stage.__dataclass_fields__):
+            raise ConfigError(f"search.stages[{i}]: expected a mapping with keys {sorted(Stage.__dataclass_fields__)}, got {st!r}")
+        stages.append(Stage(**st))
+    try:
+        return SearchSettings(**spec, stages=tuple(stages))
+    except TypeError as exc:
+        raise ConfigError(f"search: {exc}") from exc
+
+
+# ---------------------------------------------------------------------------- targets
+def shifted_target(target: Target, shift: int, scale: float = 1.0) -> Target:
+    """``target`` with its points rolled by ``shift`` (point ``i`` becomes the old point ``i - shift``:
+    the curve starts ``shift`` samples later in drive phase) and scaled by ``scale`` about the rest position."""
+    return Target(torch.roll(target.points, int(shift), 0) * float(scale), target.name)
+
+
+def best_shift(path: torch.Tensor, target: Target) -> tuple[int, float]:
+    """The cyclic shift of ``target`` that fits ``path (n, 2)`` best, and its Eq. 1 cost (mm)."""
+    costs = torch.stack([l2_cost(path, torch.roll(target.points.to(path), k, 0)) for k in range(target.n_points)])
+    k = int(costs.argmin())
+    return k, float(costs[k])
+
+
+def _shift_costs(last: torch.Tensor, target: Target) -> torch.Tensor:
+    """Eq. 1 cost (B, n) of paths ``(B, n, 2)`` against every cyclic shift of ``target``."""
+    pts = target.points.to(last)
+    return torch.stack([l2_cost(last, torch.roll(pts, k, 0)) for k in range(target.n_points)], -1)
+
+
+# ---------------------------------------------------------------------------- the search
+@dataclass
+class SearchResult:
+    """The winning start's problem (Eq. 1, full-size target at its drive phase) and its result,
+    every history record of the search (in order, ``stage`` named), and the search's summary."""
+
+    problem: PathProblem
+    result: OptimizationResult
+    records: list[dict]
+    summary: dict
+
+
+class _Search:
+    """One search run in ``folder`` (``DIR/search``); see :func:`run_search`."""
+
+    def __init__(self, problem: PathProblem, settings: SearchSettings, folder: Path, progress: bool, design_spec: dict) -> None:
+        if len(problem.conditions) != 1:
+            raise ConfigError("search works with one condition (the multi-gait search has its own)")
+        if settings.families and design_spec.get("type", "rotating_squares") != "rotating_squares":
+            raise ConfigError("search.families varies rotating-squares designs: set design.type to rotating_squares")
+        o = problem.opt
+        if (o.optimize_frequency and o.frequency_bounds_hz is None) or (o.optimize_amplitude and o.amplitude_bounds_mm is None):
+            raise ConfigError("search: set optimizer.bounds for every optimised drive parameter (frequency_hz, amplitude_mm): the scan covers them")
+        self.problem, self.settings, self.folder, self.progress, self.design_spec = problem, settings, folder, progress, design_spec
+        self.target = problem.conditions[0].target
+        folder.mkdir(parents=True, exist_ok=True)
+        path = folder / _STATE
+        self.state: dict = json.loads(path.read_text()) if path.exists() else {}
+
+    def save(self) -> None:
+        tmp = self.folder / (_STATE + ".tmp")
+        tmp.write_text(json.dumps(self.state, indent=1))
+        tmp.replace(self.folder / _STATE)
+
+    # --- designs and problems
+    def family_design(self, family: dict):
+        base = self.problem.base
+        if not family:
+            return base
+        init = self.design_spec
+        params = {"angle_deg": init.get("angle_deg", 15.0), "spacing_mm": init.get("spacing_mm", 15.0),
+                  "hinge_ratio": init.get("hinge_ratio", 0.15), **family}
+        return rotating_squares(base.n_cols, base.n_rows, angle_deg=float(params["angle_deg"]),
+                                spacing=float(params["spacing_mm"]), hinge_ratio=float(params["hinge_ratio"]))
+
+    def start_problem(self, start: dict, stage: Stage, shift: int, maxeval: int) -> PathProblem:
+        p = self.problem
+        design = self.family_design(start["family"])
+        target = shifted_target(self.target, shift, stage.target_scale)
+        opt = dataclasses.replace(p.opt, cost=stage.cost, cost_options=stage.cost_options or p.opt.cost_options,
+                                  maxeval=maxeval, frequency_scan=0, scan_starts=1)
+        cond = Condition(start["frequency_hz"], start["amplitude_mm"], target)
+        return PathProblem(p.scene.replace(design=design), [cond], opt, p.sim)
+
+    # --- 1. scan
+    def scan(self) -> list[dict]:
+        from tqdm import tqdm
+
+        path = self.folder / "scan.jsonl"
+        records = load_history(path)
+        done = {json.dumps(r["family"], sort_keys=True) for r in records}
+        families = self.settings.family_list()
+        todo = [fam for fam in families if json.dumps(fam, sort_keys=True) not in done]
+        for fam in tqdm(todo, desc="search: scan", unit="family", disable=not self.progress or not todo, dynamic_ncols=True):
+            new = self.scan_family(fam)
+            with path.open("a") as fh:
+                fh.writelines(json.dumps(r) + "\n" for r in new)
+            records += new
+        return records
+
+    def _grid(self) -> tuple[np.ndarray, np.ndarray]:
+        p, s = self.problem, self.settings
+        i = p.n_geom
+        f0, a0 = float(p.f0[0]), float(p.a0[0])
+        fs = f0 * np.linspace(p.lower[i], p.upper[i], s.n_frequencies) if p.n_freq else np.array([f0])
+        j = i + p.n_freq
+        amps = a0 * np.linspace(p.lower[j], p.upper[j], s.n_amplitudes) if p.n_amp else np.array([a0])
+        F, A = np.meshgrid(fs, amps, indexing="ij")
+        return F.ravel(), A.ravel()
+
+    def scan_family(self, family: dict) -> list[dict]:
+        """Scan records of one family: every (f, A) grid point, scored without gradients in one batch."""
+        F, A = self._grid()
+        base = {"family": family}
+        try:
+            design = self.family_design(family)
+            probe = self.start_problem({"family": family, "frequency_hz": float(F[0]), "amplitude_mm": float(A[0])}, Stage(), 0, 1)
+            probe.check_feasible_start()
+        except (ConfigError, DesignError) as exc:
+            return [{**base, "frequency_hz": float(f), "amplitude_mm": float(a), "cost_mm": None, "failed": f"start design refused: {exc}"}
+                    for f, a in zip(F, A)]
+        start = time.perf_counter()
+        sim = self.problem.sim
+        scene = self.problem.scene.replace(design=design)
+        ft, at = torch.as_tensor(F), torch.as_tensor(A)
+        kwargs = {**sim.kwargs(probe.step()), "max_energy_error": None}
+        with torch.no_grad():
+            try:
+                ph = simulate_phases(scene, ft, at, self.target.n_points, sim.n_periods, n_keep=2, **kwargs)
+            except SimulationError as exc:
+                return [{**base, "frequency_hz": float(f), "amplitude_mm": float(a), "cost_mm": None, "failed": str(exc)} for f, a in zip(F, A)]
+            last = ph.last.to(torch.float64)
+            failed = failed_elements(scene, ph.trajectory.q)
+            shifts = _shift_costs(last, self.target)
+            drift = (ph.samples[:, -1] - ph.samples[:, -2]).norm(dim=-1).amax(-1)
+        wall = (time.perf_counter() - start) / len(F)
+        limits = self._actuator_ok(ft, at)
+        out = []
+        for k, (f, a) in enumerate(zip(F, A)):
+            rec = {**base, "frequency_hz": float(f), "amplitude_mm": float(a), "wall_s": wall}
+            if bool(failed[k]):
+                rec.update(cost_mm=None, failed="simulation failed (blocks crushed past the contact barrier or non-finite)")
+            elif not limits[k]:
+                rec.update(cost_mm=None, failed="outside the actuator limits")
+            else:
+                shift = int(shifts[k].argmin()) if self.settings.free_phase else 0
+                rec.update(cost_mm=float(shifts[k, 0]), shift=shift, cost_shifted_mm=float(shifts[k, shift]),
+                           periodicity_mm=float(drift[k]))
+            out.append(rec)
+        return out
+
+    def _actuator_ok(self, f: torch.Tensor, a: torch.Tensor) -> np.ndarray:
+        c = self.problem.opt.constraints
+        if not c.actuator:
+            return np.ones(f.numel(), dtype=bool)
+        speed, accel = actuator_peaks(self.problem.signal_type, f, a)
+        return ((speed <= c.max_speed_mm_s * (1 + c.tol)) & (accel <= c.max_accel_mm_s2 * (1 + c.tol))).numpy()
+
+    def pick_starts(self, records: list[dict]) -> list[dict]:
+        """The best distinct scan points: a point is skipped when an already chosen start of the same
+        family lies within one grid cell of it in f and in A."""
+        if "starts" in self.state:
+            return self.state["starts"]
+        F, A = self._grid()
+        df = (np.ptp(F) / max(self.settings.n_frequencies - 1, 1)) or 1.0
+        da = (np.ptp(A) / max(self.settings.n_amplitudes - 1, 1)) or 1.0
+        ok = sorted((r for r in records if r["cost_mm"] is not None), key=lambda r: r["cost_shifted_mm"])
+        chosen: list[dict] = []
+        for r in ok:
+            near = any(c["family"] == r["family"] and abs(c["frequency_hz"] - r["frequency_hz"]) <= 1.01 * df
+                       and abs(c["amplitude_mm"] - r["amplitude_mm"]) <= 1.01 * da for c in chosen)
+            if not near:
+                chosen.append({k: r[k] for k in ("family", "frequency_hz", "amplitude_mm", "shift", "cost_shifted_mm")})
+            if len(chosen) == self.settings.starts:
+                break
+        if not chosen:
+            raise ConfigError(f"search: every one of the {len(records)} scan points failed or broke a constraint; widen the families or bounds")
+        self.state["starts"] = chosen
+        self.save()
+        return chosen
+
+    # --- 2. starts and 3. refinement
+    def run_stage(self, name: str, start: dict, stage: Stage, shift: int, maxeval: int, x0: np.ndarray | None) -> dict:
+        """One MMA stage (resumed from its history when it was interrupted); returns its state entry."""
+        done = self.state.setdefault("stages", {})
+        if name in done and done[name].get("complete"):
+            return done[name]
+        problem = self.start_problem(start, stage, shift, maxeval)
+        hist = self.folder / f"{name}.jsonl"
+        resume = bool(load_history(hist))
+        try:
+            res = optimize(problem, hist, resume=resume, progress=self.progress, x0=x0, label=f"search: {name}")
+        except SimulationError as exc:  # its first evaluation failed: the start is infeasible
+            entry = {"complete": True, "failed": str(exc), "shift": shift}
+        else:
+            entry = {"complete": not res.stop_reason.startswith("interrupted"), "x": res.x_best.tolist(), "cost_mm": res.cost_best_mm,
+                     "stop_reason": res.stop_reason, "shift": shift, "n_evaluations": res.n_evaluations, "cost": stage.cost}
+        done[name] = entry
+        self.save()
+        if not entry["complete"]:
+            raise KeyboardInterrupt
+        return entry
+
+    def rephase(self, start: dict, x: np.ndarray | None, shift: int) -> int:
+        """The target shift that fits the start's current best path (``free_phase``), else ``shift``."""
+        if not self.settings.free_phase or x is None:
+            return shift
+        problem = self.start_problem(start, Stage(), shift, 1)
+        with torch.no_grad():
+            ev = problem.evaluate(x, gradient=False)
+        return best_shift(ev.phases.last[0].to(torch.float64), self.target)[0]
+
+    def run_start(self, j: int, start: dict) -> dict | None:
+        """All stages of start ``j``; its final Eq. 1 result on the full-size target (None if it failed)."""
+        x, shift = None, int(start.get("shift", 0))
+        for k, (stage, budget) in enumerate(zip(self.settings.stages, self.settings.budgets())):
+            shift = self.rephase(start, x, shift)
+            entry = self.run_stage(f"start{j}_stage{k}", start, stage, shift, budget, x)
+            if "failed" in entry:
+                return None
+            x = np.asarray(entry["x"])
+        shift = self.rephase(start, x, shift)
+        problem = self.start_problem(start, Stage(), shift, 1)
+        with torch.no_grad():
+            ev = problem.evaluate(x, gradient=False)
+        return {"start": j, "x": x.tolist(), "shift": shift, "cost_mm": ev.cost_mm, "violation": problem.violation(x)}
+
+
+def run_search(problem: PathProblem, settings: SearchSettings, folder: str | Path, design_spec: dict | None = None,
+               progress: bool = True) -> SearchResult:
+    """Scan, multi-start MMA and refinement of ``problem`` (its ``optimizer.maxeval`` is the total
+    of MMA evaluations; scan simulations are counted apart); writes and resumes ``folder``.
+    ``design_spec`` is the config's ``design:`` section (the families vary its parameters)."""
+    t0 = time.perf_counter()
+    s = _Search(problem, settings, Path(folder), progress, design_spec or {"type": "rotating_squares"})
+    n_mma = settings.starts * settings.start_maxeval
+    if n_mma >= problem.opt.maxeval:
+        raise ConfigError(f"search: {settings.starts} starts x start_maxeval {settings.start_maxeval} leave nothing of"
+                          f" optimizer.maxeval ({problem.opt.maxeval}) for the refinement")
+    scan = s.scan()
+    starts = s.pick_starts(scan)
+    tol = problem.opt.constraints.tol
+    finals = [r for j, st in enumerate(starts) if (r := s.run_start(j, st)) is not None]
+    if not finals:
+        raise ConfigError(f"search: all {len(starts)} starts failed at their first evaluation (see {folder}/{_STATE})")
+    best = min(finals, key=lambda r: (r["violation"] > tol, r["cost_mm"]))
+    start = starts[best["start"]]
+    used = sum(e.get("n_evaluations", 0) for e in s.state["stages"].values())
+    entry = s.run_stage("refine", start, Stage("l2"), best["shift"], max(1, problem.opt.maxeval - used), np.asarray(best["x"]))
+    final_problem = s.start_problem(start, Stage("l2"), best["shift"], problem.opt.maxeval)
+    records = _all_records(Path(folder), s.state["stages"])
+    x_best = np.asarray(entry["x"])
+    with torch.no_grad():
+        c_best = final_problem.evaluate(x_best, gradient=False).cost_mm
+    n_scan = len(scan)
+    summary = {
+        "n_families": len(settings.family_list()),
+        "n_scan_simulations": n_scan,
+        "n_scan_failed": sum(r["cost_mm"] is None for r in scan),
+        "scan_best_mm": min((r["cost_shifted_mm"] for r in scan if r["cost_mm"] is not None), default=None),
+        "starts": [{**st, "result_mm": next((f["cost_mm"] for f in finals if f["start"] == j), None)} for j, st in enumerate(starts)],
+        "winner": {"start": best["start"], **start, "target_shift": best["shift"],
+                   "target_phase_shift_rad": 2 * math.pi * best["shift"] / problem.conditions[0].target.n_points},
+        "n_mma_evaluations": len(records),
+        "wall_s": time.perf_counter() - t0,
+    }
+    result = OptimizationResult(x_best, problem.evaluate(problem.x0, gradient=False).cost_mm, c_best, len(records),
+                                sum(r.get("wall_s", 0.0) for r in scan) + sum(r["wall_s"] for r in records),
+                                entry.get("stop_reason", ""), records)
+    return SearchResult(final_problem, result, records, summary)
+
+
+def _all_records(folder: Path, stages: dict) -> list[dict]:
+    """Every MMA record of the search in stage order, numbered through, each naming its stage."""
+    out = []
+    for name in stages:
+        for r in load_history(folder / f"{name}.jsonl"):
+            out.append({**r, "eval": len(out), "stage": name})
+    return out
+

@@ -1,0 +1,112 @@
+"""The global design search (metarobo.search): scan, multi-start MMA, refinement, resume, refusals."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+
+import numpy as np
+import pytest
+import torch
+import yaml
+
+from metarobo.commands import optimize as cmd
+from metarobo.errors import ConfigError
+from metarobo.optimize import problem_from_config
+from metarobo.paths import ellipse, l2_cost
+from metarobo.search import SearchSettings, Stage, best_shift, run_search, search_from_config, shifted_target
+from tests.test_optimize import tiny_config
+
+SEARCH = {"families": {"angle_deg": [10.0, 15.0]}, "n_frequencies": 3, "n_amplitudes": 2, "free_phase": True,
+          "starts": 2, "start_maxeval": 4, "stages": [{"cost": "phase_free", "share": 0.5}, {"cost": "l2", "share": 0.5}]}
+
+
+def search_config(**search) -> dict:
+    return tiny_config(optimizer={"maxeval": 10, "max_shift_mm": 1.0, "bounds": {"frequency_hz": [60.0, 100.0], "amplitude_mm": [1.0, 3.0]}},
+                       search={**SEARCH, **search})
+
+
+def test_best_shift_recovers_a_rolled_target():
+    target = ellipse(3.0, 1.0, n_points=17)
+    path = torch.roll(target.points, 5, 0)
+    k, cost = best_shift(path, target)
+    assert k == 5 and cost < 1e-9
+    assert l2_cost(path, shifted_target(target, k).points) < 1e-9
+    assert torch.allclose(shifted_target(target, 0, 0.5).points, 0.5 * target.points)
+
+
+def test_settings_budgets_and_families():
+    s = search_from_config(SEARCH)
+    assert s.family_list() == [{"angle_deg": 10.0}, {"angle_deg": 15.0}]
+    assert s.budgets() == [2, 2]
+    assert SearchSettings(start_maxeval=10, stages=(Stage("l2", 1), Stage("l2", 3))).budgets() == [2, 8]
+
+
+@pytest.mark.parametrize("spec, message", [
+    ({"familes": {}}, "unknown keys"),
+    ({"families": {"angle": [10]}}, "search.families: unknown keys"),
+    ({"families": {"angle_deg": []}}, "non-empty list"),
+    ({"stages": [{"cost": "l3"}]}, "cost must be one of"),
+    ({"stages": [{"cost": "l2", "weight": 1}]}, "search.stages[0]"),
+    ({"starts": 0}, "starts must be at least 1"),
+])
+def test_bad_search_sections_are_refused(spec, message):
+    with pytest.raises(ConfigError, match=message.replace("[", r"\[").replace("]", r"\]")):
+        search_from_config(spec)
+
+
+def test_search_needs_bounds_and_budget(tmp_path):
+    cfg = search_config()
+    problem = problem_from_config({**cfg, "optimizer": {"maxeval": 10, "max_shift_mm": 1.0}})
+    with pytest.raises(ConfigError, match="set optimizer.bounds"):
+        run_search(problem, search_from_config(cfg["search"]), tmp_path / "a", design_spec=cfg["design"], progress=False)
+    problem = problem_from_config(cfg, maxeval=8)
+    with pytest.raises(ConfigError, match="nothing of"):
+        run_search(problem, search_from_config(cfg["search"]), tmp_path / "b", design_spec=cfg["design"], progress=False)
+
+
+def test_search_runs_resumes_and_writes_outputs(tmp_path):
+    cfg = search_config()
+    path = tmp_path / "search.yaml"
+    path.write_text(yaml.safe_dump(cfg))
+    out = tmp_path / "out"
+    args = argparse.Namespace(config=str(path), out=str(out), force=False, resume=False, maxeval=None, quiet=True)
+    assert cmd.run_optimize(args) == 0
+    result = json.loads((out / "result.json").read_text())
+    search = result["search"]
+    assert search["n_families"] == 2 and search["n_scan_simulations"] == 12
+    assert len(search["starts"]) == 2
+    assert search["n_mma_evaluations"] == result["n_evaluations"] <= 10
+    assert result["cost_final_mm"] <= min(s["result_mm"] for s in search["starts"] if s["result_mm"] is not None) + 1e-9
+    v = result["verification"]
+    assert v["first_natural_frequency_hz"] > 0 and math.isfinite(v["cost_half_step_mm"]) and v["periodicity_max_mm"] >= 0
+    # the optimised config scores the design on the target at the chosen drive phase, with Eq. 1
+    opt_cfg = yaml.safe_load((out / cmd.OPTIMIZED).read_text())
+    assert "search" not in opt_cfg and opt_cfg["optimizer"]["cost"] == "l2"
+    shift = search["winner"]["target_shift"]
+    assert opt_cfg["target"]["phase0"] == pytest.approx(-2 * math.pi * shift / 11)
+    reread = problem_from_config({**opt_cfg, "_base_dir": str(out)})
+    assert reread.evaluate(reread.x0, gradient=False).cost_mm == pytest.approx(result["cost_final_mm"], rel=1e-6)
+    history = [json.loads(line) for line in (out / cmd.HISTORY).read_text().splitlines()]
+    assert [r["eval"] for r in history] == list(range(len(history)))
+    assert history[-1]["stage"] == "refine"
+    # a resumed finished search re-runs nothing and gives the same result
+    state = (out / "search" / "state.json").read_text()
+    assert cmd.run_optimize(argparse.Namespace(**{**vars(args), "resume": True})) == 0
+    assert (out / "search" / "state.json").read_text() == state
+    assert json.loads((out / "result.json").read_text())["cost_final_mm"] == pytest.approx(result["cost_final_mm"])
+
+
+def test_search_survives_a_start_family_that_is_refused(tmp_path):
+    # a 44-degree rotating-squares start breaks the 30-degree corner-angle constraint? no: its corner
+    # angles stay 90; a hinge ratio this small makes hinges shorter than the edge constraint allows
+    cfg = search_config(families={"angle_deg": [15.0], "hinge_ratio": [0.15, 0.9]}, starts=1)
+    cfg["optimizer"]["constraints"] = {"min_edge_mm": 3.0}
+    problem = problem_from_config(cfg)
+    found = run_search(problem, search_from_config(cfg["search"]), tmp_path / "s", design_spec=cfg["design"], progress=False)
+    scan = [json.loads(line) for line in (tmp_path / "s" / "scan.jsonl").read_text().splitlines()]
+    refused = [r for r in scan if r["family"]["hinge_ratio"] == 0.9]
+    assert refused and all(r["cost_mm"] is None and "refused" in r["failed"] for r in refused)
+    assert found.summary["winner"]["family"]["hinge_ratio"] == 0.15
+    assert np.isfinite(found.result.cost_best_mm)
