@@ -110,3 +110,19 @@ def test_search_survives_a_start_family_that_is_refused(tmp_path):
     assert refused and all(r["cost_mm"] is None and "refused" in r["failed"] for r in refused)
     assert found.summary["winner"]["family"]["hinge_ratio"] == 0.15
     assert np.isfinite(found.result.cost_best_mm)
+
+
+def test_resume_refuses_a_changed_problem_and_allows_more_evaluations(tmp_path):
+    cfg = tiny_config(optimizer={"maxeval": 2, "max_shift_mm": 1.0})
+    path = tmp_path / "run.yaml"
+    path.write_text(yaml.safe_dump(cfg))
+    out = tmp_path / "out"
+    args = argparse.Namespace(config=str(path), out=str(out), force=False, resume=False, maxeval=None, quiet=True)
+    assert cmd.run_optimize(args) == 0
+    changed = {**cfg, "target": {**cfg["target"], "ra_mm": 0.7}}
+    path.write_text(yaml.safe_dump(changed))
+    with pytest.raises(ConfigError, match=r"target\.ra_mm was 0\.5, now 0\.7.*only optimizer\.ftol_rel, optimizer\.maxeval"):
+        cmd.run_optimize(argparse.Namespace(**{**vars(args), "resume": True}))
+    path.write_text(yaml.safe_dump({**cfg, "optimizer": {**cfg["optimizer"], "maxeval": 3}}))
+    assert cmd.run_optimize(argparse.Namespace(**{**vars(args), "resume": True})) == 0
+    assert json.loads((out / "result.json").read_text())["n_evaluations"] == 3

@@ -91,6 +91,32 @@ def _write_yaml(path: Path, data: dict) -> None:
     path.write_text(yaml.safe_dump(data, sort_keys=False))
 
 
+#: config keys a resumed run may change: they stop the run, they do not define its problem
+RESUME_MAY_CHANGE = {("optimizer", "maxeval"), ("optimizer", "ftol_rel"), ("optimizer", "xtol_rel")}
+
+
+def _differences(old, new, prefix: tuple = ()) -> list[tuple[tuple, object, object]]:
+    """(key path, old value, new value) of every leaf where two config trees differ."""
+    if isinstance(old, dict) and isinstance(new, dict):
+        return [d for k in sorted(set(old) | set(new), key=str) for d in _differences(old.get(k), new.get(k), (*prefix, k))]
+    return [] if old == new else [(prefix, old, new)]
+
+
+def _check_resume_config(saved: Path, cfg: dict) -> None:
+    """Refuse ``--resume`` when what defines the problem changed since the run began (its
+    ``config.yaml``); only :data:`RESUME_MAY_CHANGE` may differ."""
+    if not saved.exists():
+        raise ConfigError(f"--resume: {saved} is missing, so the run's problem is unknown; start a new run")
+    old = yaml.safe_load(saved.read_text())
+    changed = [d for d in _differences(old, cfg) if d[0] not in RESUME_MAY_CHANGE]
+    if changed:
+        key, was, now = changed[0]
+        more = f" (and {len(changed) - 1} more)" if len(changed) > 1 else ""
+        allowed = ", ".join(".".join(k) for k in sorted(RESUME_MAY_CHANGE))
+        raise ConfigError(f"--resume: the config changed since the run began: {'.'.join(map(str, key))} was {was!r}, now {now!r}{more};"
+                          f" only {allowed} may change (or start a new run)")
+
+
 def _out_dir(args: argparse.Namespace, progress_file: str) -> Path:
     out = Path(args.out)
     if args.resume and (out / progress_file).exists():
@@ -106,7 +132,9 @@ def run_optimize(args: argparse.Namespace) -> int:
         raise ConfigError("search.free_phase needs a figure8 or ellipse target (its drive phase is the target's phase0)")
     out = _out_dir(args, SEARCH if settings else HISTORY)
     resume = args.resume and ((out / SEARCH).is_dir() if settings else bool(load_history(out / HISTORY)))
-    if not resume:
+    if resume:
+        _check_resume_config(out / "config.yaml", _portable(cfg))
+    else:
         _write_yaml(out / "config.yaml", _portable(cfg))
     start = time.perf_counter()
     if settings is None:
@@ -119,6 +147,7 @@ def run_optimize(args: argparse.Namespace) -> int:
             print(f"metarobo optimize: interrupted (Ctrl-C); the search's stages so far are kept in {out / SEARCH}: --resume continues")
             return 130
         problem, res, search = found.problem, found.result, found.summary
+        (out / HISTORY).write_text("")  # the whole search's MMA records, numbered through (rewritten on --resume)
         append_history(out / HISTORY, found.records)
     if res.stop_reason.startswith(("stopped", "interrupted")):
         print(f"metarobo optimize: {res.stop_reason}; keeping the best design of {res.n_evaluations} evaluations")
