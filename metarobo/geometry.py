@@ -24,6 +24,7 @@ __all__ = [
     "DesignError",
     "FreeCorners",
     "MassProperties",
+    "convex_separation",
     "hinge_topology",
     "mass_properties",
     "rotating_squares",
@@ -259,20 +260,19 @@ def _segments_intersect(p1, p2, p3, p4) -> torch.Tensor:
     return (d1 * d2 < 0) & (d3 * d4 < 0)
 
 
-def _convex_overlap(pa: torch.Tensor, pb: torch.Tensor, tol: float) -> torch.Tensor:
-    """Separating-axis test for pairs of convex CCW quads ``(..., 4, 2)``: True where they overlap
-    by more than ``tol`` mm along every edge normal."""
-    polys = (pa, pb)
-    overlap = torch.ones(pa.shape[:-2], dtype=torch.bool, device=pa.device)
-    for poly in polys:
-        edges = torch.roll(poly, -1, dims=-2) - poly
-        normals = torch.stack([edges[..., 1], -edges[..., 0]], -1)
-        normals = normals / normals.norm(dim=-1, keepdim=True).clamp_min(1e-300)
-        proj_a = torch.einsum("...ed,...kd->...ek", normals, pa)
-        proj_b = torch.einsum("...ed,...kd->...ek", normals, pb)
-        sep = torch.minimum(proj_a.amax(-1) - proj_b.amin(-1), proj_b.amax(-1) - proj_a.amin(-1))
-        overlap &= (sep > tol).all(-1)
-    return overlap
+def convex_separation(pa: torch.Tensor, pb: torch.Tensor) -> torch.Tensor:
+    """Signed separation (mm) of pairs of convex CCW quads ``pa``, ``pb`` ``(..., 4, 2)`` mm,
+    ``(...)``: the largest gap between their projections over the edge normals of both
+    (separating-axis theorem). Positive iff the quads are disjoint (then a lower bound on their
+    distance); negative when they overlap, and then minus the penetration depth (the shortest
+    translation that separates them)."""
+    edges = torch.cat([torch.roll(pa, -1, -2) - pa, torch.roll(pb, -1, -2) - pb], -2)  # (..., 8, 2)
+    normals = edges.flip(-1) * edges.new_tensor([1.0, -1.0])
+    normals = (normals / normals.norm(dim=-1, keepdim=True).clamp_min(1e-300)).unsqueeze(-2)  # (..., 8 axes, 1, 2)
+    proj_a = (normals * pa.unsqueeze(-3)).sum(-1)  # (..., 8 axes, 4 corners); elementwise: tiny matmuls are slow
+    proj_b = (normals * pb.unsqueeze(-3)).sum(-1)
+    gap = torch.maximum(proj_b.amin(-1) - proj_a.amax(-1), proj_a.amin(-1) - proj_b.amax(-1))
+    return gap.amax(-1)
 
 
 def _neighbour_pairs(n_cols: int, n_rows: int) -> torch.Tensor:
@@ -336,8 +336,7 @@ def validate(design: Design, min_hinge_length: float = 1e-3, overlap_tol: float 
         )
     pairs = _neighbour_pairs(design.n_cols, design.n_rows).to(c.device)
     if pairs.numel():
-        ov = _convex_overlap(flat[:, pairs[:, 0]], flat[:, pairs[:, 1]], overlap_tol)
-        hit = ov.nonzero()
+        hit = (convex_separation(flat[:, pairs[:, 0]], flat[:, pairs[:, 1]]) < -overlap_tol).nonzero()
         if hit.numel():
             i, k = int(hit[0, 0]), int(hit[0, 1])
             raise DesignError(f"{prefix(i)}{block_name(int(pairs[k, 0]))} overlaps its neighbour {block_name(int(pairs[k, 1]))}")

@@ -10,6 +10,7 @@ import torch
 
 from metarobo.errors import SimulationError
 from metarobo.integrate import integrate, is_symplectic
+from metarobo.overlap import MAX_OVERLAP_MM, check_overlap, overlap_diagnostics
 from metarobo.scene import Scene
 from metarobo.system import System
 
@@ -34,7 +35,9 @@ class Trajectory:
     diagnostics: solver, dt_s (the step asked for, or the stability-limited one), dt_taken_s
     (fixed-step solvers: the largest step taken, after each output interval is split into
     :func:`~metarobo.integrate.chunk_plan`'s equal steps), omega_max_rad_s, n_steps, n_force_evals, wall_s,
-    energy_balance_rel_error, max_contact_violation_deg (if contact is on).
+    energy_balance_rel_error, max_contact_violation_deg (if contact is on), max_block_overlap_mm
+    (and where: block_overlap_time_s, block_overlap_blocks, block_overlap_batch_element; see
+    :func:`~metarobo.overlap.overlap_diagnostics`).
     """
 
     t: torch.Tensor
@@ -80,6 +83,7 @@ def simulate(
     q0: torch.Tensor | None = None,
     qdot0: torch.Tensor | None = None,
     max_energy_error: float | None = 0.05,
+    max_overlap_mm: float | None = MAX_OVERLAP_MM,
     compile: bool = False,
     native: bool = True,
 ) -> Trajectory:
@@ -108,6 +112,9 @@ def simulate(
             states only. ``compile`` and the torch path then do not apply; False forces them.
         max_energy_error: raise :class:`SimulationError` when the energy balance is off by more than
             this fraction, or when blocks were pushed through the contact barrier (None: only report).
+        max_overlap_mm: raise :class:`SimulationError` when two blocks penetrate each other by more
+            than this depth (mm) at an output time (:mod:`metarobo.overlap`; only output frames are
+            checked); None: only report ``max_block_overlap_mm`` in the diagnostics.
         q0, qdot0: optional initial full DOFs (n, 3) or (B, n, 3) (mm, rad and rates); only the
             free DOFs are taken (driven, clamped and strut-driven DOFs follow their constraints).
     """
@@ -189,6 +196,9 @@ def simulate(
             a1, a2 = contact.angles(_KinView(q))
             worst = float((contact.m - torch.minimum(a1, a2)).max())
         diag["max_contact_violation_deg"] = max(0.0, math.degrees(worst))
+    diag.update(overlap_diagnostics(scene.design, q, t_out))
+    if max_overlap_mm is not None:
+        check_overlap(diag, max_overlap_mm, scene)
     if max_energy_error is not None:
         _check_physical(diag, max_energy_error)
     return Trajectory(t=t_out, q=q, qdot=qd, energies=energies, diagnostics=diag, endeffector=scene.endeffector)
@@ -229,11 +239,12 @@ def simulation_options(cfg: dict, scene: Scene) -> dict:
     """Keyword arguments of :func:`simulate` from a config's ``simulation:`` mapping.
 
     Keys: t_end_s or n_periods (of the drive), n_out, solver, dt_s, cfl, rtol, atol, adjoint,
-    dtype (float64|float32), device, checkpoint, compile, native."""
+    dtype (float64|float32), device, checkpoint, compile, native, max_overlap_mm (mm, null: only
+    report overlapping blocks)."""
     from metarobo.errors import ConfigError
 
     sim = dict(cfg.get("simulation", {}))
-    known = {"t_end_s", "n_periods", "n_out", "solver", "dt_s", "cfl", "rtol", "atol", "adjoint", "dtype", "device", "checkpoint", "compile", "native"}
+    known = {"t_end_s", "n_periods", "n_out", "solver", "dt_s", "cfl", "rtol", "atol", "adjoint", "dtype", "device", "checkpoint", "compile", "native", "max_overlap_mm"}
     unknown = set(sim) - known
     if unknown:
         raise ConfigError(f"simulation: unknown keys {sorted(unknown)}; known: {sorted(known)}")
@@ -247,6 +258,9 @@ def simulation_options(cfg: dict, scene: Scene) -> dict:
     dtypes = {"float64": torch.float64, "float32": torch.float32}
     if sim.get("dtype", "float64") not in dtypes:
         raise ConfigError(f"simulation.dtype must be float64 or float32, got {sim['dtype']!r}")
+    max_overlap = sim.get("max_overlap_mm", MAX_OVERLAP_MM)
+    if max_overlap is not None and not (isinstance(max_overlap, (int, float)) and max_overlap >= 0):
+        raise ConfigError(f"simulation.max_overlap_mm must be a depth >= 0 (mm) or null (only report overlapping blocks), got {max_overlap!r}")
     return {
         "t_end": t_end,
         "n_out": int(sim.get("n_out", 250)),
@@ -261,4 +275,5 @@ def simulation_options(cfg: dict, scene: Scene) -> dict:
         "checkpoint": bool(sim.get("checkpoint", False)),
         "compile": bool(sim.get("compile", False)),
         "native": bool(sim.get("native", True)),
+        "max_overlap_mm": max_overlap,
     }

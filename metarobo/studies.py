@@ -13,6 +13,7 @@ import torch
 from metarobo.effects.contact import void_angles, void_angles_ref
 from metarobo.errors import ConfigError
 from metarobo.geometry import Design, DesignError
+from metarobo.overlap import MAX_OVERLAP_MM, block_overlap
 from metarobo.paths import COSTS, PhaseSamples, Target, periodicity, simulate_phases
 from metarobo.scene import Scene
 
@@ -50,11 +51,13 @@ def _cost(paths: torch.Tensor, target: Target, cost: str, cost_options: dict | N
     return COSTS[cost](paths, target.points.to(paths), **(cost_options or {}))
 
 
-def failed_elements(scene: Scene, q: torch.Tensor) -> torch.Tensor:
+def failed_elements(scene: Scene, q: torch.Tensor, max_overlap_mm: float = MAX_OVERLAP_MM) -> torch.Tensor:
     """Batch elements ``(B,)`` whose trajectory ``q (B, n_t, n, 3)`` is non-finite or, at some output
-    time, has blocks pushed past the contact barrier's minimum angle (the check ``simulate`` makes
-    for the whole batch, here per element; e.g. a drive amplitude that crushes its neighbours)."""
+    time, has blocks pushed past the contact barrier's minimum angle or two blocks more than
+    ``max_overlap_mm`` (mm) inside each other (the checks ``simulate`` makes for the whole batch,
+    here per element; e.g. a drive amplitude that crushes its neighbours)."""
     bad = ~torch.isfinite(q).flatten(1).all(1)
+    bad |= block_overlap(scene.design.corners, q).depth_mm > max_overlap_mm
     contact = scene.effect("contact")
     if contact is not None:
         h = scene.design.hinges.to(q.device)
@@ -69,7 +72,7 @@ def _simulate_costs(scene: Scene, target: Target, f, a, n_periods: int, cost: st
                     simulate_kwargs: dict) -> tuple[PhaseSamples, torch.Tensor, torch.Tensor]:
     """One batched simulation keeping the last two periods: phase samples, cost (B,) mm (NaN for
     :func:`failed_elements`) and periodicity (B,) (NaN likewise)."""
-    kwargs = {**simulate_kwargs, "max_energy_error": None}  # failures are judged per element below
+    kwargs = {**simulate_kwargs, "max_energy_error": None, "max_overlap_mm": None}  # failures are judged per element below
     with torch.no_grad():
         ph = simulate_phases(scene, f, a, target.n_points, n_periods, n_keep=2, **kwargs)
         last = ph.last.to(torch.float64)

@@ -26,6 +26,7 @@ def test_simulate_writes_outputs_and_protects_them(tmp_path, capsys):
     res = json.loads((out / "result.json").read_text())
     for key in ("wall_s", "n_force_evals", "n_steps", "energy_balance_rel_error"):
         assert key in res
+    assert res["max_block_overlap_mm"] == 0.0 and "block_overlap_blocks" not in res
     data = np.load(out / "trajectory.npz")
     assert data["q"].shape == (30, 6, 3) and data["t"].shape == (30,) and data["qdot"].shape == (30, 6, 3)
     assert (out / "simulation.png").stat().st_size > 1000

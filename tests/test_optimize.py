@@ -112,8 +112,10 @@ def test_separation_constraint_catches_overlap_the_gap_angles_miss():
     g = dict(zip(pb.constraint_names, pb.constraints(x, False)[0]))
     assert g["gap_angle"] < 0 and g["corner_angle"] < 0 and g["edge_length"] < 0 and g["hinge_short"] < 0
     assert g["separation"] > 0.5, "the overlap must violate the separation constraint"
-    # an MMA trial point beyond the constraints is simulated, not a stop
-    assert np.isfinite(pb.evaluate(x, gradient=False).cost_mm)
+    # an MMA trial point beyond the constraints is simulated and refused for its overlapping blocks
+    # (a SimulationError, which optimize() records as a failed trial, not a stop)
+    with pytest.raises(SimulationError, match=r"blocks overlap: at t = 0 s, blocks 5 \(col 1, row 1\) and 6 \(col 2, row 1\)"):
+        pb.evaluate(x, gradient=False)
     pb_off = problem_from_config(tiny_config(optimizer={"max_shift_mm": 2.0, "constraints": {"hinge_length_ratio": [0.1, 3.0], "min_separation_mm": None}}))
     with pytest.raises(DesignError, match="overlaps"):
         pb_off.evaluate(x, gradient=False)
@@ -192,6 +194,25 @@ def test_failed_trial_simulation_is_rejected_not_fatal(problem, tmp_path, monkey
     assert records[1]["cost_mm"] is None and "contact barrier" in records[1]["failed"]
     assert res.cost_best_mm == min(r["cost_mm"] for r in records if r["cost_mm"] is not None)
     cmd.plot.plot_history(tmp_path / "history.png", records)
+
+
+def test_trial_with_overlapping_blocks_is_recorded_failed(tmp_path, monkeypatch):
+    """The real evaluation of a trial whose blocks overlap raises SimulationError (the simulator's
+    overlap check); optimize() records that trial as failed and goes on."""
+    pb = problem_from_config(tiny_config(optimizer={"max_shift_mm": 2.0, "constraints": {"hinge_length_ratio": [0.1, 3.0]}}))
+    crushed = _push_together(pb, 1.5)
+    real, calls = pb.evaluate, []
+
+    def second_overlaps(x, gradient=True):
+        calls.append(1)
+        return real(crushed if len(calls) == 2 else x, gradient)
+
+    monkeypatch.setattr(pb, "evaluate", second_overlaps)
+    res = optimize(pb, tmp_path / "h.jsonl", progress=False)
+    records = load_history(tmp_path / "h.jsonl")
+    assert len(records) == 3 and records[1]["cost_mm"] is None and "blocks overlap" in records[1]["failed"]
+    assert "-0.65 mm apart at rest" in records[1]["failed"] and "(nearly) touch at rest" in records[1]["failed"]
+    assert records[0]["cost_mm"] is not None and res.cost_best_mm == min(r["cost_mm"] for r in records if r["cost_mm"] is not None)
 
 
 def test_frequency_scan_starts_mma_from_the_best_frequency(tmp_path):

@@ -48,8 +48,9 @@ def run(args: argparse.Namespace) -> int:
     result = {k: d[k] for k in ("wall_s", "n_force_evals", "n_steps", "energy_balance_rel_error", "solver", "dtype", "dt_s", "dt_taken_s", "omega_max_rad_s", "native") if k in d}
     result["t_end_s"] = opts["t_end"]
     result["n_blocks"] = scene.design.n_blocks
-    if "max_contact_violation_deg" in d:
-        result["max_contact_violation_deg"] = d["max_contact_violation_deg"]
+    for key in ("max_contact_violation_deg", "max_block_overlap_mm", "block_overlap_time_s", "block_overlap_blocks", "block_overlap_rest_gap_mm"):
+        if key in d:
+            result[key] = d[key]
     if scene.endeffector is not None:
         p = traj.endeffector_path()[0]
         result["endeffector"] = scene.endeffector
