@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import json
-from pathlib import Path
 
 from metarobo.hardware.mcaplog import format_summary, summarize
 
@@ -25,8 +24,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def run_inspect(args: argparse.Namespace) -> int:
     """Print the summary of ``args.file``."""
-    if not Path(args.file).is_file():
-        raise FileNotFoundError(f"log {args.file} not found")
     summary = summarize(args.file)
     print(json.dumps(summary, indent=2) if args.json else format_summary(summary))
     return 0

@@ -39,6 +39,7 @@ from metarobo.errors import ConfigError
 from metarobo.outputs import OutputExistsError, to_jsonable
 
 __all__ = [
+    "MCAP_MAGIC",
     "TOPICS",
     "LogContents",
     "RunLog",
@@ -47,6 +48,7 @@ __all__ = [
     "load_actuation",
     "read_log",
     "refuse_existing",
+    "require_mcap",
     "summarize",
 ]
 
@@ -92,6 +94,27 @@ TOPICS: dict[str, dict[str, Any]] = {
         {"design": {"type": ["string", "null"]}, "config": {"type": "object"}, "versions": {"type": "object"}},
     ),
 }
+
+
+#: the first bytes of every MCAP file
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+
+
+def require_mcap(path: str | Path) -> Path:
+    """``path`` as a Path if it is an MCAP file (it starts with :data:`MCAP_MAGIC`); otherwise a
+    :class:`ConfigError` that says what it is instead."""
+    path = Path(path)
+    if not path.exists():
+        raise ConfigError(f"log {path} does not exist")
+    if not path.is_file():
+        raise ConfigError(f"log {path} is not a file (an MCAP log is one file)")
+    with open(path, "rb") as fh:
+        head = fh.read(len(MCAP_MAGIC))
+    if not head:
+        raise ConfigError(f"log {path} is empty (nothing was ever flushed to it)")
+    if head != MCAP_MAGIC:
+        raise ConfigError(f"{path} is not an MCAP log (it does not start with the MCAP magic bytes)")
+    return path
 
 
 def refuse_existing(path: str | Path, force: bool) -> None:
@@ -192,10 +215,11 @@ class LogContents:
 
 def read_log(path: str | Path) -> LogContents:
     """Read every message of an MCAP log, finished or not (a crash, a copy taken mid-run): it
-    reads records in order and stops at the first incomplete one."""
+    reads records in order and stops at the first incomplete one. A file that is not MCAP at all
+    is refused with a :class:`ConfigError`."""
     contents = LogContents()
     channels: dict[int, Channel] = {}
-    with open(path, "rb") as stream:
+    with open(require_mcap(path), "rb") as stream:
         try:
             for record in StreamReader(stream, validate_crcs=True).records:
                 if isinstance(record, Channel):
