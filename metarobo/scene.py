@@ -6,6 +6,7 @@ Scenes load from plain YAML/TOML experiment configs (see ``experiments/``)."""
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -89,7 +90,12 @@ def load_config(path: str | Path) -> dict:
     path = Path(path)
     if not path.exists():
         raise ConfigError(f"config file {path} does not exist")
-    text = path.read_text()
+    if not path.is_file():
+        raise ConfigError(f"config {path} is not a file (give a YAML or TOML config file)")
+    try:
+        text = path.read_text()
+    except UnicodeDecodeError:
+        raise ConfigError(f"config {path} is not a text file (give a YAML or TOML config file)") from None
     try:
         data = tomllib.loads(text) if path.suffix == ".toml" else yaml.safe_load(text)
     except Exception as exc:
@@ -154,15 +160,38 @@ def _design_from_config(cfg: dict) -> Design:
     raise ConfigError(f"unknown design type {kind!r} (use rotating_squares or file)")
 
 
-def _effects_from_config(cfg: dict) -> list[Effect]:
-    material = cfg.get("material", {})
-    preset = material.get("stiffness", "dynamic")
+#: keys of a ``material.stiffness`` mapping and their units
+STIFFNESS_KEYS = {"k_stretch": "N/mm", "k_shear": "N/mm", "k_rot": "N*mm/rad"}
+
+
+def _stiffness(preset: Any) -> tuple[float, float, float]:
+    """(k_stretch N/mm, k_shear N/mm, k_rot N*mm/rad) of ``material.stiffness``: the name of a
+    set in ``STIFFNESS_SETS`` or a mapping of all three keys to positive finite numbers."""
     if isinstance(preset, str):
         if preset not in STIFFNESS_SETS:
             raise ConfigError(f"material.stiffness: unknown set {preset!r}; use {sorted(STIFFNESS_SETS)} or a mapping")
-        ks, ksh, kr = STIFFNESS_SETS[preset]
-    else:
-        ks, ksh, kr = (float(preset[k]) for k in ("k_stretch", "k_shear", "k_rot"))
+        return STIFFNESS_SETS[preset]
+    keys = ", ".join(f"{k} ({unit})" for k, unit in STIFFNESS_KEYS.items())
+    if not isinstance(preset, dict):
+        raise ConfigError(f"material.stiffness must be one of {sorted(STIFFNESS_SETS)} or a mapping of {keys}, got {preset!r}")
+    missing, unknown = [k for k in STIFFNESS_KEYS if k not in preset], sorted(set(preset) - set(STIFFNESS_KEYS))
+    wrong = ([f"missing {', '.join(missing)}"] if missing else []) + ([f"unknown {', '.join(map(str, unknown))}"] if unknown else [])
+    if wrong:
+        raise ConfigError(f"material.stiffness: {'; '.join(wrong)}; the mapping needs {keys}")
+    values = []
+    for key, unit in STIFFNESS_KEYS.items():
+        try:
+            v = float(preset[key])
+        except (TypeError, ValueError):
+            raise ConfigError(f"material.stiffness.{key} must be a number ({unit}), got {preset[key]!r}") from None
+        if not (math.isfinite(v) and v > 0):
+            raise ConfigError(f"material.stiffness.{key} must be a positive finite number ({unit}), got {v}")
+        values.append(v)
+    return tuple(values)
+
+
+def _effects_from_config(cfg: dict) -> list[Effect]:
+    ks, ksh, kr = _stiffness(cfg.get("material", {}).get("stiffness", "dynamic"))
     out: list[Effect] = []
     for spec in cfg.get("effects", ["hinges", "ground_damping"]):
         spec = {"type": spec} if isinstance(spec, str) else dict(spec)

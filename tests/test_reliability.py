@@ -45,6 +45,89 @@ def simulate(config: Path, out: Path, *extra: str) -> int:
     return main(["simulate", str(config), "--out", str(out), "--no-animation", *extra])
 
 
+# ---------------------------------------------------------------------------- 1: --force and refused folders
+def test_force_moves_the_old_folder_aside_and_deletes_nothing(config, tmp_path, capsys):
+    out = tmp_path / "out"
+    assert simulate(config, out) == 0
+    capsys.readouterr()
+    (out / "notes.txt").write_text("my own notes")
+    old_result = (out / "result.json").read_text()
+    assert simulate(config, out) == 2
+    one_line_error(capsys, "already exists", "--force")
+    assert simulate(config, out, "--force") == 0
+    assert "moved the old" in capsys.readouterr().err
+    (aside,) = tmp_path.glob("out.old-*")
+    assert (aside / "notes.txt").read_text() == "my own notes" and (aside / "result.json").read_text() == old_result
+    assert (out / "result.json").exists() and not (out / "notes.txt").exists()
+
+
+@pytest.mark.parametrize("case", ["cwd", "parent_of_cwd", "holds_config", "home", "git_repo", "holds_git_repo"])
+def test_out_that_is_or_holds_input_cwd_home_or_repository_is_refused(case, config, tmp_path, monkeypatch, capsys):
+    work = tmp_path / "work"
+    work.mkdir()
+    (work / "data.txt").write_text("keep me")
+    monkeypatch.setenv("HOME", str(tmp_path / "home"))
+    (tmp_path / "home").mkdir()
+    if case == "cwd":
+        monkeypatch.chdir(work)
+        out, what = Path("."), "is the current working directory"
+    elif case == "parent_of_cwd":
+        (work / "inner").mkdir()
+        monkeypatch.chdir(work / "inner")
+        out, what = work, "contains the current working directory"
+    elif case == "holds_config":
+        shutil.copy(config, work / "scene.yaml")
+        config, out, what = work / "scene.yaml", work, "contains the input"
+    elif case == "home":
+        out, what = tmp_path / "home", "is the home directory"
+    elif case == "git_repo":
+        (work / ".git").mkdir()
+        out, what = work, "is a git repository"
+    else:
+        (work / "repo" / ".git").mkdir(parents=True)
+        out, what = work, "contains the git repository"
+    before = sorted(p.name for p in work.rglob("*"))
+    assert simulate(config, out, "--force") == 2
+    one_line_error(capsys, what)
+    assert sorted(p.name for p in work.rglob("*")) == before and (work / "data.txt").read_text() == "keep me"
+    assert not list(tmp_path.rglob("*.old-*"))
+
+
+def _force_helps(parser: argparse.ArgumentParser, verb: tuple[str, ...] = ()):
+    """(verb path, --force help) of every verb of ``parser`` that has --force."""
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for name, sub in action.choices.items():
+                yield from _force_helps(sub, (*verb, name))
+        elif "--force" in action.option_strings:
+            yield verb, action.help
+
+
+def test_every_force_option_moves_aside():
+    """Every verb's --force has the one meaning (prepare_out_dir moves the old folder aside) and
+    no verb deletes a folder itself; replay's --force replaces only an old MCAP log (below)."""
+    from metarobo.outputs import FORCE_HELP
+
+    helps = dict(_force_helps(build_parser()))
+    assert {("simulate",), ("optimize",), ("export",), ("eval-policy",), ("surrogate", "generate"), ("track",), ("replay",)} <= set(helps)
+    for verb, text in helps.items():
+        if verb[0] not in ("replay", "optimize", "sweep", "robustness"):  # the last three: commands/optimize.py's own wording
+            assert text == FORCE_HELP, verb
+    assert not [p.name for p in (ROOT / "metarobo" / "commands").glob("*.py") if "rmtree" in p.read_text()]
+
+
+def test_replay_force_replaces_only_an_mcap_log(tmp_path, capsys):
+    schedule = tmp_path / "s.yaml"
+    schedule.write_text("moving_mass_g: 20\nsegments:\n  - {frequency_hz: 14, amplitude_mm: 1.0, duration_s: 0.05, waveform: sine}\n")
+    notes = tmp_path / "notes.txt"
+    notes.write_text("not a log")
+    for target in (notes, schedule):
+        before = target.read_text()
+        assert main(["replay", str(schedule), "--dry-run", "--log", str(target), "--force"]) == 2
+        one_line_error(capsys, "--force replaces only an old MCAP log", "not an MCAP log")
+        assert target.read_text() == before
+
+
 # ---------------------------------------------------------------------------- 2: MCAP logs
 def test_log_inspect_refuses_what_is_not_mcap(tmp_path, capsys):
     assert main(["log", "inspect", str(ROOT / "README.md")]) == 2
@@ -63,3 +146,126 @@ def test_load_actuation_refuses_random_bytes(tmp_path):
     junk.write_bytes(np.random.default_rng(0).bytes(4096))
     with pytest.raises(ConfigError, match="not an MCAP log"):
         load_actuation(junk)
+
+
+# ---------------------------------------------------------------------------- 3: one line, nothing left behind
+@pytest.mark.parametrize("kind", ["binary", "folder"])
+def test_config_that_is_no_text_file_is_one_line(kind, tmp_path, capsys):
+    bad = tmp_path / "bad.yaml"
+    if kind == "binary":
+        bad.write_bytes(bytes(range(256)) * 4)
+    else:
+        bad.mkdir()
+    assert simulate(bad, tmp_path / "out") == 2
+    one_line_error(capsys, "bad.yaml is not a", "file")
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize(("stiffness", "message"), [
+    ("{k_stretch: -1.0, k_shear: 3.0, k_rot: 2.0}", "material.stiffness.k_stretch must be a positive finite number (N/mm), got -1.0"),
+    ("{k_stretch: 19.0, k_shear: .nan, k_rot: 2.0}", "material.stiffness.k_shear must be a positive finite number (N/mm), got nan"),
+    ("{k_stretch: 19.0, k_shear: 3.0}", "material.stiffness: missing k_rot"),
+    ("{k_stretch: 19.0, k_shear: 3.0, k_rot: 2.0, k_bend: 1.0}", "k_bend"),
+])
+def test_bad_stiffness_mapping_is_one_line(stiffness, message, tmp_path, capsys):
+    cfg = tmp_path / "scene.yaml"
+    cfg.write_text(CONFIG.replace("stiffness: dynamic", f"stiffness: {stiffness}"))
+    assert simulate(cfg, tmp_path / "out") == 2
+    one_line_error(capsys, message)
+    assert not (tmp_path / "out").exists()
+
+
+def _corrupt_copies(src: Path, folder: Path) -> list[Path]:
+    """Random bytes and the first half of ``src``, under ``src``'s name and suffix."""
+    folder.mkdir()
+    data = src.read_bytes()
+    (folder / "random").mkdir()
+    (folder / "random" / src.name).write_bytes(np.random.default_rng(1).bytes(4096))
+    (folder / "half").mkdir()
+    (folder / "half" / src.name).write_bytes(data[: len(data) // 2])
+    return [folder / "random" / src.name, folder / "half" / src.name]
+
+
+def test_corrupt_policy_checkpoint_is_one_line_and_leaves_no_folder(tmp_path, capsys):
+    for bad in _corrupt_copies(ROOT / "checkpoints" / "walker_ppo" / "model.zip", tmp_path / "bad"):
+        out = tmp_path / f"eval_{bad.parent.name}"
+        assert main(["eval-policy", str(bad), "--out", str(out)]) == 2
+        one_line_error(capsys, "is not a readable PPO policy")
+        assert not out.exists()
+
+
+def test_corrupt_surrogate_checkpoint_is_one_line(tmp_path, capsys):
+    for bad in _corrupt_copies(ROOT / "checkpoints" / "surrogate_multigait" / "surrogate.ckpt", tmp_path / "bad"):
+        out = tmp_path / f"eval_{bad.parent.name}"
+        assert main(["surrogate", "eval", str(bad), "--out", str(out)]) == 2
+        one_line_error(capsys, "is not a metarobo surrogate checkpoint")
+        assert not out.exists()
+
+
+def test_ctrl_c_before_the_first_evaluation_is_one_line_and_leaves_no_folder(tmp_path, monkeypatch, capsys):
+    """NLopt turns the KeyboardInterrupt into "stopped before any evaluation"; the CLI knows a
+    Ctrl-C came and says so; the folder (config copy, empty history) is removed again."""
+    from test_optimize import tiny_config
+
+    from metarobo.optimize import PathProblem
+
+    cfg = tmp_path / "tiny.yaml"
+    cfg.write_text(yaml.safe_dump(tiny_config()))
+    monkeypatch.setattr(PathProblem, "evaluate", lambda self, x, gradient=True: signal.raise_signal(signal.SIGINT))
+    out = tmp_path / "out"
+    assert main(["optimize", str(cfg), "--out", str(out), "--quiet"]) == 130
+    one_line_error(capsys, "metarobo optimize: interrupted (Ctrl-C)")
+    assert not out.exists()
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+
+
+def test_ctrl_c_after_evaluations_keeps_the_history_for_resume(tmp_path, monkeypatch, capsys):
+    from test_optimize import tiny_config
+
+    from metarobo.commands import optimize as cmd
+
+    cfg = tmp_path / "tiny.yaml"
+    cfg.write_text(yaml.safe_dump(tiny_config()))
+    out = tmp_path / "out"
+    real = cmd.write_optimize_outputs
+
+    def ctrl_c(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(cmd, "write_optimize_outputs", ctrl_c)
+    assert main(["optimize", str(cfg), "--out", str(out), "--quiet", "--maxeval", "1"]) == 130
+    one_line_error(capsys, "interrupted (Ctrl-C)")
+    assert len((out / "history.jsonl").read_text().splitlines()) == 1
+    monkeypatch.setattr(cmd, "write_optimize_outputs", real)
+    assert main(["optimize", str(cfg), "--out", str(out), "--quiet", "--maxeval", "1", "--resume"]) == 0
+    assert json.loads((out / "result.json").read_text())["n_evaluations"] == 1
+
+
+def test_failure_before_a_result_leaves_no_folder_and_restores_the_forced_one(config, tmp_path, monkeypatch, capsys):
+    import metarobo.simulate
+
+    def unstable(*args, **kwargs):  # fails after the folder and its config copy were made
+        raise SimulationError("non-finite state at t = 0.01 s")
+
+    out = tmp_path / "out"
+    assert simulate(config, out) == 0
+    before = (out / "result.json").read_text()
+    monkeypatch.setattr(metarobo.simulate, "simulate", unstable)
+    assert simulate(config, out, "--force") == 2
+    assert "moved the old" in capsys.readouterr().err
+    assert (out / "result.json").read_text() == before and not list(tmp_path.glob("out.old-*"))
+    assert simulate(config, tmp_path / "new") == 2
+    assert not (tmp_path / "new").exists()
+
+
+def test_crash_after_results_keeps_them(config, tmp_path, monkeypatch):
+    import metarobo.render
+
+    def broken_plot(*args, **kwargs):
+        raise RuntimeError("plotting backend crashed")
+
+    monkeypatch.setattr(metarobo.render, "plot_simulation", broken_plot)
+    out = tmp_path / "out"
+    with pytest.raises(RuntimeError, match="plotting backend crashed"):  # not a user error: its traceback is shown
+        simulate(config, out)
+    assert (out / "trajectory.npz").exists() and (out / "result.json").exists()

@@ -11,8 +11,10 @@ keyed by algorithm, ``{ppo: {...}, sac: {...}}``, or one flat mapping),
 from __future__ import annotations
 
 import json
+import pickle
 import shutil
 import time
+import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -219,12 +221,19 @@ def compare_with_baseline(checkpoint: Path, out: Path, n_episodes: int, grid: in
     if not model_path.exists():
         raise ConfigError(f"no policy at {model_path} (give a folder with model.zip or the .zip itself)")
     meta_path = model_path.parent / "train.json"
-    train = json.loads(meta_path.read_text()) if meta_path.exists() else {}
+    try:
+        train = json.loads(meta_path.read_text()) if meta_path.exists() else {}
+    except (UnicodeDecodeError, ValueError) as exc:
+        raise ConfigError(f"{meta_path} is not a readable train.json ({type(exc).__name__}: {exc})") from exc
     env_opts = dict(train.get("env", {}))
     # policies trained before the full model was the default name a gait map instead of a model
     env_opts.setdefault("model", "map" if "gait_map_hash" in train else "full")
     algo = _algo_class(train.get("algorithm", "ppo"))
-    model = algo.load(model_path, device="cpu")
+    try:
+        model = algo.load(model_path, device="cpu")
+    # SB3 checks a loaded file's parts with assert statements (AssertionError: "No data found in the saved file")
+    except (AssertionError, ValueError, KeyError, RuntimeError, EOFError, OSError, zipfile.BadZipFile, pickle.UnpicklingError) as exc:
+        raise ConfigError(f"{model_path} is not a readable {algo.__name__} policy ({type(exc).__name__}: {exc})") from exc
     v_pol, t, x_pol, pol_fell = evaluate_policy_velocity(model, n_episodes, env_opts, seed)
     sweep = constant_sweep(grid, env_opts, seed)
     best = int(np.argmax(np.where(sweep["fell"], -np.inf, sweep["velocity_mm_s"])))

@@ -19,6 +19,7 @@ points or feature layout.
 
 from __future__ import annotations
 
+import pickle
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -342,21 +343,28 @@ def train(exp: Experiment, data_dirs: list[str | Path], out: str | Path, setting
 
 
 def load_surrogate(path: str | Path, expected: FeatureLayout | None = None, map_location: str = "cpu") -> SurrogateModule:
-    """Load a checkpoint (Lightning ``.ckpt``); with ``expected``, check its grid, points and
-    feature layout first and refuse a mismatch with a :class:`SurrogateError`."""
+    """Load a checkpoint (Lightning ``.ckpt``, or one of :func:`export_weights`) in eval mode; with
+    ``expected``, check its grid, points and feature layout first and refuse a mismatch with a
+    :class:`SurrogateError`. A file that is no surrogate checkpoint (corrupt, truncated, another
+    model's) is refused with a :class:`SurrogateError` too."""
     path = Path(path)
     if not path.exists():
         raise ConfigError(f"checkpoint {path} does not exist")
+    if not path.is_file():
+        raise ConfigError(f"checkpoint {path} is not a file")
     try:
         raw = torch.load(path, map_location=map_location, weights_only=False)
         hp = raw["hyper_parameters"]
         layout = FeatureLayout.from_dict(hp["layout"])
-    except (KeyError, TypeError, ValueError, RuntimeError, EOFError) as exc:
+    except (pickle.UnpicklingError, KeyError, TypeError, ValueError, RuntimeError, EOFError, AttributeError) as exc:
         raise SurrogateError(f"{path} is not a metarobo surrogate checkpoint ({type(exc).__name__}: {exc})") from exc
     if expected is not None:
         layout.check(expected, str(path))
-    module = SurrogateModule(**hp)
-    module.load_state_dict(raw["state_dict"])
+    try:
+        module = SurrogateModule(**hp)
+        module.load_state_dict(raw["state_dict"])
+    except (KeyError, TypeError, ValueError, RuntimeError) as exc:
+        raise SurrogateError(f"{path}: its weights do not fit its hyperparameters ({type(exc).__name__}: {exc})") from exc
     return module.eval()
 
 

@@ -6,6 +6,8 @@ import argparse
 import json
 from pathlib import Path
 
+from metarobo.outputs import FORCE_HELP
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("bench", help="benchmarks (cost per effect, speed)")
@@ -95,7 +97,7 @@ def _harness_parser(bsub: argparse._SubParsersAction, name: str, help_text: str,
     """A harness verb with the options they all share: --out (required), --force, --quick, --threads, --config."""
     p = bsub.add_parser(name, help=help_text)
     p.add_argument("--out", required=True, help="output folder (refused if it exists and is not empty, unless --force)")
-    p.add_argument("--force", action="store_true", help="empty an existing output folder first")
+    p.add_argument("--force", action="store_true", help=FORCE_HELP)
     p.add_argument("--quick", action="store_true", help="fewer, shorter cases")
     p.add_argument("--threads", type=int, default=1, help="torch threads per case (default 1)")
     if config:

@@ -15,6 +15,7 @@ from metarobo.fabricate import (
     parse_formats,
     si_pins,
 )
+from metarobo.outputs import FORCE_HELP
 
 _MAX_WARNINGS_SHOWN = 10
 
@@ -58,7 +59,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--format", action="append", metavar="FMT", help=f"{'|'.join(FORMATS)}; repeatable or comma list (default: all)"
     )
     p.add_argument("--out", required=True, help="output folder (refused if it exists and is not empty)")
-    p.add_argument("--force", action="store_true", help="replace a non-empty output folder")
+    p.add_argument("--force", action="store_true", help=FORCE_HELP)
     p.add_argument("--thickness", type=float, default=d.plate_thickness, help="PLA plate thickness, mm (default %(default)s)")
     p.add_argument(
         "--hinge-width", type=float, default=d.hinge_width, help="TPU strip width across the hinge, mm (default %(default)s)"

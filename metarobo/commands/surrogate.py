@@ -6,6 +6,8 @@ import argparse
 import json
 from pathlib import Path
 
+from metarobo.outputs import FORCE_HELP
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("surrogate", help="learned trajectory surrogate: generate data, train, evaluate")
@@ -17,7 +19,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--out", required=True, help="dataset folder (an existing one of the same config is resumed)")
     g.add_argument("--shard", default=None, help="i/N: simulate only batches k with k %% N == i (default: all)")
     g.add_argument("--compile", action="store_true", help="torch.compile the steps; each new drive frequency changes the steps per output interval and can compile anew (minutes), so with one frequency per batch the eager default is faster")
-    g.add_argument("--force", action="store_true", help="delete the folder and start afresh")
+    g.add_argument("--force", action="store_true", help=FORCE_HELP)
     g.add_argument("--quiet", action="store_true", help="no progress bar")
     g.set_defaults(func=run_generate)
 
@@ -26,7 +28,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     t.add_argument("--data", required=True, nargs="+", help="dataset folder(s) of 'metarobo surrogate generate' (same scene)")
     t.add_argument("--out", required=True, help="run folder: logs/, tensorboard/, checkpoints/, surrogate.ckpt, train.json")
     t.add_argument("--resume", action="store_true", help="continue from OUT/checkpoints/last.ckpt")
-    t.add_argument("--force", action="store_true", help="replace a non-empty run folder")
+    t.add_argument("--force", action="store_true", help=FORCE_HELP)
     t.add_argument("--max-epochs", type=int, default=None, help="override training.max_epochs")
     t.add_argument("--accelerator", default="cpu", help="Lightning accelerator: cpu, gpu, auto (default %(default)s)")
     t.add_argument("--devices", default="1", help="Lightning devices: a count or 'auto' (default %(default)s)")
@@ -42,23 +44,19 @@ def register(sub: argparse._SubParsersAction) -> None:
     e.add_argument("--data", default=None, nargs="+", help="dataset folder(s) (default: those the checkpoint was trained on)")
     e.add_argument("--ood", nargs="*", default=[], help="extra dataset folders evaluated whole (e.g. drawn beyond the training ranges)")
     e.add_argument("--sim-batch", type=int, default=8, help="test designs simulated again for the speed comparison (default %(default)s)")
-    e.add_argument("--force", action="store_true", help="replace a non-empty output folder")
+    e.add_argument("--force", action="store_true", help=FORCE_HELP)
     e.set_defaults(func=run_eval)
 
 
 def run_generate(args: argparse.Namespace) -> int:
-    import shutil
-
-    from metarobo.outputs import OutputExistsError
+    from metarobo.outputs import prepare_out_dir
     from training.dataset import MANIFEST, generate, load_experiment, parse_shard
 
     exp = load_experiment(args.config)
     shard = parse_shard(args.shard)
     out = Path(args.out)
-    if args.force and out.exists():
-        shutil.rmtree(out)
-    if out.exists() and any(out.iterdir()) and not (out / MANIFEST).exists():
-        raise OutputExistsError(f"{out} is not empty and is not a dataset folder; use another folder or --force")
+    if args.force or not (out / MANIFEST).exists():  # a dataset folder without --force is resumed
+        prepare_out_dir(out, force=args.force)
     res = generate(exp, out, shard, progress=not args.quiet, log=lambda m: None, compile=args.compile)
     print(f"shard {shard[0]}/{shard[1]}: simulated {res['simulated']} batches, {res['skipped']} already present;"
           f" {res['samples']} samples in this shard; {res['wall_s']:.1f} s; data in {out}")

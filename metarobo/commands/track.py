@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 
 from metarobo.errors import ConfigError
-from metarobo.outputs import prepare_out_dir, write_json
+from metarobo.outputs import FORCE_HELP, prepare_out_dir, write_json
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -20,7 +20,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("video", help="video file (anything OpenCV reads)")
     p.add_argument("--out", required=True, help="output folder (refused if it exists and is not empty, unless --force)")
-    p.add_argument("--force", action="store_true", help="overwrite an existing output folder")
+    p.add_argument("--force", action="store_true", help=FORCE_HELP)
     p.add_argument("--method", choices=["color", "aruco"], default="color", help="marker type (default color)")
     p.add_argument("--color", default="ff0000", help="marker colour RRGGBB for --method color (default ff0000)")
     scale = p.add_mutually_exclusive_group()

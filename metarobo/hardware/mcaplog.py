@@ -118,9 +118,17 @@ def require_mcap(path: str | Path) -> Path:
 
 
 def refuse_existing(path: str | Path, force: bool) -> None:
-    """Raise :class:`OutputExistsError` if ``path`` exists and ``force`` is not set."""
-    if Path(path).exists() and not force:
+    """Raise :class:`OutputExistsError` if ``path`` exists, unless ``force`` and it is an MCAP
+    log (``--force`` replaces an old log, never another file)."""
+    path = Path(path)
+    if not path.exists():
+        return
+    if not force:
         raise OutputExistsError(f"log {path} already exists; use --force to overwrite it")
+    try:
+        require_mcap(path)
+    except ConfigError as exc:
+        raise OutputExistsError(f"--force replaces only an old MCAP log: {exc}") from None
 
 
 class RunLog:
