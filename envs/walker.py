@@ -45,7 +45,9 @@ import gymnasium as gym
 import numpy as np
 import torch
 
+from metarobo.config_keys import load_checked
 from metarobo.errors import ConfigError
+from metarobo.scene import Scene, scene_from_config
 from metarobo.walker import (
     GaitMap,
     amplitude_limit_mm,
@@ -54,7 +56,7 @@ from metarobo.walker import (
     floor_params,
 )
 
-__all__ = ["DEFAULT_CONFIG", "DEFAULT_MAP", "MODELS", "OBS_DIM", "WalkerBatch", "WalkerEnv", "WalkerSettings", "clip_actions", "load_gait_map", "make_batch", "make_spaces", "render_frame"]
+__all__ = ["DEFAULT_CONFIG", "DEFAULT_MAP", "MODELS", "OBS_DIM", "WalkerBatch", "WalkerEnv", "WalkerSettings", "clip_actions", "load_gait_map", "make_batch", "make_spaces", "render_frame", "walker_scene"]
 
 _ROOT = Path(__file__).resolve().parents[1]
 #: the walker design the env uses by default (the path-optimised design on the floor)
@@ -110,16 +112,20 @@ class WalkerSettings:
         return f, u, self.amplitude_min_mm + u * (a_lim - self.amplitude_min_mm)
 
 
+def walker_scene(config: str | Path | None = None) -> Scene:
+    """The scene of a walker config (default :data:`DEFAULT_CONFIG`), its keys checked; it needs a strut."""
+    scene = scene_from_config(load_checked(config or DEFAULT_CONFIG, "experiment"))
+    if not scene.struts:
+        raise ConfigError(f"{config}: the walker config needs a strut (body-mounted actuator)")
+    return scene
+
+
 def load_gait_map(config: str | Path | None = None, floor: dict | None = None, settings: WalkerSettings = WalkerSettings(),
                   cache_dir: str | Path | None = None) -> tuple[GaitMap, object]:
     """The gait map (and scene) of a walker config and floor: the shipped map when it matches the
     design, floor and actuator settings; else a cached one; else built with the full model (several
     minutes on 2 CPU cores) and cached in ``cache_dir`` (default ~/.cache/metarobo)."""
-    from metarobo.scene import load_config, scene_from_config
-
-    scene = scene_from_config(load_config(config or DEFAULT_CONFIG))
-    if not scene.struts:
-        raise ConfigError(f"{config}: the walker config needs a strut (body-mounted actuator)")
+    scene = walker_scene(config)
     floor = {**floor_params(scene), **(floor or {})}
     key = design_hash(scene, floor)
     wanted = {"moving_mass_g": settings.moving_mass_g, "amplitude_min_mm": settings.amplitude_min_mm, "amplitude_cap_mm": settings.amplitude_cap_mm}
@@ -154,11 +160,8 @@ def make_batch(model: str, n: int, config: str | Path | None = None, floor: dict
     if model != "full":
         raise ConfigError(f"model must be one of {MODELS}, got {model!r}")
     from envs.full_model import FullWalkerBatch
-    from metarobo.scene import load_config, scene_from_config
 
-    scene = scene_from_config(load_config(config or DEFAULT_CONFIG))
-    if not scene.struts:
-        raise ConfigError(f"{config}: the walker config needs a strut (body-mounted actuator)")
+    scene = walker_scene(config)
     return FullWalkerBatch(scene, settings, n, floor), scene, design_hash(scene, {**floor_params(scene), **(floor or {})})
 
 

@@ -32,7 +32,8 @@ import torch
 from tqdm import tqdm
 
 from metarobo.errors import ConfigError, SimulationError
-from metarobo.scene import Scene, load_config, scene_from_config
+from metarobo.config_keys import load_checked
+from metarobo.scene import Scene, scene_from_config
 from metarobo.simulate import DEFAULT_CFL, DEFAULT_SOLVER, simulate, simulation_options
 
 __all__ = [
@@ -230,7 +231,7 @@ def write_csv(path: Path, rows: list[dict], columns: list[str], comment: str) ->
 
 def config_mapping(config: str | Path | dict) -> dict:
     """A private copy of a config mapping, or the mapping loaded from a config file."""
-    return copy.deepcopy(config) if isinstance(config, dict) else load_config(config)
+    return copy.deepcopy(config) if isinstance(config, dict) else load_checked(config, "experiment")
 
 
 def _config(config: str | Path | dict, t_end: float | None, n_out: int | None) -> tuple[dict, float, int]:

@@ -12,7 +12,8 @@ import torch
 
 from metarobo import adjoint
 from metarobo.bench_accuracy import differentiable_scene
-from metarobo.scene import load_config, scene_from_config
+from metarobo.config_keys import load_checked
+from metarobo.scene import scene_from_config
 from metarobo.simulate import simulate, simulation_options
 from metarobo.system import System
 
@@ -33,7 +34,7 @@ def time_call(fn, repeats: int = 5, warmup: int = 1) -> list[float]:
 
 def effect_costs(config: str, batch: int = 1, n_calls: int = 300) -> dict[str, float]:
     """Microseconds per force evaluation of each listed effect, plus kinematics and the whole rhs."""
-    scene = scene_from_config(load_config(config))
+    scene = scene_from_config(load_checked(config, "experiment"))
     system = System(scene)
     nz = system.dofs.n_z
     g = torch.Generator().manual_seed(0)
@@ -106,7 +107,7 @@ def speed(config: str, repeats: int = 5, compile: bool = True, batch: int = 64, 
     :func:`interleaved`). ``cfl`` overrides the config's
     dt * omega_max. ``native`` False times the torch path (compiled unless ``compile`` is False)
     where the native Verlet run and adjoint would otherwise run."""
-    cfg = load_config(config)
+    cfg = load_checked(config, "experiment")
     scene = scene_from_config(cfg)
     opts = {**simulation_options(cfg, scene), "energy": False, "compile": compile, "max_energy_error": None, "native": native}
     if cfl is not None:

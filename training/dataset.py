@@ -58,7 +58,8 @@ from metarobo.optimize import (
 )
 from metarobo.outputs import write_json
 from metarobo.paths import l2_cost, sample_times, signed_area, with_actuation
-from metarobo.scene import Scene, load_config, scene_from_config
+from metarobo.config_keys import load_checked
+from metarobo.scene import Scene, scene_from_config
 from metarobo.simulate import simulate, stable_step
 from metarobo.system import System
 
@@ -212,14 +213,11 @@ def load_experiment(path: str | Path) -> Experiment:
     """Read a surrogate config (``scene_config``, ``dataset``, ``training``; see
     ``experiments/surrogate_multigait.yaml``)."""
     path = Path(path)
-    cfg = load_config(path)
-    unknown = set(cfg) - {"scene_config", "dataset", "training", "_base_dir"}
-    if unknown:
-        raise ConfigError(f"{path}: unknown keys {sorted(unknown)} (use scene_config, dataset, training)")
+    cfg = load_checked(path, "surrogate")
     if "scene_config" not in cfg:
         raise ConfigError(f"{path}: 'scene_config' (the experiment whose scene is learned) is missing")
     base = Path(cfg["_base_dir"])
-    scene_cfg = load_config(base / cfg["scene_config"])
+    scene_cfg = load_checked(base / cfg["scene_config"], "experiment")
     scene = scene_from_config(scene_cfg)
     data = DatasetConfig.from_dict(cfg.get("dataset", {}), base)
     design_spec = scene_cfg.get("design", {})

@@ -6,7 +6,7 @@ import argparse
 import shutil
 from pathlib import Path
 
-from metarobo.outputs import FORCE_HELP, prepare_out_dir
+from metarobo.outputs import prepare_out_dir
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -23,16 +23,16 @@ def register(sub: argparse._SubParsersAction) -> None:
         k = kinds.add_parser(kind, help=f"{kind} calibration (example: {text})", description=f"{kind} calibration; see {text}.")
         k.add_argument("config", help="calibration config (YAML/TOML)")
         k.add_argument("--out", required=True, help="output folder (refused if it exists and is not empty, unless --force)")
-        k.add_argument("--force", action="store_true", help=FORCE_HELP)
+        k.add_argument("--force", action="store_true", help="overwrite an existing output folder")
         k.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     """Run the fit and print one line per parameter."""
     from metarobo.calibrate import run_dynamic, run_static
-    from metarobo.scene import load_config
+    from metarobo.config_keys import load_checked
 
-    cfg = load_config(args.config)
+    cfg = load_checked(args.config, f"calibration_{args.kind}")
     out = prepare_out_dir(args.out, force=args.force)
     shutil.copy(args.config, out / ("config" + Path(args.config).suffix))
     report = (run_static if args.kind == "static" else run_dynamic)(cfg, out)

@@ -30,12 +30,13 @@ def drive_frequencies_hz(scene) -> list[float]:
 
 def run(args: argparse.Namespace) -> int:
     from metarobo.errors import ConfigError
-    from metarobo.scene import load_config, scene_from_config
+    from metarobo.config_keys import load_checked
+    from metarobo.scene import scene_from_config
     from metarobo.system import System
 
     if args.n_modes < 1:
         raise ConfigError(f"--n-modes must be at least 1, got {args.n_modes}")
-    scene = scene_from_config(load_config(args.config))
+    scene = scene_from_config(load_checked(args.config, "experiment"))
     system = System(scene)
     hz = system.natural_frequencies_hz(args.n_modes)[0].tolist()
     drives = drive_frequencies_hz(scene)

@@ -11,8 +11,6 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from metarobo.outputs import FORCE_HELP
-
 SEARCHES = ("simulator_only", "surrogate_assisted")
 
 
@@ -22,7 +20,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("config", help="multi-gait config, e.g. experiments/multigait.yaml")
     p.add_argument("--out", required=True, help="output folder: result.json, result.md, fa_map.png, paths.png, one subfolder per search")
     p.add_argument("--only", choices=SEARCHES, default=None, help="run just this search (the other, if present in DIR, is reported too)")
-    p.add_argument("--force", action="store_true", help=FORCE_HELP)
+    p.add_argument("--force", action="store_true", help="replace a non-empty output folder")
     p.add_argument("--map-n", type=int, default=9, help="frequencies on the f-A map (default %(default)s)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=run)
@@ -58,9 +56,9 @@ def run(args: argparse.Namespace) -> int:
     )
     from metarobo.optimize import problem_from_config
     from metarobo.outputs import write_json
-    from metarobo.scene import load_config
+    from metarobo.config_keys import load_checked
 
-    cfg = load_config(args.config)
+    cfg = load_checked(args.config, "multigait")
     maxeval, sur = search_settings(cfg)
     out = _out_dir(Path(args.out), Path(args.config).read_text(), args.force)
     (out / "config.yaml").write_text(Path(args.config).read_text())

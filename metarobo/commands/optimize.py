@@ -14,6 +14,7 @@ import torch
 import yaml
 
 from metarobo import plot
+from metarobo.config_keys import check_keys
 from metarobo.errors import ConfigError
 from metarobo.optimize import PathProblem, append_history, load_history, optimize, problem_from_config
 from metarobo.outputs import prepare_out_dir, write_json
@@ -126,6 +127,7 @@ def _out_dir(args: argparse.Namespace, progress_file: str) -> Path:
 
 def run_optimize(args: argparse.Namespace) -> int:
     cfg = load_config(args.config)
+    check_keys(cfg, "optimisation", args.config)
     problem = problem_from_config(cfg, maxeval=args.maxeval)
     settings = search_from_config(cfg.get("search"))
     if settings is not None and settings.free_phase and cfg.get("target", {}).get("type") not in ("figure8", "ellipse"):
@@ -147,6 +149,7 @@ def run_optimize(args: argparse.Namespace) -> int:
             print(f"metarobo optimize: interrupted (Ctrl-C); the search's stages so far are kept in {out / SEARCH}: --resume continues")
             return 130
         problem, res, search = found.problem, found.result, found.summary
+        plot.plot_scan(out / SEARCH / "scan.png", load_history(out / SEARCH / "scan.jsonl"), search["starts"])
         (out / HISTORY).write_text("")  # the whole search's MMA records, numbered through (rewritten on --resume)
         append_history(out / HISTORY, found.records)
     if res.stop_reason.startswith(("stopped", "interrupted")):

@@ -18,8 +18,6 @@ from pathlib import Path
 
 import numpy as np
 
-from metarobo.outputs import FORCE_HELP
-
 #: first seed of the evaluation episodes (training uses the config's seed and seed + 10000)
 EVAL_SEED = 1000
 
@@ -29,7 +27,7 @@ def _verb(sub: argparse._SubParsersAction, name: str, summary: str, description:
     p = sub.add_parser(name, help=summary, description=description)
     p.add_argument(input_name, help=input_help)
     p.add_argument("--out", required=True, help="output folder (refused if not empty, unless --force)")
-    p.add_argument("--force", action="store_true", help=FORCE_HELP)
+    p.add_argument("--force", action="store_true", help="replace a non-empty output folder")
     return p
 
 
@@ -79,10 +77,11 @@ def _walker_settings(cfg: dict) -> tuple[float, float, int, int, float]:
 def run_floor(args: argparse.Namespace) -> int:
     from metarobo.outputs import prepare_out_dir, write_json
     from metarobo.paths import target_from_config
-    from metarobo.scene import load_config, scene_from_config
+    from metarobo.config_keys import load_checked
+    from metarobo.scene import scene_from_config
     from metarobo.walker import floor_params, floor_study
 
-    cfg = load_config(args.config)
+    cfg = load_checked(args.config, "optimisation")
     scene = scene_from_config(cfg)
     f, a, n_periods, n_cycles, forward = _walker_settings(cfg)
     target = target_from_config(cfg.get("target", {}), cfg.get("_base_dir", "."))
@@ -133,10 +132,10 @@ def run_velocity(args: argparse.Namespace) -> int:
 
     from metarobo.optimize import optimize
     from metarobo.outputs import prepare_out_dir, write_json
-    from metarobo.scene import load_config
+    from metarobo.config_keys import load_checked
     from metarobo.walker import velocity_problem_from_config
 
-    cfg = load_config(args.config)
+    cfg = load_checked(args.config, "optimisation")
     problem = velocity_problem_from_config(cfg, args.maxeval)
     out = prepare_out_dir(args.out, force=args.force)
     shutil.copy(args.config, out / "config.yaml")
@@ -153,8 +152,8 @@ def run_velocity(args: argparse.Namespace) -> int:
 
 
 def run_train(args: argparse.Namespace) -> int:
+    from metarobo.config_keys import load_checked
     from metarobo.outputs import prepare_out_dir
-    from metarobo.scene import load_config
     from training.policy import (
         PolicyConfig,
         compare_with_baseline,
@@ -163,7 +162,7 @@ def run_train(args: argparse.Namespace) -> int:
         write_model_card,
     )
 
-    raw = load_config(args.config)
+    raw = load_checked(args.config, "policy")
     for key in ("algorithm", "total_timesteps", "seed"):
         if getattr(args, key) is not None:
             raw[key] = getattr(args, key)

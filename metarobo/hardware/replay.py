@@ -36,6 +36,7 @@ from typing import Any
 import numpy as np
 import yaml
 
+from metarobo.config_keys import check_keys
 from metarobo.errors import ConfigError
 from metarobo.hardware.limits import (
     WAVEFORMS,
@@ -212,6 +213,7 @@ def load_schedule(path: str | Path) -> tuple[Schedule, dict[str, Any]]:
         config = yaml.safe_load(path.read_text())
     except yaml.YAMLError as exc:
         raise ConfigError(f"{path}: not valid YAML ({exc})") from None
+    check_keys(config, "schedule", path)
     return schedule_from_dict(config, path.parent), config
 
 
