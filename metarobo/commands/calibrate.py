@@ -6,7 +6,7 @@ import argparse
 import shutil
 from pathlib import Path
 
-from metarobo.outputs import prepare_out_dir
+from metarobo.outputs import FORCE_HELP, prepare_out_dir
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -23,7 +23,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         k = kinds.add_parser(kind, help=f"{kind} calibration (example: {text})", description=f"{kind} calibration; see {text}.")
         k.add_argument("config", help="calibration config (YAML/TOML)")
         k.add_argument("--out", required=True, help="output folder (refused if it exists and is not empty, unless --force)")
-        k.add_argument("--force", action="store_true", help="overwrite an existing output folder")
+        k.add_argument("--force", action="store_true", help=FORCE_HELP)
         k.set_defaults(func=run)
 
 

@@ -11,6 +11,8 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from metarobo.outputs import FORCE_HELP
+
 SEARCHES = ("simulator_only", "surrogate_assisted")
 
 
@@ -20,7 +22,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("config", help="multi-gait config, e.g. experiments/multigait.yaml")
     p.add_argument("--out", required=True, help="output folder: result.json, result.md, fa_map.png, paths.png, one subfolder per search")
     p.add_argument("--only", choices=SEARCHES, default=None, help="run just this search (the other, if present in DIR, is reported too)")
-    p.add_argument("--force", action="store_true", help="replace a non-empty output folder")
+    p.add_argument("--force", action="store_true", help=FORCE_HELP)
     p.add_argument("--map-n", type=int, default=9, help="frequencies on the f-A map (default %(default)s)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=run)

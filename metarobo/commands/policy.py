@@ -18,6 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
+from metarobo.outputs import FORCE_HELP
+
 #: first seed of the evaluation episodes (training uses the config's seed and seed + 10000)
 EVAL_SEED = 1000
 
@@ -27,7 +29,7 @@ def _verb(sub: argparse._SubParsersAction, name: str, summary: str, description:
     p = sub.add_parser(name, help=summary, description=description)
     p.add_argument(input_name, help=input_help)
     p.add_argument("--out", required=True, help="output folder (refused if not empty, unless --force)")
-    p.add_argument("--force", action="store_true", help="replace a non-empty output folder")
+    p.add_argument("--force", action="store_true", help=FORCE_HELP)
     return p
 
 

@@ -8,14 +8,14 @@ from pathlib import Path
 
 import numpy as np
 
-from metarobo.outputs import prepare_out_dir, write_json
+from metarobo.outputs import FORCE_HELP, prepare_out_dir, write_json
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("simulate", help="simulate a scene config and write trajectory, metrics and plots")
     p.add_argument("config", help="experiment config (YAML/TOML)")
     p.add_argument("--out", required=True, help="output folder (refused if it exists, unless --force)")
-    p.add_argument("--force", action="store_true", help="overwrite an existing output folder")
+    p.add_argument("--force", action="store_true", help=FORCE_HELP)
     p.add_argument("--solver", help="override simulation.solver (verlet, euler, dopri5, rk4, ...)")
     p.add_argument("--dtype", choices=["float64", "float32"], help="override simulation.dtype")
     p.add_argument("--no-animation", action="store_true", help="skip the GIF (saves a few seconds)")
