@@ -35,7 +35,8 @@ class Trajectory:
     diagnostics: solver, dt_s (the step asked for, or the stability-limited one), dt_taken_s
     (fixed-step solvers: the largest step taken, after each output interval is split into
     :func:`~metarobo.integrate.chunk_plan`'s equal steps), omega_max_rad_s, n_steps, n_force_evals, wall_s,
-    energy_balance_rel_error, max_contact_violation_deg (if contact is on), max_block_overlap_mm
+    energy_balance_rel_error and energy_check (one line: passed, or not checked and why; see
+    :func:`_energy_check`), max_contact_violation_deg (if contact is on), max_block_overlap_mm
     (and where: block_overlap_time_s, block_overlap_blocks, block_overlap_batch_element; see
     :func:`~metarobo.overlap.overlap_diagnostics`).
     """
@@ -184,12 +185,7 @@ def simulate(
         "n_force_evals": res.n_force_evals,
         "wall_s": wall,
     }
-    if energy:
-        diag["energy_balance_rel_error"] = energy_balance_error(energies)
-        rough = [type(sig).__name__ for sig in system.dofs.signals if not sig.smooth]
-        if rough:  # velocity jumps: the actuator's impulsive work is not in the books
-            diag["energy_balance_checked"] = False
-            diag["energy_balance_note"] = f"not checked: the {', '.join(sorted(set(rough)))} drive has velocity jumps"
+    diag.update(_energy_check(energies, system, max_energy_error))
     contact = next((t for t in system.terms if t.name == "contact"), None)
     if contact is not None:
         with torch.no_grad():
@@ -204,9 +200,28 @@ def simulate(
     return Trajectory(t=t_out, q=q, qdot=qd, energies=energies, diagnostics=diag, endeffector=scene.endeffector)
 
 
+def _energy_check(energies: dict[str, torch.Tensor], system: System, max_energy_error: float | None) -> dict:
+    """Diagnostics of the energy balance: ``energy_balance_rel_error`` (when the books are kept),
+    ``energy_balance_checked`` (whether :func:`_check_physical` holds the run to
+    ``max_energy_error``) and ``energy_check``, one line saying which and why: "passed: ...",
+    "not checked: ..." (no books, no limit, or a drive with velocity jumps, whose impulsive
+    actuator work the books do not see)."""
+    if not energies:
+        return {"energy_balance_checked": False, "energy_check": "not checked: simulated without energy books (energy=False)"}
+    err = energy_balance_error(energies)
+    rough = sorted({type(sig).__name__ for sig in system.dofs.signals if not sig.smooth})
+    if rough:
+        why = f"not checked: the {', '.join(rough)} drive has velocity jumps, whose impulsive actuator work is not in the energy books"
+    elif max_energy_error is None:
+        why = f"not checked (no limit asked): relative error {err:.2e}"
+    else:
+        why = f"passed: relative error {err:.2e} within {max_energy_error:g}"
+    return {"energy_balance_rel_error": err, "energy_balance_checked": not rough and max_energy_error is not None, "energy_check": why}
+
+
 def _check_physical(diag: dict, max_energy_error: float) -> None:
     """Refuse to return a trajectory that broke energy conservation or interpenetrated."""
-    err = diag.get("energy_balance_rel_error") if diag.get("energy_balance_checked", True) else None
+    err = diag.get("energy_balance_rel_error") if diag["energy_balance_checked"] else None
     if err is not None and err > max_energy_error:
         raise SimulationError(
             f"energy balance violated by {100 * err:.3g} % (limit {100 * max_energy_error:.3g} %) with solver"

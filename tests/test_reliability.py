@@ -269,3 +269,19 @@ def test_crash_after_results_keeps_them(config, tmp_path, monkeypatch):
     with pytest.raises(RuntimeError, match="plotting backend crashed"):  # not a user error: its traceback is shown
         simulate(config, out)
     assert (out / "trajectory.npz").exists() and (out / "result.json").exists()
+
+
+# ---------------------------------------------------------------------------- 4: energy balance
+def test_energy_balance_not_checked_for_triangle_drives_says_so(config, tmp_path, capsys):
+    cfg = tmp_path / "triangle.yaml"
+    cfg.write_text(CONFIG.replace("type: raised_cosine", "type: triangle"))
+    assert simulate(cfg, tmp_path / "tri") == 0
+    line = capsys.readouterr().out
+    res = json.loads((tmp_path / "tri" / "result.json").read_text())
+    why = "not checked: the Triangle drive has velocity jumps, whose impulsive actuator work is not in the energy books"
+    assert res["energy_check"] == why and "energy_balance_rel_error" not in res
+    assert f"energy balance {why}" in line and "error" not in line.split("energy balance")[1]
+    assert f'"energy balance {why}"' in " ".join((ROOT / "docs" / "walker.md").read_text().split())
+    assert simulate(config, tmp_path / "smooth") == 0
+    res = json.loads((tmp_path / "smooth" / "result.json").read_text())
+    assert res["energy_check"].startswith("passed: relative error") and res["energy_balance_rel_error"] < 0.05

@@ -46,7 +46,10 @@ def run(args: argparse.Namespace) -> int:
         qdot=traj.qdot[0].cpu().numpy(),
         **{f"energy_{k}": v[0].cpu().numpy() for k, v in traj.energies.items()},
     )
-    result = {k: d[k] for k in ("wall_s", "n_force_evals", "n_steps", "energy_balance_rel_error", "solver", "dtype", "dt_s", "dt_taken_s", "omega_max_rad_s", "native") if k in d}
+    result = {k: d[k] for k in ("wall_s", "n_force_evals", "n_steps", "solver", "dtype", "dt_s", "dt_taken_s", "omega_max_rad_s", "native") if k in d}
+    result["energy_check"] = d["energy_check"]
+    if d["energy_balance_checked"]:  # a number for an unchecked balance would read as if it had passed
+        result["energy_balance_rel_error"] = d["energy_balance_rel_error"]
     result["t_end_s"] = opts["t_end"]
     result["n_blocks"] = scene.design.n_blocks
     for key in ("max_contact_violation_deg", "max_block_overlap_mm", "block_overlap_time_s", "block_overlap_blocks", "block_overlap_rest_gap_mm"):
@@ -60,6 +63,6 @@ def run(args: argparse.Namespace) -> int:
     plot_simulation(traj, scene, out / "simulation.png")
     if not args.no_animation:
         animate(traj, scene, out / "animation.gif")
-    print(f"simulated {opts['t_end']:.4g} s with {d['solver']} in {d['wall_s']:.2f} s ({d['n_force_evals']} force evaluations,"
-          f" energy balance error {d.get('energy_balance_rel_error', float('nan')):.2e}); outputs in {out}")
+    print(f"simulated {opts['t_end']:.4g} s with {d['solver']} in {d['wall_s']:.2f} s ({d['n_force_evals']} force evaluations;"
+          f" energy balance {d['energy_check']}); outputs in {out}")
     return 0
