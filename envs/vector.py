@@ -33,6 +33,7 @@ from envs.walker import (
     make_spaces,
     render_frame,
 )
+from metarobo.errors import ConfigError
 
 __all__ = ["WalkerCore", "WalkerSB3VecEnv", "WalkerVectorEnv"]
 
@@ -79,12 +80,20 @@ class WalkerCore:
 
 
 class WalkerVectorEnv(VectorEnv):
-    """Gymnasium vector env of ``num_envs`` walkers (constructor options as :class:`envs.walker.WalkerEnv`)."""
+    """Gymnasium vector env of ``num_envs`` walkers (constructor options as :class:`envs.walker.WalkerEnv`).
+
+    ``max_episode_steps`` (control periods; ``gymnasium.make_vec`` passes the registration's) must
+    equal the settings' own episode length, episode_time_s / control_period_s: the sub-envs
+    truncate there themselves."""
 
     metadata: ClassVar[dict] = {"render_modes": ["rgb_array"], "autoreset_mode": AutoresetMode.SAME_STEP}
 
-    def __init__(self, num_envs: int = 1, render_mode: str | None = None, **kwargs) -> None:
+    def __init__(self, num_envs: int = 1, render_mode: str | None = None, max_episode_steps: int | None = None, **kwargs) -> None:
         self.core = WalkerCore(num_envs, **kwargs)
+        steps = self.core.settings.max_steps
+        if max_episode_steps is not None and max_episode_steps != steps:
+            raise ConfigError(f"max_episode_steps = {max_episode_steps} but the walkers truncate after episode_time_s / control_period_s ="
+                              f" {steps} control periods; pass max_episode_steps={steps} or matching episode_time_s")
         self.num_envs = self.core.n
         self.render_mode = render_mode
         self.single_observation_space, self.single_action_space = make_spaces()

@@ -284,6 +284,10 @@ class WalkerEnv(gym.Env):
         model: "full" (default: the floor model simulated every control period) or "map" (the
             gait-map reduced model).
         **settings: fields of :class:`WalkerSettings` (control_period_s, episode_time_s, ...).
+
+    It truncates an episode itself after ``episode_time_s``; ``gymnasium.make`` adds a TimeLimit of
+    the registration's ``max_episode_steps``, the same step count at the default settings (with
+    other settings pass ``max_episode_steps=round(episode_time_s / control_period_s)`` to ``make``).
     """
 
     metadata: ClassVar[dict] = {"render_modes": ["rgb_array"], "render_fps": 50}

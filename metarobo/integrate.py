@@ -26,7 +26,7 @@ import torch
 from torch.utils.checkpoint import checkpoint as torch_checkpoint
 
 from metarobo import adjoint as adjoint_native
-from metarobo.errors import SimulationError
+from metarobo.errors import SimulationError, overflow_error
 
 __all__ = ["SYMPLECTIC", "IntegrationResult", "integrate", "is_symplectic"]
 
@@ -77,10 +77,12 @@ def _check_finite(system, zs: list[torch.Tensor] | torch.Tensor, ps: list[torch.
     k = int((~ok).any(-1).nonzero()[0])
     bad_b = int((~ok[k]).nonzero()[0])
     j = int((~good[k, bad_b]).nonzero()[0])
-    k += first
     block, coord = system.dofs.block_of_z(j)
+    where = f"t = {t_host[k + first]:.6g} s (batch element {bad_b}, block {block}, {coord})"
+    if Z.dtype == torch.float32 and bool(torch.isinf(Z[k]).any() or torch.isinf(P[k]).any()):
+        raise overflow_error(f"the state at {where}", "float32")
     raise SimulationError(
-        f"non-finite or diverging state at t = {t_host[k]:.6g} s (batch element {bad_b}, block {block}, {coord});"
+        f"non-finite or diverging state at {where};"
         " likely cause: a step too large for the stiffest mode (lower dt or use an adaptive solver),"
         " an inverted block or contact violation at large rotations, or unbounded resonant growth"
     )

@@ -8,7 +8,7 @@ from dataclasses import dataclass, field
 
 import torch
 
-from metarobo.errors import SimulationError
+from metarobo.errors import SimulationError, overflow_error
 from metarobo.integrate import integrate, is_symplectic
 from metarobo.overlap import MAX_OVERLAP_MM, check_overlap, overlap_diagnostics
 from metarobo.scene import Scene
@@ -220,8 +220,11 @@ def _energy_check(energies: dict[str, torch.Tensor], system: System, max_energy_
 
 
 def _check_physical(diag: dict, max_energy_error: float) -> None:
-    """Refuse to return a trajectory that broke energy conservation or interpenetrated."""
+    """Refuse to return a trajectory that broke energy conservation (or whose energy books
+    overflowed) or interpenetrated."""
     err = diag.get("energy_balance_rel_error") if diag["energy_balance_checked"] else None
+    if err is not None and not math.isfinite(err):
+        raise overflow_error("the energy books (kinetic, stored and dissipated energy, actuator work)", diag["dtype"])
     if err is not None and err > max_energy_error:
         raise SimulationError(
             f"energy balance violated by {100 * err:.3g} % (limit {100 * max_energy_error:.3g} %) with solver"

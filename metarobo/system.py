@@ -16,6 +16,7 @@ import torch
 from metarobo.dofs import DofMap, Expanded
 from metarobo.effects.base import Term
 from metarobo.effects.hinges import HingeTerm
+from metarobo.errors import overflow_error
 from metarobo.geometry import mass_properties
 from metarobo.kinematics import Kinematics, compute_kinematics
 
@@ -238,9 +239,15 @@ class System:
         matvec, B, nm = op
         k = min(k, nm)
         if nm > DENSE_HESSIAN_MAX:
-            return _lanczos_eigs(matvec, B, nm, k, "LA" if largest else "SA", self.dtype, self.device)
-        lam = torch.linalg.eigvalsh(self._dense_modal_matrix(matvec, B, nm)).cpu()
-        return lam[:, -k:] if largest else lam[:, :k]
+            lam = _lanczos_eigs(matvec, B, nm, k, "LA" if largest else "SA", self.dtype, self.device)
+        else:
+            dense = self._dense_modal_matrix(matvec, B, nm)
+            # eigvalsh fails to converge on a matrix with infinite entries
+            lam = torch.linalg.eigvalsh(dense).cpu() if bool(torch.isfinite(dense).all()) else torch.full((B, nm), math.inf, dtype=self.dtype)
+            lam = lam[:, -k:] if largest else lam[:, :k]
+        if not bool(torch.isfinite(lam).all()):
+            raise overflow_error("the linearised stiffness M^-1/2 K M^-1/2 ((rad/s)^2)", str(self.dtype).replace("torch.", ""))
+        return lam
 
     def _modal_operator(self):
         """(matvec, B, n_moving): x (B, n) -> M^-1/2 K M^-1/2 x over the moving DOFs at rest, K the

@@ -285,3 +285,82 @@ def test_energy_balance_not_checked_for_triangle_drives_says_so(config, tmp_path
     assert simulate(config, tmp_path / "smooth") == 0
     res = json.loads((tmp_path / "smooth" / "result.json").read_text())
     assert res["energy_check"].startswith("passed: relative error") and res["energy_balance_rel_error"] < 0.05
+
+
+# ---------------------------------------------------------------------------- 5: ecosystem details
+def test_walker_registration_truncates_where_the_env_does():
+    assert gymnasium.spec(envs.WALKER_ID).max_episode_steps == WalkerSettings().max_steps == 250
+    env = gymnasium.make(envs.WALKER_ID, episode_time_s=0.1, max_episode_steps=5)
+    env.reset(seed=0)
+    flags = [env.step(np.zeros(2, np.float32))[2:4] for _ in range(5)]
+    assert [trunc for _, trunc in flags] == [False] * 4 + [True]
+    bare = env.unwrapped  # the env alone truncates on the same step
+    bare.reset(seed=0)
+    assert [bare.step(np.zeros(2, np.float32))[3] for _ in range(5)] == [False] * 4 + [True]
+    with pytest.raises(ConfigError, match="max_episode_steps = 250 but the walkers truncate after .* 5 control periods"):
+        gymnasium.make_vec(envs.WALKER_ID, num_envs=2, vectorization_mode="vector_entry_point", episode_time_s=0.1)
+    vec = gymnasium.make_vec(envs.WALKER_ID, num_envs=2, vectorization_mode="vector_entry_point", episode_time_s=0.1, max_episode_steps=5)
+    vec.reset(seed=0)
+
+
+def test_shipped_surrogate_loads_with_lightning_itself(tmp_path):
+    from training.surrogate import SurrogateModule, export_weights, load_surrogate
+
+    path = ROOT / "checkpoints" / "surrogate_multigait" / "surrogate.ckpt"
+    lightning = SurrogateModule.load_from_checkpoint(path, map_location="cpu").eval()
+    ours = load_surrogate(path)
+    n = ours.layout.n_cols * ours.layout.n_rows
+    corners = ours.reference.double()[None].expand(2, n, 4, 2)
+    f, a = torch.tensor([14.0, 18.0]), torch.tensor([2.0, 2.2])
+    with torch.no_grad():
+        assert torch.equal(lightning.predict_mm(corners, f, a), ours.predict_mm(corners, f, a))
+    export_weights(ours, tmp_path / "again.ckpt")  # the writer writes what Lightning reads
+    SurrogateModule.load_from_checkpoint(tmp_path / "again.ckpt", map_location="cpu")
+    assert path.stat().st_size < 3e6
+
+
+def test_float32_overflow_is_blamed_on_the_precision(tmp_path, capsys):
+    from metarobo.integrate import _check_finite
+    from metarobo.scene import scene_from_config
+    from metarobo.simulate import simulate as run
+    from metarobo.system import System
+
+    cfg = tmp_path / "huge.yaml"
+    cfg.write_text(CONFIG.replace("stiffness: dynamic", "stiffness: {k_stretch: 1.0e31, k_shear: 1.0e31, k_rot: 1.0e31}"))
+    assert simulate(cfg, tmp_path / "out", "--dtype", "float32") == 2
+    err = one_line_error(capsys, "overflowed float32's range", "run in float64")
+    assert "step" not in err
+    raw = yaml.safe_load(CONFIG)  # a stiffness float32 holds, whose energy books (force x velocity) it does not
+    raw["material"]["stiffness"] = {"k_stretch": 1e28, "k_shear": 1e28, "k_rot": 1e28}
+    raw["effects"] = ["hinges", "ground_damping"]
+    scene = scene_from_config(raw)
+    system = System(scene, dtype=torch.float32)
+    q0 = torch.zeros(6, 3)
+    q0[:, 0] = torch.linspace(0.0, 0.01, 6)
+    with pytest.raises(SimulationError, match="energy books .* overflowed float32's range"):
+        run(scene, t_end=100 / system.omega_max(), n_out=5, dtype=torch.float32, q0=q0)
+    z = torch.zeros(3, 1, system.dofs.n_z, dtype=torch.float32)
+    z[2, 0, 1] = math.inf
+    with pytest.raises(SimulationError, match="the state at t = 0.002 s .* overflowed float32's range"):
+        _check_finite(system, z, torch.zeros_like(z), [0.0, 0.001, 0.002], 0)
+    with pytest.raises(SimulationError, match="likely cause: a step too large"):  # float64: the old diagnosis
+        _check_finite(System(scene), z.double(), torch.zeros_like(z).double(), [0.0, 0.001, 0.002], 0)
+
+
+def test_simulate_announces_its_steps(config, tmp_path, capsys):
+    assert simulate(config, tmp_path / "out") == 0
+    err = capsys.readouterr().err
+    steps = json.loads((tmp_path / "out" / "result.json").read_text())["n_steps"]
+    assert f"simulating 0.025 s with verlet: about {steps:,} steps of at most" in err
+
+
+def test_eval_policy_shows_progress_unless_quiet(tmp_path, capsys):
+    ckpt = tmp_path / "policy"
+    shutil.copytree(ROOT / "checkpoints" / "walker_ppo", ckpt)
+    train = json.loads((ckpt / "train.json").read_text())
+    train["env"]["episode_time_s"] = 0.1  # 5 control periods per episode
+    (ckpt / "train.json").write_text(json.dumps(train))
+    assert main(["eval-policy", str(ckpt), "--out", str(tmp_path / "e1"), "--episodes", "1", "--grid", "2"]) == 0
+    assert "eval-policy: 100%" in capsys.readouterr().err  # 5 x (1 + 2 x 2 x 4 + 1) env steps
+    assert main(["eval-policy", str(ckpt), "--out", str(tmp_path / "e2"), "--episodes", "1", "--grid", "2", "--quiet"]) == 0
+    assert "eval-policy:" not in capsys.readouterr().err

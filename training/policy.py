@@ -10,6 +10,7 @@ keyed by algorithm, ``{ppo: {...}, sac: {...}}``, or one flat mapping),
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import pickle
 import shutil
@@ -20,11 +21,12 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from tqdm import tqdm
 
 from metarobo.errors import ConfigError
 from metarobo.outputs import write_json
 
-__all__ = ["ALGORITHMS", "ENV_ID", "PolicyConfig", "compare_with_baseline", "constant_sweep", "evaluate_policy_velocity", "train_policy"]
+__all__ = ["ALGORITHMS", "ENV_ID", "PolicyConfig", "compare_with_baseline", "constant_sweep", "episode_steps", "evaluate_policy_velocity", "train_policy"]
 
 ENV_ID = "metarobo/Walker-v0"
 ALGORITHMS = ("ppo", "sac")
@@ -164,12 +166,20 @@ def train_policy(cfg: PolicyConfig, out: Path, progress: bool = True) -> dict:
     return info
 
 
-def _episode_velocities(act, n_episodes: int, env_opts: dict, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def episode_steps(env_opts: dict) -> int:
+    """Control periods per episode of the env options ``env_opts`` (their WalkerSettings fields)."""
+    from envs.walker import WalkerSettings
+
+    names = {f.name for f in dataclasses.fields(WalkerSettings)}
+    return WalkerSettings(**{k: v for k, v in env_opts.items() if k in names}).max_steps
+
+
+def _episode_velocities(act, n_episodes: int, env_opts: dict, seed: int, bar: tqdm | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Run ``n_episodes`` full episodes in parallel (one per sub-env, seeds seed .. seed + n - 1);
     ``act(obs) -> actions`` (n, 2). A walker that falls stays where it fell for the rest of the
     episode. Return the mean forward velocity (mm/s) of each episode over the whole episode time,
     the times (s), the forward body positions (mm) over time, (n_t,) and (n_episodes, n_t), and
-    which episodes fell."""
+    which episodes fell. ``bar`` counts the env steps (n_episodes per control period)."""
     from envs.vector import WalkerCore
 
     core = WalkerCore(n_episodes, **env_opts)
@@ -184,36 +194,45 @@ def _episode_velocities(act, n_episodes: int, env_opts: dict, seed: int) -> tupl
         # x before the same-step reset; a fallen walker keeps its last position
         xs.append(np.where(fell, xs[-1], core.settings.forward * info["x_mm"]))
         fell |= term
+        if bar is not None:
+            bar.update(n_episodes)
     x = np.stack(xs, 1)
     t = np.arange(steps + 1) * core.settings.control_period_s
     return x[:, -1] / t[-1], t, x, fell
 
 
-def evaluate_policy_velocity(model, n_episodes: int, env_opts: dict, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Deterministic policy rollouts: per-episode mean forward velocity (mm/s), times, positions, falls."""
-    return _episode_velocities(lambda obs: model.predict(obs, deterministic=True)[0], n_episodes, env_opts, seed)
+def evaluate_policy_velocity(model, n_episodes: int, env_opts: dict, seed: int, bar: tqdm | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Deterministic policy rollouts: per-episode mean forward velocity (mm/s), times, positions,
+    falls; ``bar`` counts the env steps."""
+    return _episode_velocities(lambda obs: model.predict(obs, deterministic=True)[0], n_episodes, env_opts, seed, bar)
 
 
-def constant_sweep(grid: int, env_opts: dict, seed: int, n_seeds: int = 4) -> dict:
+#: initial conditions each constant action of the baseline sweep is averaged over
+SWEEP_SEEDS = 4
+
+
+def constant_sweep(grid: int, env_opts: dict, seed: int, n_seeds: int = SWEEP_SEEDS, bar: tqdm | None = None) -> dict:
     """Mean forward velocity of every constant action on a ``grid x grid`` lattice of [-1, 1]^2
     (the env's own rescaling to f and A inside the actuator envelope), averaged over ``n_seeds``
     initial conditions, all in one batch. Returns actions (G, 2), f (Hz), A (mm), velocity (mm/s)
-    and whether any of its episodes fell (such a schedule cannot be the baseline)."""
+    and whether any of its episodes fell (such a schedule cannot be the baseline); ``bar`` counts
+    the env steps."""
     from envs.vector import WalkerCore
 
     axis = np.linspace(-1.0, 1.0, grid)
     acts = np.stack(np.meshgrid(axis, axis, indexing="ij"), -1).reshape(-1, 2).astype(np.float32)
     rows = np.repeat(acts, n_seeds, 0)
-    v, _, _, fell = _episode_velocities(lambda obs: rows, rows.shape[0], env_opts, seed)
+    v, _, _, fell = _episode_velocities(lambda obs: rows, rows.shape[0], env_opts, seed, bar)
     core = WalkerCore(1, **env_opts)
     core.batch._actuation(torch.from_numpy(acts))
     return {"actions": acts, "frequency_hz": core.batch.f_hz.numpy().copy(), "amplitude_mm": core.batch.amp_mm.numpy().copy(),
             "velocity_mm_s": v.reshape(-1, n_seeds).mean(1), "fell": fell.reshape(-1, n_seeds).any(1)}
 
 
-def compare_with_baseline(checkpoint: Path, out: Path, n_episodes: int, grid: int, seed: int) -> dict:
+def compare_with_baseline(checkpoint: Path, out: Path, n_episodes: int, grid: int, seed: int, progress: bool = True) -> dict:
     """Evaluate a saved policy and the best constant schedule on the same ``n_episodes`` seeds;
-    write result.json, comparison.csv, sweep.npz and position.png into ``out``."""
+    write result.json, comparison.csv, sweep.npz and position.png into ``out``. ``progress``: a
+    tqdm bar (stderr) over the env steps of the policy, the constant sweep and the best constant."""
     from metarobo import plot  # noqa: F401  (house matplotlib style)
 
     checkpoint = Path(checkpoint)
@@ -234,11 +253,13 @@ def compare_with_baseline(checkpoint: Path, out: Path, n_episodes: int, grid: in
     # SB3 checks a loaded file's parts with assert statements (AssertionError: "No data found in the saved file")
     except (AssertionError, ValueError, KeyError, RuntimeError, EOFError, OSError, zipfile.BadZipFile, pickle.UnpicklingError) as exc:
         raise ConfigError(f"{model_path} is not a readable {algo.__name__} policy ({type(exc).__name__}: {exc})") from exc
-    v_pol, t, x_pol, pol_fell = evaluate_policy_velocity(model, n_episodes, env_opts, seed)
-    sweep = constant_sweep(grid, env_opts, seed)
-    best = int(np.argmax(np.where(sweep["fell"], -np.inf, sweep["velocity_mm_s"])))
-    a_best = sweep["actions"][best]
-    v_base, _, x_base, _ = _episode_velocities(lambda obs: np.repeat(a_best[None], n_episodes, 0), n_episodes, env_opts, seed)
+    total = episode_steps(env_opts) * (2 * n_episodes + grid * grid * SWEEP_SEEDS)
+    with tqdm(total=total, desc="eval-policy", unit="env-step", unit_scale=True, disable=not progress, dynamic_ncols=True) as bar:
+        v_pol, t, x_pol, pol_fell = evaluate_policy_velocity(model, n_episodes, env_opts, seed, bar)
+        sweep = constant_sweep(grid, env_opts, seed, bar=bar)
+        best = int(np.argmax(np.where(sweep["fell"], -np.inf, sweep["velocity_mm_s"])))
+        a_best = sweep["actions"][best]
+        v_base, _, x_base, _ = _episode_velocities(lambda obs: np.repeat(a_best[None], n_episodes, 0), n_episodes, env_opts, seed, bar)
     np.savez(out / "sweep.npz", **sweep)
     _plot_positions(out / "position.png", t, x_pol, x_base, sweep["frequency_hz"][best], sweep["amplitude_mm"][best])
     result = {

@@ -369,6 +369,7 @@ def load_surrogate(path: str | Path, expected: FeatureLayout | None = None, map_
 
 
 def export_weights(module: SurrogateModule, path: str | Path) -> None:
-    """Write a small checkpoint (hyperparameters + weights, no optimiser state) that
-    :func:`load_surrogate` reads."""
-    torch.save({"hyper_parameters": dict(module.hparams), "state_dict": module.state_dict()}, Path(path))
+    """Write a small Lightning checkpoint (hyperparameters, weights and the Lightning version; no
+    optimiser state) that both :func:`load_surrogate` and Lightning's own
+    ``SurrogateModule.load_from_checkpoint`` read."""
+    torch.save({"pytorch-lightning_version": pl.__version__, "hyper_parameters": dict(module.hparams), "state_dict": module.state_dict()}, Path(path))

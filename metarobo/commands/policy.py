@@ -59,6 +59,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     e.add_argument("--episodes", type=int, default=16, help="evaluation episodes (seeds) per schedule (default %(default)s)")
     e.add_argument("--grid", type=int, default=21, help="constant-action sweep points per action axis (default %(default)s)")
     e.add_argument("--seed", type=int, default=EVAL_SEED, help="first evaluation seed (default %(default)s)")
+    e.add_argument("--quiet", action="store_true", help="no progress bar")
     e.set_defaults(func=run_eval)
 
 
@@ -173,7 +174,7 @@ def run_train(args: argparse.Namespace) -> int:
     shutil.copy(args.config, out / "config.yaml")
     info = train_policy(cfg, out, progress=not args.quiet)
     (out / "eval_result").mkdir()
-    result = compare_with_baseline(out, out / "eval_result", cfg.n_eval_episodes, cfg.baseline_grid, seed=EVAL_SEED)
+    result = compare_with_baseline(out, out / "eval_result", cfg.n_eval_episodes, cfg.baseline_grid, seed=EVAL_SEED, progress=not args.quiet)
     overrides = [f"--{k.replace('_', '-')} {getattr(args, k)}" for k in ("algorithm", "total_timesteps", "seed", "publish") if getattr(args, k) is not None]
     command = " ".join(["metarobo train-policy", shlex.quote(args.config), "--out", shlex.quote(args.out), *overrides])
     write_model_card(out, info, result, command)
@@ -195,7 +196,7 @@ def run_eval(args: argparse.Namespace) -> int:
     if not Path(args.checkpoint).exists():
         raise ConfigError(f"checkpoint {args.checkpoint} does not exist")
     out = prepare_out_dir(args.out, force=args.force)
-    r = compare_with_baseline(Path(args.checkpoint), out, args.episodes, args.grid, args.seed)
+    r = compare_with_baseline(Path(args.checkpoint), out, args.episodes, args.grid, args.seed, progress=not args.quiet)
     print(f"{'schedule':<34}{'forward velocity (mm/s)':>26}")
     print(f"{'policy':<34}{r['policy_velocity_mm_s']:>16.3f} +- {r['policy_velocity_std_mm_s']:.3f}")
     label = f"best constant ({r['baseline_frequency_hz']:.2f} Hz, {r['baseline_amplitude_mm']:.3f} mm)"

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import argparse
+import math
 import shutil
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -37,6 +39,7 @@ def run(args: argparse.Namespace) -> int:
     opts = simulation_options(cfg, scene)
     out = prepare_out_dir(args.out, force=args.force)
     shutil.copy(args.config, out / ("config" + Path(args.config).suffix))
+    print(_start_line(scene, opts), file=sys.stderr, flush=True)
     traj = simulate(scene, **opts)
     d = traj.diagnostics
     np.savez(
@@ -66,3 +69,19 @@ def run(args: argparse.Namespace) -> int:
     print(f"simulated {opts['t_end']:.4g} s with {d['solver']} in {d['wall_s']:.2f} s ({d['n_force_evals']} force evaluations;"
           f" energy balance {d['energy_check']}); outputs in {out}")
     return 0
+
+
+def _start_line(scene, opts: dict) -> str:
+    """What the run is about to do: simulated time (s), solver and, for fixed steps, about how many
+    steps (the native run is one call without progress reports; ``simulate`` reuses the cached
+    omega_max computed here)."""
+    from metarobo.integrate import chunk_plan, is_symplectic
+    from metarobo.system import System
+
+    head = f"simulating {opts['t_end']:.4g} s with {opts['solver']}"
+    if opts["dt"] is None and not is_symplectic(opts["solver"]):
+        return f"{head} (adaptive steps) ..."
+    dt = opts["dt"] or opts["cfl"] / System(scene, dtype=opts["dtype"], device=opts["device"]).omega_max()
+    intervals = max(opts["n_out"] - 1, 1)
+    chunks, per_chunk = chunk_plan(math.ceil(opts["t_end"] / intervals / dt))  # each output interval in equal steps
+    return f"{head}: about {intervals * chunks * per_chunk:,} steps of at most {dt:.3g} s ..."
