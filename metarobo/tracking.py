@@ -15,10 +15,14 @@ measured in the video (median over all detections). Coordinates: x to the right,
 the centre of the bottom-left pixel; pixel centres sit at integer pixel coordinates.
 
 Colour markers are identified in the first frame where all of them are seen (numbered ``m0``,
-``m1``, ... by rows from the bottom, left to right within a row) and followed by a gated
-nearest-neighbour assignment. A marker without a detection inside the gate, or whose blob covers
-less than ``min_coverage`` of its usual area (partly hidden), is reported lost for that frame
-(empty x/y in ``tracks.csv``): no position is ever invented.
+``m1``, ... by rows from the bottom, left to right within a row) and followed, forward and then
+backward from there, by a gated assignment to the positions a constant-velocity motion predicts
+(the last position plus the displacement between the last two sightings per frame; a marker seen
+once is predicted where it was). A marker without a detection inside the gate around its
+prediction, or whose blob covers less than ``min_coverage`` of its usual area (partly hidden), is
+reported lost for that frame (empty x/y in ``tracks.csv``): no position is ever invented. A
+single marker takes the frame's only blob of its size wherever it is: there is nothing to confuse
+it with.
 """
 
 from __future__ import annotations
@@ -260,8 +264,8 @@ def track_video(
         color: marker colour (``RRGGBB`` or an RGB triple) for ``color``.
         mm_per_px, marker_size_mm: scale (mm per pixel), or the known disc diameter / tag side (mm).
         n_markers: colour markers expected (default: the number found in the first frame).
-        max_jump_px: largest motion (px) between frames for the assignment (default: one marker
-            diameter), widened by one step per frame a marker stays lost.
+        max_jump_px: largest distance (px) of a detection from the marker's predicted position
+            (default: one marker diameter), widened by one step per frame a marker stays lost.
         min_coverage: a colour blob covering less than this fraction of the marker's median area
             is treated as hidden (lost).
         fps: frame rate (default: the video's); ``t_s = frame / fps``.
@@ -334,19 +338,27 @@ def _follow_color(detections, n_markers, max_jump_px, min_coverage, path):
     xy[f0], area[f0] = pts0[order], areas0[order]
     ref_area = areas0[order].copy()
     for direction in (1, -1):  # forward from the first complete frame, then backward to the start
-        last, missed = xy[f0].copy(), np.zeros(n)
+        last = xy[f0].copy()  # last position seen (px)
+        vel = np.zeros((n, 2))  # px per frame between the last two sightings (0 until a marker is seen twice)
+        since = np.zeros(n)  # frames since the last sighting
         frames = range(f0 + 1, n_f) if direction == 1 else range(f0 - 1, -1, -1)
         for f in frames:
+            since += 1
             pts, areas, _ = detections[f]
-            if len(pts):
-                dist = np.linalg.norm(last[:, None] - pts[None], axis=-1)
+            whole = np.flatnonzero(areas >= min_coverage * ref_area[0])
+            if n == 1 and whole.size == 1:  # the one marker and the one blob that can be it: no gate
+                xy[f, 0], area[f, 0] = pts[whole[0]], areas[whole[0]]
+            elif len(pts):
+                predicted = last + vel * since[:, None]  # constant velocity
+                dist = np.linalg.norm(predicted[:, None] - pts[None], axis=-1)
                 rows, cols = linear_sum_assignment(dist)
                 for r, c in zip(rows, cols):
-                    if dist[r, c] <= gate * (1 + missed[r]) and areas[c] >= min_coverage * ref_area[r]:
+                    if dist[r, c] <= gate * since[r] and areas[c] >= min_coverage * ref_area[r]:
                         xy[f, r], area[f, r] = pts[c], areas[c]
             seen = np.isfinite(xy[f, :, 0])
+            vel[seen] = (xy[f, seen] - last[seen]) / since[seen, None]
             last[seen] = xy[f, seen]
-            missed = np.where(seen, 0, missed + 1)
+            since[seen] = 0
     extra = int(np.maximum(counts - n, 0).sum())
     info = {"first_complete_frame": f0, "extra_detections_ignored": extra, "gate_px": gate}
     return xy, area, [f"m{k}" for k in range(n)], info

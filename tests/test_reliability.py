@@ -364,3 +364,44 @@ def test_eval_policy_shows_progress_unless_quiet(tmp_path, capsys):
     assert "eval-policy: 100%" in capsys.readouterr().err  # 5 x (1 + 2 x 2 x 4 + 1) env steps
     assert main(["eval-policy", str(ckpt), "--out", str(tmp_path / "e2"), "--episodes", "1", "--grid", "2", "--quiet"]) == 0
     assert "eval-policy:" not in capsys.readouterr().err
+
+
+# ---------------------------------------------------------------------------- 6: fast colour markers
+FPS, MM_PER_PX = 500.0, 0.1
+
+
+def figure_eight(n: int, phase: float = 0.0, centre=(15.0, 15.0)) -> np.ndarray:
+    """(n, 2) mm: a 20 x 10 mm figure-eight at 12 Hz sampled at 500 fps (21 px per frame at the crossing)."""
+    w = 2 * np.pi * 12.0
+    t = np.arange(n) / FPS
+    return np.stack([10 * np.sin(w * t + phase), 5 * np.sin(2 * (w * t + phase))], -1) + np.asarray(centre)
+
+
+def _track(tmp_path, pts: np.ndarray, visible: np.ndarray, n_markers: int):
+    from metarobo.synthetic_video import render_video
+    from metarobo.tracking import Camera, track_video
+
+    camera = Camera.framing(pts, MM_PER_PX, 3.0)
+    video = render_video(tmp_path / "fast.avi", pts, camera, FPS, 2.0, visible=visible, noise_dn=1.0)
+    tracks = track_video(video, mm_per_px=MM_PER_PX, n_markers=n_markers, progress=False)
+    return tracks, tracks.xy_mm + np.asarray(camera.origin_mm)
+
+
+def test_fast_single_marker_is_never_lost_while_visible(tmp_path):
+    pts = figure_eight(300)[:, None]
+    assert np.linalg.norm(np.diff(pts[:, 0], axis=0), axis=-1).max() / MM_PER_PX > 20  # px per frame at the crossing
+    visible = np.ones((300, 1), bool)
+    visible[[60, 61, 62, 200], 0] = False
+    tracks, xy = _track(tmp_path, pts, visible, 1)
+    assert tracks.lost_frames() == {"m0": [60, 61, 62, 200]}
+    assert np.nanmax(np.abs(xy - pts)) < 0.05
+
+
+def test_fast_markers_keep_their_identity_and_hidden_frames_are_lost(tmp_path):
+    pts = np.stack([figure_eight(300, 1.3), figure_eight(300, 2.5, centre=(15.0, 32.0))], 1)
+    visible = np.ones((300, 2), bool)
+    visible[100:104, 0] = False
+    visible[150:153, 1] = False
+    tracks, xy = _track(tmp_path, pts, visible, 2)
+    assert tracks.lost_frames() == {"m0": [100, 101, 102, 103], "m1": [150, 151, 152]}
+    assert np.nanmax(np.abs(xy - pts)) < 0.05

@@ -27,7 +27,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     scale.add_argument("--mm-per-px", type=float, help="image scale (mm per pixel)")
     scale.add_argument("--marker-size-mm", type=float, help="known disc diameter / tag side (mm): sets the scale")
     p.add_argument("--n-markers", type=int, help="colour markers to follow (default: as many as in the first frame)")
-    p.add_argument("--max-jump-px", type=float, help="largest marker motion between frames (px; default one diameter)")
+    p.add_argument("--max-jump-px", type=float, help="largest distance of a detection from the marker's predicted position (px; default one diameter)")
     p.add_argument("--tolerance", type=float, default=0.35, help="colour distance that seeds a marker (fraction, default 0.35)")
     p.add_argument("--aruco-dictionary", default="DICT_4X4_50", help="ArUco dictionary (default DICT_4X4_50)")
     p.add_argument("--fps", type=float, help="frame rate (default: the video's)")
