@@ -1,39 +1,50 @@
-# Small figure-eight optimisation (a few minutes on 2 CPU cores): the README's main optimisation command.
-# 7 x 4 rotating squares (15 deg, spacing 15 mm), thesis dynamic hinge stiffness, driven vertically
-# at the top-left block, top-right block clamped, endeffector the lower-right block. Compared with
-# the 13 x 7 thesis case (experiments/figure8.yaml): a smaller path (ra/rb = 1/0.5 mm, 25 points)
-# driven near this small grid's first resonance (70 Hz, A = 1 mm; at 20 Hz it only follows the
-# drive quasi-statically and cannot trace an eight), ground damping zeta = 0.05 so 8 periods reach
-# the limit cycle, a larger step (cfl = 1.0, stable below 2) and 20 evaluations.
-grid: {n_cols: 7, n_rows: 4}
-design: {type: rotating_squares, angle_deg: 15, spacing_mm: 15, hinge_ratio: 0.15}
-material: {stiffness: dynamic}
+# Small figure-eight path design: the README's first command (about a minute on 2 CPU cores).
+# The thesis's figure-eight case (experiments/figure8.yaml) shrunk to 9 x 5 blocks: rotating squares
+# of 30 deg (first natural frequency 33 Hz with the static hinge set), driven vertically at the
+# top-left block, top-right and lower-middle blocks clamped, endeffector the lower-right block;
+# a figure-eight of half the thesis's size (ra/rb = 5/2.5 mm, Eq. 3, 51 points).
+# A short global search (120 MMA evaluations in all): the start design scored at
+# 16 x 6 (f, A) points in one batched simulation, MMA from the best with a phase-free cost first,
+# then the thesis's Eq. 1 cost, then a refinement. The target's drive phase is chosen by the search
+# (search.free_phase; the thesis does not state which target point belongs to drive phase 0).
+grid: {n_cols: 9, n_rows: 5}
+design: {type: rotating_squares, angle_deg: 30, spacing_mm: 15, hinge_ratio: 0.15}
+material: {stiffness: static}           # thesis SI Table 1; PLA blocks 5 mm thick (6.18e-9 Mg/mm^2, the default)
 effects:
   - hinges
-  - {type: ground_damping, zeta: 0.05}
+  - {type: ground_damping, zeta: 0.0186}
   - contact
-clamps: [top_right]
+clamps: [top_right, lower_middle]
 drives:
   - block: top_left
     direction_deg: 90
-    signal: {type: raised_cosine, frequency_hz: 70.0, amplitude_mm: 1.0}   # A = peak-to-peak travel
+    signal: {type: raised_cosine, frequency_hz: 20.0, amplitude_mm: 7.5}   # A = peak-to-peak travel
 endeffector: lower_right
-# phase0 = 3 pi/2: of the four quarter offsets, the one that best matches the start design's path.
-target: {type: figure8, ra_mm: 1.0, rb_mm: 0.5, direction: ccw, n_points: 25, phase0: 4.71238898038469}
-simulation: {n_periods: 8, solver: verlet, cfl: 1.0, dtype: float64}
+target: {type: figure8, ra_mm: 5.0, rb_mm: 2.5, direction: ccw, n_points: 51, phase0: 0.0}
+simulation: {n_periods: 20, solver: verlet, cfl: 1.0, dtype: float64}   # the 20th period: the limit cycle
 optimizer:
-  maxeval: 20
+  maxeval: 120
   ftol_rel: 1.0e-6
   xtol_rel: 1.0e-6
   parametrisation: free_corners
   max_shift_mm: 1.5
   optimize_frequency: true
   optimize_amplitude: true
-  bounds: {frequency_hz: [40.0, 120.0], amplitude_mm: [0.3, 3.0]}
+  bounds: {frequency_hz: [10.0, 40.0], amplitude_mm: [1.0, 10.0]}
   cost: l2
   constraints:
     min_corner_angle_deg: 30.0
     min_gap_angle_deg: 0.0
+    min_separation_mm: 0.0
     min_edge_mm: 3.0
-    hinge_length_ratio: [0.7, 1.5]
-    actuator: true            # Xeryon XLA-5: 400 mm/s, 840 m/s^2
+    hinge_length_ratio: [0.5, 2.0]
+    actuator: false
+search:
+  n_frequencies: 16
+  n_amplitudes: 6
+  free_phase: true
+  starts: 1
+  start_maxeval: 80
+  stages:
+    - {cost: phase_free, share: 0.4}
+    - {cost: l2, share: 0.6}

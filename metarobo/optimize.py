@@ -44,6 +44,7 @@ from metarobo.paths import (
     target_from_config,
 )
 from metarobo.scene import Scene
+from metarobo.overlap import MAX_OVERLAP_MM
 from metarobo.signals import RaisedCosine, Sine
 from metarobo.simulate import stable_step
 from metarobo.system import System
@@ -97,15 +98,21 @@ class SimSettings:
     dtype: str = "float64"
     checkpoint: bool = False
     compile: bool = False
+    #: penetration depth (mm) between two blocks beyond which an evaluation fails (a failed trial
+    #: for MMA); None only reports it (:mod:`metarobo.overlap`)
+    max_overlap_mm: float | None = MAX_OVERLAP_MM
 
     def __post_init__(self) -> None:
+        if self.max_overlap_mm is not None and not (isinstance(self.max_overlap_mm, (int, float)) and self.max_overlap_mm >= 0):
+            raise ConfigError(f"simulation.max_overlap_mm must be a depth >= 0 (mm) or null, got {self.max_overlap_mm!r}")
         if self.n_periods < 2:
             raise ConfigError(f"simulation.n_periods must be at least 2 (periodicity compares the last two), got {self.n_periods}")
         if self.dtype not in _DTYPES:
             raise ConfigError(f"simulation.dtype must be one of {sorted(_DTYPES)}, got {self.dtype!r}")
 
     def kwargs(self, dt: float | None) -> dict:
-        return {"solver": self.solver, "dt": dt, "cfl": self.cfl, "dtype": _DTYPES[self.dtype], "energy": False, "checkpoint": self.checkpoint, "compile": self.compile}
+        return {"solver": self.solver, "dt": dt, "cfl": self.cfl, "dtype": _DTYPES[self.dtype], "energy": False, "checkpoint": self.checkpoint,
+                "compile": self.compile, "max_overlap_mm": self.max_overlap_mm}
 
 
 @dataclass(frozen=True)

@@ -123,14 +123,15 @@ def overlap_diagnostics(design: Design, q: torch.Tensor, t: torch.Tensor) -> dic
     """Diagnostics of :func:`block_overlap` over a whole batch: ``max_block_overlap_mm`` (mm) and,
     where it is positive, where: ``block_overlap_time_s`` (s), ``block_overlap_blocks`` ([a, b]
     ids), ``block_overlap_rest_gap_mm`` (their separation in the reference design, mm) and, for
-    batches, ``block_overlap_batch_element``. ``q (B, n_t, n, 3)`` at times ``t`` (s)."""
+    batches, ``block_overlap_batch_element``. ``q (B, n_t, n, 3)`` at times ``t`` (s), ``(n_t,)``
+    or, when each element has its own frames, ``(B, n_t)``."""
     ov = block_overlap(design.corners, q)
     k = int(ov.depth_mm.argmax())
     out: dict = {"max_block_overlap_mm": float(ov.depth_mm[k])}
     if out["max_block_overlap_mm"] > 0:
         a, b = (int(i) for i in ov.blocks[k])
         ref = design.corners.detach() if design.corners.dim() == 3 else design.corners.detach()[k]
-        out["block_overlap_time_s"] = float(t[ov.frame[k]])
+        out["block_overlap_time_s"] = float(t[ov.frame[k]] if t.dim() == 1 else t[k, ov.frame[k]])
         out["block_overlap_blocks"] = [a, b]
         out["block_overlap_rest_gap_mm"] = float(convex_separation(ref[a], ref[b]))
         if q.shape[0] > 1:

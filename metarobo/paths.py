@@ -236,6 +236,12 @@ class PhaseSamples:
         """The last period's ``n`` phase samples ``(B, n, 2)`` mm (target point order)."""
         return self.samples[:, -1]
 
+    @property
+    def own_q(self) -> torch.Tensor:
+        """Every block's DOFs at each element's own sample times ``(B, n_kept_periods * n, n_blocks, 3)``."""
+        q = self.trajectory.q
+        return torch.gather(q, 1, self.index[..., None, None].expand(-1, -1, *q.shape[2:]))
+
 
 def simulate_phases(
     scene: Scene,
@@ -267,9 +273,11 @@ def simulate_phases(
     times = sample_times(f, n_points, n_periods)[..., -n_keep * int(n_points) :]  # (Bf, n_keep n)
     host = times.detach().cpu().numpy()
     union = np.unique(np.concatenate([[0.0], host.ravel()]))  # the simulation starts at the first output time
-    traj = simulate(with_actuation(scene, f if f.numel() > 1 else f[0], a if a.numel() > 1 else a[0]), float(union[-1]), t_out=torch.as_tensor(union), **simulate_kwargs)
+    own = torch.as_tensor(np.searchsorted(union, host))  # (Bf, n_keep n): each element's own output frames
+    traj = simulate(with_actuation(scene, f if f.numel() > 1 else f[0], a if a.numel() > 1 else a[0]), float(union[-1]), t_out=torch.as_tensor(union),
+                    overlap_frames=own, **simulate_kwargs)
     B = traj.q.shape[0]
-    idx = torch.as_tensor(np.searchsorted(union, host)).expand(B, -1)
+    idx = own.expand(B, -1)
     ee = scene.endeffector
     pos = torch.gather(traj.q[:, :, ee, :2], 1, idx.unsqueeze(-1).expand(-1, -1, 2))
     if times.requires_grad:

@@ -12,7 +12,8 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.collections import PolyCollection
 
-__all__ = ["animate", "deformed_corners", "plot_geometry", "plot_history", "plot_robustness", "plot_sweep", "plot_trajectory"]
+__all__ = ["animate", "deformed_corners", "family_label", "plot_design_path", "plot_geometry", "plot_history", "plot_robustness", "plot_scan", "plot_sweep",
+           "plot_trajectory"]
 
 _INITIAL, _FINAL, _PATH, _TARGET = "#1f77b4", "#2ca02c", "#1f4fb4", "k"
 
@@ -153,6 +154,50 @@ def plot_sweep(path: str | Path, sweep, target: np.ndarray, n_samples: int = 9, 
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
+
+
+def plot_scan(path: str | Path, records: list[dict], starts: list[dict]) -> None:
+    """The design search's scan: one panel per start family, the scan cost (mm; the best cyclic
+    shift of the target with a free drive phase) over (f Hz, A mm), failed or refused points
+    hatched red, the chosen MMA starts circled."""
+    families = list(dict.fromkeys(family_label(r["family"]) for r in records))
+    fs = np.unique([r["frequency_hz"] for r in records])
+    amps = np.unique([r["amplitude_mm"] for r in records])
+    df, da = (fs[1] - fs[0] if fs.size > 1 else 1.0), (amps[1] - amps[0] if amps.size > 1 else 1.0)
+    ok = [r.get("cost_shifted_mm", r["cost_mm"]) for r in records if r["cost_mm"] is not None]
+    vmin, vmax = (min(ok), max(ok)) if ok else (0.0, 1.0)
+    n = len(families)
+    cols = min(n, 4)
+    rows = -(-n // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(3.6 * cols, 3.0 * rows + 0.6), squeeze=False, constrained_layout=True)
+    im = None
+    for ax, fam in zip(axes.flat, families):
+        grid = np.full((amps.size, fs.size), np.nan)
+        for r in records:
+            if family_label(r["family"]) == fam and r["cost_mm"] is not None:
+                grid[np.searchsorted(amps, r["amplitude_mm"]), np.searchsorted(fs, r["frequency_hz"])] = r.get("cost_shifted_mm", r["cost_mm"])
+        im = ax.imshow(grid, origin="lower", cmap="Greys", aspect="auto", vmin=vmin, vmax=vmax,
+                       extent=(fs[0] - df / 2, fs[-1] + df / 2, amps[0] - da / 2, amps[-1] + da / 2))
+        for i, j in zip(*np.nonzero(np.isnan(grid))):
+            ax.add_patch(plt.Rectangle((fs[j] - df / 2, amps[i] - da / 2), df, da, fill=False, hatch="xx", color="r", lw=0))
+        for st in starts:
+            if family_label(st["family"]) == fam:
+                ax.plot(st["frequency_hz"], st["amplitude_mm"], "o", mfc="none", mec="tab:orange", ms=10, mew=2)
+        ax.set_title(fam or "config design", fontsize=9)
+        ax.set_xlabel("f (Hz)")
+        ax.set_ylabel("A (mm)")
+    for ax in list(axes.flat)[n:]:
+        ax.axis("off")
+    if im is not None:
+        fig.colorbar(im, ax=axes.ravel().tolist(), label="scan cost (mm)", shrink=0.8)
+    fig.suptitle("design search scan: cost per start family (red: blocks overlap/crush or refused; orange: MMA starts)", fontsize=10)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def family_label(family: dict) -> str:
+    """A start family's parameters as a short label, e.g. ``angle_deg=25, hinge_ratio=0.15``."""
+    return ", ".join(f"{k}={v:g}" for k, v in family.items())
 
 
 def plot_robustness(path: str | Path, result, design: np.ndarray) -> None:

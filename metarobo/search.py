@@ -6,7 +6,7 @@ MMA is local, and the cost of a dynamic path has a basin per resonance and per s
 
 1. **scans**: for every start family (the Cartesian product of the configured rotating-squares
    parameters) it simulates the start design at an ``n_frequencies x n_amplitudes`` grid over the
-   optimiser's (f, A) bounds in ONE batched simulation without gradients, and scores each point
+   optimiser's (f, A) bounds in batched simulations without gradients, and scores each point
    with the Eq. 1 cost (and, with ``free_phase``, its minimum over the target's n cyclic shifts);
    points whose simulation fails (blocks crushed, non-finite) or that break a constraint (e.g. the
    actuator limits) are recorded and skipped;
@@ -241,7 +241,9 @@ class _Search:
         return F.ravel(), A.ravel()
 
     def scan_family(self, family: dict) -> list[dict]:
-        """Scan records of one family: every (f, A) grid point, scored without gradients in one batch."""
+        """Scan records of one family: every (f, A) grid point, scored without gradients, one batched
+        simulation per frequency (so every period's samples are checked for overlapping blocks, as in
+        an MMA evaluation, without the union of all frequencies' output times)."""
         F, A = self._grid()
         base = {"family": family}
         try:
@@ -254,24 +256,27 @@ class _Search:
         start = time.perf_counter()
         sim = self.problem.sim
         scene = self.problem.scene.replace(design=design)
-        ft, at = torch.as_tensor(F), torch.as_tensor(A)
-        kwargs = {**sim.kwargs(probe.step()), "max_energy_error": None}
-        with torch.no_grad():
-            try:
-                ph = simulate_phases(scene, ft, at, self.target.n_points, sim.n_periods, n_keep=2, **kwargs)
-            except SimulationError as exc:
-                return [{**base, "frequency_hz": float(f), "amplitude_mm": float(a), "cost_mm": None, "failed": str(exc)} for f, a in zip(F, A)]
-            last = ph.last.to(torch.float64)
-            failed = failed_elements(scene, ph.trajectory.q)
-            shifts = _shift_costs(last, self.target)
-            drift = (ph.samples[:, -1] - ph.samples[:, -2]).norm(dim=-1).amax(-1)
+        kwargs = {**sim.kwargs(probe.step()), "max_energy_error": None, "max_overlap_mm": None}  # judged per element below
+        failed = np.ones(len(F), dtype=bool)
+        shifts = torch.full((len(F), self.target.n_points), math.nan, dtype=torch.float64)
+        drift = torch.full((len(F),), math.nan, dtype=torch.float64)
+        for f in np.unique(F):
+            k = np.flatnonzero(F == f)
+            with torch.no_grad():
+                try:
+                    ph = simulate_phases(scene, float(f), torch.as_tensor(A[k]), self.target.n_points, sim.n_periods, **kwargs)
+                except SimulationError:
+                    continue  # every element of this frequency stays failed
+                failed[k] = failed_elements(scene, ph.own_q, math.inf if sim.max_overlap_mm is None else sim.max_overlap_mm).numpy()
+                shifts[k] = _shift_costs(ph.last.to(torch.float64), self.target)
+                drift[k] = (ph.samples[:, -1] - ph.samples[:, -2]).norm(dim=-1).amax(-1).to(torch.float64)
         wall = (time.perf_counter() - start) / len(F)
-        limits = self._actuator_ok(ft, at)
+        limits = self._actuator_ok(torch.as_tensor(F), torch.as_tensor(A))
         out = []
         for k, (f, a) in enumerate(zip(F, A)):
             rec = {**base, "frequency_hz": float(f), "amplitude_mm": float(a), "wall_s": wall}
-            if bool(failed[k]):
-                rec.update(cost_mm=None, failed="simulation failed (blocks crushed past the contact barrier or non-finite)")
+            if failed[k]:
+                rec.update(cost_mm=None, failed="simulation failed (blocks overlapping or crushed past the contact barrier, or non-finite)")
             elif not limits[k]:
                 rec.update(cost_mm=None, failed="outside the actuator limits")
             else:

@@ -85,6 +85,7 @@ def simulate(
     qdot0: torch.Tensor | None = None,
     max_energy_error: float | None = 0.05,
     max_overlap_mm: float | None = MAX_OVERLAP_MM,
+    overlap_frames: torch.Tensor | None = None,
     compile: bool = False,
     native: bool = True,
 ) -> Trajectory:
@@ -116,6 +117,9 @@ def simulate(
         max_overlap_mm: raise :class:`SimulationError` when two blocks penetrate each other by more
             than this depth (mm) at an output time (:mod:`metarobo.overlap`; only output frames are
             checked); None: only report ``max_block_overlap_mm`` in the diagnostics.
+        overlap_frames: ``(B, k)`` indices of the output times at which each batch element's
+            overlap is measured (default all: a batch of several drive frequencies outputs the union
+            of all their sample times, of which each element needs only its own).
         q0, qdot0: optional initial full DOFs (n, 3) or (B, n, 3) (mm, rad and rates); only the
             free DOFs are taken (driven, clamped and strut-driven DOFs follow their constraints).
     """
@@ -192,7 +196,12 @@ def simulate(
             a1, a2 = contact.angles(_KinView(q))
             worst = float((contact.m - torch.minimum(a1, a2)).max())
         diag["max_contact_violation_deg"] = max(0.0, math.degrees(worst))
-    diag.update(overlap_diagnostics(scene.design, q, t_out))
+    if overlap_frames is None:
+        diag.update(overlap_diagnostics(scene.design, q, t_out))
+    else:
+        frames = overlap_frames.to(q.device).expand(q.shape[0], -1)
+        own = torch.gather(q, 1, frames[..., None, None].expand(-1, -1, *q.shape[2:]))
+        diag.update(overlap_diagnostics(scene.design, own, t_out.to(q.device)[frames]))
     if max_overlap_mm is not None:
         check_overlap(diag, max_overlap_mm, scene)
     if max_energy_error is not None:

@@ -73,10 +73,11 @@ def _simulate_costs(scene: Scene, target: Target, f, a, n_periods: int, cost: st
     """One batched simulation keeping the last two periods: phase samples, cost (B,) mm (NaN for
     :func:`failed_elements`) and periodicity (B,) (NaN likewise)."""
     kwargs = {**simulate_kwargs, "max_energy_error": None, "max_overlap_mm": None}  # failures are judged per element below
+    max_overlap = simulate_kwargs.get("max_overlap_mm", MAX_OVERLAP_MM)
     with torch.no_grad():
         ph = simulate_phases(scene, f, a, target.n_points, n_periods, n_keep=2, **kwargs)
         last = ph.last.to(torch.float64)
-        failed = failed_elements(scene, ph.trajectory.q)
+        failed = failed_elements(scene, ph.own_q, math.inf if max_overlap is None else max_overlap)
         costs = _cost(last, target, cost, cost_options).masked_fill(failed, math.nan)
         per = periodicity(ph.samples.to(torch.float64), target.size_mm).masked_fill(failed, math.nan)
     return ph, costs, per
