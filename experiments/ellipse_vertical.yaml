@@ -1,10 +1,14 @@
-# Thesis vertical-ellipse case (Results, Fig. 5 A3-D3): 13 x 7 rotating squares, driven at 45 degrees (to the
-# horizontal) at the top-right block, lower-middle block clamped, endeffector the lower-right block.
-# Target: x = ra cos t, y = rb sin t with ra/rb = 5/10 mm (a vertical ellipse, Eq. 6), 51 points, ccw.
-# Start (f, A) = (20 Hz, 7.5 mm); thesis optimum (18.68 Hz, 15.50 mm), cost ~5 mm.
+# Thesis vertical-ellipse case (paper Results, Fig. 5 A3-D3): 13 x 7 blocks, driven at the top-right
+# block at 45 deg to the horizontal, the lower-middle block clamped, endeffector the lower-right block.
+# Target: x = rb cos t, y = ra sin t (Eq. 6), 5 x 10 mm radii, 51 points, CCW.
+# Thesis optimum (18.68 Hz, 15.50 mm), C ~ 5 mm.
+# Thesis-faithful: the static hinge set (SI Table 1; the thesis's optimisations came before the
+# dynamic tuning, SI section 4), PLA blocks 5 mm thick (areal density 6.18e-9 Mg/mm^2), damping
+# ratio 1.86 %, hinge contact, f and A free inside the thesis's range (10-25 Hz, 2-16 mm).
+# Result and timing: docs/optimization.md ('Thesis cases'); the design's figure: docs/figures/.
 grid: {n_cols: 13, n_rows: 7}
-design: {type: rotating_squares, angle_deg: 15, spacing_mm: 15, hinge_ratio: 0.15}
-material: {stiffness: dynamic}          # thesis SI Table 2 dynamic set
+design: {type: rotating_squares, angle_deg: 15, spacing_mm: 15, hinge_ratio: 0.15}   # the search's families replace the angle
+material: {stiffness: static}          # SI Table 1 static set; areal density: the default 6.18e-9 Mg/mm^2 (PLA, 5 mm)
 effects:
   - hinges
   - {type: ground_damping, zeta: 0.0186}
@@ -13,30 +17,34 @@ clamps: [lower_middle]
 drives:
   - block: top_right
     direction_deg: 45
-    signal: {type: raised_cosine, frequency_hz: 20.0, amplitude_mm: 7.5}   # A = peak-to-peak travel
+    signal: {type: raised_cosine, frequency_hz: 20.0, amplitude_mm: 7.5}   # thesis start; A = peak-to-peak travel
 endeffector: lower_right
 target: {type: ellipse, ra_mm: 5.0, rb_mm: 10.0, direction: ccw, n_points: 51, phase0: 0.0}
-# 5 periods: from rest the start design's last-period samples settle to 0.0003 mm (of C) by period 4
-# (measured over 30 periods); the history records each evaluation's periodicity to check this holds.
-# cfl 1.0 (stability limit 2) moves the start design's last period by 0.0003 mm against cfl 0.5.
-# compile stays off: the compiled 16-step graphs took over 7 minutes to build on the shared 2-core CPU.
-simulation: {n_periods: 5, solver: verlet, cfl: 1.0, dtype: float64, compile: false}
+simulation: {n_periods: 20, solver: verlet, cfl: 1.0, dtype: float64}   # score period 20: the limit cycle (checked in result.json's verification)
 optimizer:
-  maxeval: 200
+  maxeval: 700                      # MMA evaluations in all (starts + refinement); the scan's batched simulations come on top
   ftol_rel: 1.0e-6
   xtol_rel: 1.0e-6
-  parametrisation: free_corners      # or bond_shifts
-  max_shift_mm: 3.0
+  parametrisation: free_corners
+  max_shift_mm: 1.5                  # box around each start design, per corner coordinate
   optimize_frequency: true
   optimize_amplitude: true
-  # as in figure8.yaml: with [10, 40] Hz x [2, 20] mm MMA's first steps (up to half the box) reach
-  # amplitudes where the drive crushes its neighbours through the contact barrier
-  bounds: {frequency_hz: [15.0, 25.0], amplitude_mm: [5.0, 16.0]}
-  cost: l2                           # l2 (thesis Eq. 1) | phase_free | fourier
+  bounds: {frequency_hz: [10.0, 25.0], amplitude_mm: [2.0, 16.0]}
+  cost: l2                           # thesis Eq. 1 (the search's last stages and its refinement use it)
   constraints:
     min_corner_angle_deg: 30.0
     min_gap_angle_deg: 0.0
-    min_separation_mm: 0.0           # neighbouring blocks must not overlap (the gap angles do not ensure it)
+    min_separation_mm: 0.0           # neighbouring blocks must not overlap at rest
     min_edge_mm: 3.0
     hinge_length_ratio: [0.5, 2.0]
-    actuator: false                  # true: Xeryon XLA-5 limits (400 mm/s, 840 m/s^2); the thesis optimum exceeds 400 mm/s
+    actuator: false
+search:                              # global search before MMA (docs/optimization.md, 'Global search')
+  families: {angle_deg: [15, 20, 25, 30]}   # start designs: rotating squares of these angles
+  n_frequencies: 16                  # each scored at 16 x 8 (f, A) points over the bounds, one batch per family
+  n_amplitudes: 8
+  free_phase: true                   # the target's drive phase is chosen by the search (the thesis does not state it)
+  starts: 3                          # MMA from the 3 best distinct scan points ...
+  start_maxeval: 150                 # ... 150 evaluations each: phase-free cost, then Eq. 1
+  stages:
+    - {cost: phase_free, share: 0.4}
+    - {cost: l2, share: 0.6}

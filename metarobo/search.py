@@ -260,8 +260,11 @@ class _Search:
         failed = np.ones(len(F), dtype=bool)
         shifts = torch.full((len(F), self.target.n_points), math.nan, dtype=torch.float64)
         drift = torch.full((len(F),), math.nan, dtype=torch.float64)
+        limits = self._actuator_ok(torch.as_tensor(F), torch.as_tensor(A))
         for f in np.unique(F):
-            k = np.flatnonzero(F == f)
+            k = np.flatnonzero((F == f) & limits)  # points beyond the actuator limits are not simulated
+            if not k.size:
+                continue
             with torch.no_grad():
                 try:
                     ph = simulate_phases(scene, float(f), torch.as_tensor(A[k]), self.target.n_points, sim.n_periods, **kwargs)
@@ -270,15 +273,14 @@ class _Search:
                 failed[k] = failed_elements(scene, ph.own_q, math.inf if sim.max_overlap_mm is None else sim.max_overlap_mm).numpy()
                 shifts[k] = _shift_costs(ph.last.to(torch.float64), self.target)
                 drift[k] = (ph.samples[:, -1] - ph.samples[:, -2]).norm(dim=-1).amax(-1).to(torch.float64)
-        wall = (time.perf_counter() - start) / len(F)
-        limits = self._actuator_ok(torch.as_tensor(F), torch.as_tensor(A))
+        wall = (time.perf_counter() - start) / max(int(limits.sum()), 1)
         out = []
         for k, (f, a) in enumerate(zip(F, A)):
-            rec = {**base, "frequency_hz": float(f), "amplitude_mm": float(a), "wall_s": wall}
-            if failed[k]:
+            rec = {**base, "frequency_hz": float(f), "amplitude_mm": float(a), "wall_s": wall if limits[k] else 0.0}
+            if not limits[k]:
+                rec.update(cost_mm=None, failed="outside the actuator limits (not simulated)")
+            elif failed[k]:
                 rec.update(cost_mm=None, failed="simulation failed (blocks overlapping or crushed past the contact barrier, or non-finite)")
-            elif not limits[k]:
-                rec.update(cost_mm=None, failed="outside the actuator limits")
             else:
                 shift = int(shifts[k].argmin()) if self.settings.free_phase else 0
                 rec.update(cost_mm=float(shifts[k, 0]), shift=shift, cost_shifted_mm=float(shifts[k, shift]),

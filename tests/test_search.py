@@ -126,3 +126,18 @@ def test_resume_refuses_a_changed_problem_and_allows_more_evaluations(tmp_path):
     path.write_text(yaml.safe_dump({**cfg, "optimizer": {**cfg["optimizer"], "maxeval": 3}}))
     assert cmd.run_optimize(argparse.Namespace(**{**vars(args), "resume": True})) == 0
     assert json.loads((out / "result.json").read_text())["n_evaluations"] == 3
+
+
+def test_scan_skips_points_beyond_the_actuator_limits(tmp_path):
+    # raised cosine: peak speed pi f A; 80 Hz x 2 mm = 503 mm/s is beyond a 400 mm/s limit, 60 Hz x 1 mm is not
+    cfg = search_config(families={"angle_deg": [15.0]}, starts=1)
+    cfg["optimizer"]["constraints"] = {"actuator": True, "max_speed_mm_s": 400.0}
+    cfg["drives"][0]["signal"].update(frequency_hz=60.0, amplitude_mm=1.0)
+    problem = problem_from_config(cfg)
+    found = run_search(problem, search_from_config(cfg["search"]), tmp_path / "s", design_spec=cfg["design"], progress=False)
+    scan = [json.loads(line) for line in (tmp_path / "s" / "scan.jsonl").read_text().splitlines()]
+    beyond = [r for r in scan if math.pi * r["frequency_hz"] * r["amplitude_mm"] > 400.0]
+    assert beyond and all(r["cost_mm"] is None and "actuator" in r["failed"] for r in beyond)
+    assert all(r["cost_mm"] is not None for r in scan if r not in beyond)
+    f, a = found.problem.unpack(torch.as_tensor(found.result.x_best))[1:]
+    assert math.pi * float(f[0]) * float(a[0]) <= 400.0 * (1 + 1e-6)
