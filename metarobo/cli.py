@@ -94,7 +94,7 @@ def main(argv: list[str] | None = None) -> int:
             if ctrl_c.is_set():  # the KeyboardInterrupt became another error on its way up
                 return _interrupted(args.command)
             if isinstance(exc, UserError) and not getattr(args, "traceback", False):
-                print(f"metarobo {args.command}: error: {exc}", file=sys.stderr)
+                print(f"metarobo {args.command}: error: {' '.join(str(exc).split())}", file=sys.stderr)  # one line, whatever the message holds
                 return 2
             raise
 

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import torch
 
 from metarobo.actuation import Clamp, PrescribedMotion, Strut
+from metarobo.errors import ConfigError
 from metarobo.signals import Signal
 
 __all__ = ["DofMap", "Expanded"]
@@ -52,9 +53,9 @@ class DofMap:
 
         def claim(block: int, dof: int, r: int, who: str) -> None:
             if not 0 <= block < n:
-                raise ValueError(f"{who}: unknown block id {block}; the grid has ids 0..{n - 1}")
+                raise ConfigError(f"{who}: unknown block id {block}; the grid has ids 0..{n - 1}")
             if (block, dof) in owner:
-                raise ValueError(f"{who}: DOF {dof} of block {block} is already constrained by {owner[block, dof]}")
+                raise ConfigError(f"{who}: DOF {dof} of block {block} is already constrained by {owner[block, dof]}")
             owner[block, dof] = who
             role[block, dof] = r
 

@@ -248,10 +248,15 @@ def _grid_from_config(path: Path) -> dict[str, int]:
 
     try:
         cfg = yaml.safe_load(path.read_text()) or {}
-    except yaml.YAMLError as exc:
+    except (yaml.YAMLError, UnicodeDecodeError) as exc:
         raise ConfigError(f"could not read {path}: {exc}") from exc
+    if not isinstance(cfg, dict):
+        raise ConfigError(f"{path}: the config must be a mapping, got {type(cfg).__name__}")
     section = cfg.get("design") if isinstance(cfg.get("design"), dict) else cfg
-    return {k: int(section[k]) for k in ("n_cols", "n_rows") if isinstance(section, dict) and k in section}
+    grid = {k: section[k] for k in ("n_cols", "n_rows") if k in section}
+    if not all(isinstance(v, int) and not isinstance(v, bool) and v >= 1 for v in grid.values()):
+        raise ConfigError(f"{path}: n_cols and n_rows must be whole numbers >= 1, got {grid}")
+    return grid
 
 
 def parse_formats(values: list[str] | None) -> tuple[str, ...]:

@@ -14,7 +14,7 @@ from metarobo.overlap import MAX_OVERLAP_MM, check_overlap, overlap_diagnostics
 from metarobo.scene import Scene
 from metarobo.system import System
 
-__all__ = ["DEFAULT_CFL", "DEFAULT_SOLVER", "Trajectory", "simulate", "stable_step"]
+__all__ = ["DEFAULT_CFL", "DEFAULT_SOLVER", "MAX_STEPS", "Trajectory", "simulate", "stable_step"]
 
 DEFAULT_SOLVER = "verlet"
 #: default dt * omega_max for the fixed-step schemes (linear stability limit: 2). 0.5 keeps a wide
@@ -23,6 +23,9 @@ DEFAULT_SOLVER = "verlet"
 #: whose energy balance has been checked run faster at larger values, e.g. the 13 x 7 benchmark at
 #: 1.9 (endeffector error 3.3e-4 mm against a tight dopri8 reference; ``metarobo bench accuracy``)
 DEFAULT_CFL = 0.5
+#: fixed steps beyond which a run is refused: a dt or cfl that small is a typo (1e9 steps of the
+#: 13 x 7 benchmark take hours; the step count of a far smaller one overflows)
+MAX_STEPS = 10**9
 
 
 @dataclass
@@ -143,6 +146,12 @@ def simulate(
             raise SimulationError(
                 f"step dt = {dt:.3g} s is beyond the stability limit: dt * omega_max = {dt * omega:.3g} >= 2"
                 f" (omega_max = {omega:.4g} rad/s); use dt <= {2 / omega:.3g} s or an adaptive solver"
+            )
+        span = float(t_out[-1] - t_out[0])
+        if not span / dt <= MAX_STEPS:
+            raise SimulationError(
+                f"{span:.4g} s in steps of dt = {dt:.3g} s would take {span / dt:.3g} steps (limit {MAX_STEPS:.0e}): the step is far"
+                f" too small (dt_s, or cfl = dt * omega_max with omega_max = {omega:.4g} rad/s); the default cfl is {DEFAULT_CFL}"
             )
     nz = system.dofs.n_z
     z0 = torch.zeros(B, nz, dtype=dtype, device=system.device)

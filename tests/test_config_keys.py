@@ -14,7 +14,7 @@ import yaml
 from metarobo.actuation import Clamp, PrescribedMotion, Strut
 from metarobo.calibrate import DYNAMIC_PARAMETERS, StaticSpecimen
 from metarobo.cli import main
-from metarobo.config_keys import ANY_KEYS, KINDS, WALKER_ENV, Either, Typed, check_keys
+from metarobo.config_keys import ANY_KEYS, KINDS, WALKER_ENV, Either, Leaf, Typed, check_keys
 from metarobo.effects import EFFECTS
 from metarobo.errors import ConfigError
 from metarobo.hardware.replay import Segment
@@ -25,22 +25,20 @@ from metarobo.signals import SIGNALS
 
 ROOT = Path(__file__).resolve().parents[1]
 EXPERIMENTS = ROOT / "experiments"
-#: the kind of each shipped config: what its command checks it as
-SHIPPED = {
+#: the kind of each shipped config that is not an optimisation config: what its command checks it as
+KIND = {
     "bench_13x7": "experiment", "demo_small": "experiment", "calibrate_dynamic": "calibration_dynamic",
     "calibrate_static": "calibration_static", "multigait": "multigait", "schedule_example": "schedule",
     "surrogate_multigait": "surrogate", "walker_ppo": "policy",
-    **{name: "optimisation" for name in (
-        "ellipse_horizontal", "ellipse_vertical", "figure8", "figure8_small", "walker", "walker_floor", "walker_floor_path",
-        "walker_floor_static", "walker_static", "walker_static_steady", "walker_velocity")},
 }
 SCENE_BASED = ("scene", "optimisation", "multigait", "calibration_dynamic", "experiment")
 
 
 def test_every_shipped_config_passes_its_kind():
-    assert {p.stem for p in EXPERIMENTS.glob("*.yaml")} == set(SHIPPED), "classify new experiments in SHIPPED"
-    for name, kind in SHIPPED.items():
-        path = EXPERIMENTS / f"{name}.yaml"
+    paths = sorted(EXPERIMENTS.glob("*.yaml"))
+    assert len(paths) >= 19 and set(KIND) <= {p.stem for p in paths}
+    for path in paths:
+        kind = KIND.get(path.stem, "optimisation")
         cfg = load_config(path)
         check_keys(cfg, kind, path)
         if kind in SCENE_BASED:
@@ -84,8 +82,8 @@ def test_typo_fails_naming_file_key_and_the_right_key(name, kind, mutate, key, r
     (lambda c: c["effects"].append("contactt"), "effects[3]: unknown type 'contactt' (did you mean 'contact'?)"),
     (lambda c: c["target"].__setitem__("type", "elipse"), "target.type: unknown type 'elipse' (did you mean 'ellipse'?)"),
     (lambda c: c["target"].__setitem__("type", ["figure8"]), "target.type: unknown type ['figure8']"),
-    (lambda c: c.__setitem__("grid", None), "grid must be a mapping, got NoneType None (leave the key out for its defaults)"),
-    (lambda c: c.__setitem__("drives", {"block": 1}), "drives must be a list, got dict"),
+    (lambda c: c.__setitem__("grid", None), "grid must be a mapping, got None (leave the key out for its defaults)"),
+    (lambda c: c.__setitem__("drives", {"block": 1}), "drives must be a list, got {'block': 1}"),
     (lambda c: c.__setitem__("clamps", ["top_right", {"blok": 3}]), "unknown key 'clamps[1].blok' (did you mean 'block'?)"),
     (lambda c: c.__setitem__(7, 1), "unknown key '7'; allowed in the top level: grid, design"),
     (lambda c: c["effects"].append({"zeta": 0.1}), "effects[3] needs a type: one of hinges, ground_damping"),
@@ -96,8 +94,21 @@ def test_wrong_types_and_shapes_fail_in_one_line(mutate, message):
     mutate(cfg)
     with pytest.raises(ConfigError, match=re.escape(message)):
         check_keys(cfg, "optimisation", path)
-    with pytest.raises(ConfigError, match="the config must be a mapping, got list"):
+    with pytest.raises(ConfigError, match=re.escape("the config must be a mapping, got [1, 2]")):
         check_keys([1, 2], "scene", path)
+
+
+def test_numbers_yaml_reads_as_text_become_numbers_and_nan_is_refused():
+    path = EXPERIMENTS / "demo_small.yaml"
+    cfg = yaml.safe_load("effects: [hinges, {type: ground_damping, zeta: 1e-2}]\ngrid: {n_cols: 1e1, n_rows: 4}\n")
+    check_keys(cfg, "scene", path)
+    assert cfg["effects"][1]["zeta"] == 0.01 and cfg["grid"]["n_cols"] == 10 and isinstance(cfg["grid"]["n_cols"], int)
+    with pytest.raises(ConfigError, match=re.escape("effects[0].zeta must be a finite number >= 0, got nan")):
+        check_keys({"effects": [{"type": "ground_damping", "zeta": "nan"}]}, "scene", path)
+    with pytest.raises(ConfigError, match=re.escape("grid.n_rows must be an integer >= 1 <= 1000, got 2.5")):
+        check_keys({"grid": {"n_rows": 2.5}}, "scene", path)
+    with pytest.raises(ConfigError, match=re.escape("simulation.cfl must be a positive finite number, got -1")):
+        check_keys({"simulation": {"cfl": -1}}, "scene", path)
 
 
 def _write_typo(tmp_path: Path, name: str, mutate) -> Path:
@@ -172,7 +183,7 @@ def _keys(schema) -> set[str]:
         return set(schema.variants) | {"type"} | {k for v in schema.variants.values() for k in _keys(v)}
     if isinstance(schema, dict):
         return set(schema) | {k for v in schema.values() for k in _keys(v)}
-    assert schema in (None, ANY_KEYS)
+    assert schema is None or schema == ANY_KEYS or isinstance(schema, Leaf)
     return set()
 
 

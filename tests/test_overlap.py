@@ -102,8 +102,8 @@ def test_issue_case_demo_small_at_30_mm_fails_and_shipped_settings_pass(tmp_path
     path = tmp_path / "demo30.yaml"
     path.write_text(yaml.safe_dump(cfg))
     assert main(["simulate", str(path), "--out", str(tmp_path / "o30"), "--no-animation"]) == 2
-    err = capsys.readouterr().err.strip()
-    assert err.count("\n") == 0 and "blocks 3 (col 3, row 0) and 10 (col 3, row 1) are 5.9 mm inside each other" in err
+    err = [ln for ln in capsys.readouterr().err.splitlines() if not ln.startswith("simulating ")]  # the start line aside
+    assert len(err) == 1 and "blocks 3 (col 3, row 0) and 10 (col 3, row 1) are 5.9 mm inside each other" in err[0]
     cfg["simulation"]["max_overlap_mm"] = None  # report only: the numbers reach result.json
     path.write_text(yaml.safe_dump(cfg))
     assert main(["simulate", str(path), "--out", str(tmp_path / "r30"), "--no-animation"]) == 0

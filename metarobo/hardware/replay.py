@@ -211,7 +211,7 @@ def load_schedule(path: str | Path) -> tuple[Schedule, dict[str, Any]]:
         raise FileNotFoundError(f"schedule file {path} not found")
     try:
         config = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as exc:
+    except (yaml.YAMLError, UnicodeDecodeError) as exc:
         raise ConfigError(f"{path}: not valid YAML ({exc})") from None
     check_keys(config, "schedule", path)
     return schedule_from_dict(config, path.parent), config
