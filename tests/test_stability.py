@@ -56,16 +56,23 @@ def test_drive_at_first_resonance():
 
 
 def test_large_rotations_with_contact():
-    tr = simulate(small_scene(n_cols=3, n_rows=3, amp=18.0, f=10.0), 0.05, n_out=25)
+    # an 18 mm stroke on 3 x 3 blocks: rotations past 15 degrees stay stable within the contact
+    # barrier, but the driven block is pushed 6.5 mm into the one above it (the model has no
+    # block-to-block contact): reported when asked, refused by default
+    sc = small_scene(n_cols=3, n_rows=3, amp=18.0, f=10.0)
+    tr = simulate(sc, 0.05, n_out=25, max_overlap_mm=None)
     _ok(tr)
     assert tr.q[..., 2].abs().max() > math.radians(15)
     assert tr.diagnostics["max_contact_violation_deg"] == 0.0
+    assert tr.diagnostics["max_block_overlap_mm"] > 5.0 and tr.diagnostics["block_overlap_blocks"] == [1, 4]
+    with pytest.raises(SimulationError, match="blocks overlap"):
+        simulate(sc, 0.05, n_out=25)
 
 
 def test_rotations_beyond_30_degrees_give_clear_error_not_garbage():
     # at 25 mm stroke the blocks rotate past 30 degrees into the contact barrier; the fixed step picked
     # at rest is too coarse there: the run must stop with an error, not return a spinning structure
-    with pytest.raises(SimulationError, match="energy balance violated|contact barrier"):
+    with pytest.raises(SimulationError, match="energy balance violated|contact barrier|blocks overlap"):
         simulate(small_scene(n_cols=3, n_rows=3, amp=25.0, f=10.0), 0.05, n_out=25)
 
 
