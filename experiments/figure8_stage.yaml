@@ -21,7 +21,7 @@ endeffector: lower_right
 target: {type: figure8, ra_mm: 10.0, rb_mm: 5.0, direction: ccw, n_points: 51, phase0: 0.0}
 simulation: {n_periods: 20, solver: verlet, cfl: 1.0, dtype: float64}   # score period 20: the limit cycle (checked in result.json's verification)
 optimizer:
-  maxeval: 500                      # MMA evaluations in all (starts + refinement); the scan's batched simulations come on top
+  maxeval: 350                      # MMA evaluations in all (starts + refinement); the scan's batched simulations come on top
   ftol_rel: 1.0e-6
   xtol_rel: 1.0e-6
   parametrisation: free_corners
@@ -43,7 +43,7 @@ search:                              # global search before MMA (docs/optimizati
   n_amplitudes: 8
   free_phase: true                   # the target's drive phase is chosen by the search (the thesis does not state it)
   starts: 2                          # MMA from the 2 best distinct scan points ...
-  start_maxeval: 150                 # ... 150 evaluations each: phase-free cost, then Eq. 1
+  start_maxeval: 120                 # ... 120 evaluations each: phase-free cost, then Eq. 1
   stages:
     - {cost: phase_free, share: 0.4}
     - {cost: l2, share: 0.6}

@@ -205,6 +205,8 @@ def simulate(
             a1, a2 = contact.angles(_KinView(q))
             worst = float((contact.m - torch.minimum(a1, a2)).max())
         diag["max_contact_violation_deg"] = max(0.0, math.degrees(worst))
+    if max_energy_error is not None:  # first: a crushed run fails here, before the costlier overlap measure
+        _check_physical(diag, max_energy_error)
     if overlap_frames is None:
         diag.update(overlap_diagnostics(scene.design, q, t_out))
     else:
@@ -213,8 +215,6 @@ def simulate(
         diag.update(overlap_diagnostics(scene.design, own, t_out.to(q.device)[frames]))
     if max_overlap_mm is not None:
         check_overlap(diag, max_overlap_mm, scene)
-    if max_energy_error is not None:
-        _check_physical(diag, max_energy_error)
     return Trajectory(t=t_out, q=q, qdot=qd, energies=energies, diagnostics=diag, endeffector=scene.endeffector)
 
 

@@ -55,9 +55,10 @@ def failed_elements(scene: Scene, q: torch.Tensor, max_overlap_mm: float = MAX_O
     """Batch elements ``(B,)`` whose trajectory ``q (B, n_t, n, 3)`` is non-finite or, at some output
     time, has blocks pushed past the contact barrier's minimum angle or two blocks more than
     ``max_overlap_mm`` (mm) inside each other (the checks ``simulate`` makes for the whole batch,
-    here per element; e.g. a drive amplitude that crushes its neighbours)."""
+    here per element; e.g. a drive amplitude that crushes its neighbours). The overlap is measured
+    only for the elements that pass the cheaper checks (a crushed element's blocks fly apart, and
+    its reach would make every block pair a candidate for all elements)."""
     bad = ~torch.isfinite(q).flatten(1).all(1)
-    bad |= block_overlap(scene.design.corners, q).depth_mm > max_overlap_mm
     contact = scene.effect("contact")
     if contact is not None:
         h = scene.design.hinges.to(q.device)
@@ -65,6 +66,11 @@ def failed_elements(scene: Scene, q: torch.Tensor, max_overlap_mm: float = MAX_O
         dth = q[:, :, h[:, 0], 2] - q[:, :, h[:, 2], 2]  # (B, n_t, H)
         lowest = torch.minimum(*void_angles(v1.unsqueeze(-2), v2.unsqueeze(-2), dth))
         bad |= (lowest < math.radians(contact.min_angle_deg)).flatten(1).any(1)
+    ok = (~bad).nonzero().squeeze(-1)
+    if ok.numel() and math.isfinite(max_overlap_mm):
+        corners = scene.design.corners
+        corners = corners[ok] if corners.dim() == 4 else corners
+        bad[ok] |= block_overlap(corners, q[ok]).depth_mm > max_overlap_mm
     return bad
 
 
