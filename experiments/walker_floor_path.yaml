@@ -24,4 +24,4 @@ struts:
 endeffector: lower_right
 target: {type: ellipse, ra_mm: 6.0, rb_mm: 3.0, direction: ccw, n_points: 51, phase0: 4.71238898038469}   # as experiments/walker.yaml
 velocity: {n_cycles: 8, forward: 1}       # mean velocity over the last 8 periods; forward = +x (right), the direction it walks
-simulation: {n_periods: 20, solver: verlet, cfl: 1.0, dtype: float32}
+simulation: {n_periods: 20, solver: verlet, cfl: 1.0, dtype: float32, max_overlap_mm: 1.0}   # the walker.yaml design's blocks penetrate 0.3 mm without the floor, 0.62 mm on it (docs/walker.md, known issue)

@@ -25,7 +25,7 @@ struts:
 endeffector: lower_right
 target: {type: ellipse, ra_mm: 6.0, rb_mm: 3.0, direction: ccw, n_points: 24}   # only sets 24 samples per period
 velocity: {n_cycles: 4, forward: -1}        # -x: the direction this design walks on the floor (walker-floor_path)
-simulation: {n_periods: 12, solver: verlet, cfl: 1.0, dtype: float64}
+simulation: {n_periods: 12, solver: verlet, cfl: 1.0, dtype: float64, max_overlap_mm: 0.5}   # the walker.yaml design's blocks 5/6 and 31/32 penetrate 0.23-0.32 mm (docs/walker.md, known issue)
 optimizer:
   maxeval: 150
   ftol_rel: 1.0e-6

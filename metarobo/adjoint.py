@@ -148,17 +148,18 @@ def _prescribed(system, t: torch.Tensor, B: int, order: int = 1) -> list[torch.T
 
 
 class _NativeVerlet(torch.autograd.Function):
-    """(z0, p0, f0 (nz, B), prescribed values, *parameters) -> states z, p at the output times
-    (K+1, nz, B), the first diverged output (0-d int64, -1: none) and the energy books (K+1, 2, B;
-    empty without them); the last two are not differentiable."""
+    """(z0, p0, f0 (nz, B), prescribed values, step sizes hs (K,), *parameters) -> states z, p at the
+    output times (K+1, nz, B), the first diverged output (0-d int64, -1: none) and the energy books
+    (K+1, 2, B; empty without them); the last two are not differentiable. The kernels read the step
+    sizes from ``meta`` (float64); ``hs`` is there for its cotangent."""
 
     @staticmethod
-    def forward(ctx, meta, z0, p0, f0, presc, *tensors):
+    def forward(ctx, meta, z0, p0, f0, presc, hs, *tensors):
         steps, hs, hinges, free_idx, p_idx, consts, bound, books, fixed = meta
         params, moving = list(tensors[:_N_PARAMS]), list(tensors[_N_PARAMS:])
         zs, ps, fs, bad, dw = torch.ops.metarobo.verlet_run(z0, p0, f0, steps, hs, presc, hinges, params, free_idx, p_idx,
                                                            *consts, bound, books, _world_list(fixed, moving))
-        ctx.meta = meta
+        ctx.meta, ctx.hs_dtype = meta, hs.dtype
         ctx.save_for_backward(zs, ps, fs, presc, *params, *moving)
         first_bad = torch.tensor(bad)
         ctx.mark_non_differentiable(first_bad, dw)
@@ -171,10 +172,12 @@ class _NativeVerlet(torch.autograd.Function):
         steps, hs, hinges, free_idx, p_idx, consts = ctx.meta[:6]
         gzs = torch.zeros_like(zs) if gzs is None else gzs.contiguous()
         gps = torch.zeros_like(ps) if gps is None else gps.contiguous()
+        step_grads = ctx.needs_input_grad[5]
         grads = torch.ops.metarobo.verlet_adjoint(zs, ps, fs, gzs, gps, steps, hs, presc, hinges, params, free_idx, p_idx, *consts,
-                                                  _world_list(ctx.meta[8], moving))
+                                                  _world_list(ctx.meta[8], moving), step_grads)
         inputs = [*params, *moving]
-        return (None, *grads[:4], *(g if x.numel() else None for g, x in zip(grads[4:], inputs)))
+        ghs = grads[-1].sum(-1).to(ctx.hs_dtype) if step_grads else None
+        return (None, *grads[:4], ghs, *(g if x.numel() else None for g, x in zip(grads[4:-1], inputs)))
 
 
 #: the operators' parameter tensors (csrc/verlet_adjoint.cpp, kParams)
@@ -194,17 +197,19 @@ def run(system, z0: torch.Tensor, p0: torch.Tensor, t_out: torch.Tensor, steps: 
         powers: bool = False):
     """Verlet from (z0, p0) (B, nz) at ``t_out[0]`` with ``steps[k]`` steps of ``hs[k]`` (s) in
     output interval k. Returns the states z, p (n_out, B, nz) at the output times, differentiable
-    by the native discrete adjoint; the first output index whose state is non-finite or has a
+    by the native discrete adjoint (w.r.t. the step sizes ``hs`` and output times ``t_out`` too,
+    when they carry a gradient: each step's dependence on its length and the prescribed values at
+    the step times); the first output index whose state is non-finite or has a
     coordinate beyond +-``bound`` (mm, rad; -1: none; the run stops there, later outputs are NaN);
     and with ``powers`` the dissipated energy and actuator work (n_out, B) mJ, else None."""
     B = z0.shape[0]
-    t = t_out.detach()
+    t = t_out
     steps_t = torch.tensor(steps, dtype=torch.int64)
     hs_d = hs.detach().to(torch.float64).cpu().contiguous()
     k = torch.repeat_interleave(torch.arange(len(steps)), steps_t)
     first = torch.cumsum(steps_t, 0) - steps_t
     i = (torch.arange(int(steps_t.sum())) - first[k] + 1).to(t)
-    h_steps = hs.detach()[k].to(t)
+    h_steps = hs[k].to(t)
     t_steps = t[k] + i * h_steps
     _, f0, _, pw0 = system.rhs(t_out[0], z0, p0, powers)
     presc, *rates = _prescribed(system, t_steps, B, 3 if powers else 1)
@@ -219,6 +224,6 @@ def run(system, z0: torch.Tensor, p0: torch.Tensor, t_out: torch.Tensor, steps: 
     fixed = (world[0], world[6]) if world else None
     meta = (steps_t, hs_d, system.hinges.contiguous(), _native_rows(system), system.dofs.p_idx.contiguous(),
             (*consts, bool(system.velocity_dependent)), float(bound), [b.detach() for b in books], fixed)
-    zs, ps, bad, dw = _NativeVerlet.apply(meta, z0.T.contiguous(), p0.T.contiguous(), f0.T.contiguous(), presc, *_parameters(system, B),
+    zs, ps, bad, dw = _NativeVerlet.apply(meta, z0.T.contiguous(), p0.T.contiguous(), f0.T.contiguous(), presc, hs, *_parameters(system, B),
                                           *world[1:6])
     return zs.transpose(1, 2), ps.transpose(1, 2), int(bad), (dw[:, 0], dw[:, 1]) if powers else None

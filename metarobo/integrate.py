@@ -179,10 +179,13 @@ def _gc_paused():
 
 
 def _schedule(t_host: list[float], t_out: torch.Tensor, dt_target: float) -> tuple[list[tuple[int, int]], torch.Tensor]:
-    """:func:`chunk_plan` of every output interval and its step size (s), (n_out - 1,)."""
+    """:func:`chunk_plan` of every output interval and its step size (s), (n_out - 1,). The step
+    counts are fixed by the plan; the step sizes ``(t_{k+1} - t_k) / m_k`` are differentiable
+    functions of ``t_out`` (output times that depend on a drive frequency, as the phase sample times
+    ``k / (n f)`` do, stretch every step, and the gradient sees it)."""
     plans = [chunk_plan(max(1, math.ceil((t_host[k + 1] - t_host[k]) / dt_target * (1 - 1e-9)))) for k in range(len(t_host) - 1)]
     m_all = torch.tensor([n * size for n, size in plans], dtype=t_out.dtype, device=t_out.device)
-    return plans, (t_out[1:] - t_out[:-1]).detach() / m_all
+    return plans, (t_out[1:] - t_out[:-1]) / m_all
 
 
 def _fixed_step(system, z0, p0, t_out, dt_target, solver, powers, checkpoint, compile=False):
@@ -203,7 +206,7 @@ def _native_verlet(system, z0, p0, t_out, dt_target, powers):
         _check_finite(system, zs, ps, t_host, bad)
     D, W = books if books is not None else (zs.new_zeros(zs.shape[:2]),) * 2
     n_steps = sum(steps)
-    return IntegrationResult(zs, ps, D, W, n_steps, n_steps + 1, extra={"dt_taken_s": float(hs.max()), "native": True})
+    return IntegrationResult(zs, ps, D, W, n_steps, n_steps + 1, extra={"dt_taken_s": float(hs.detach().max()), "native": True})
 
 
 def _fixed_step_loop(system, z0, p0, t_out, dt_target, solver, powers, checkpoint, compile):
@@ -245,7 +248,7 @@ def _fixed_step_loop(system, z0, p0, t_out, dt_target, solver, powers, checkpoin
             _check_finite(system, zs, ps, t_host, checked)
             checked = len(zs)
     return IntegrationResult(torch.stack(zs), torch.stack(ps), torch.stack(Ds), torch.stack(Ws), n_steps, evals,
-                             extra={"dt_taken_s": float(hs.max())})
+                             extra={"dt_taken_s": float(hs.detach().max())})
 
 
 class _ODEFunc(torch.nn.Module):
@@ -344,7 +347,7 @@ def integrate(system, z0, p0, t_out, solver="verlet", dt=None, rtol=1e-7, atol=1
             raise ValueError(f"solver {solver!r} differentiates by autograd through the steps; adjoint=True needs a torchdiffeq method")
         if dt is None:
             raise ValueError(f"solver {solver!r} needs a step dt")
-        needs_grad = torch.is_grad_enabled() and (z0.requires_grad or p0.requires_grad or bool(system.grad_slots()))
+        needs_grad = torch.is_grad_enabled() and (z0.requires_grad or p0.requires_grad or t_out.requires_grad or bool(system.grad_slots()))
         if native and not checkpoint and adjoint_native.applies(system, solver, powers, needs_grad):
             return _native_verlet(system, z0, p0, t_out, float(dt), powers)
         return _fixed_step(system, z0, p0, t_out, float(dt), solver, powers, checkpoint, compile)

@@ -261,8 +261,11 @@ def simulate_phases(
     ``frequency_hz``/``amplitude_mm`` (Hz, mm) are scalars or batches ``(B,)`` (with or without a
     batch of designs in ``scene``). The output times passed to :func:`simulate` are exactly the
     sample times ``k / (n f_b)`` of every batch element (their union when frequencies differ), so
-    no interpolation happens. Gradients w.r.t. the frequency include the shift of the sample times
-    (``d p / d f += p_dot d t_k / d f``, exact to first order).
+    no interpolation happens. When the sample times carry a gradient (a differentiable frequency),
+    so do the output times, and with them the fixed steps that split each output interval: the
+    gradient is that of the discrete solution at its own sample times. A sample time equal to
+    another element's (the union holds it once, from the first) adds ``p_dot`` times the difference
+    of the two times' derivatives.
     """
     if scene.endeffector is None:
         raise ConfigError("the scene has no endeffector: set 'endeffector' in the config")
@@ -272,17 +275,21 @@ def simulate_phases(
         raise ConfigError(f"n_keep must be in 1 .. n_periods = {n_periods}, got {n_keep}")
     times = sample_times(f, n_points, n_periods)[..., -n_keep * int(n_points) :]  # (Bf, n_keep n)
     host = times.detach().cpu().numpy()
-    union = np.unique(np.concatenate([[0.0], host.ravel()]))  # the simulation starts at the first output time
+    union, first = np.unique(np.concatenate([[0.0], host.ravel()]), return_index=True)  # the simulation starts at the first output time
     own = torch.as_tensor(np.searchsorted(union, host))  # (Bf, n_keep n): each element's own output frames
-    traj = simulate(with_actuation(scene, f if f.numel() > 1 else f[0], a if a.numel() > 1 else a[0]), float(union[-1]), t_out=torch.as_tensor(union),
+    t_out = torch.as_tensor(union)
+    if times.requires_grad:  # differentiable output times: each taken from its first sample time
+        t_out = torch.cat([times.new_zeros(1), times.reshape(-1)])[torch.as_tensor(first)].to(torch.float64)
+    traj = simulate(with_actuation(scene, f if f.numel() > 1 else f[0], a if a.numel() > 1 else a[0]), float(union[-1]), t_out=t_out,
                     overlap_frames=own, **simulate_kwargs)
     B = traj.q.shape[0]
     idx = own.expand(B, -1)
     ee = scene.endeffector
     pos = torch.gather(traj.q[:, :, ee, :2], 1, idx.unsqueeze(-1).expand(-1, -1, 2))
-    if times.requires_grad:
+    if times.requires_grad:  # zero, with the gradient of a sample time that another element's stands for
         vel = torch.gather(traj.qdot[:, :, ee, :2], 1, idx.unsqueeze(-1).expand(-1, -1, 2)).detach()
-        shift = (times - times.detach()).to(pos.dtype).expand(B, -1)
+        gap = times - traj.t.to(times)[own]
+        shift = (gap - gap.detach()).to(pos).expand(B, -1)
         pos = pos + vel * shift.unsqueeze(-1)
     return PhaseSamples(pos.reshape(B, n_keep, int(n_points), 2), times.expand(B, -1), traj, idx)
 

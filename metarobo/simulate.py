@@ -147,7 +147,7 @@ def simulate(
                 f"step dt = {dt:.3g} s is beyond the stability limit: dt * omega_max = {dt * omega:.3g} >= 2"
                 f" (omega_max = {omega:.4g} rad/s); use dt <= {2 / omega:.3g} s or an adaptive solver"
             )
-        span = float(t_out[-1] - t_out[0])
+        span = float((t_out[-1] - t_out[0]).detach())  # output times may carry a gradient (phase samples of a differentiable f)
         if not span / dt <= MAX_STEPS:
             raise SimulationError(
                 f"{span:.4g} s in steps of dt = {dt:.3g} s would take {span / dt:.3g} steps (limit {MAX_STEPS:.0e}): the step is far"

@@ -143,15 +143,17 @@ class VelocityProblem(PathProblem):
         return self.n_cycles + 1
 
     def costs(self, phases: PhaseSamples) -> torch.Tensor:
-        """Minus the forward velocity (C,) mm/s, with the first-order shift of the sampled times
-        when the frequency carries a gradient (as for the endeffector samples)."""
+        """Minus the forward velocity (C,) mm/s. A differentiable frequency moves the output times
+        and the steps (:func:`~metarobo.paths.simulate_phases`); as for the endeffector samples, a
+        sample time that another element's stands for adds the first-order shift."""
         traj, idx = phases.trajectory, phases.index
         st = self.scene.struts[0]
         x = 0.5 * (traj.q[:, :, st.block_a, 0] + traj.q[:, :, st.block_b, 0])
         v = 0.5 * (traj.qdot[:, :, st.block_a, 0] + traj.qdot[:, :, st.block_b, 0])
         n = self.conditions[0].target.n_points
         end, start = idx[:, -1:], idx[:, -1 - self.n_cycles * n : -self.n_cycles * n]
-        shift = phases.times - phases.times.detach()
+        gap = phases.times - traj.t.to(phases.times)[idx]
+        shift = gap - gap.detach()
         x_end = x.gather(1, end)[:, 0] + v.gather(1, end)[:, 0].detach() * shift[:, -1]
         x_start = x.gather(1, start)[:, 0] + v.gather(1, start)[:, 0].detach() * shift[:, -1 - self.n_cycles * n]
         duration = phases.times[:, -1] - phases.times[:, -1 - self.n_cycles * n]

@@ -42,10 +42,10 @@ def _leaves(batch=1, effects=None, amp=2.0, signal=None, seed=0, contact=None):
     return scene, leaves
 
 
-def _value_and_grads(scene_fn, leaves, native, t_end=T_END, **kw):
+def _value_and_grads(scene_fn, leaves, native, t_end=T_END, t_out_fn=None, **kw):
     for x in leaves:
         x.grad = None
-    tr = simulate(scene_fn(), t_end, n_out=9, energy=False, native=native, **kw)
+    tr = simulate(scene_fn(), t_end, n_out=9, energy=False, native=native, t_out=None if t_out_fn is None else t_out_fn(), **kw)
     loss = (tr.endeffector_path() ** 2).sum() + tr.q[..., 2].square().sum()
     loss.backward()
     return tr, [None if x.grad is None else x.grad.clone() for x in leaves]
@@ -279,3 +279,58 @@ def test_floor_gradients_equal_autograd():
         _compare(scene_fn, [corners, f, a], cfl=1.0, max_energy_error=None, t_end=0.03)
     finally:
         torch.set_num_threads(threads)
+
+
+def _times_of(f, span_s, n=8):
+    """Output times ``k span f_ref / (n f)``: the phase sample times' dependence on the frequency
+    (``f`` a leaf; its first element for a batch), spanning ``span_s`` at the leaf's value."""
+    f0 = f.reshape(-1)[0]
+    return torch.arange(n + 1, dtype=torch.float64) * (span_s * float(f0.detach()) / n) / f0
+
+
+@pytest.mark.parametrize("case", ["drive", "walker_floor"])
+def test_step_size_gradients_equal_autograd(case):
+    """Output times that depend on f stretch every step: the native reverse sweep's cotangents of the
+    step sizes (each step's partial derivative w.r.t. its length, csrc/verlet_adjoint.cpp) and the
+    prescribed values at the moved step times give autograd's gradients (torch path, differentiable
+    step sizes), with a drive and on the floor with a free strut (batch of 2 over two threads)."""
+    if case == "drive":
+        scene_fn, leaves = _leaves()
+        kw = {"t_end": T_END}
+    else:
+        from metarobo.paths import with_actuation
+        from metarobo.walker import floor_scene
+
+        base = floor_scene(scene_from_config(load_config(Path(__file__).resolve().parents[1] / "experiments" / "walker_floor.yaml")))
+        corners = base.design.corners.clone().requires_grad_(True)
+        f = torch.tensor([22.0, 25.0], dtype=torch.float64, requires_grad=True)
+        a = torch.tensor(2.0, dtype=torch.float64, requires_grad=True)
+        leaves = [corners, f, a]
+        scene_fn = lambda: with_actuation(base.replace(design=base.design.with_corners(corners)), f, a)
+        kw = {"t_end": 0.03, "cfl": 1.0, "max_energy_error": None}
+    threads = torch.get_num_threads()
+    try:
+        torch.set_num_threads(2)
+        _compare(scene_fn, leaves, t_out_fn=lambda: _times_of(leaves[1], kw["t_end"]), **kw)
+    finally:
+        torch.set_num_threads(threads)
+
+
+def test_native_gradient_matches_finite_differences_in_the_frequency_with_moving_output_times():
+    """The frequency gradient of a loss at output times k / (n f) (steps stretched with 1/f) equals
+    central differences of the discrete solution."""
+    scene_fn, leaves = _leaves()
+    base = scene_fn()
+
+    def loss(f):
+        sc = base.replace(drives=(PrescribedMotion(base.drives[0].block, RaisedCosine(f, 2.0)),))
+        tr = simulate(sc, T_END, t_out=torch.arange(9, dtype=torch.float64) * (T_END * 40.0 / 8) / f, energy=False)
+        assert tr.diagnostics["native"]
+        return (tr.endeffector_path() ** 2).sum() + tr.q[..., 2].square().sum()
+
+    f = torch.tensor(40.0, dtype=torch.float64, requires_grad=True)
+    (g,) = torch.autograd.grad(loss(f), f)
+    h = 1e-4  # the loss hardly depends on f at its own phases: larger steps see the curvature
+    with torch.no_grad():
+        fd = (float(loss(torch.tensor(40.0 + h, dtype=torch.float64))) - float(loss(torch.tensor(40.0 - h, dtype=torch.float64)))) / (2 * h)
+    assert float(g) == pytest.approx(fd, rel=1e-6)

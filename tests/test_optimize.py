@@ -65,11 +65,11 @@ def test_gradient_matches_finite_differences(problem):
     ia = problem.n_geom + problem.n_freq
     ca = _costs(problem, a=problem.a0 * torch.tensor([1 + h, 1 - h], dtype=torch.float64))
     assert g[ia] == pytest.approx((ca[0] - ca[1]) / (2 * h), rel=1e-4)
-    # frequency: the sample times move with f; the simulator's step lengths are not differentiated,
-    # so autograd + the time-shift correction matches FD up to the discretisation (O(cfl^2)) level
+    # frequency: the sample times k / (n f) are the output times, and the fixed steps that split
+    # them are differentiated too, so the gradient is that of the discrete solution
     i_f = problem.n_geom
     cf = [_costs(problem, f=problem.f0 * (1 + s * h))[0] for s in (1, -1)]
-    assert g[i_f] == pytest.approx((cf[0] - cf[1]) / (2 * h), rel=2e-2)
+    assert g[i_f] == pytest.approx((cf[0] - cf[1]) / (2 * h), rel=1e-4)
 
 
 def test_constraint_values_and_gradients(problem):

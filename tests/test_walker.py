@@ -67,7 +67,7 @@ def test_body_state_and_velocity_of_a_rigid_translation():
         forward_velocity(scene, traj, 1.0, 2)
 
 
-def _velocity_gradient_against_fd(indices, h=1e-4):
+def _velocity_gradient_against_fd(indices, h=1e-4, rel=1e-3):
     cfg = _cfg()
     cfg["simulation"]["n_periods"] = 2
     prob = VelocityProblem(problem_from_config(cfg), n_cycles=1, forward=-1.0)
@@ -79,7 +79,7 @@ def _velocity_gradient_against_fd(indices, h=1e-4):
         xp[i] += h
         xm[i] -= h
         fd = (prob.evaluate(xp, gradient=False).cost_mm - prob.evaluate(xm, gradient=False).cost_mm) / (2 * h)
-        assert ev.grad[i] == pytest.approx(fd, rel=1e-3, abs=1e-4)
+        assert ev.grad[i] == pytest.approx(fd, rel=rel, abs=1e-4)
 
 
 @pytest.mark.slow
@@ -87,12 +87,12 @@ def test_velocity_objective_gradient_matches_finite_differences():
     _velocity_gradient_against_fd((3, 10))  # two corner coordinates
 
 
-@pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="known issue (docs/walker.md): on the floor the velocity objective's frequency gradient"
-                   " disagrees with finite differences (65.9 vs 21.0 at cfl 1; about 100 vs 52 at cfl 0.25-0.125), on the native"
-                   " and the torch path alike")
 def test_velocity_objective_frequency_gradient_matches_finite_differences():
-    _velocity_gradient_against_fd((-1,))
+    """The frequency moves the sample times k / (n f), the output times, and so every step length
+    (t_{k+1} - t_k) / m_k: the gradient differentiates the steps (it was 65.9 against 21.0 while they
+    were held fixed). Central differences in f of the discrete solution are converged at steps of
+    1e-6 (20.98524; 1e-4 is off by 3e-4 on the floor's contact, 3e-5 changes a step count)."""
+    _velocity_gradient_against_fd((-1,), h=1e-6, rel=1e-4)
 
 
 def test_velocity_problem_needs_the_floor():

@@ -77,6 +77,13 @@ def _walker_settings(cfg: dict) -> tuple[float, float, int, int, float]:
     return f, a, int(sim.get("n_periods", 20)), int(vel.get("n_cycles", 4)), float(vel.get("forward", 1.0))
 
 
+def _overlap_tolerance(cfg: dict) -> float | None:
+    """``simulation.max_overlap_mm`` of a walker config (mm; None only reports), default the simulator's."""
+    from metarobo.overlap import MAX_OVERLAP_MM
+
+    return (cfg.get("simulation") or {}).get("max_overlap_mm", MAX_OVERLAP_MM)
+
+
 def run_floor(args: argparse.Namespace) -> int:
     from metarobo.outputs import prepare_out_dir, write_json
     from metarobo.paths import target_from_config
@@ -90,7 +97,7 @@ def run_floor(args: argparse.Namespace) -> int:
     target = target_from_config(cfg.get("target", {}), cfg.get("_base_dir", "."))
     out = prepare_out_dir(args.out, force=args.force)
     shutil.copy(args.config, out / "config.yaml")
-    res = floor_study(scene, target, f, a, n_periods, n_cycles, forward, floor_params(scene))
+    res = floor_study(scene, target, f, a, n_periods, n_cycles, forward, floor_params(scene), _overlap_tolerance(cfg))
     arrays = {k: v for k, v in res.items() if hasattr(v, "shape")}
     np.savez(out / "floor_study.npz", **arrays)
     _plot_floor(out / "floor_study.png", res, forward)

@@ -408,6 +408,29 @@ void check(const at::Tensor& t, const char* name, at::ScalarType dtype, at::IntA
               t.scalar_type(), " ", t.sizes(), t.is_contiguous() ? "" : " (not contiguous)");
 }
 
+// out[b] += scale * sum over the rows r of x[r, b] y[r, b] (z[r, b]): (R, B) batch-last arrays; one
+// vectorised reduction over all rows for a single design
+template <typename T>
+void row_dots(int64_t R, int64_t B, T scale, const T* x, const T* y, const T* z, T* out) {
+  if (B == 1) {
+    T acc = T(0);
+    if (z) {
+#pragma omp simd reduction(+ : acc)
+      for (int64_t r = 0; r < R; ++r) acc += x[r] * y[r] * z[r];
+    } else {
+#pragma omp simd reduction(+ : acc)
+      for (int64_t r = 0; r < R; ++r) acc += x[r] * y[r];
+    }
+    out[0] += scale * acc;
+    return;
+  }
+  for (int64_t r = 0; r < R; ++r) {
+    const int64_t o = r * B;
+#pragma omp simd
+    for (int64_t b = 0; b < B; ++b) out[b] += scale * x[o + b] * y[o + b] * (z ? z[o + b] : T(1));
+  }
+}
+
 template <typename F>
 void by_dtype(at::ScalarType dt, F&& fn) {
   if (dt == at::kDouble)
@@ -666,13 +689,17 @@ RunResult run_designs(const at::Tensor& z0, const at::Tensor& p0, const at::Tens
 
 // Reverse sweep: from the recorded output states (zs, ps, fs) and the cotangents of zs and ps
 // (each (n_out, nz, B)), the cotangents of z0, p0, f0, the prescribed values (total steps, np, B)
-// and every parameter (same shapes as params; zero-size ones stay empty); with a world of struts
-// (no gravity or floor), also those of the strut parameters, strut damping and strut signals.
+// and every parameter (same shapes as params; zero-size ones stay empty); with a world, also those
+// of the strut parameters, strut damping, strut signals, gravity weight and floor; last, those of
+// the step sizes hs per design (K, B; with step_grads, else (0, B)): the partial derivatives of the
+// steps w.r.t. their length (the prescribed values' and signals' dependence on the step times is the
+// caller's).
 std::vector<at::Tensor> adjoint_designs(const at::Tensor& zs, const at::Tensor& ps, const at::Tensor& fs,
                                           const at::Tensor& gzs, const at::Tensor& gps, const at::Tensor& steps,
                                           const at::Tensor& hs, const at::Tensor& presc, const at::Tensor& hinges,
                                           at::TensorList params, const at::Tensor& free_idx, const at::Tensor& p_idx,
-                                          double cutoff, double width, double x_min, bool predict, at::TensorList world) {
+                                          double cutoff, double width, double x_min, bool predict, at::TensorList world,
+                                          bool step_grads) {
   const auto dt = zs.scalar_type();
   TORCH_CHECK(dt == at::kDouble || dt == at::kFloat, "metarobo::verlet_adjoint: float32 or float64 states only");
   TORCH_CHECK(zs.dim() == 3, "metarobo::verlet_adjoint: zs must be (n_out, nz, B)");
@@ -686,6 +713,7 @@ std::vector<at::Tensor> adjoint_designs(const at::Tensor& zs, const at::Tensor& 
   const size_t g_world = grads.size();
   if (!world.empty())
     for (int i : {1, 2, 3, 4, 5}) grads.push_back(at::zeros(world[i].sizes(), world[i].options()));
+  grads.push_back(at::zeros({step_grads ? K : 0, B}, zs.options()));  // step sizes hs, per design (summed by the caller)
   by_dtype(dt, [&](auto zero) {
     using T = decltype(zero);
     Model<T> M = make_model<T>(hinges, params, free_idx, p_idx, cutoff, width, x_min, predict, B, world_rows(world));
@@ -716,9 +744,11 @@ std::vector<at::Tensor> adjoint_designs(const at::Tensor& zs, const at::Tensor& 
       max_steps = sp[k] > max_steps ? sp[k] : max_steps;
       g_end += sp[k];
     }
-    // one interval's recorded steps: q, p_half, p_pred after each step (and the strut-derived rows'
-    // forces and velocities)
-    std::vector<T> rq(max_steps * RB), rph(max_steps * RB), rpp(max_steps * RB), rF(max_steps * SB), rV(max_steps * SB), ws(RB);
+    // one interval's recorded steps: q, p_half, p_pred and f after each step (and the strut-derived
+    // rows' forces and velocities); the force at the interval's start
+    std::vector<T> rq(max_steps * RB), rph(max_steps * RB), rpp(max_steps * RB), rf(step_grads ? max_steps * RB : 0),
+        rF(max_steps * SB), rV(max_steps * SB), ws(RB), f_start(step_grads ? RB : 0);
+    T* ghs = step_grads ? grads.back().template data_ptr<T>() : nullptr;
     std::vector<T> q(RB), p(RB), f(RB), gz(RB, T(0)), gp(RB, T(0)), gf(RB, T(0));
     const T *Z = zs.data_ptr<T>(), *P = ps.data_ptr<T>(), *F = fs.data_ptr<T>();
     const T *GZ = gzs.data_ptr<T>(), *GP = gps.data_ptr<T>();
@@ -736,9 +766,11 @@ std::vector<at::Tensor> adjoint_designs(const at::Tensor& zs, const at::Tensor& 
       M.scatter(Z + k * N, q.data());
       M.scatter(P + k * N, p.data());
       M.scatter(F + k * N, f.data());
+      if (step_grads) std::copy(f.begin(), f.end(), f_start.begin());
       for (int64_t i = 0; i < ms; ++i) {
         step<T>(M, S, h, pr + (g0 + i) * np * B, sg ? sg + (g0 + i) * sg_step : nullptr, q.data(), p.data(), f.data());
         std::copy(q.begin(), q.end(), rq.begin() + i * RB);
+        if (step_grads) std::copy(f.begin(), f.end(), rf.begin() + i * RB);
         std::copy(S.ph.begin(), S.ph.end(), rph.begin() + i * RB);
         std::copy(S.pp.begin(), S.pp.end(), rpp.begin() + i * RB);
         if (W.S) {
@@ -751,7 +783,12 @@ std::vector<at::Tensor> adjoint_designs(const at::Tensor& zs, const at::Tensor& 
         const T* ppi = rpp.data() + i * RB;
         const T* sgi = sg ? sg + (g0 + i) * sg_step : nullptr;
         T* gsgi = gssig ? gssig + (g0 + i) * sg_step : nullptr;
+        // the step's explicit dependence on its length h (cotangent into ghk): p_i = p_half + h/2 f_i,
+        // q_i = q_{i-1} + h p_half / m (and the struts' drift), and p_half, p_pred = p_{i-1} + h/2 f_{i-1} (+ h/2 f_{i-1})
+        T* ghk = step_grads ? ghs + k * B : nullptr;
+        const T* fprev = step_grads ? (i ? rf.data() + (i - 1) * RB : f_start.data()) : nullptr;
         // p_i = p_half + h/2 f_i
+        if (step_grads) row_dots<T>(M.R, B, T(0.5), gp.data(), rf.data() + i * RB, nullptr, ghk);
 #pragma omp simd
         for (int64_t j = 0; j < RB; ++j) gf[j] += hh * gp[j];
         // f_i = F(q_i, p_pred): state rows take the free rows of (dF/dq)^T gf, driven rows go to the
@@ -779,6 +816,7 @@ std::vector<at::Tensor> adjoint_designs(const at::Tensor& zs, const at::Tensor& 
         const T* phi = rph.data() + i * RB;
         const T* gpp = S.gpp.data();
         T* gm = gm_full.data();
+        if (step_grads) row_dots<T>(M.R, B, T(1), gz.data(), phi, inv_m, ghk);  // q_i = q_{i-1} + h p_half / m
 #pragma omp simd
         for (int64_t j = 0; j < RB; ++j) {
           // p_pred = p_half (+ h/2 f_{i-1}); q_i = q_{i-1} + h p_half / m; p_half = p_{i-1} + h/2 f_{i-1}
@@ -787,7 +825,9 @@ std::vector<at::Tensor> adjoint_designs(const at::Tensor& zs, const at::Tensor& 
           gf[j] = hh * g_half + (M.predict ? hh * gpp[j] : T(0));
           gp[j] = g_half;
         }
-        if (W.S) W.drift_vjp(phi, sgi, h, gz.data(), gp.data(), gf.data(), gsprm, gsgi);
+        if (W.S) W.drift_vjp(phi, sgi, h, gz.data(), gp.data(), gf.data(), gsprm, gsgi, ghk);
+        // f_{i-1} enters the step only as h/2 f_{i-1}: its whole cotangent here (gf) times f_{i-1} / h
+        if (step_grads) row_dots<T>(M.R, B, T(1) / h, gf.data(), fprev, nullptr, ghk);
       }
       M.scatter_add(GZ + k * N, gz.data());
       M.scatter_add(GP + k * N, gp.data());
@@ -917,14 +957,15 @@ std::vector<at::Tensor> verlet_adjoint_op(const at::Tensor& zs, const at::Tensor
                                           const at::Tensor& gzs, const at::Tensor& gps, const at::Tensor& steps,
                                           const at::Tensor& hs, const at::Tensor& presc, const at::Tensor& hinges,
                                           at::TensorList params, const at::Tensor& free_idx, const at::Tensor& p_idx,
-                                          double cutoff, double width, double x_min, bool predict, at::TensorList world) {
+                                          double cutoff, double width, double x_min, bool predict, at::TensorList world,
+                                          bool step_grads) {
   TORCH_CHECK(zs.dim() == 3 && presc.dim() == 3 && presc.size(-1) == zs.size(2),
               "metarobo::verlet_adjoint: zs must be (n_out, nz, B) and the prescribed values (steps, np, B)");
   TORCH_CHECK(world.empty() || world.size() == kWorld, "metarobo::verlet_adjoint: the world is ", kWorld, " tensors or none");
   const auto gs = groups(zs.size(2));
   if (gs.size() == 1)
     return adjoint_designs(zs, ps, fs, gzs, gps, steps, hs, presc, hinges, params, free_idx, p_idx, cutoff, width, x_min, predict,
-                           world);
+                           world, step_grads);
   std::vector<at::Tensor> batched(params.begin(), params.end());
   batched.insert(batched.end(), {zs, ps, fs, gzs, gps, presc});
   append_world(batched, world);
@@ -935,7 +976,7 @@ std::vector<at::Tensor> verlet_adjoint_op(const at::Tensor& zs, const at::Tensor
     const auto w = group_world(world, t, kParams + 6);
     out[i] = adjoint_designs(t[kParams], t[kParams + 1], t[kParams + 2], t[kParams + 3], t[kParams + 4], steps, hs,
                              t[kParams + 5], hinges, at::TensorList(t).slice(0, kParams), free_idx, p_idx, cutoff, width,
-                             x_min, predict, w);
+                             x_min, predict, w, step_grads);
   });
   return join(out);
 }
@@ -948,7 +989,7 @@ TORCH_LIBRARY_FRAGMENT(metarobo, m) {
         "Tensor[] world) -> (Tensor, Tensor, Tensor, int, Tensor)");
   m.def("verlet_adjoint(Tensor zs, Tensor ps, Tensor fs, Tensor gzs, Tensor gps, Tensor steps, Tensor hs, Tensor presc, "
         "Tensor hinges, Tensor[] params, Tensor free_idx, Tensor p_idx, float cutoff, float width, float x_min, bool predict, "
-        "Tensor[] world) -> Tensor[]");
+        "Tensor[] world, bool step_grads) -> Tensor[]");
 }
 
 TORCH_LIBRARY_IMPL(metarobo, CPU, m) {

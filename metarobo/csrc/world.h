@@ -415,8 +415,9 @@ struct World {
   }
 
   // Reverse of drift(): gz holds the cotangent of the new psi rows. Their p_half = p + h/2 f gets h gz /
-  // (mr L^2), added into gp and, times h/2, into gf; and the mass and signal cotangents.
-  void drift_vjp(const T* ph, const T* sig, T h, const T* gz, T* gp, T* gf, T* gprm, T* gsig) const {
+  // (mr L^2), added into gp and, times h/2, into gf; the mass and signal cotangents; and the step
+  // length's explicit one, gz p_half / (mr L^2), into gh (B; null: not asked).
+  void drift_vjp(const T* ph, const T* sig, T h, const T* gz, T* gp, T* gf, T* gprm, T* gsig, T* gh) const {
     for (int64_t k = 0; k < S; ++k) {
       const int64_t r = (sidx[4 * k + 3] + (sidx[4 * k + 2] ? 0 : 2)) * B;
       const T *mr = prm(k, MR), *l0 = prm(k, L0), *sm = sig + (k * 3 + S_MID) * B;
@@ -426,6 +427,7 @@ struct World {
         const T dq = h * ph[r + b] / m;
         gp[r + b] += h * g / m;
         gf[r + b] += T(0.5) * h * h * g / m;
+        if (gh) gh[b] += g * ph[r + b] / m;
         gmr[b] -= g * dq / mr[b];
         const T gL = -T(2) * g * dq / L;
         gl0[b] += gL;
