@@ -27,6 +27,7 @@ from metarobo.effects import Floor, FloorFriction, Gravity
 from metarobo.errors import ConfigError
 from metarobo.hardware.limits import XLA_5_55_1250, StageLimits
 from metarobo.optimize import PathProblem, problem_from_config
+from metarobo.overlap import MAX_OVERLAP_MM
 from metarobo.paths import (
     PhaseSamples,
     Target,
@@ -323,13 +324,15 @@ def free_scene(scene: Scene) -> Scene:
 
 
 def floor_study(scene: Scene, target: Target, frequency_hz: float, amplitude_mm: float, n_periods: int, n_cycles: int,
-                forward: float = 1.0, floor: dict | None = None) -> dict:
+                forward: float = 1.0, floor: dict | None = None, max_overlap_mm: float | None = MAX_OVERLAP_MM) -> dict:
     """Simulate the walker without floor (pinned strut, the optimisation model) and on the floor
     (gravity, contact, friction; free strut) for ``n_periods`` drive periods (float32, cfl 1) and
     compare: the foot path of the last period relative to the body (mm, at the target's drive
     phases), its l2 cost against ``target`` (mm, thesis Eq. 1) and span, and the mean forward body
-    velocity over the last ``n_cycles`` periods on the floor (mm/s). Returns plain arrays/floats."""
-    kw = {"cfl": 1.0, "dtype": torch.float32, "energy": False, "max_energy_error": None}
+    velocity over the last ``n_cycles`` periods on the floor (mm/s), and the deepest penetration
+    of two blocks in each run (mm; beyond ``max_overlap_mm`` a run is refused, None only reports).
+    Returns plain arrays/floats."""
+    kw = {"cfl": 1.0, "dtype": torch.float32, "energy": False, "max_energy_error": None, "max_overlap_mm": max_overlap_mm}
     n = target.n_points
     out: dict = {"frequency_hz": frequency_hz, "amplitude_mm": amplitude_mm, "n_periods": n_periods}
     for name, sc in (("free", free_scene(scene)), ("floor", floor_scene(scene, floor))):
@@ -343,6 +346,7 @@ def floor_study(scene: Scene, target: Target, frequency_hz: float, amplitude_mm:
         out[f"{name}_span_x_mm"] = float(last[:, 0].max() - last[:, 0].min())
         out[f"{name}_span_y_mm"] = float(last[:, 1].max() - last[:, 1].min())
         out[f"{name}_wall_s"] = ph.trajectory.diagnostics["wall_s"]
+        out[f"{name}_max_block_overlap_mm"] = ph.trajectory.diagnostics["max_block_overlap_mm"]
         if name == "floor":
             traj = ph.trajectory
             out["velocity_mm_s"] = float(forward_velocity(sc, traj, frequency_hz, n_cycles, forward)[0])
