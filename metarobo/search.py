@@ -85,6 +85,10 @@ class SearchSettings:
     n_amplitudes: int = 6
     free_phase: bool = False
     starts: int = 3
+    #: skip scan points within this many grid cells (in f and in A) of a point of the same family
+    #: whose simulation failed: MMA started next to the cliff of overlapping or crushed blocks
+    #: spends its evaluations on failed trial steps
+    margin_cells: int = 0
     start_maxeval: int = 150
     stages: tuple[Stage, ...] = (Stage("l2"),)
 
@@ -99,6 +103,8 @@ class SearchSettings:
             raise ConfigError(f"search.n_frequencies and n_amplitudes must be at least 1, got {self.n_frequencies}, {self.n_amplitudes}")
         if self.starts < 1:
             raise ConfigError(f"search.starts must be at least 1, got {self.starts}")
+        if self.margin_cells < 0:
+            raise ConfigError(f"search.margin_cells must be 0 or more, got {self.margin_cells}")
         if self.start_maxeval < len(self.stages):
             raise ConfigError(f"search.start_maxeval ({self.start_maxeval}) must give each of the {len(self.stages)} stages an evaluation")
         if not self.stages:
@@ -303,12 +309,18 @@ class _Search:
         F, A = self._grid()
         df = (np.ptp(F) / max(self.settings.n_frequencies - 1, 1)) or 1.0
         da = (np.ptp(A) / max(self.settings.n_amplitudes - 1, 1)) or 1.0
-        ok = sorted((r for r in records if r["cost_mm"] is not None), key=lambda r: r["cost_shifted_mm"])
+        m = self.settings.margin_cells
+        crushed = [r for r in records if r["cost_mm"] is None and r.get("failed", "").startswith("simulation failed")]
+
+        def within(a: dict, b: dict, cells: float) -> bool:
+            return (a["family"] == b["family"] and abs(a["frequency_hz"] - b["frequency_hz"]) <= 1.01 * cells * df
+                    and abs(a["amplitude_mm"] - b["amplitude_mm"]) <= 1.01 * cells * da)
+
+        ok = sorted((r for r in records if r["cost_mm"] is not None and not (m and any(within(r, c, m) for c in crushed))),
+                    key=lambda r: r["cost_shifted_mm"])
         chosen: list[dict] = []
         for r in ok:
-            near = any(c["family"] == r["family"] and abs(c["frequency_hz"] - r["frequency_hz"]) <= 1.01 * df
-                       and abs(c["amplitude_mm"] - r["amplitude_mm"]) <= 1.01 * da for c in chosen)
-            if not near:
+            if not any(within(c, r, 1) for c in chosen):
                 chosen.append({k: r[k] for k in ("family", "frequency_hz", "amplitude_mm", "shift", "cost_shifted_mm")})
             if len(chosen) == self.settings.starts:
                 break

@@ -142,3 +142,20 @@ def test_scan_skips_points_beyond_the_actuator_limits(tmp_path):
     assert all(r["cost_mm"] is not None for r in scan if r not in beyond)
     f, a = found.problem.unpack(torch.as_tensor(found.result.x_best))[1:]
     assert math.pi * float(f[0]) * float(a[0]) <= 400.0 * (1 + 1e-6)
+
+
+def test_margin_skips_starts_next_to_failed_points(tmp_path):
+    cfg = search_config(families={"angle_deg": [15.0]}, starts=3)
+    problem = problem_from_config(cfg)
+    s = search_from_config({**cfg["search"], "margin_cells": 1})
+    from metarobo.search import _Search
+
+    search = _Search(problem, s, tmp_path / "m", False, cfg["design"])
+    fs, amps = search._grid()
+    records = [{"family": {"angle_deg": 15.0}, "frequency_hz": float(f), "amplitude_mm": float(a), "cost_mm": 1.0,
+                "cost_shifted_mm": 10.0 - float(a), "shift": 0} for f, a in zip(fs, amps)]
+    records[-1].update(cost_mm=None, failed="simulation failed (blocks overlapping ...)")  # highest f, highest A
+    starts = search.pick_starts(records)
+    # grid f 60/80/100 Hz x A 1/3 mm; (100, 3) failed: its neighbours within one cell are skipped, and
+    # (60, 1) lies within a cell of the chosen (60, 3)
+    assert [(st["frequency_hz"], st["amplitude_mm"]) for st in starts] == [(60.0, 3.0)]
