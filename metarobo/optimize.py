@@ -400,21 +400,22 @@ class PathProblem:
         """Checks of a result ``x`` that the optimisation itself does not make: the limit cycle
         (largest distance, mm, between a sample of the scored period and the same phase one period
         earlier), the cost (mm) re-simulated at half the step, the deepest penetration of two blocks
-        (mm, over every period's samples) and the lowest natural frequency (Hz) of the design at
-        rest with its clamps and drives held."""
+        (mm, over every period's samples, at both steps: reported here, never refused) and the
+        lowest natural frequency (Hz) of the design at rest with its clamps and drives held."""
         with torch.no_grad():
             design, f, a = self.unpack(torch.as_tensor(np.asarray(x, dtype=float)))
             scene = self.scene.replace(design=design)
             n = self.conditions[0].target.n_points
             runs = {}
-            for name, dt in (("step", self.step()), ("half_step", self.step() / 2)):
-                runs[name] = simulate_phases(scene, f, a, n, self.sim.n_periods, **self.sim.kwargs(dt))
+            for name, dt in (("step", self.step()), ("half_step", self.step() / 2)):  # overlap reported, not refused
+                runs[name] = simulate_phases(scene, f, a, n, self.sim.n_periods, **{**self.sim.kwargs(dt), "max_overlap_mm": None})
             drift = (runs["step"].samples[..., -1, :, :] - runs["step"].samples[..., -2, :, :]).norm(dim=-1).amax(-1)
             cost, cost_half = ((self.weights * self.costs(runs[k])).sum() for k in ("step", "half_step"))
             modes = System(scene, dtype=torch.float64).natural_frequencies_hz(1)[0]
         return {"periodicity_max_mm": float(drift.max()), "cost_mm": float(cost), "cost_half_step_mm": float(cost_half),
                 "cost_change_half_step_mm": float(cost_half - cost), "dt_s": self.step(),
                 "max_block_overlap_mm": runs["step"].trajectory.diagnostics["max_block_overlap_mm"],
+                "max_block_overlap_half_step_mm": runs["half_step"].trajectory.diagnostics["max_block_overlap_mm"],
                 "first_natural_frequency_hz": float(modes[0])}
 
     # --- constraints

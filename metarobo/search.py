@@ -415,7 +415,12 @@ def run_search(problem: PathProblem, settings: SearchSettings, folder: str | Pat
         "n_mma_evaluations": len(records),
         "wall_s": time.perf_counter() - t0,
     }
-    result = OptimizationResult(x_best, problem.evaluate(problem.x0, gradient=False).cost_mm, c_best, len(records),
+    try:  # the config's own start design at its own (f, A): what the search is measured against
+        c_start = problem.evaluate(problem.x0, gradient=False).cost_mm
+    except SimulationError as exc:
+        c_start = math.nan
+        summary["config_start_failed"] = str(exc)
+    result = OptimizationResult(x_best, c_start, c_best, len(records),
                                 sum(r.get("wall_s", 0.0) for r in scan) + sum(r["wall_s"] for r in records),
                                 entry.get("stop_reason", ""), records)
     return SearchResult(final_problem, result, records, summary)

@@ -81,7 +81,7 @@ def test_search_runs_resumes_and_writes_outputs(tmp_path):
     assert result["cost_final_mm"] <= min(s["result_mm"] for s in search["starts"] if s["result_mm"] is not None) + 1e-9
     v = result["verification"]
     assert v["first_natural_frequency_hz"] > 0 and math.isfinite(v["cost_half_step_mm"]) and v["periodicity_max_mm"] >= 0
-    assert 0 <= v["max_block_overlap_mm"] <= 0.05
+    assert 0 <= v["max_block_overlap_mm"] <= 0.05 and v["max_block_overlap_half_step_mm"] >= 0
     # the optimised config scores the design on the target at the chosen drive phase, with Eq. 1
     opt_cfg = yaml.safe_load((out / cmd.OPTIMIZED).read_text())
     assert "search" not in opt_cfg and opt_cfg["optimizer"]["cost"] == "l2"
