@@ -406,17 +406,22 @@ class PathProblem:
             design, f, a = self.unpack(torch.as_tensor(np.asarray(x, dtype=float)))
             scene = self.scene.replace(design=design)
             n = self.conditions[0].target.n_points
-            runs = {}
-            for name, dt in (("step", self.step()), ("half_step", self.step() / 2)):  # overlap reported, not refused
-                runs[name] = simulate_phases(scene, f, a, n, self.sim.n_periods, **{**self.sim.kwargs(dt), "max_overlap_mm": None})
-            drift = (runs["step"].samples[..., -1, :, :] - runs["step"].samples[..., -2, :, :]).norm(dim=-1).amax(-1)
-            cost, cost_half = ((self.weights * self.costs(runs[k])).sum() for k in ("step", "half_step"))
-            modes = System(scene, dtype=torch.float64).natural_frequencies_hz(1)[0]
-        return {"periodicity_max_mm": float(drift.max()), "cost_mm": float(cost), "cost_half_step_mm": float(cost_half),
-                "cost_change_half_step_mm": float(cost_half - cost), "dt_s": self.step(),
-                "max_block_overlap_mm": runs["step"].trajectory.diagnostics["max_block_overlap_mm"],
-                "max_block_overlap_half_step_mm": runs["half_step"].trajectory.diagnostics["max_block_overlap_mm"],
-                "first_natural_frequency_hz": float(modes[0])}
+            out: dict = {"dt_s": self.step()}
+            for name, dt in (("step", self.step()), ("half_step", self.step() / 2)):  # reported here, never refused
+                key = "" if name == "step" else "_half_step"
+                try:
+                    ph = simulate_phases(scene, f, a, n, self.sim.n_periods, **{**self.sim.kwargs(dt), "max_overlap_mm": None})
+                except SimulationError as exc:  # e.g. blocks crushed at the other step: say so
+                    out[f"cost{key}_mm"], out[f"failed{key}"] = None, str(exc)
+                    continue
+                out[f"cost{key}_mm"] = float((self.weights * self.costs(ph)).sum())
+                out[f"max_block_overlap{key}_mm"] = ph.trajectory.diagnostics["max_block_overlap_mm"]
+                if name == "step":
+                    out["periodicity_max_mm"] = float((ph.samples[..., -1, :, :] - ph.samples[..., -2, :, :]).norm(dim=-1).max())
+            if out.get("cost_mm") is not None and out.get("cost_half_step_mm") is not None:
+                out["cost_change_half_step_mm"] = out["cost_half_step_mm"] - out["cost_mm"]
+            out["first_natural_frequency_hz"] = float(System(scene, dtype=torch.float64).natural_frequencies_hz(1)[0, 0])
+        return out
 
     # --- constraints
     def _constraint_names(self) -> list[str]:
