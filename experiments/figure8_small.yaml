@@ -1,10 +1,10 @@
-# Small figure-eight path design: the README's first command (about a minute on 2 CPU cores).
+# Small figure-eight path design: the README's first command (C 42.0 -> 3.4 mm, about 50 s on 2 CPU cores).
 # The thesis's figure-eight case (experiments/figure8.yaml) shrunk to 9 x 5 blocks: rotating squares
 # of 30 deg (first natural frequency 33 Hz with the static hinge set), driven vertically at the
 # top-left block, top-right and lower-middle blocks clamped, endeffector the lower-right block;
 # a figure-eight of half the thesis's size (ra/rb = 5/2.5 mm, Eq. 3, 51 points).
-# A short global search (120 MMA evaluations in all): the start design scored at
-# 16 x 6 (f, A) points in one batched simulation, MMA from the best with a phase-free cost first,
+# A short global search (80 MMA evaluations in all): the start design scored at
+# 4 x 4 (f, A) points just above the first natural frequency (batched simulations), MMA from the best with a phase-free cost first,
 # then the thesis's Eq. 1 cost, then a refinement. The target's drive phase is chosen by the search
 # (search.free_phase; the thesis does not state which target point belongs to drive phase 0).
 grid: {n_cols: 9, n_rows: 5}
@@ -18,19 +18,19 @@ clamps: [top_right, lower_middle]
 drives:
   - block: top_left
     direction_deg: 90
-    signal: {type: raised_cosine, frequency_hz: 20.0, amplitude_mm: 7.5}   # A = peak-to-peak travel
+    signal: {type: raised_cosine, frequency_hz: 36.0, amplitude_mm: 6.4}   # A = peak-to-peak travel
 endeffector: lower_right
 target: {type: figure8, ra_mm: 5.0, rb_mm: 2.5, direction: ccw, n_points: 51, phase0: 0.0}
 simulation: {n_periods: 20, solver: verlet, cfl: 1.0, dtype: float64}   # the 20th period: the limit cycle
 optimizer:
-  maxeval: 120
+  maxeval: 80
   ftol_rel: 1.0e-6
   xtol_rel: 1.0e-6
   parametrisation: free_corners
   max_shift_mm: 1.5
   optimize_frequency: true
   optimize_amplitude: true
-  bounds: {frequency_hz: [10.0, 40.0], amplitude_mm: [1.0, 10.0]}
+  bounds: {frequency_hz: [34.0, 40.0], amplitude_mm: [2.8, 8.2]}   # just above the first natural frequency (33 Hz)
   cost: l2
   constraints:
     min_corner_angle_deg: 30.0
@@ -40,11 +40,11 @@ optimizer:
     hinge_length_ratio: [0.5, 2.0]
     actuator: false
 search:
-  n_frequencies: 16
-  n_amplitudes: 6
+  n_frequencies: 4
+  n_amplitudes: 4
   free_phase: true
   starts: 1
-  start_maxeval: 80
+  start_maxeval: 60
   stages:
     - {cost: phase_free, share: 0.4}
     - {cost: l2, share: 0.6}
