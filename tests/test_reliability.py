@@ -213,10 +213,15 @@ def test_ctrl_c_before_the_first_evaluation_is_one_line_and_leaves_no_folder(tmp
     cfg.write_text(yaml.safe_dump(tiny_config()))
     monkeypatch.setattr(PathProblem, "evaluate", lambda self, x, gradient=True: signal.raise_signal(signal.SIGINT))
     out = tmp_path / "out"
-    assert main(["optimize", str(cfg), "--out", str(out), "--quiet"]) == 130
+    # Python's own Ctrl-C handling, as in a terminal (a library an earlier test ran, e.g. Lightning, may have left its own)
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        assert main(["optimize", str(cfg), "--out", str(out), "--quiet"]) == 130
+        assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    finally:
+        signal.signal(signal.SIGINT, previous)
     one_line_error(capsys, "metarobo optimize: interrupted (Ctrl-C)")
     assert not out.exists()
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
 
 
 def test_ctrl_c_after_evaluations_keeps_the_history_for_resume(tmp_path, monkeypatch, capsys):
