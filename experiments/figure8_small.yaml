@@ -1,9 +1,9 @@
-# Small figure-eight path design: the README's first command (C 42.0 -> 3.4 mm, about 50 s on 2 CPU cores).
+# Small figure-eight path design: the README's first command (C 42.0 -> 3.46 mm, about 35 s on 2 CPU cores once the native kernels are built).
 # The thesis's figure-eight case (experiments/figure8.yaml) shrunk to 9 x 5 blocks: rotating squares
 # of 30 deg (first natural frequency 33 Hz with the static hinge set), driven vertically at the
 # top-left block, top-right and lower-middle blocks clamped, endeffector the lower-right block;
 # a figure-eight of half the thesis's size (ra/rb = 5/2.5 mm, Eq. 3, 51 points).
-# A short global search (80 MMA evaluations in all): the start design scored at
+# A short global search (64 MMA evaluations in all): the start design scored at
 # 4 x 4 (f, A) points just above the first natural frequency (batched simulations), MMA from the best with a phase-free cost first,
 # then the thesis's Eq. 1 cost, then a refinement. The target's drive phase is chosen by the search
 # (search.free_phase; the thesis does not state which target point belongs to drive phase 0).
@@ -23,7 +23,7 @@ endeffector: lower_right
 target: {type: figure8, ra_mm: 5.0, rb_mm: 2.5, direction: ccw, n_points: 51, phase0: 0.0}
 simulation: {n_periods: 20, solver: verlet, cfl: 1.0, dtype: float64}   # the 20th period: the limit cycle
 optimizer:
-  maxeval: 80
+  maxeval: 64
   ftol_rel: 1.0e-6
   xtol_rel: 1.0e-6
   parametrisation: free_corners
@@ -44,7 +44,7 @@ search:
   n_amplitudes: 4
   free_phase: true
   starts: 1
-  start_maxeval: 60
+  start_maxeval: 48
   stages:
     - {cost: phase_free, share: 0.4}
     - {cost: l2, share: 0.6}
