@@ -31,7 +31,7 @@ _GIF_FRAMES = 40
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser("optimize", help="optimise a design (and f, A) for a target endeffector path",
-                              description="Optimise corner coordinates (and drive frequency/amplitude) with NLopt MMA so the endeffector traces a target path.")
+                              description="Optimise corner coordinates (and drive frequency/amplitude) with NLopt MMA so the endeffector traces a target path; with a search: section, a global search (batched scans of start families x f x A, multi-start MMA, refinement) comes first.")
     p.add_argument("config", help="experiment config (YAML/TOML), e.g. experiments/figure8_small.yaml")
     p.add_argument("--out", required=True, help="output folder (refused if not empty, unless --force or --resume)")
     p.add_argument("--force", action="store_true", help="replace a non-empty output folder")
