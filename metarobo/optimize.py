@@ -34,6 +34,7 @@ from metarobo.geometry import (
     DesignError,
     FreeCorners,
     _neighbour_pairs,
+    convex_separation,
 )
 from metarobo.paths import (
     COSTS,
@@ -218,14 +219,7 @@ def separations_mm(design: Design) -> torch.Tensor:
     projections over the edge normals of both (separating-axis theorem); positive iff the blocks are
     disjoint (then a lower bound on their distance), negative when they overlap."""
     pairs = _neighbour_pairs(design.n_cols, design.n_rows).to(design.corners.device)
-    pa, pb = design.corners[..., pairs[:, 0], :, :], design.corners[..., pairs[:, 1], :, :]
-    edges = torch.cat([torch.roll(pa, -1, -2) - pa, torch.roll(pb, -1, -2) - pb], -2)  # (..., P, 8, 2)
-    normals = torch.stack([edges[..., 1], -edges[..., 0]], -1)
-    normals = normals / normals.norm(dim=-1, keepdim=True)
-    proj_a = normals @ pa.transpose(-1, -2)  # (..., P, 8 axes, 4 corners)
-    proj_b = normals @ pb.transpose(-1, -2)
-    gap = torch.maximum(proj_b.amin(-1) - proj_a.amax(-1), proj_a.amin(-1) - proj_b.amax(-1))
-    return gap.amax(-1)
+    return convex_separation(design.corners[..., pairs[:, 0], :, :], design.corners[..., pairs[:, 1], :, :])
 
 
 def gap_angles_deg(design: Design) -> torch.Tensor:

@@ -43,6 +43,7 @@ __all__ = [
     "phase_free_cost",
     "resample_closed",
     "sample_times",
+    "shift_costs",
     "signed_area",
     "simulate_phases",
     "target_from_config",
@@ -313,10 +314,17 @@ def phase_free_cost(path: torch.Tensor, target: torch.Tensor, temperature_mm: fl
     """
     if not temperature_mm > 0:
         raise ConfigError(f"phase-free cost: temperature_mm must be positive, got {temperature_mm}")
+    costs = shift_costs(path, target)
+    return -temperature_mm * (torch.logsumexp(-costs / temperature_mm, -1) - math.log(target.shape[-2]))
+
+
+def shift_costs(path: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """Eq. 1 cost (mm) of paths ``(..., n, 2)`` against every cyclic shift ``k`` of the target
+    points ``(..., n, 2)`` (``torch.roll(target, k)``: the curve starts ``k`` samples later),
+    ``(..., n)``."""
     n = target.shape[-2]
     shifted = torch.stack([torch.roll(target, k, dims=-2) for k in range(n)], -3)  # (..., n_shift, n, 2)
-    costs = l2_cost(path.unsqueeze(-3), shifted)
-    return -temperature_mm * (torch.logsumexp(-costs / temperature_mm, -1) - math.log(n))
+    return l2_cost(path.unsqueeze(-3), shifted)
 
 
 def _fourier(path: torch.Tensor, n_modes: int) -> torch.Tensor:

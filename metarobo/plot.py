@@ -124,18 +124,31 @@ def plot_history(path: str | Path, records: list[dict]) -> None:
     plt.close(fig)
 
 
+def _cell(values: np.ndarray) -> float:
+    """Grid spacing of sorted, evenly spaced ``values`` (1 for a single value)."""
+    return float(values[1] - values[0]) if values.size > 1 else 1.0
+
+
+def _cost_map(ax, fs: np.ndarray, amps: np.ndarray, cost: np.ndarray, **imshow):
+    """Greyscale cost (mm) over the (f Hz, A mm) grid ``cost (n_A, n_f)``, NaN cells (failed
+    simulations) hatched red; returns the image for a colour bar."""
+    df, da = _cell(fs), _cell(amps)
+    im = ax.imshow(cost, origin="lower", cmap="Greys", aspect="auto",
+                   extent=(fs[0] - df / 2, fs[-1] + df / 2, amps[0] - da / 2, amps[-1] + da / 2), **imshow)
+    for i, j in zip(*np.nonzero(np.isnan(cost))):
+        ax.add_patch(plt.Rectangle((fs[j] - df / 2, amps[i] - da / 2), df, da, fill=False, hatch="xx", color="r", lw=0))
+    return im
+
+
 def plot_sweep(path: str | Path, sweep, target: np.ndarray, n_samples: int = 9, seed: int = 0) -> None:
     """Greyscale cost map over (f, A) with the last-period paths of a random selection of points
     drawn in their cells (scaled to fit), the optimum marked; failed points (NaN cost) are hatched
     red and never picked."""
     fs, amps, cost = sweep.frequencies_hz, sweep.amplitudes_mm, sweep.costs_mm
-    df, da = (fs[1] - fs[0] if fs.size > 1 else 1.0), (amps[1] - amps[0] if amps.size > 1 else 1.0)
+    df, da = _cell(fs), _cell(amps)
     fig, ax = plt.subplots(figsize=(7, 5.5))
-    im = ax.imshow(cost, origin="lower", cmap="Greys", aspect="auto",
-                   extent=(fs[0] - df / 2, fs[-1] + df / 2, amps[0] - da / 2, amps[-1] + da / 2))
+    im = _cost_map(ax, fs, amps, cost)
     fig.colorbar(im, ax=ax, label="cost (mm)")
-    for i, j in zip(*np.nonzero(np.isnan(cost))):
-        ax.add_patch(plt.Rectangle((fs[j] - df / 2, amps[i] - da / 2), df, da, fill=False, hatch="xx", color="r", lw=0))
     ok = np.flatnonzero(np.isfinite(cost))
     rng = np.random.default_rng(seed)
     picks = rng.choice(ok, size=min(n_samples, ok.size), replace=False)
@@ -163,7 +176,6 @@ def plot_scan(path: str | Path, records: list[dict], starts: list[dict]) -> None
     families = list(dict.fromkeys(family_label(r["family"]) for r in records))
     fs = np.unique([r["frequency_hz"] for r in records])
     amps = np.unique([r["amplitude_mm"] for r in records])
-    df, da = (fs[1] - fs[0] if fs.size > 1 else 1.0), (amps[1] - amps[0] if amps.size > 1 else 1.0)
     ok = [r.get("cost_shifted_mm", r["cost_mm"]) for r in records if r["cost_mm"] is not None]
     vmin, vmax = (min(ok), max(ok)) if ok else (0.0, 1.0)
     n = len(families)
@@ -176,10 +188,7 @@ def plot_scan(path: str | Path, records: list[dict], starts: list[dict]) -> None
         for r in records:
             if family_label(r["family"]) == fam and r["cost_mm"] is not None:
                 grid[np.searchsorted(amps, r["amplitude_mm"]), np.searchsorted(fs, r["frequency_hz"])] = r.get("cost_shifted_mm", r["cost_mm"])
-        im = ax.imshow(grid, origin="lower", cmap="Greys", aspect="auto", vmin=vmin, vmax=vmax,
-                       extent=(fs[0] - df / 2, fs[-1] + df / 2, amps[0] - da / 2, amps[-1] + da / 2))
-        for i, j in zip(*np.nonzero(np.isnan(grid))):
-            ax.add_patch(plt.Rectangle((fs[j] - df / 2, amps[i] - da / 2), df, da, fill=False, hatch="xx", color="r", lw=0))
+        im = _cost_map(ax, fs, amps, grid, vmin=vmin, vmax=vmax)
         for st in starts:
             if family_label(st["family"]) == fam:
                 ax.plot(st["frequency_hz"], st["amplitude_mm"], "o", mfc="none", mec="tab:orange", ms=10, mew=2)

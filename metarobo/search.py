@@ -44,7 +44,7 @@ from metarobo.optimize import (
     load_history,
     optimize,
 )
-from metarobo.paths import COSTS, Target, l2_cost, simulate_phases
+from metarobo.paths import COSTS, Target, shift_costs, simulate_phases
 from metarobo.studies import failed_elements
 
 __all__ = ["SearchResult", "SearchSettings", "Stage", "best_shift", "run_search", "search_from_config", "shifted_target"]
@@ -155,15 +155,9 @@ def shifted_target(target: Target, shift: int, scale: float = 1.0) -> Target:
 
 def best_shift(path: torch.Tensor, target: Target) -> tuple[int, float]:
     """The cyclic shift of ``target`` that fits ``path (n, 2)`` best, and its Eq. 1 cost (mm)."""
-    costs = torch.stack([l2_cost(path, torch.roll(target.points.to(path), k, 0)) for k in range(target.n_points)])
+    costs = shift_costs(path, target.points.to(path))
     k = int(costs.argmin())
     return k, float(costs[k])
-
-
-def _shift_costs(last: torch.Tensor, target: Target) -> torch.Tensor:
-    """Eq. 1 cost (B, n) of paths ``(B, n, 2)`` against every cyclic shift of ``target``."""
-    pts = target.points.to(last)
-    return torch.stack([l2_cost(last, torch.roll(pts, k, 0)) for k in range(target.n_points)], -1)
 
 
 # ---------------------------------------------------------------------------- the search
@@ -276,8 +270,8 @@ class _Search:
                     ph = simulate_phases(scene, float(f), torch.as_tensor(A[k]), self.target.n_points, sim.n_periods, **kwargs)
                 except SimulationError:
                     continue  # every element of this frequency stays failed
-                failed[k] = failed_elements(scene, ph.own_q, math.inf if sim.max_overlap_mm is None else sim.max_overlap_mm).numpy()
-                shifts[k] = _shift_costs(ph.last.to(torch.float64), self.target)
+                failed[k] = failed_elements(scene, ph.own_q, sim.max_overlap_mm).numpy()
+                shifts[k] = shift_costs(ph.last.to(torch.float64), self.target.points.to(torch.float64))
                 drift[k] = (ph.samples[:, -1] - ph.samples[:, -2]).norm(dim=-1).amax(-1).to(torch.float64)
         wall = (time.perf_counter() - start) / max(int(limits.sum()), 1)
         out = []

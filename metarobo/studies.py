@@ -51,13 +51,14 @@ def _cost(paths: torch.Tensor, target: Target, cost: str, cost_options: dict | N
     return COSTS[cost](paths, target.points.to(paths), **(cost_options or {}))
 
 
-def failed_elements(scene: Scene, q: torch.Tensor, max_overlap_mm: float = MAX_OVERLAP_MM) -> torch.Tensor:
+def failed_elements(scene: Scene, q: torch.Tensor, max_overlap_mm: float | None = MAX_OVERLAP_MM) -> torch.Tensor:
     """Batch elements ``(B,)`` whose trajectory ``q (B, n_t, n, 3)`` is non-finite or, at some output
     time, has blocks pushed past the contact barrier's minimum angle or two blocks more than
     ``max_overlap_mm`` (mm) inside each other (the checks ``simulate`` makes for the whole batch,
     here per element; e.g. a drive amplitude that crushes its neighbours). The overlap is measured
     only for the elements that pass the cheaper checks (a crushed element's blocks fly apart, and
-    its reach would make every block pair a candidate for all elements)."""
+    its reach would make every block pair a candidate for all elements); ``max_overlap_mm`` None
+    skips it."""
     bad = ~torch.isfinite(q).flatten(1).all(1)
     contact = scene.effect("contact")
     if contact is not None:
@@ -67,7 +68,7 @@ def failed_elements(scene: Scene, q: torch.Tensor, max_overlap_mm: float = MAX_O
         lowest = torch.minimum(*void_angles(v1.unsqueeze(-2), v2.unsqueeze(-2), dth))
         bad |= (lowest < math.radians(contact.min_angle_deg)).flatten(1).any(1)
     ok = (~bad).nonzero().squeeze(-1)
-    if ok.numel() and math.isfinite(max_overlap_mm):
+    if ok.numel() and max_overlap_mm is not None:
         corners = scene.design.corners
         corners = corners[ok] if corners.dim() == 4 else corners
         bad[ok] |= block_overlap(corners, q[ok]).depth_mm > max_overlap_mm
@@ -83,7 +84,7 @@ def _simulate_costs(scene: Scene, target: Target, f, a, n_periods: int, cost: st
     with torch.no_grad():
         ph = simulate_phases(scene, f, a, target.n_points, n_periods, n_keep=2, **kwargs)
         last = ph.last.to(torch.float64)
-        failed = failed_elements(scene, ph.own_q, math.inf if max_overlap is None else max_overlap)
+        failed = failed_elements(scene, ph.own_q, max_overlap)
         costs = _cost(last, target, cost, cost_options).masked_fill(failed, math.nan)
         per = periodicity(ph.samples.to(torch.float64), target.size_mm).masked_fill(failed, math.nan)
     return ph, costs, per
