@@ -24,6 +24,7 @@ cyclic shift that fits the current best path, re-chosen before every stage.
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import itertools
 import json
 import math
@@ -134,7 +135,8 @@ def search_from_config(spec: dict | None) -> SearchSettings | None:
     known = set(SearchSettings.__dataclass_fields__)
     unknown = set(spec) - known
     if unknown:
-        raise ConfigError(f"search: unknown keys {sorted(unknown)}; known: {sorted(known)}")
+        hints = [f"{k!r} (did you mean {m[0]!r}?)" if (m := difflib.get_close_matches(k, known, 1)) else repr(k) for k in sorted(unknown)]
+        raise ConfigError(f"search: unknown keys {', '.join(hints)}; known: {sorted(known)}")
     stages = []
     for i, st in enumerate(spec.pop("stages", None) or [{"cost": "l2"}]):
         if not isinstance(st, dict) or set(st) - set(Stage.__dataclass_fields__):
