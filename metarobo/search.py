@@ -92,6 +92,13 @@ class SearchSettings:
     margin_cells: int = 0
     start_maxeval: int = 150
     stages: tuple[Stage, ...] = (Stage("l2"),)
+    #: screening: MMA from this many distinct scan points (more than ``starts``), ``screen_maxeval``
+    #: evaluations of the first stage's cost each; the ``starts`` best continue from there. The scan
+    #: cost of a start design predicts poorly where MMA ends (geometry moves the resonances), a
+    #: short MMA run predicts better. The candidates are the best scan point of each (family,
+    #: frequency). 0: no screening, the ``starts`` best scan points start.
+    screen_starts: int = 0
+    screen_maxeval: int = 30
 
     def __post_init__(self) -> None:
         unknown = set(self.families) - set(FAMILY_KEYS)
@@ -110,6 +117,20 @@ class SearchSettings:
             raise ConfigError(f"search.start_maxeval ({self.start_maxeval}) must give each of the {len(self.stages)} stages an evaluation")
         if not self.stages:
             raise ConfigError("search.stages must list at least one stage")
+        if self.screen_starts and self.screen_starts <= self.starts:
+            raise ConfigError(f"search.screen_starts ({self.screen_starts}) must exceed starts ({self.starts}) to screen, or be 0")
+        if self.screen_starts < 0 or self.screen_maxeval < 1:
+            raise ConfigError(f"search.screen_starts must be 0 or more and screen_maxeval at least 1, got {self.screen_starts}, {self.screen_maxeval}")
+
+    @property
+    def n_candidates(self) -> int:
+        """How many distinct scan points start MMA (the screened ones, or the ``starts``)."""
+        return max(self.starts, self.screen_starts)
+
+    @property
+    def mma_budget(self) -> int:
+        """MMA evaluations of the screening and the starts (the refinement gets the rest)."""
+        return self.screen_starts * self.screen_maxeval + self.starts * self.start_maxeval
 
     def family_list(self) -> list[dict]:
         """Every start family: the Cartesian product of the configured values (one empty family
@@ -299,7 +320,9 @@ class _Search:
 
     def pick_starts(self, records: list[dict]) -> list[dict]:
         """The best distinct scan points: a point is skipped when an already chosen start of the same
-        family lies within one grid cell of it in f and in A."""
+        family lies within one grid cell of it in f and in A; when screening, when one of the same
+        family and frequency is chosen (the candidates spread over the resonances, the axis along
+        which MMA's outcome changes most)."""
         if "starts" in self.state:
             return self.state["starts"]
         F, A = self._grid()
@@ -314,11 +337,16 @@ class _Search:
 
         ok = sorted((r for r in records if r["cost_mm"] is not None and not (m and any(within(r, c, m) for c in crushed))),
                     key=lambda r: r["cost_shifted_mm"])
+        def taken(c: dict, r: dict) -> bool:  # screening: one candidate per family and frequency, at its best amplitude
+            if self.settings.screen_starts:
+                return c["family"] == r["family"] and abs(c["frequency_hz"] - r["frequency_hz"]) < 0.5 * df
+            return within(c, r, 1)
+
         chosen: list[dict] = []
         for r in ok:
-            if not any(within(c, r, 1) for c in chosen):
+            if not any(taken(c, r) for c in chosen):
                 chosen.append({k: r[k] for k in ("family", "frequency_hz", "amplitude_mm", "shift", "cost_shifted_mm")})
-            if len(chosen) == self.settings.starts:
+            if len(chosen) == self.settings.n_candidates:
                 break
         if not chosen:
             raise ConfigError(f"search: every one of the {len(records)} scan points failed or broke a constraint; widen the families or bounds")
@@ -357,9 +385,29 @@ class _Search:
             ev = problem.evaluate(x, gradient=False)
         return best_shift(ev.phases.last[0].to(torch.float64), self.target)[0]
 
+    def screen(self, starts: list[dict]) -> list[int]:
+        """Indices of the starts that go on: all without screening, else the ``starts`` whose short
+        MMA run of the first stage's cost (``screen{j}``) reached the lowest cost (failed ones last)."""
+        s = self.settings
+        if not s.screen_starts:
+            return list(range(len(starts)))
+        if "screened" in self.state:
+            return self.state["screened"]
+        stage = s.stages[0]
+        costs = []
+        for j, start in enumerate(starts):
+            entry = self.run_stage(f"screen{j}", start, stage, int(start.get("shift", 0)), s.screen_maxeval, None)
+            costs.append(entry.get("cost_mm", math.inf) if "failed" not in entry else math.inf)
+        keep = sorted(np.argsort(costs, kind="stable")[: s.starts].tolist())
+        self.state["screened"] = keep
+        self.save()
+        return keep
+
     def run_start(self, j: int, start: dict) -> dict | None:
-        """All stages of start ``j``; its final Eq. 1 result on the full-size target (None if it failed)."""
-        x, shift = None, int(start.get("shift", 0))
+        """All stages of start ``j`` (from its screening result when screened); its final Eq. 1
+        result on the full-size target (None if it failed)."""
+        screened = self.state.get("stages", {}).get(f"screen{j}", {})
+        x, shift = (np.asarray(screened["x"]), int(screened["shift"])) if "x" in screened else (None, int(start.get("shift", 0)))
         for k, (stage, budget) in enumerate(zip(self.settings.stages, self.settings.budgets())):
             shift = self.rephase(start, x, shift)
             entry = self.run_stage(f"start{j}_stage{k}", start, stage, shift, budget, x)
@@ -380,14 +428,14 @@ def run_search(problem: PathProblem, settings: SearchSettings, folder: str | Pat
     ``design_spec`` is the config's ``design:`` section (the families vary its parameters)."""
     t0 = time.perf_counter()
     s = _Search(problem, settings, Path(folder), progress, design_spec or {"type": "rotating_squares"})
-    n_mma = settings.starts * settings.start_maxeval
-    if n_mma >= problem.opt.maxeval:
-        raise ConfigError(f"search: {settings.starts} starts x start_maxeval {settings.start_maxeval} leave nothing of"
+    if settings.mma_budget >= problem.opt.maxeval:
+        screening = f"{settings.screen_starts} screened x screen_maxeval {settings.screen_maxeval} and " if settings.screen_starts else ""
+        raise ConfigError(f"search: {screening}{settings.starts} starts x start_maxeval {settings.start_maxeval} leave nothing of"
                           f" optimizer.maxeval ({problem.opt.maxeval}) for the refinement")
     scan = s.scan()
     starts = s.pick_starts(scan)
     tol = problem.opt.constraints.tol
-    finals = [r for j, st in enumerate(starts) if (r := s.run_start(j, st)) is not None]
+    finals = [r for j in s.screen(starts) if (r := s.run_start(j, starts[j])) is not None]
     if not finals:
         raise ConfigError(f"search: all {len(starts)} starts failed at their first evaluation (see {folder}/{_STATE})")
     best = min(finals, key=lambda r: (r["violation"] > tol, r["cost_mm"]))
@@ -405,7 +453,8 @@ def run_search(problem: PathProblem, settings: SearchSettings, folder: str | Pat
         "n_scan_simulations": n_scan,
         "n_scan_failed": sum(r["cost_mm"] is None for r in scan),
         "scan_best_mm": min((r["cost_shifted_mm"] for r in scan if r["cost_mm"] is not None), default=None),
-        "starts": [{**st, "result_mm": next((f["cost_mm"] for f in finals if f["start"] == j), None)} for j, st in enumerate(starts)],
+        "starts": [{**st, "screen_mm": s.state["stages"].get(f"screen{j}", {}).get("cost_mm"),
+                    "result_mm": next((f["cost_mm"] for f in finals if f["start"] == j), None)} for j, st in enumerate(starts)],
         "winner": {"start": best["start"], **start, "target_shift": best["shift"],
                    "target_phase_shift_rad": 2 * math.pi * best["shift"] / problem.conditions[0].target.n_points},
         "n_mma_evaluations": len(records),

@@ -50,6 +50,8 @@ def test_settings_budgets_and_families():
     ({"stages": [{"cost": "l3"}]}, "cost must be one of"),
     ({"stages": [{"cost": "l2", "weight": 1}]}, "search.stages[0]"),
     ({"starts": 0}, "starts must be at least 1"),
+    ({"starts": 3, "screen_starts": 3}, "must exceed starts"),
+    ({"screen_starts": 4, "screen_maxeval": 0}, "screen_maxeval at least 1"),
 ])
 def test_bad_search_sections_are_refused(spec, message):
     with pytest.raises(ConfigError, match=message.replace("[", r"\[").replace("]", r"\]")):
@@ -159,3 +161,24 @@ def test_margin_skips_starts_next_to_failed_points(tmp_path):
     # grid f 60/80/100 Hz x A 1/3 mm; (100, 3) failed: its neighbours within one cell are skipped, and
     # (60, 1) lies within a cell of the chosen (60, 3)
     assert [(st["frequency_hz"], st["amplitude_mm"]) for st in starts] == [(60.0, 3.0)]
+
+
+def test_screening_keeps_the_best_short_runs(tmp_path):
+    """Three scan points each get a short MMA run of the first stage's cost; the best one goes on,
+    from the screen's result, and the budget counts the screening."""
+    cfg = search_config(starts=1, screen_starts=3, screen_maxeval=2)
+    problem = problem_from_config(cfg, maxeval=12)
+    settings = search_from_config(cfg["search"])
+    assert settings.n_candidates == 3 and settings.mma_budget == 3 * 2 + 4
+    res = run_search(problem, settings, tmp_path / "s", design_spec=cfg["design"], progress=False)
+    state = json.loads((tmp_path / "s" / "state.json").read_text())
+    screens = [state["stages"][f"screen{j}"] for j in range(3)]
+    assert all(e["n_evaluations"] <= 2 for e in screens if "failed" not in e)
+    costs = [e.get("cost_mm", math.inf) for e in screens]
+    assert state["screened"] == [int(np.argmin(costs))]
+    kept = state["screened"][0]
+    assert f"start{kept}_stage0" in state["stages"] and not any(f"start{j}_stage0" in state["stages"] for j in range(3) if j != kept)
+    assert [s_["screen_mm"] for s_ in res.summary["starts"]] == pytest.approx(costs)
+    assert res.result.n_evaluations <= 12
+    with pytest.raises(ConfigError, match="3 screened x screen_maxeval 2"):
+        run_search(problem_from_config(cfg, maxeval=10), settings, tmp_path / "t", design_spec=cfg["design"], progress=False)
