@@ -55,6 +55,11 @@ FAMILY_KEYS = ("angle_deg", "hinge_ratio", "spacing_mm")
 _STATE = "state.json"
 
 
+def _check_periods(key: str, n: int | None) -> None:
+    if n is not None and not (isinstance(n, int) and n >= 2):
+        raise ConfigError(f"{key} must be an integer of at least 2 (periodicity compares the last two) or null, got {n!r}")
+
+
 @dataclass(frozen=True)
 class Stage:
     """One continuation stage of a start: its cost (``l2``, ``phase_free``, ``fourier``), the share
@@ -64,6 +69,9 @@ class Stage:
     share: float = 1.0
     target_scale: float = 1.0
     cost_options: dict = dataclasses.field(default_factory=dict)
+    #: drive periods this stage simulates (it scores the last); None: ``simulation.n_periods``. Fewer
+    #: make early stages cheaper; the refinement always scores ``simulation.n_periods``
+    n_periods: int | None = None
 
     def __post_init__(self) -> None:
         if self.cost not in COSTS:
@@ -72,6 +80,7 @@ class Stage:
             raise ConfigError(f"search.stages: share must be positive, got {self.share}")
         if not self.target_scale > 0:
             raise ConfigError(f"search.stages: target_scale must be positive, got {self.target_scale}")
+        _check_periods("search.stages: n_periods", self.n_periods)
 
 
 @dataclass(frozen=True)
@@ -99,6 +108,8 @@ class SearchSettings:
     #: frequency). 0: no screening, the ``starts`` best scan points start.
     screen_starts: int = 0
     screen_maxeval: int = 30
+    #: drive periods of the scan's simulations (None: ``simulation.n_periods``)
+    scan_periods: int | None = None
 
     def __post_init__(self) -> None:
         unknown = set(self.families) - set(FAMILY_KEYS)
@@ -119,6 +130,7 @@ class SearchSettings:
             raise ConfigError("search.stages must list at least one stage")
         if self.screen_starts and self.screen_starts <= self.starts:
             raise ConfigError(f"search.screen_starts ({self.screen_starts}) must exceed starts ({self.starts}) to screen, or be 0")
+        _check_periods("search.scan_periods", self.scan_periods)
         if self.screen_starts < 0 or self.screen_maxeval < 1:
             raise ConfigError(f"search.screen_starts must be 0 or more and screen_maxeval at least 1, got {self.screen_starts}, {self.screen_maxeval}")
 
@@ -235,7 +247,8 @@ class _Search:
         opt = dataclasses.replace(p.opt, cost=stage.cost, cost_options=stage.cost_options or p.opt.cost_options,
                                   maxeval=maxeval, frequency_scan=0, scan_starts=1)
         cond = Condition(start["frequency_hz"], start["amplitude_mm"], target)
-        return PathProblem(p.scene.replace(design=design), [cond], opt, p.sim)
+        sim = dataclasses.replace(p.sim, n_periods=stage.n_periods) if stage.n_periods else p.sim
+        return PathProblem(p.scene.replace(design=design), [cond], opt, sim)
 
     # --- 1. scan
     def scan(self) -> list[dict]:
@@ -290,7 +303,8 @@ class _Search:
                 continue
             with torch.no_grad():
                 try:
-                    ph = simulate_phases(scene, float(f), torch.as_tensor(A[k]), self.target.n_points, sim.n_periods, **kwargs)
+                    ph = simulate_phases(scene, float(f), torch.as_tensor(A[k]), self.target.n_points,
+                                         self.settings.scan_periods or sim.n_periods, **kwargs)
                 except SimulationError:
                     continue  # every element of this frequency stays failed
                 failed[k] = failed_elements(scene, ph.own_q, sim.max_overlap_mm).numpy()

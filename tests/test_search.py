@@ -15,7 +15,7 @@ from metarobo.commands import optimize as cmd
 from metarobo.errors import ConfigError
 from metarobo.optimize import problem_from_config
 from metarobo.paths import ellipse, l2_cost
-from metarobo.search import SearchSettings, Stage, best_shift, run_search, search_from_config, shifted_target
+from metarobo.search import SearchSettings, Stage, _Search, best_shift, run_search, search_from_config, shifted_target
 from tests.test_optimize import tiny_config
 
 SEARCH = {"families": {"angle_deg": [10.0, 15.0]}, "n_frequencies": 3, "n_amplitudes": 2, "free_phase": True,
@@ -52,6 +52,8 @@ def test_settings_budgets_and_families():
     ({"starts": 0}, "starts must be at least 1"),
     ({"starts": 3, "screen_starts": 3}, "must exceed starts"),
     ({"screen_starts": 4, "screen_maxeval": 0}, "screen_maxeval at least 1"),
+    ({"stages": [{"cost": "l2", "n_periods": 1}]}, "n_periods must be an integer of at least 2"),
+    ({"scan_periods": 2.5}, "scan_periods must be an integer"),
 ])
 def test_bad_search_sections_are_refused(spec, message):
     with pytest.raises(ConfigError, match=message.replace("[", r"\[").replace("]", r"\]")):
@@ -166,7 +168,8 @@ def test_margin_skips_starts_next_to_failed_points(tmp_path):
 def test_screening_keeps_the_best_short_runs(tmp_path):
     """Three scan points each get a short MMA run of the first stage's cost; the best one goes on,
     from the screen's result, and the budget counts the screening."""
-    cfg = search_config(starts=1, screen_starts=3, screen_maxeval=2)
+    cfg = search_config(starts=1, screen_starts=3, screen_maxeval=2, scan_periods=3,
+                        stages=[{"cost": "phase_free", "share": 0.5, "n_periods": 3}, {"cost": "l2", "share": 0.5}])
     problem = problem_from_config(cfg, maxeval=12)
     settings = search_from_config(cfg["search"])
     assert settings.n_candidates == 3 and settings.mma_budget == 3 * 2 + 4
@@ -180,5 +183,10 @@ def test_screening_keeps_the_best_short_runs(tmp_path):
     assert f"start{kept}_stage0" in state["stages"] and not any(f"start{j}_stage0" in state["stages"] for j in range(3) if j != kept)
     assert [s_["screen_mm"] for s_ in res.summary["starts"]] == pytest.approx(costs)
     assert res.result.n_evaluations <= 12
+    # the early stage scores its own period count, the refinement the config's
+    n_periods = problem.sim.n_periods
+    assert n_periods != 3 and res.problem.sim.n_periods == n_periods
+    assert _Search(problem, settings, tmp_path / "u", False, cfg["design"]).start_problem(
+        {"family": {}, "frequency_hz": 80.0, "amplitude_mm": 2.0}, settings.stages[0], 0, 1).sim.n_periods == 3
     with pytest.raises(ConfigError, match="3 screened x screen_maxeval 2"):
         run_search(problem_from_config(cfg, maxeval=10), settings, tmp_path / "t", design_spec=cfg["design"], progress=False)
