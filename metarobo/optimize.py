@@ -392,51 +392,61 @@ class PathProblem:
                         "periodicity": None, "wall_s": wall, "x": x.tolist(), "scan": True})
         return out
 
-    def verify(self, x: np.ndarray, tol_mm: float = LIMIT_CYCLE_TOL_MM, periods_factor: int = 10) -> dict:
-        """Checks of a result ``x`` that the optimisation itself does not make, each from one
-        simulation of ``periods_factor x n_periods`` periods at the step and at half the step:
+    def verify(self, x: np.ndarray, tol_mm: float = LIMIT_CYCLE_TOL_MM, max_periods_factor: int = 10) -> dict:
+        """Checks of a result ``x`` that the optimisation itself does not make, from a simulation
+        run on past the scored period ``n_periods`` (P): 2 P periods, then 4 P, up to
+        ``max_periods_factor x P``, until the periodicity has stayed below ``tol_mm`` for at least
+        P periods; then the same run at half the step. Reported:
 
-        - the scored period (``n_periods``): its cost at both steps, its periodicity (largest
-          distance, mm, between a sample and the same phase one period earlier);
+        - the scored period: its cost at both steps, its periodicity (largest distance, mm,
+          between a sample and the same phase one period earlier);
         - the limit cycle: the first period from which on the periodicity stays below ``tol_mm``
-          and the cost (mm) there, at both steps (``None`` when no period of the run gets there; the
-          periodicity of its last period is reported);
+          and the cost (mm) there, at both steps (``None`` when no period of the run gets there;
+          the periodicity of its last period is reported);
         - the deepest penetration of two blocks (mm, over every period's samples, at both steps:
           reported here, never refused) and the lowest natural frequency (Hz) of the design at
           rest with its clamps and drives held.
         Failures (e.g. blocks crushed at the other step) are reported, never raised."""
+        scored = self.sim.n_periods
+        factors = [k for k in (2, 4) if k < max_periods_factor] + [max(int(max_periods_factor), 1)]
         with torch.no_grad():
             design, f, a = self.unpack(torch.as_tensor(np.asarray(x, dtype=float)))
             scene = self.scene.replace(design=design)
-            n, scored = self.conditions[0].target.n_points, self.sim.n_periods
-            out: dict = {"dt_s": self.step(), "limit_cycle_tol_mm": tol_mm, "periods_simulated": scored * periods_factor}
-            for name, dt in (("step", self.step()), ("half_step", self.step() / 2)):
-                key = "" if name == "step" else "_half_step"
-                try:
-                    ph = simulate_phases(scene, f, a, n, scored * periods_factor, **{**self.sim.kwargs(dt), "max_overlap_mm": None})
-                except SimulationError as exc:
-                    out[f"cost{key}_mm"], out[f"failed{key}"] = None, str(exc)
-                    continue
-                samples = ph.samples.to(torch.float64)  # (C, periods, n, 2)
-                cost = [float((self.weights * COSTS[self.opt.cost](samples[:, k], self.targets, **self.opt.cost_options)).sum())
-                        for k in range(samples.shape[1])]
-                drift = (samples[:, 1:] - samples[:, :-1]).norm(dim=-1).amax((0, 2))  # period k+1 against period k
-                out[f"cost{key}_mm"] = cost[scored - 1]
-                out[f"max_block_overlap{key}_mm"] = ph.trajectory.diagnostics["max_block_overlap_mm"]
-                settled = torch.flip(torch.cumprod(torch.flip(drift < tol_mm, [0]).int(), 0), [0])  # this and every later period
-                periodic = torch.nonzero(settled).flatten()
-                out[f"limit_cycle_period{key}"] = int(periodic[0]) + 2 if periodic.numel() else None
-                out[f"cost_limit_cycle{key}_mm"] = cost[int(periodic[0]) + 1] if periodic.numel() else None
-                if name == "step":
-                    out["periodicity_max_mm"] = float(drift[scored - 2])
-                    out["periodicity_last_mm"] = float(drift[-1])
-                    out["cost_last_period_mm"] = cost[-1]
+            out: dict = {"dt_s": self.step(), "limit_cycle_tol_mm": tol_mm}
+            for factor in factors:
+                out.update(self._verify_run(scene, f, a, scored * factor, self.step(), "", tol_mm))
+                period = out.get("limit_cycle_period")
+                if "failed" in out or (period is not None and period <= scored * (factor - 1)):
+                    break
+            out["periods_simulated"] = scored * factor
+            out.update(self._verify_run(scene, f, a, scored * factor, self.step() / 2, "_half_step", tol_mm))
             for a_, b_, key in (("cost_half_step_mm", "cost_mm", "cost_change_half_step_mm"),
                                 ("cost_limit_cycle_half_step_mm", "cost_limit_cycle_mm", "cost_change_limit_cycle_half_step_mm"),
                                 ("cost_limit_cycle_mm", "cost_mm", "cost_change_to_limit_cycle_mm")):
                 if out.get(a_) is not None and out.get(b_) is not None:
                     out[key] = out[a_] - out[b_]
             out["first_natural_frequency_hz"] = float(System(scene, dtype=torch.float64).natural_frequencies_hz(1)[0, 0])
+        return out
+
+    def _verify_run(self, scene: Scene, f: torch.Tensor, a: torch.Tensor, periods: int, dt: float, key: str, tol_mm: float) -> dict:
+        """One verification simulation of ``periods`` periods at step ``dt`` (s); see :meth:`verify`."""
+        scored = self.sim.n_periods
+        try:
+            ph = simulate_phases(scene, f, a, self.conditions[0].target.n_points, periods, **{**self.sim.kwargs(dt), "max_overlap_mm": None})
+        except SimulationError as exc:
+            return {f"cost{key}_mm": None, f"failed{key}": str(exc)}
+        samples = ph.samples.to(torch.float64)  # (C, periods, n, 2)
+        cost = [float((self.weights * COSTS[self.opt.cost](samples[:, k], self.targets, **self.opt.cost_options)).sum())
+                for k in range(periods)]
+        drift = (samples[:, 1:] - samples[:, :-1]).norm(dim=-1).amax((0, 2))  # period k+2 against period k+1 (1-based)
+        settled = torch.flip(torch.cumprod(torch.flip(drift < tol_mm, [0]).int(), 0), [0])  # this and every later period
+        periodic = torch.nonzero(settled).flatten()
+        out = {f"cost{key}_mm": cost[scored - 1],
+               f"max_block_overlap{key}_mm": ph.trajectory.diagnostics["max_block_overlap_mm"],
+               f"limit_cycle_period{key}": int(periodic[0]) + 2 if periodic.numel() else None,
+               f"cost_limit_cycle{key}_mm": cost[int(periodic[0]) + 1] if periodic.numel() else None}
+        if not key:
+            out.update(periodicity_max_mm=float(drift[scored - 2]), periodicity_last_mm=float(drift[-1]), cost_last_period_mm=cost[-1])
         return out
 
     # --- constraints

@@ -352,13 +352,14 @@ def test_verify_follows_the_run_to_its_limit_cycle(problem):
     """A damped, stable design settles: verify finds the period from which the periodicity stays below
     the tolerance, and the cost there equals the last simulated period's (the limit cycle); the scored
     period's numbers are those of an ordinary evaluation."""
-    v = problem.verify(problem.x0, tol_mm=1e-4, periods_factor=15)
-    assert v["periods_simulated"] == 15 * problem.sim.n_periods
+    v = problem.verify(problem.x0, tol_mm=1e-4, max_periods_factor=15)
+    assert v["periods_simulated"] in (2 * problem.sim.n_periods, 4 * problem.sim.n_periods, 15 * problem.sim.n_periods)
     assert v["limit_cycle_period"] is not None and v["limit_cycle_period"] <= v["periods_simulated"]
     assert v["periodicity_last_mm"] < 1e-4
     assert v["cost_limit_cycle_mm"] == pytest.approx(v["cost_last_period_mm"], abs=11 * 1e-4 * 15)
     assert v["cost_change_to_limit_cycle_mm"] == pytest.approx(v["cost_limit_cycle_mm"] - v["cost_mm"])
     assert v["cost_mm"] == pytest.approx(problem.evaluate(problem.x0, gradient=False).cost_mm, rel=1e-9)
     # a tolerance no run meets: no limit-cycle period, the last periodicity still reported
-    w = problem.verify(problem.x0, tol_mm=0.0, periods_factor=2)
+    w = problem.verify(problem.x0, tol_mm=0.0, max_periods_factor=3)
     assert w["limit_cycle_period"] is None and w["cost_limit_cycle_mm"] is None and w["periodicity_last_mm"] >= 0
+    assert w["periods_simulated"] == 3 * problem.sim.n_periods  # ran to the longest, never settled
