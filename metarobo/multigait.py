@@ -17,7 +17,7 @@ the same design:
 
 Wall times count everything a search does after its inputs exist; the surrogate's one-off dataset
 generation and training are reported apart (they are reused by every later search on this scene).
-The surrogate part imports :mod:`training.surrogate` lazily (training sits on top of metarobo).
+The surrogate (:mod:`metarobo.surrogate`) is loaded from a checkpoint; training it is ``training/``'s job.
 """
 
 from __future__ import annotations
@@ -33,6 +33,7 @@ import torch
 from metarobo.errors import ConfigError
 from metarobo.optimize import PathProblem, append_history, optimize
 from metarobo.paths import signed_area, simulate_phases
+from metarobo.surrogate import FeatureLayout, cosine_modes, draw_candidates, feasible, load_experiment, load_surrogate
 
 __all__ = [
     "SearchResult",
@@ -226,8 +227,6 @@ def _objective(module, problem: PathProblem, corners: torch.Tensor, offset: torc
 def _screen(module, problem: PathProblem, s: SurrogateSearchSettings) -> np.ndarray:
     """Design vectors of the ``n_starts`` best of ``n_screen`` candidates (those meeting the
     problem's constraints) by surrogate cost."""
-    from training.dataset import draw_candidates, feasible, load_experiment
-
     corners = torch.as_tensor(draw_candidates(load_experiment(s.surrogate_config), s.n_screen, s.seed))
     corners = corners[feasible(problem.base.with_corners(corners), problem.base, problem.opt.constraints)]
     with torch.no_grad():
@@ -243,8 +242,6 @@ def smooth_basis(problem: PathProblem, n_modes: int) -> np.ndarray:
     cosine modes ``cos(pi p x) cos(pi q y)`` (p, q < n_modes) over the grid, one per corner
     coordinate channel, each with peak 1 mm (the modes the training designs are drawn from).
     ``n_modes`` 0: every corner coordinate on its own (the identity, in mm)."""
-    from training.dataset import cosine_modes
-
     if n_modes == 0:
         return np.eye(problem.n_geom) / problem.opt.scale_mm
 
@@ -323,8 +320,6 @@ def _refine(problem: PathProblem, x: np.ndarray, cost: float, violation: float, 
 def surrogate_assisted(problem: PathProblem, s: SurrogateSearchSettings, out: Path, progress: bool = True) -> SearchResult:
     """Screen on the surrogate, optimise on the surrogate, verify in one simulator batch, refine
     with the simulator (see the module docstring)."""
-    from training.surrogate import FeatureLayout, load_surrogate
-
     t0, c0 = _clock()
     n = problem.conditions[0].target.n_points
     expected = FeatureLayout(problem.base.n_cols, problem.base.n_rows, n, (0.0, 0.0), (0.0, 0.0))

@@ -32,35 +32,36 @@ What a sample holds (units mm, Hz, s):
 
 from __future__ import annotations
 
-import copy
 import hashlib
 import json
 import math
 import os
 import time
 import zipfile
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
 
 from metarobo.errors import ConfigError, SimulationError
-from metarobo.geometry import Design, rotating_squares
-from metarobo.optimize import (
-    ConstraintSettings,
-    _constraints_from_config,
-    conditions_from_config,
-    corner_angles_deg,
-    edge_lengths,
-    gap_angles_deg,
-    separations_mm,
-)
+from metarobo.geometry import Design
+from metarobo.optimize import conditions_from_config
 from metarobo.outputs import write_json
 from metarobo.paths import l2_cost, sample_times, signed_area, with_actuation
-from metarobo.config_keys import load_checked
-from metarobo.scene import Scene, scene_from_config
+from metarobo.scene import Scene
 from metarobo.simulate import simulate, stable_step
+from metarobo.surrogate.experiment import (  # noqa: F401  (re-exported: the dataset's settings live in the library)
+    DTYPES,
+    FREQUENCY_SAMPLING,
+    NOT_SAMPLE_KEYS,
+    DatasetConfig,
+    Experiment,
+    load_experiment,
+    portable_scene_cfg,
+    rotating_reference,
+)
+from metarobo.surrogate.sampling import cosine_modes, draw_candidates, feasible, smooth_field  # noqa: F401  (re-exported)
 from metarobo.system import System
 
 __all__ = [
@@ -86,11 +87,7 @@ FORMAT_VERSION = 1
 SOURCES = ("rotating_squares", "history")
 #: files whose content defines the simulator (their hash is the manifest's simulator version)
 _SIMULATOR_FILES = ("simulate.py", "integrate.py", "system.py", "dofs.py", "actuation.py", "signals.py", "geometry.py", "kinematics.py")
-#: how batch k's drive frequency is drawn: iid uniform, or the base-2 van der Corput point k + 1
-#: (16, 14, 18, 13, 17, ... Hz for [12, 20]), which covers the range evenly with few batches
-FREQUENCY_SAMPLING = ("uniform", "van_der_corput")
 _MAX_REDRAWS = 50
-_DTYPES = {"float64": torch.float64, "float32": torch.float32}
 _ARRAYS = ("corners", "frequency_hz", "amplitude_mm", "angle_deg", "scale_mm", "source", "trajectory", "previous",
            "periodicity_mm", "signed_area_mm2", "size_mm", "costs_mm", "valid")
 
@@ -98,138 +95,6 @@ _ARRAYS = ("corners", "frequency_hz", "amplitude_mm", "angle_deg", "scale_mm", "
 class DatasetError(ConfigError):
     """A dataset folder that cannot be used as asked: corrupt or mismatched files, another config."""
 
-
-@dataclass(frozen=True)
-class DatasetConfig:
-    """How samples are drawn and simulated (the ``dataset:`` mapping of a surrogate config).
-
-    n_samples: total samples (all shards); batch_size: samples per simulated batch (one drive
-    frequency each); frequency_hz, amplitude_mm: uniform ranges (Hz, mm); angles_deg:
-    rotating-squares angles (degrees) drawn uniformly; max_perturbation_mm: the perturbation scale
-    of a sample is ``U(0, max)`` mm; smooth_modes: the smooth part is a sum of cosine modes up to
-    this order over the grid; noise_fraction: share of the scale given to independent per-corner
-    noise; history: optimisation histories (``history.jsonl`` of ``metarobo optimize`` or
-    ``metarobo multigait``) whose visited designs are sampled with probability
-    ``history_fraction`` (plus a perturbation of ``history_perturbation_mm``); n_periods: simulated
-    periods from rest (the last is recorded); n_points: phase samples per period; dtype: the
-    simulation's floating-point type (float32 is about 2.5x faster per step on CPU);
-    frequency_sampling: one of :data:`FREQUENCY_SAMPLING` (each batch shares one frequency).
-    """
-
-    n_samples: int = 2048
-    batch_size: int = 32
-    seed: int = 0
-    frequency_hz: tuple[float, float] = (12.0, 20.0)
-    amplitude_mm: tuple[float, float] = (1.5, 2.5)
-    angles_deg: tuple[float, ...] = (13.0, 14.0, 15.0, 16.0, 17.0)
-    max_perturbation_mm: float = 0.6
-    smooth_modes: int = 3
-    noise_fraction: float = 0.3
-    history: tuple[str, ...] = ()
-    history_fraction: float = 0.0
-    history_perturbation_mm: float = 0.1
-    n_periods: int = 8
-    n_points: int = 24
-    dtype: str = "float64"
-    frequency_sampling: str = "uniform"
-    constraints: ConstraintSettings = field(default_factory=ConstraintSettings)
-
-    def __post_init__(self) -> None:
-        checks = [
-            (self.n_samples >= 1, f"n_samples must be at least 1, got {self.n_samples}"),
-            (self.batch_size >= 1, f"batch_size must be at least 1, got {self.batch_size}"),
-            (0 < self.frequency_hz[0] <= self.frequency_hz[1], f"frequency_hz must be [low, high] with 0 < low <= high, got {self.frequency_hz}"),
-            (0 < self.amplitude_mm[0] <= self.amplitude_mm[1], f"amplitude_mm must be [low, high] with 0 < low <= high, got {self.amplitude_mm}"),
-            (len(self.angles_deg) >= 1, "angles_deg needs at least one angle"),
-            (self.max_perturbation_mm >= 0, f"max_perturbation_mm must be >= 0, got {self.max_perturbation_mm}"),
-            (self.smooth_modes >= 1, f"smooth_modes must be at least 1, got {self.smooth_modes}"),
-            (0 <= self.noise_fraction <= 1, f"noise_fraction must be in [0, 1], got {self.noise_fraction}"),
-            (0 <= self.history_fraction <= 1, f"history_fraction must be in [0, 1], got {self.history_fraction}"),
-            (self.history_fraction == 0 or self.history, "history_fraction > 0 needs at least one history file"),
-            (self.n_periods >= 2, f"n_periods must be at least 2 (periodicity compares the last two), got {self.n_periods}"),
-            (self.n_points >= 3, f"n_points must be at least 3, got {self.n_points}"),
-            (self.dtype in _DTYPES, f"dtype must be one of {sorted(_DTYPES)}, got {self.dtype!r}"),
-            (self.frequency_sampling in FREQUENCY_SAMPLING, f"frequency_sampling must be one of {FREQUENCY_SAMPLING}, got {self.frequency_sampling!r}"),
-        ]
-        for ok, msg in checks:
-            if not ok:
-                raise ConfigError(f"dataset: {msg}")
-
-    @property
-    def n_batches(self) -> int:
-        return -(-self.n_samples // self.batch_size)
-
-    def batch_samples(self, k: int) -> int:
-        """Number of samples in batch ``k`` (the last may be short)."""
-        return min(self.batch_size, self.n_samples - k * self.batch_size)
-
-    @classmethod
-    def from_dict(cls, spec: dict, base_dir: str | Path = ".") -> DatasetConfig:
-        spec = dict(spec or {})
-        known = set(cls.__dataclass_fields__)
-        if set(spec) - known:
-            raise ConfigError(f"dataset: unknown keys {sorted(set(spec) - known)}; known: {sorted(known)}")
-        for key in ("frequency_hz", "amplitude_mm"):
-            if key in spec:
-                spec[key] = tuple(float(v) for v in spec[key])
-                if len(spec[key]) != 2:
-                    raise ConfigError(f"dataset.{key} must be a pair [low, high], got {spec[key]}")
-        if "angles_deg" in spec:
-            spec["angles_deg"] = tuple(float(v) for v in spec["angles_deg"])
-        if "history" in spec:
-            spec["history"] = tuple(str((Path(base_dir) / p).resolve()) for p in spec["history"])
-        spec["constraints"] = _constraints_from_config(spec.get("constraints", {}))
-        try:
-            return cls(**spec)
-        except TypeError as exc:
-            raise ConfigError(f"dataset: {exc}") from exc
-
-    def to_dict(self) -> dict:
-        return asdict(self)
-
-
-@dataclass(frozen=True)
-class Experiment:
-    """A surrogate config resolved: the scene config (mapping), its scene, the dataset settings,
-    the training settings (mapping) and the reference design the features are taken against."""
-
-    scene_cfg: dict
-    scene: Scene
-    data: DatasetConfig
-    training: dict
-    reference: Design
-    path: Path
-
-
-#: scene-config keys that do not change what a sample means (search settings of metarobo multigait)
-_NOT_SAMPLE_KEYS = ("_base_dir", "search")
-
-
-def _portable_scene_cfg(cfg: dict) -> dict:
-    return {k: v for k, v in copy.deepcopy(cfg).items() if k not in _NOT_SAMPLE_KEYS}
-
-
-def load_experiment(path: str | Path) -> Experiment:
-    """Read a surrogate config (``scene_config``, ``dataset``, ``training``; see
-    ``experiments/surrogate_multigait.yaml``)."""
-    path = Path(path)
-    cfg = load_checked(path, "surrogate")
-    if "scene_config" not in cfg:
-        raise ConfigError(f"{path}: 'scene_config' (the experiment whose scene is learned) is missing")
-    base = Path(cfg["_base_dir"])
-    scene_cfg = load_checked(base / cfg["scene_config"], "experiment")
-    scene = scene_from_config(scene_cfg)
-    data = DatasetConfig.from_dict(cfg.get("dataset", {}), base)
-    design_spec = scene_cfg.get("design", {})
-    if design_spec.get("type", "rotating_squares") != "rotating_squares":
-        raise ConfigError(f"{path}: the surrogate needs a rotating_squares start design in the scene config (features are offsets from it)")
-    reference = _rotating(scene.design, float(design_spec.get("angle_deg", 15.0)), scene_cfg)
-    return Experiment(scene_cfg, scene, data, dict(cfg.get("training", {}) or {}), reference, path)
-
-
-def _rotating(like: Design, angle_deg: float, scene_cfg: dict) -> Design:
-    spec = scene_cfg.get("design", {})
-    return rotating_squares(like.n_cols, like.n_rows, angle_deg, float(spec.get("spacing_mm", 15.0)), float(spec.get("hinge_ratio", 0.15)))
 
 
 def simulator_version() -> str:
@@ -249,28 +114,9 @@ def simulator_version() -> str:
 
 def config_hash(exp: Experiment) -> str:
     """sha256 (hex, 16 digits) of the dataset settings and the scene config (what the samples mean)."""
-    payload = {"format": FORMAT_VERSION, "dataset": exp.data.to_dict(), "scene": _portable_scene_cfg(exp.scene_cfg)}
+    payload = {"format": FORMAT_VERSION, "dataset": exp.data.to_dict(), "scene": portable_scene_cfg(exp.scene_cfg)}
     return hashlib.sha256(json.dumps(payload, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
-
-# ---------------------------------------------------------------------------- sampling
-def feasible(design: Design, reference: Design, limits: ConstraintSettings) -> torch.Tensor:
-    """Boolean ``(B,)``: which designs of a batch meet the manufacturability limits (corner angle,
-    gap angle, edge length, neighbour separation, hinge length ratio against ``reference``)."""
-    c = design.corners
-    ok = torch.ones(c.shape[0], dtype=torch.bool)
-    if limits.min_corner_angle_deg is not None:
-        ok &= corner_angles_deg(c).flatten(1).amin(1) >= limits.min_corner_angle_deg
-    if limits.min_gap_angle_deg is not None:
-        ok &= gap_angles_deg(design).flatten(1).amin(1) >= limits.min_gap_angle_deg
-    if limits.min_edge_mm is not None:
-        ok &= edge_lengths(c).flatten(1).amin(1) >= limits.min_edge_mm
-    if limits.min_separation_mm is not None:
-        ok &= separations_mm(design).flatten(1).amin(1) >= limits.min_separation_mm
-    if limits.hinge_length_ratio is not None:
-        ratio = design.hinge_vectors().norm(dim=-1) / reference.hinge_vectors().norm(dim=-1)
-        ok &= (ratio.amin(1) >= limits.hinge_length_ratio[0]) & (ratio.amax(1) <= limits.hinge_length_ratio[1])
-    return ok
 
 
 def van_der_corput(i: int) -> float:
@@ -281,40 +127,6 @@ def van_der_corput(i: int) -> float:
         i >>= 1
         scale /= 2
     return x
-
-
-def cosine_modes(n_cols: int, n_rows: int, n_modes: int) -> np.ndarray:
-    """``(n_modes^2, n_rows * n_cols)``: ``cos(pi p x) cos(pi q y)`` (p, q < n_modes, peak 1) at the
-    block centres, x and y the grid positions scaled to (0, 1), blocks row-major."""
-    x = (np.arange(n_cols) + 0.5) / n_cols
-    y = (np.arange(n_rows) + 0.5) / n_rows
-    return np.stack([np.outer(np.cos(np.pi * q * y), np.cos(np.pi * p * x)).ravel() for p in range(n_modes) for q in range(n_modes)])
-
-
-def smooth_field(rng: np.random.Generator, n_cols: int, n_rows: int, n_modes: int) -> np.ndarray:
-    """A random smooth corner-offset field ``(n_rows * n_cols, 4, 2)`` with unit RMS: cosine modes
-    ``cos(pi p x) cos(pi q y)`` (p, q < n_modes) over the grid, with one independent coefficient
-    per mode, corner and coordinate (so neighbouring blocks move alike)."""
-    basis = cosine_modes(n_cols, n_rows, n_modes)
-    coeff = rng.standard_normal((basis.shape[0], 4, 2))
-    field_ = np.einsum("mb,mcd->bcd", basis, coeff)
-    return field_ / max(float(np.sqrt((field_**2).mean())), 1e-12)
-
-
-def draw_candidates(exp: Experiment, n: int, seed: int) -> np.ndarray:
-    """``n`` designs ``(m, n_blocks, 4, 2)`` mm drawn like the rotating-squares training designs
-    (vectorised, no redraws: the ones that fail the constraints are dropped, so ``m <= n``); for
-    screening many candidates on a surrogate."""
-    d = exp.data
-    rng = np.random.default_rng([seed, 1_000_003])
-    ref = exp.reference
-    bases = np.stack([_rotating(ref, a, exp.scene_cfg).corners.numpy() for a in d.angles_deg])
-    pick = rng.integers(len(d.angles_deg), size=n)
-    fields = np.stack([smooth_field(rng, ref.n_cols, ref.n_rows, d.smooth_modes) for _ in range(n)])
-    offset = (1 - d.noise_fraction) * fields + d.noise_fraction * rng.standard_normal(fields.shape)
-    corners = bases[pick] + rng.uniform(0, d.max_perturbation_mm, size=(n, 1, 1, 1)) * offset
-    ok = feasible(ref.with_corners(torch.as_tensor(corners)), ref, d.constraints).numpy()
-    return corners[ok]
 
 
 def history_designs(paths: tuple[str, ...], scene_cfg: dict) -> np.ndarray:
@@ -361,7 +173,7 @@ def sample_batch(exp: Experiment, k: int, history: np.ndarray | None = None) -> 
         f = d.frequency_hz[0] + (d.frequency_hz[1] - d.frequency_hz[0]) * van_der_corput(k + 1)
     amps = rng.uniform(*d.amplitude_mm, size=n)
     nc, nr = exp.reference.n_cols, exp.reference.n_rows
-    bases = {a: _rotating(exp.reference, a, exp.scene_cfg).corners.numpy() for a in d.angles_deg}
+    bases = {a: rotating_reference(exp.reference, a, exp.scene_cfg).corners.numpy() for a in d.angles_deg}
     corners, angles, scales, sources = [], [], [], []
     for _ in range(n):
         from_history = history is not None and len(history) and rng.uniform() < d.history_fraction
@@ -404,7 +216,7 @@ def simulate_batch(scene: Scene, corners: torch.Tensor, frequency_hz: float, amp
 def _simulate_robust(scene: Scene, sb: SampleBatch, exp: Experiment, dt: float, compile: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """Simulate a batch; if the batch fails, each sample alone (failed samples: NaN, valid False)."""
     d = exp.data
-    dt_type = _DTYPES[d.dtype]
+    dt_type = DTYPES[d.dtype]
     corners = torch.as_tensor(sb.corners, dtype=torch.float64)
     amps = torch.as_tensor(sb.amplitude_mm, dtype=torch.float64)
     with torch.no_grad():
@@ -476,7 +288,7 @@ def _manifest(exp: Experiment, dt: float) -> dict:
         "ranges": {"frequency_hz": list(d.frequency_hz), "amplitude_mm": list(d.amplitude_mm), "angles_deg": list(d.angles_deg),
                    "max_perturbation_mm": d.max_perturbation_mm},
         "dataset": d.to_dict(),
-        "scene_config": _portable_scene_cfg(exp.scene_cfg),
+        "scene_config": portable_scene_cfg(exp.scene_cfg),
         "simulator_version": simulator_version(),
         "solver": "verlet",
         "dt_s": dt,
@@ -609,7 +421,7 @@ _COMPATIBLE = ("grid", "n_points", "n_periods", "dt_s", "scene_config")
 
 
 def _strip(value):
-    return {k: v for k, v in value.items() if k not in _NOT_SAMPLE_KEYS} if isinstance(value, dict) else value
+    return {k: v for k, v in value.items() if k not in NOT_SAMPLE_KEYS} if isinstance(value, dict) else value
 
 
 def load_datasets(roots: list[str | Path] | tuple[str | Path, ...]) -> tuple[list[dict], dict[str, np.ndarray]]:

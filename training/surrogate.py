@@ -1,25 +1,18 @@
-"""Learned surrogate of the endeffector's limit-cycle trajectory: (design, f, A) -> (n, 2) mm.
+"""Training of the learned trajectory surrogate (the model, its feature layout, loading and
+inference live in :mod:`metarobo.surrogate`; see that module for what the features and targets are).
 
-Features (layout version :data:`LAYOUT_VERSION`): the design as a 2-D grid of blocks
-``(n_rows, n_cols)`` with 8 channels, the corner offsets (mm) of each block from the reference
-rotating-squares design (corners 0..3, x then y), standardised per channel; the drive frequency (Hz)
-and amplitude (mm) mapped linearly from the dataset ranges to ``[-1, 1]``, fed both as constant
-grid channels and to the head. Target: the last-period trajectory divided by the amplitude (the
-response is nearly linear in A), standardised per output. The model (:class:`GridCNN`) is a small
-residual CNN over the grid followed by an MLP on the flattened grid (block positions matter: the
-clamps, drive and endeffector sit at fixed places), so it is differentiable in corners, f and A.
-
-Training is a Lightning module (:class:`SurrogateModule`) and datamodule (:class:`SurrogateData`);
-:func:`train` runs it with deterministic seeds, CSV and TensorBoard logs and checkpoints (last +
-best), resumes from ``last.ckpt``, and takes any Lightning accelerator/strategy (``ddp``) and
-device/node count without code changes. :func:`load_surrogate` refuses, with a
-:class:`SurrogateError` naming the difference, a checkpoint made for another grid, number of
-points or feature layout.
+Training is a Lightning module (:class:`SurrogateModule`: :class:`metarobo.surrogate.SurrogatePredictor`
+plus the training steps) and datamodule (:class:`SurrogateData`); :func:`train` runs it with
+deterministic seeds, CSV and TensorBoard logs and checkpoints (last + best), resumes from
+``last.ckpt``, and takes any Lightning accelerator/strategy (``ddp``) and device/node count without
+code changes. :func:`export_weights` writes the small checkpoint that both
+:func:`metarobo.surrogate.load_surrogate` and Lightning's ``SurrogateModule.load_from_checkpoint``
+read. ``load_surrogate``, ``FeatureLayout``, ``SurrogateError`` and ``expected_layout`` are
+re-exported here for existing callers.
 """
 
 from __future__ import annotations
 
-import pickle
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -29,7 +22,19 @@ import torch
 from torch import nn
 
 from metarobo.errors import ConfigError
-from training.dataset import Experiment, load_datasets
+from metarobo.surrogate.experiment import Experiment
+from metarobo.surrogate.model import (  # noqa: F401  (re-exported: inference lives in the library)
+    CHANNELS,
+    GLOBALS,
+    LAYOUT_VERSION,
+    FeatureLayout,
+    GridCNN,
+    SurrogateError,
+    SurrogatePredictor,
+    expected_layout,
+    load_surrogate,
+)
+from training.dataset import load_datasets
 
 __all__ = [
     "LAYOUT_VERSION",
@@ -47,134 +52,21 @@ __all__ = [
     "trajectory_rmse_mm",
 ]
 
-#: version of the feature/target layout; a checkpoint of another version is refused
-LAYOUT_VERSION = 1
-CHANNELS = tuple(f"d{xy}{c}" for c in range(4) for xy in "xy")
-GLOBALS = ("frequency_hz", "amplitude_mm")
-
-
-class SurrogateError(ConfigError):
-    """A checkpoint that does not fit the scene or feature layout it is used with."""
-
-
-@dataclass(frozen=True)
-class FeatureLayout:
-    """What a checkpoint's inputs and outputs mean: grid, phase samples, channel and global names,
-    the input ranges (Hz, mm) and the layout version."""
-
-    n_cols: int
-    n_rows: int
-    n_points: int
-    frequency_hz: tuple[float, float]
-    amplitude_mm: tuple[float, float]
-    channels: tuple[str, ...] = CHANNELS
-    globals_: tuple[str, ...] = GLOBALS
-    version: int = LAYOUT_VERSION
-
-    def to_dict(self) -> dict:
-        return {"n_cols": self.n_cols, "n_rows": self.n_rows, "n_points": self.n_points, "frequency_hz": list(self.frequency_hz),
-                "amplitude_mm": list(self.amplitude_mm), "channels": list(self.channels), "globals": list(self.globals_), "version": self.version}
-
-    @classmethod
-    def from_dict(cls, d: dict) -> FeatureLayout:
-        return cls(int(d["n_cols"]), int(d["n_rows"]), int(d["n_points"]), tuple(d["frequency_hz"]), tuple(d["amplitude_mm"]),
-                   tuple(d["channels"]), tuple(d["globals"]), int(d["version"]))
-
-    def check(self, expected: FeatureLayout, source: str) -> None:
-        """Raise :class:`SurrogateError` naming every difference to ``expected``."""
-        diffs = []
-        if (self.n_cols, self.n_rows) != (expected.n_cols, expected.n_rows):
-            diffs.append(f"it was trained for a {self.n_cols} x {self.n_rows} grid, the scene is {expected.n_cols} x {expected.n_rows}")
-        if self.n_points != expected.n_points:
-            diffs.append(f"it predicts {self.n_points} phase samples, the scene's targets have {expected.n_points}")
-        if self.version != expected.version or self.channels != expected.channels or self.globals_ != expected.globals_:
-            diffs.append(f"its feature layout (version {self.version}, channels {list(self.channels)}, globals {list(self.globals_)}) is not"
-                         f" this code's (version {expected.version}, channels {list(expected.channels)}, globals {list(expected.globals_)})")
-        if diffs:
-            raise SurrogateError(f"checkpoint {source} does not fit: " + "; ".join(diffs))
-
-
-class GridCNN(nn.Module):
-    """Residual CNN over the block grid + MLP head.
-
-    Input: grid features ``(B, 8, n_rows, n_cols)`` (standardised offsets) and globals ``(B, 2)``
-    (in ``[-1, 1]``); output ``(B, 2 n_points)`` standardised trajectory/amplitude.
-    """
-
-    def __init__(self, n_cols: int, n_rows: int, n_points: int, channels: int = 48, n_conv: int = 4, head_channels: int = 16, hidden: int = 256) -> None:
-        super().__init__()
-        n_in = len(CHANNELS) + len(GLOBALS)
-        self.stem = nn.Sequential(nn.Conv2d(n_in, channels, 3, padding=1), nn.GELU())
-        self.blocks = nn.ModuleList(nn.Sequential(nn.Conv2d(channels, channels, 3, padding=1), nn.GELU()) for _ in range(n_conv - 1))
-        self.reduce = nn.Sequential(nn.Conv2d(channels, head_channels, 1), nn.GELU())
-        self.head = nn.Sequential(
-            nn.Linear(head_channels * n_cols * n_rows + len(GLOBALS), hidden), nn.GELU(),
-            nn.Linear(hidden, hidden), nn.GELU(),
-            nn.Linear(hidden, 2 * n_points),
-        )
-
-    def forward(self, grid: torch.Tensor, glob: torch.Tensor) -> torch.Tensor:
-        g = glob[:, :, None, None].expand(-1, -1, *grid.shape[-2:])
-        h = self.stem(torch.cat([grid, g], 1))
-        for block in self.blocks:
-            h = h + block(h)
-        h = self.reduce(h).flatten(1)
-        return self.head(torch.cat([h, glob], 1))
-
-
 def trajectory_rmse_mm(pred: torch.Tensor, true: torch.Tensor) -> torch.Tensor:
     """RMS Euclidean point error (mm) over all samples and phase points of ``(B, n, 2)`` paths."""
     return (pred - true).pow(2).sum(-1).mean().sqrt()
 
 
-class SurrogateModule(pl.LightningModule):
-    """The surrogate with its normalisation (buffers) and layout; :meth:`predict_mm` maps designs
-    ``(B, n_blocks, 4, 2)`` mm, f ``(B,)`` Hz and A ``(B,)`` mm to trajectories ``(B, n, 2)`` mm,
-    differentiably."""
+class SurrogateModule(SurrogatePredictor, pl.LightningModule):
+    """The surrogate in training: :class:`metarobo.surrogate.SurrogatePredictor` (network,
+    normalisation buffers, layout, :meth:`predict_mm`) with Lightning's training, validation and
+    test steps and optimiser; its checkpoints load with :func:`metarobo.surrogate.load_surrogate`."""
 
     def __init__(self, layout: dict, reference_corners: list, model: dict | None = None, lr: float = 2e-3, weight_decay: float = 1e-5,
                  max_epochs: int = 100, split: dict | None = None, provenance: dict | None = None) -> None:
         super().__init__()
         self.save_hyperparameters()
-        self.layout = FeatureLayout.from_dict(layout)
-        L = self.layout
-        self.net = GridCNN(L.n_cols, L.n_rows, L.n_points, **(model or {}))
-        self.register_buffer("reference", torch.as_tensor(np.asarray(reference_corners), dtype=torch.float32))
-        self.register_buffer("x_mean", torch.zeros(len(CHANNELS)))
-        self.register_buffer("x_std", torch.ones(len(CHANNELS)))
-        self.register_buffer("y_mean", torch.zeros(2 * L.n_points))
-        self.register_buffer("y_std", torch.ones(2 * L.n_points))
-
-    # --- features
-    def grid_features(self, corners: torch.Tensor) -> torch.Tensor:
-        """Standardised corner offsets ``(B, 8, n_rows, n_cols)`` of designs ``(B, n_blocks, 4, 2)`` mm."""
-        L = self.layout
-        off = (corners.to(self.reference) - self.reference).reshape(corners.shape[0], L.n_rows, L.n_cols, 8)
-        return ((off - self.x_mean) / self.x_std).permute(0, 3, 1, 2)
-
-    def global_features(self, frequency_hz: torch.Tensor, amplitude_mm: torch.Tensor) -> torch.Tensor:
-        (f0, f1), (a0, a1) = self.layout.frequency_hz, self.layout.amplitude_mm
-        f = 2 * (frequency_hz.to(self.reference) - f0) / max(f1 - f0, 1e-9) - 1
-        a = 2 * (amplitude_mm.to(self.reference) - a0) / max(a1 - a0, 1e-9) - 1
-        return torch.stack([f, a], -1)
-
-    def set_normalisation(self, corners: torch.Tensor, trajectory: torch.Tensor, amplitude_mm: torch.Tensor) -> None:
-        """Per-channel input and per-output target statistics from training data (mm)."""
-        off = (corners.to(self.reference) - self.reference).reshape(corners.shape[0], -1, 8)
-        self.x_mean.copy_(off.mean((0, 1)))
-        self.x_std.copy_(off.std((0, 1)).clamp_min(1e-6))
-        y = (trajectory.to(self.reference) / amplitude_mm.to(self.reference)[:, None, None]).reshape(len(trajectory), -1)
-        self.y_mean.copy_(y.mean(0))
-        self.y_std.copy_(y.std(0).clamp_min(1e-6))
-
-    def forward(self, corners: torch.Tensor, frequency_hz: torch.Tensor, amplitude_mm: torch.Tensor) -> torch.Tensor:
-        """Standardised outputs ``(B, 2 n)``."""
-        return self.net(self.grid_features(corners), self.global_features(frequency_hz, amplitude_mm))
-
-    def predict_mm(self, corners: torch.Tensor, frequency_hz: torch.Tensor, amplitude_mm: torch.Tensor) -> torch.Tensor:
-        """Trajectories ``(B, n, 2)`` mm (differentiable in all inputs)."""
-        y = self(corners, frequency_hz, amplitude_mm) * self.y_std + self.y_mean
-        return y.reshape(len(y), self.layout.n_points, 2) * amplitude_mm.to(y)[:, None, None]
+        self._build(layout, reference_corners, model)
 
     # --- training
     def _step(self, batch, stage: str) -> torch.Tensor:
@@ -299,12 +191,6 @@ class TrainSettings:
         return {"channels": self.channels, "n_conv": self.n_conv, "head_channels": self.head_channels, "hidden": self.hidden}
 
 
-def expected_layout(exp: Experiment) -> FeatureLayout:
-    """The feature layout a surrogate of this experiment must have."""
-    r, d = exp.reference, exp.data
-    return FeatureLayout(r.n_cols, r.n_rows, d.n_points, d.frequency_hz, d.amplitude_mm)
-
-
 def train(exp: Experiment, data_dirs: list[str | Path], out: str | Path, settings: TrainSettings, resume: bool = False, progress: bool = True,
           accelerator: str = "cpu", devices: int | str = 1, strategy: str = "auto", num_nodes: int = 1) -> tuple[SurrogateModule, pl.Trainer]:
     """Fit a surrogate on the dataset folders ``data_dirs``; logs (CSV, TensorBoard) and checkpoints under ``out``.
@@ -342,33 +228,7 @@ def train(exp: Experiment, data_dirs: list[str | Path], out: str | Path, setting
     return module, trainer
 
 
-def load_surrogate(path: str | Path, expected: FeatureLayout | None = None, map_location: str = "cpu") -> SurrogateModule:
-    """Load a checkpoint (Lightning ``.ckpt``, or one of :func:`export_weights`) in eval mode; with
-    ``expected``, check its grid, points and feature layout first and refuse a mismatch with a
-    :class:`SurrogateError`. A file that is no surrogate checkpoint (corrupt, truncated, another
-    model's) is refused with a :class:`SurrogateError` too."""
-    path = Path(path)
-    if not path.exists():
-        raise ConfigError(f"checkpoint {path} does not exist")
-    if not path.is_file():
-        raise ConfigError(f"checkpoint {path} is not a file")
-    try:
-        raw = torch.load(path, map_location=map_location, weights_only=False)
-        hp = raw["hyper_parameters"]
-        layout = FeatureLayout.from_dict(hp["layout"])
-    except (pickle.UnpicklingError, KeyError, TypeError, ValueError, RuntimeError, EOFError, AttributeError) as exc:
-        raise SurrogateError(f"{path} is not a metarobo surrogate checkpoint ({type(exc).__name__}: {exc})") from exc
-    if expected is not None:
-        layout.check(expected, str(path))
-    try:
-        module = SurrogateModule(**hp)
-        module.load_state_dict(raw["state_dict"])
-    except (KeyError, TypeError, ValueError, RuntimeError) as exc:
-        raise SurrogateError(f"{path}: its weights do not fit its hyperparameters ({type(exc).__name__}: {exc})") from exc
-    return module.eval()
-
-
-def export_weights(module: SurrogateModule, path: str | Path) -> None:
+def export_weights(module: SurrogatePredictor, path: str | Path) -> None:
     """Write a small Lightning checkpoint (hyperparameters, weights and the Lightning version; no
     optimiser state) that both :func:`load_surrogate` and Lightning's own
     ``SurrogateModule.load_from_checkpoint`` read."""

@@ -1,0 +1,161 @@
+"""Surrogate experiments: a surrogate config (``scene_config``, ``dataset``, ``training``) resolved
+into its scene, the dataset settings (how designs and drives are drawn) and the reference design
+the surrogate's features are taken against. Read by the library's inference (the multi-gait
+search screens candidates drawn like the training designs) and by ``training/`` (which generates
+the data and trains)."""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import torch
+
+from metarobo.config_keys import load_checked
+from metarobo.errors import ConfigError
+from metarobo.geometry import Design, rotating_squares
+from metarobo.optimize import ConstraintSettings, _constraints_from_config
+from metarobo.scene import Scene, scene_from_config
+
+__all__ = ["DTYPES", "FREQUENCY_SAMPLING", "NOT_SAMPLE_KEYS", "DatasetConfig", "Experiment", "load_experiment", "portable_scene_cfg", "rotating_reference"]
+
+#: how batch k's drive frequency is drawn: iid uniform, or the base-2 van der Corput point k + 1
+#: (16, 14, 18, 13, 17, ... Hz for [12, 20]), which covers the range evenly with few batches
+FREQUENCY_SAMPLING = ("uniform", "van_der_corput")
+#: the simulation dtypes a dataset may use, by name
+DTYPES = {"float64": torch.float64, "float32": torch.float32}
+
+@dataclass(frozen=True)
+class DatasetConfig:
+    """How samples are drawn and simulated (the ``dataset:`` mapping of a surrogate config).
+
+    n_samples: total samples (all shards); batch_size: samples per simulated batch (one drive
+    frequency each); frequency_hz, amplitude_mm: uniform ranges (Hz, mm); angles_deg:
+    rotating-squares angles (degrees) drawn uniformly; max_perturbation_mm: the perturbation scale
+    of a sample is ``U(0, max)`` mm; smooth_modes: the smooth part is a sum of cosine modes up to
+    this order over the grid; noise_fraction: share of the scale given to independent per-corner
+    noise; history: optimisation histories (``history.jsonl`` of ``metarobo optimize`` or
+    ``metarobo multigait``) whose visited designs are sampled with probability
+    ``history_fraction`` (plus a perturbation of ``history_perturbation_mm``); n_periods: simulated
+    periods from rest (the last is recorded); n_points: phase samples per period; dtype: the
+    simulation's floating-point type (float32 is about 2.5x faster per step on CPU);
+    frequency_sampling: one of :data:`FREQUENCY_SAMPLING` (each batch shares one frequency).
+    """
+
+    n_samples: int = 2048
+    batch_size: int = 32
+    seed: int = 0
+    frequency_hz: tuple[float, float] = (12.0, 20.0)
+    amplitude_mm: tuple[float, float] = (1.5, 2.5)
+    angles_deg: tuple[float, ...] = (13.0, 14.0, 15.0, 16.0, 17.0)
+    max_perturbation_mm: float = 0.6
+    smooth_modes: int = 3
+    noise_fraction: float = 0.3
+    history: tuple[str, ...] = ()
+    history_fraction: float = 0.0
+    history_perturbation_mm: float = 0.1
+    n_periods: int = 8
+    n_points: int = 24
+    dtype: str = "float64"
+    frequency_sampling: str = "uniform"
+    constraints: ConstraintSettings = field(default_factory=ConstraintSettings)
+
+    def __post_init__(self) -> None:
+        checks = [
+            (self.n_samples >= 1, f"n_samples must be at least 1, got {self.n_samples}"),
+            (self.batch_size >= 1, f"batch_size must be at least 1, got {self.batch_size}"),
+            (0 < self.frequency_hz[0] <= self.frequency_hz[1], f"frequency_hz must be [low, high] with 0 < low <= high, got {self.frequency_hz}"),
+            (0 < self.amplitude_mm[0] <= self.amplitude_mm[1], f"amplitude_mm must be [low, high] with 0 < low <= high, got {self.amplitude_mm}"),
+            (len(self.angles_deg) >= 1, "angles_deg needs at least one angle"),
+            (self.max_perturbation_mm >= 0, f"max_perturbation_mm must be >= 0, got {self.max_perturbation_mm}"),
+            (self.smooth_modes >= 1, f"smooth_modes must be at least 1, got {self.smooth_modes}"),
+            (0 <= self.noise_fraction <= 1, f"noise_fraction must be in [0, 1], got {self.noise_fraction}"),
+            (0 <= self.history_fraction <= 1, f"history_fraction must be in [0, 1], got {self.history_fraction}"),
+            (self.history_fraction == 0 or self.history, "history_fraction > 0 needs at least one history file"),
+            (self.n_periods >= 2, f"n_periods must be at least 2 (periodicity compares the last two), got {self.n_periods}"),
+            (self.n_points >= 3, f"n_points must be at least 3, got {self.n_points}"),
+            (self.dtype in DTYPES, f"dtype must be one of {sorted(DTYPES)}, got {self.dtype!r}"),
+            (self.frequency_sampling in FREQUENCY_SAMPLING, f"frequency_sampling must be one of {FREQUENCY_SAMPLING}, got {self.frequency_sampling!r}"),
+        ]
+        for ok, msg in checks:
+            if not ok:
+                raise ConfigError(f"dataset: {msg}")
+
+    @property
+    def n_batches(self) -> int:
+        return -(-self.n_samples // self.batch_size)
+
+    def batch_samples(self, k: int) -> int:
+        """Number of samples in batch ``k`` (the last may be short)."""
+        return min(self.batch_size, self.n_samples - k * self.batch_size)
+
+    @classmethod
+    def from_dict(cls, spec: dict, base_dir: str | Path = ".") -> DatasetConfig:
+        spec = dict(spec or {})
+        known = set(cls.__dataclass_fields__)
+        if set(spec) - known:
+            raise ConfigError(f"dataset: unknown keys {sorted(set(spec) - known)}; known: {sorted(known)}")
+        for key in ("frequency_hz", "amplitude_mm"):
+            if key in spec:
+                spec[key] = tuple(float(v) for v in spec[key])
+                if len(spec[key]) != 2:
+                    raise ConfigError(f"dataset.{key} must be a pair [low, high], got {spec[key]}")
+        if "angles_deg" in spec:
+            spec["angles_deg"] = tuple(float(v) for v in spec["angles_deg"])
+        if "history" in spec:
+            spec["history"] = tuple(str((Path(base_dir) / p).resolve()) for p in spec["history"])
+        spec["constraints"] = _constraints_from_config(spec.get("constraints", {}))
+        try:
+            return cls(**spec)
+        except TypeError as exc:
+            raise ConfigError(f"dataset: {exc}") from exc
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+@dataclass(frozen=True)
+class Experiment:
+    """A surrogate config resolved: the scene config (mapping), its scene, the dataset settings,
+    the training settings (mapping) and the reference design the features are taken against."""
+
+    scene_cfg: dict
+    scene: Scene
+    data: DatasetConfig
+    training: dict
+    reference: Design
+    path: Path
+
+
+#: scene-config keys that do not change what a sample means (search settings of metarobo multigait)
+NOT_SAMPLE_KEYS = ("_base_dir", "search")
+
+
+def portable_scene_cfg(cfg: dict) -> dict:
+    """A scene config without the keys that do not change what a sample means."""
+    return {k: v for k, v in copy.deepcopy(cfg).items() if k not in NOT_SAMPLE_KEYS}
+
+
+def load_experiment(path: str | Path) -> Experiment:
+    """Read a surrogate config (``scene_config``, ``dataset``, ``training``; see
+    ``experiments/surrogate_multigait.yaml``)."""
+    path = Path(path)
+    cfg = load_checked(path, "surrogate")
+    if "scene_config" not in cfg:
+        raise ConfigError(f"{path}: 'scene_config' (the experiment whose scene is learned) is missing")
+    base = Path(cfg["_base_dir"])
+    scene_cfg = load_checked(base / cfg["scene_config"], "experiment")
+    scene = scene_from_config(scene_cfg)
+    data = DatasetConfig.from_dict(cfg.get("dataset", {}), base)
+    design_spec = scene_cfg.get("design", {})
+    if design_spec.get("type", "rotating_squares") != "rotating_squares":
+        raise ConfigError(f"{path}: the surrogate needs a rotating_squares start design in the scene config (features are offsets from it)")
+    reference = rotating_reference(scene.design, float(design_spec.get("angle_deg", 15.0)), scene_cfg)
+    return Experiment(scene_cfg, scene, data, dict(cfg.get("training", {}) or {}), reference, path)
+
+
+def rotating_reference(like: Design, angle_deg: float, scene_cfg: dict) -> Design:
+    """The rotating-squares design of ``like``'s grid at ``angle_deg`` with the scene config's spacing and hinge ratio."""
+    spec = scene_cfg.get("design", {})
+    return rotating_squares(like.n_cols, like.n_rows, angle_deg, float(spec.get("spacing_mm", 15.0)), float(spec.get("hinge_ratio", 0.15)))
