@@ -9,9 +9,9 @@ import math
 import pytest
 import yaml
 
-from metarobo import bench_accuracy
-from metarobo.bench_accuracy import Case, work_precision
-from metarobo.bench_memory import recommendation
+from metarobo.bench import accuracy as bench_accuracy
+from metarobo.bench.accuracy import Case, work_precision
+from metarobo.bench.memory import recommendation
 from metarobo.cli import main
 from metarobo.outputs import OutputExistsError
 
@@ -149,7 +149,7 @@ def test_memory_recommendation_from_rows():
 
 @pytest.mark.slow
 def test_memory_bench_tiny(tmp_path):
-    from metarobo.bench_memory import gradient_memory
+    from metarobo.bench.memory import gradient_memory
 
     out = tmp_path / "mem"
     out.mkdir()
@@ -163,7 +163,7 @@ def test_memory_bench_tiny(tmp_path):
 def test_bench_walker_reports_native_times():
     """``metarobo bench walker`` without the torch-path comparison (which takes minutes)."""
     from metarobo import fused
-    from metarobo.bench_walker import walker_speed
+    from metarobo.bench.walker import walker_speed
 
     if not fused.available():
         pytest.skip("no C++ compiler / libmvec: the native library cannot build here")

@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from metarobo.benchmarks import time_call
+from metarobo.bench.speed import time_call
 from metarobo.outputs import write_json
 from metarobo.paths import l2_cost, signed_area
 from metarobo.simulate import stable_step

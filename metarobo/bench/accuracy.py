@@ -10,7 +10,7 @@ the run allocated on top of the baseline (autograd graph, solver buffers), in MB
 short by at most the warm-up interval's share (1 / (n_out - 1)).
 
 The same subprocess runner, the differentiable scene and the CSV writer serve
-:mod:`metarobo.bench_scaling` and :mod:`metarobo.bench_memory`.
+:mod:`metarobo.bench.scaling` and :mod:`metarobo.bench.memory`.
 """
 
 from __future__ import annotations
@@ -52,7 +52,7 @@ __all__ = [
     "write_csv",
 ]
 
-DEFAULT_CONFIG = Path(__file__).resolve().parents[1] / "experiments" / "bench_13x7.yaml"
+DEFAULT_CONFIG = Path(__file__).resolve().parents[2] / "experiments" / "bench_13x7.yaml"
 #: atol = ATOL_PER_RTOL * rtol for the adaptive methods (the ratio of simulate()'s defaults)
 ATOL_PER_RTOL = 1e-2
 #: the continuous reference: float64 dopri8, continuous adjoint for the gradient

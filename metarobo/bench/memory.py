@@ -2,7 +2,7 @@
 default, :mod:`metarobo.adjoint`), autograd through Verlet's steps (``native=False``), checkpointed
 autograd (``checkpoint=True``) and the continuous adjoint (dopri5, ``adjoint=True``) over growing
 horizons, each case in a fresh process (peak RSS above its baseline, see
-:mod:`metarobo.bench_accuracy`). Gradient of the mean squared endeffector displacement w.r.t.
+:mod:`metarobo.bench.accuracy`). Gradient of the mean squared endeffector displacement w.r.t.
 all corners, f and A.
 
 A case whose projection from the same mode's previous horizon (memory and time grow linearly
@@ -20,7 +20,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from metarobo.bench_accuracy import (
+from metarobo.bench.accuracy import (
     ATOL_PER_RTOL,
     DEFAULT_CONFIG,
     config_mapping,

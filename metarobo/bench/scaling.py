@@ -1,7 +1,7 @@
 """Cost vs problem size behind ``metarobo bench scaling``: rotating-squares grids from 4 x 4 to
 40 x 40 and batches of 1 to 256 scenes, default Verlet, forward only.
 
-Each case runs in a fresh process (:func:`metarobo.bench_accuracy.run_isolated`) and measures
+Each case runs in a fresh process (:func:`metarobo.bench.accuracy.run_isolated`) and measures
 
 * ``force_eval_us``: one right-hand side ``System.rhs`` (all effects, no energy accumulators) at a
   small random state, median over ``repeats`` loops of ``n_calls`` calls (us);
@@ -26,7 +26,7 @@ from typing import Any
 import torch
 from tqdm import tqdm
 
-from metarobo.bench_accuracy import (
+from metarobo.bench.accuracy import (
     DEFAULT_CONFIG,
     config_mapping,
     differentiable_scene,

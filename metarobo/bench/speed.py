@@ -11,7 +11,7 @@ from pathlib import Path
 import torch
 
 from metarobo import adjoint
-from metarobo.bench_accuracy import differentiable_scene
+from metarobo.bench.accuracy import differentiable_scene
 from metarobo.config_keys import load_checked
 from metarobo.scene import scene_from_config
 from metarobo.simulate import simulate, simulation_options

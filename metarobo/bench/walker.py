@@ -16,7 +16,7 @@ from metarobo import fused
 
 __all__ = ["walker_speed"]
 
-_EXPERIMENTS = Path(__file__).resolve().parents[1] / "experiments"
+_EXPERIMENTS = Path(__file__).resolve().parents[2] / "experiments"
 
 
 def _median_s(fn, repeats: int):

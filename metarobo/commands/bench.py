@@ -44,7 +44,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run_effects(args: argparse.Namespace) -> int:
-    from metarobo.benchmarks import effect_costs
+    from metarobo.bench.speed import effect_costs
 
     rows = effect_costs(args.config, batch=args.batch)
     if args.json:
@@ -57,7 +57,7 @@ def run_effects(args: argparse.Namespace) -> int:
 
 
 def run_speed(args: argparse.Namespace) -> int:
-    from metarobo.benchmarks import speed
+    from metarobo.bench.speed import speed
 
     if args.batch < 0 or (args.cfl is not None and not 0 < args.cfl < 2):
         raise SystemExit("metarobo bench speed: --batch must be >= 0 and --cfl in (0, 2) (Verlet's stability limit)")
@@ -75,7 +75,7 @@ def run_env(args: argparse.Namespace) -> int:
 
 
 def run_walker(args: argparse.Namespace) -> int:
-    from metarobo.bench_walker import walker_speed
+    from metarobo.bench.walker import walker_speed
 
     if args.repeats < 1:
         raise SystemExit("metarobo bench walker: --repeats must be at least 1")
@@ -140,7 +140,7 @@ def _finish(out: Path, summary: dict, started: float, csv_name: str) -> int:
 def run_accuracy(args: argparse.Namespace) -> int:
     import time
 
-    from metarobo.bench_accuracy import work_precision, work_precision_cases
+    from metarobo.bench.accuracy import work_precision, work_precision_cases
     from metarobo.errors import ConfigError
     from metarobo.outputs import prepare_out_dir
 
@@ -160,7 +160,7 @@ def run_accuracy(args: argparse.Namespace) -> int:
 def run_scaling(args: argparse.Namespace) -> int:
     import time
 
-    from metarobo.bench_scaling import BATCHES, GRIDS, scaling
+    from metarobo.bench.scaling import BATCHES, GRIDS, scaling
     from metarobo.outputs import prepare_out_dir
 
     started = time.perf_counter()
@@ -176,7 +176,7 @@ def run_scaling(args: argparse.Namespace) -> int:
 def run_memory(args: argparse.Namespace) -> int:
     import time
 
-    from metarobo.bench_memory import PERIODS, gradient_memory
+    from metarobo.bench.memory import PERIODS, gradient_memory
     from metarobo.outputs import prepare_out_dir
 
     started = time.perf_counter()
