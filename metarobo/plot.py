@@ -12,7 +12,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.collections import PolyCollection
 
-__all__ = ["animate", "deformed_corners", "family_label", "plot_design_path", "plot_geometry", "plot_history", "plot_robustness", "plot_scan", "plot_sweep",
+__all__ = ["animate", "deformed_corners", "family_label", "plot_design_path", "plot_floor_study", "plot_geometry", "plot_history", "plot_robustness", "plot_scan", "plot_sweep",
            "plot_trajectory"]
 
 _INITIAL, _FINAL, _PATH, _TARGET = "#1f77b4", "#2ca02c", "#1f4fb4", "k"
@@ -300,4 +300,26 @@ def animate(path: str | Path, corners: np.ndarray, q: np.ndarray, scene, trail: 
 
     anim = FuncAnimation(fig, update, frames=frames.shape[0], blit=False)
     anim.save(str(path), writer=PillowWriter(fps=fps), dpi=70)
+    plt.close(fig)
+
+
+def plot_floor_study(path: Path, res: dict, forward: float) -> None:
+    """The walker's foot path without and with the floor against the target, and its body x on the floor."""
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(10, 4))
+    tgt = res["target_mm"]
+    ax1.plot(*np.vstack([tgt, tgt[:1]]).T, "k--", label="target ellipse")
+    for key, label in (("free", "no floor (optimisation model)"), ("floor", "on the floor")):
+        p = res[f"{key}_foot_path_mm"]
+        ax1.plot(*np.vstack([p, p[:1]]).T, "o-", ms=2, label=f"{label}, C = {res[f'{key}_cost_mm']:.1f} mm")
+    ax1.set_aspect("equal")
+    ax1.set_xlabel("foot x relative to body (mm)")
+    ax1.set_ylabel("foot y relative to body (mm)")
+    ax1.set_title("last drive period")
+    ax1.legend(fontsize=7)
+    ax2.plot(res["t_s"], res["body_x_mm"], color="C1")
+    ax2.set_xlabel("time (s)")
+    ax2.set_ylabel("body x (mm)")
+    ax2.set_title(f"on the floor: forward ({'-x' if forward < 0 else '+x'}) velocity {res['velocity_mm_s']:.2f} mm/s")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
     plt.close(fig)

@@ -355,3 +355,62 @@ def floor_study(scene: Scene, target: Target, frequency_hz: float, amplitude_mm:
             out["body_tilt_deg"] = np.degrees(body_state(sc, traj.q[0].double())[1].numpy())
     out["target_mm"] = target.points.double().numpy()
     return out
+
+
+# ---------------------------------------------------------------------------- studies of a walker config
+def drive_settings(cfg: dict) -> tuple[float, float, int, int, float]:
+    """(f Hz, A mm, n_periods, n_cycles, forward) of a walker config's strut signal, simulation and velocity keys."""
+    try:
+        sig = cfg["struts"][0]["signal"]
+        f, a = float(sig["frequency_hz"]), float(sig["amplitude_mm"])
+    except (KeyError, IndexError, TypeError) as exc:
+        raise ConfigError(f"the walker config needs struts[0].signal with frequency_hz and amplitude_mm ({exc})") from exc
+    vel = cfg.get("velocity", {}) or {}
+    sim = cfg.get("simulation", {}) or {}
+    return f, a, int(sim.get("n_periods", 20)), int(vel.get("n_cycles", 4)), float(vel.get("forward", 1.0))
+
+
+def overlap_tolerance(cfg: dict) -> float | None:
+    """``simulation.max_overlap_mm`` of a walker config (mm; None only reports), default the simulator's."""
+    return (cfg.get("simulation") or {}).get("max_overlap_mm", MAX_OVERLAP_MM)
+
+
+def run_floor_study(cfg: dict, out: Path) -> dict:
+    """:func:`floor_study` of a walker config (its strut signal, simulation and velocity keys) into
+    ``out``: ``floor_study.npz`` (the arrays), ``floor_study.png`` and ``result.json`` (the
+    scalars, with the forward direction and the velocity along x). Returns the scalars."""
+    from metarobo.outputs import write_json
+    from metarobo.paths import target_from_config
+    from metarobo.plot import plot_floor_study
+    from metarobo.scene import scene_from_config
+
+    scene = scene_from_config(cfg)
+    f, a, n_periods, n_cycles, forward = drive_settings(cfg)
+    target = target_from_config(cfg.get("target", {}), cfg.get("_base_dir", "."))
+    res = floor_study(scene, target, f, a, n_periods, n_cycles, forward, floor_params(scene), overlap_tolerance(cfg))
+    arrays = {k: v for k, v in res.items() if hasattr(v, "shape")}
+    np.savez(out / "floor_study.npz", **arrays)
+    plot_floor_study(out / "floor_study.png", res, forward)
+    scalars = {k: v for k, v in res.items() if k not in arrays}
+    scalars["forward"] = forward
+    scalars["velocity_x_mm_s"] = forward * res["velocity_mm_s"]
+    write_json(out / "result.json", scalars)
+    return scalars
+
+
+def run_velocity_optimisation(cfg: dict, out: Path, maxeval: int | None = None, progress: bool = True) -> dict:
+    """MMA on a velocity config (:func:`velocity_problem_from_config`) into ``out``:
+    ``history.jsonl``, ``design.npy`` and ``result.json`` (start and final velocity mm/s, f, A,
+    evaluations, wall time, stop reason). Returns the result."""
+    from metarobo.optimize import optimize
+    from metarobo.outputs import write_json
+
+    problem = velocity_problem_from_config(cfg, maxeval)
+    res = optimize(problem, out / "history.jsonl", progress=progress)
+    design, f, a = problem.unpack(torch.as_tensor(res.x_best))
+    design.save(out / "design.npy")
+    result = {"velocity_start_mm_s": -res.cost_initial_mm, "velocity_final_mm_s": -res.cost_best_mm, "n_evaluations": res.n_evaluations,
+              "frequency_hz": float(f[0]), "amplitude_mm": float(a[0]), "wall_s": res.wall_s, "stop_reason": res.stop_reason,
+              "forward": problem.forward, "n_cycles": problem.n_cycles}
+    write_json(out / "result.json", result)
+    return result
