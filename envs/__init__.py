@@ -10,7 +10,7 @@ the env does. With other ``episode_time_s`` or ``control_period_s``, pass the ma
 
 import gymnasium
 
-from envs.walker import WalkerSettings
+from envs.task import WalkerSettings
 
 WALKER_ID = "metarobo/Walker-v0"
 

@@ -63,7 +63,9 @@ def reduced_model_error(frequencies_hz=(10.5, 16.5, 22.5), amp_fractions=(0.375,
     the map's bilinear interpolation. Minutes on 2 CPU cores."""
     import math
 
-    from envs.walker import WalkerBatch, WalkerSettings, load_gait_map
+    from envs.map_model import WalkerBatch
+    from envs.task import WalkerSettings
+    from envs.walker import load_gait_map
     from metarobo.walker import build_gait_map
 
     settings = WalkerSettings(**env_opts)
@@ -93,7 +95,8 @@ def full_model_velocity(pairs: list[tuple[float, float]], t_end_s: float = 1.0, 
     """Steady forward velocity (mm/s) of the env's design in the full floor model for constant
     actuations ``pairs`` [(f Hz, A mm), ...], simulated as the gait map was (float32, cfl 1, from
     rest to ``t_end_s``, mean over the last whole periods in ``window_s``), all in one batch."""
-    from envs.walker import WalkerSettings, load_gait_map
+    from envs.task import WalkerSettings
+    from envs.walker import load_gait_map
     from metarobo.paths import with_actuation
     from metarobo.simulate import simulate
     from metarobo.walker import floor_scene, forward_velocity

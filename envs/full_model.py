@@ -9,8 +9,9 @@ strut length stays continuous when a policy changes the actuation mid-stroke. A 
 episode from the design settled on the floor with the actuator idle at mid-stroke, given a small
 horizontal push as it is put down; its seed draws the first direction of travel and the push.
 
-:class:`FullWalkerBatch` has the interface of :class:`envs.walker.WalkerBatch` (reset, observe,
-step and the x, f_hz, amp_mm, a_prev attributes), so the envs take either model.
+:class:`FullWalkerBatch` is a model of :class:`envs.task.WalkerTask` (which holds the observation,
+reward and termination), as the gait map's :class:`envs.map_model.WalkerBatch`, so the envs take
+either model.
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ import math
 
 import torch
 
-from envs.walker import OBS_BOUND
+from envs.task import Measurement, WalkerSettings, WalkerTask
 from metarobo import adjoint as native
 from metarobo.errors import ConfigError
 from metarobo.integrate import DIVERGENCE_BOUND, integrate
@@ -42,20 +43,20 @@ SETTLE_S = 0.3
 PUSH_MM_S = 5.0
 
 
-class FullWalkerBatch:
+class FullWalkerBatch(WalkerTask):
     """B walkers of the full floor model (float32 by default, Verlet at ``cfl``), batched.
 
     Args:
         scene: the walker scene (design, effects, strut) as loaded from its config.
-        settings: the env's :class:`envs.walker.WalkerSettings`.
+        settings: the env's :class:`envs.task.WalkerSettings`.
         n: number of walkers.
         floor: floor parameters over the config's (metarobo.walker.floor_scene).
         cfl: dt * omega_max of the Verlet steps (1.0: the walker configs' setting).
     """
 
-    def __init__(self, scene: Scene, settings, n: int, floor: dict | None = None, cfl: float = 1.0,
+    def __init__(self, scene: Scene, settings: WalkerSettings, n: int, floor: dict | None = None, cfl: float = 1.0,
                  dtype: torch.dtype = torch.float32) -> None:
-        self.s, self.n = settings, n
+        super().__init__(settings, n)
         check_stands(scene, floor)  # a design that falls over at rest is refused by name
         fs = floor_scene(scene, floor)
         if len(fs.struts) != 1:
@@ -77,13 +78,9 @@ class FullWalkerBatch:
         self.p = self.p_rest.expand(n, -1).clone()
         x_rest, _, foot_rest = self._body(self.z, self.p)
         self.x_rest, self.foot_rest = x_rest[0], foot_rest[0]
-        self.x = torch.zeros(n)
         self.v = torch.zeros(n)
         self.tilt = torch.zeros(n)
         self.foot = torch.zeros(n, 2)
-        self.a_prev = torch.zeros(n, 2)
-        self.steps = torch.zeros(n, dtype=torch.int64)
-        self.f_hz, self.amp_mm, self.u = torch.zeros(n), torch.zeros(n), torch.zeros(n)
         self.s_pos, self.s_dir = zeros.clone(), zeros + 1  # stroke position (mm) and direction
 
     # --- the model
@@ -116,45 +113,34 @@ class FullWalkerBatch:
                 zs, ps = res.z, res.p
         return zs[-1], ps[-1]
 
-    # --- actuation
-    def _actuation(self, a: torch.Tensor) -> None:
-        self.f_hz, self.u, self.amp_mm = self.s.actuation(a)
-
+    # --- the drive
     def phase(self) -> torch.Tensor:
         """Drive phase (rad) of the stroke: position s = A tri(phase), rising for phase in
         (-pi/2, pi/2), as :class:`metarobo.signals.Triangle`."""
         r = (self.s_pos.to(self.amp_mm) / self.amp_mm.clamp_min(1e-9)).clamp(-1, 1)
         return torch.where(self.s_dir > 0, 0.5 * math.pi * r, math.pi - 0.5 * math.pi * r)
 
-    # --- state
-    def reset(self, idx: torch.Tensor, phase: torch.Tensor, action: torch.Tensor) -> None:
-        """Reset walkers ``idx`` to the settled design with the actuator at mid-stroke: its first
+    # --- the model
+    def _reset_model(self, idx: torch.Tensor, phase: torch.Tensor) -> None:
+        """Walkers ``idx`` to the settled design with the actuator at mid-stroke: its first
         direction of travel is up for a drawn ``phase`` (rad, uniform in [0, 2 pi)) below pi, else
-        down, and the body starts with the horizontal velocity PUSH_MM_S cos(phase) (mm/s);
-        ``action`` is the previous action the first step's smoothness penalty compares with."""
+        down, and the body starts with the horizontal velocity PUSH_MM_S cos(phase) (mm/s)."""
         self.z[idx], self.p[idx] = self.z_rest.to(self.z), self.p_rest.to(self.p)
         dofs = self.system.dofs
         push = PUSH_MM_S * torch.cos(phase).to(self.p)
         self.p[idx, dofs.s_off[0]] += dofs.s_M[:, 0].to(self.p) * push  # the free strut's centre, x
         self.s_pos[idx] = 0.0
         self.s_dir[idx] = torch.where(torch.remainder(phase, 2 * math.pi) < math.pi, 1.0, -1.0).to(self.s_dir)
-        self.x[idx], self.v[idx], self.tilt[idx], self.steps[idx] = 0.0, 0.0, 0.0, 0
+        self.v[idx], self.tilt[idx] = 0.0, 0.0
         self.foot[idx] = 0.0
-        self.a_prev[idx] = action
-        self._actuation(self.a_prev.clone())
 
-    def observe(self) -> torch.Tensor:
-        ph = self.phase()
-        obs = torch.stack([
-            self.s.forward * self.v / 10.0, self.tilt / 0.01, torch.sin(ph), torch.cos(ph), self.s_pos.float() / self.s.amplitude_cap_mm,
-            self.a_prev[:, 0], self.a_prev[:, 1], self.foot[:, 0], self.foot[:, 1],
-        ], -1)
-        return torch.nan_to_num(obs, nan=0.0).clamp(-OBS_BOUND, OBS_BOUND)
+    def measure(self) -> Measurement:
+        """Velocity: the mean over the last control period; tilt and foot at its end; phase and
+        stroke of the stage's stroke."""
+        return Measurement(self.v, self.tilt, self.phase(), self.s_pos.float(), self.foot)
 
-    def step(self, a: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Simulate one control period for all walkers under actions ``a`` (B, 2) in [-1, 1];
-        return (reward (B,), forward velocity mm/s (B,), terminated (B,), truncated (B,))."""
-        self._actuation(a)
+    def _advance(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Simulate one control period for all walkers; fallen: tilted past STAND_TILT_LIMIT_RAD."""
         st = self.stroke
         st.start_mm.copy_(self.s_pos)
         st.direction.copy_(self.s_dir)
@@ -168,11 +154,5 @@ class FullWalkerBatch:
         self.v = (self.x - x_start) / self.s.control_period_s
         self.tilt = tilt.float()
         self.foot = (foot - self.foot_rest).float()
-        self.steps += 1
-        fwd = self.s.forward * self.v
         ok = torch.isfinite(self.z).all(-1) & torch.isfinite(self.p).all(-1)
-        fallen = ~ok | (self.tilt.abs() > STAND_TILT_LIMIT_RAD)
-        fwd = torch.where(ok, fwd, torch.zeros_like(fwd))
-        reward = fwd - self.s.smoothness_penalty * ((a - self.a_prev) ** 2).sum(-1) - self.s.fall_penalty * fallen.float()
-        self.a_prev = a.clone()
-        return reward, fwd, fallen, self.steps >= self.s.max_steps
+        return self.v, self.tilt.abs() > STAND_TILT_LIMIT_RAD, ok

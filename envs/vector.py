@@ -1,5 +1,6 @@
 """Batched walkers: every sub-env advances in one batched call of the env's model (the full floor
-model, :class:`envs.full_model.FullWalkerBatch`, or the gait map, :class:`envs.walker.WalkerBatch`).
+model, :class:`envs.full_model.FullWalkerBatch`, or the gait map, :class:`envs.map_model.WalkerBatch`;
+both :class:`envs.task.WalkerTask` models).
 
 Two faces over one core:
 
@@ -26,13 +27,8 @@ import torch
 from gymnasium.vector import AutoresetMode, VectorEnv
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
-from envs.walker import (
-    WalkerSettings,
-    clip_actions,
-    make_batch,
-    make_spaces,
-    render_frame,
-)
+from envs.task import WalkerSettings, clip_actions, make_spaces
+from envs.walker import make_batch, render_frame
 from metarobo.errors import ConfigError
 
 __all__ = ["WalkerCore", "WalkerSB3VecEnv", "WalkerVectorEnv"]

@@ -1,6 +1,7 @@
 """``metarobo/Walker-v0``: the metamaterial walker on a floor, steered by its actuator's (f, A).
 
-Two models of its dynamics (``model=``):
+The task (action mapping, observation, reward, termination; :class:`envs.task.WalkerTask`) is
+written once; two models of its dynamics (``model=``) plug into it:
 
 * ``"full"`` (default): the full floor model (metarobo.walker: 11 x 5 blocks, hinges, contact,
   gravity, penalty floor, regularised friction, free strut) simulated over every control period for
@@ -12,7 +13,7 @@ Two models of its dynamics (``model=``):
   per control period and for all sub-envs in one batched torch call, the drive phase
   (phi += 2 pi f dt), the body velocity as a first-order lag towards the map's steady velocity at
   the current (f, A) (v' = v_ss + (v - v_ss) exp(-dt / tau), x += mean v dt), tilt = tilt_mean +
-  tilt_amp sin(phi) and the foot from the map's Fourier series at phi (:class:`WalkerBatch`).
+  tilt_amp sin(phi) and the foot from the map's Fourier series at phi (:class:`envs.map_model.WalkerBatch`).
 
 Action (float32 Box(-1, 1), shape (2,)): a0 -> frequency f = f_min + (a0 + 1)/2 (f_max - f_min) (Hz);
 a1 -> amplitude fraction u = (a1 + 1)/2 and A = A_min + u (A_lim(f) - A_min) (mm), A_lim(f) the
@@ -37,7 +38,6 @@ from __future__ import annotations
 
 import math
 import warnings
-from dataclasses import dataclass
 from pathlib import Path
 from typing import ClassVar
 
@@ -45,71 +45,24 @@ import gymnasium as gym
 import numpy as np
 import torch
 
+from envs.map_model import WalkerBatch
+from envs.task import OBS_BOUND, OBS_DIM, WalkerSettings, clip_actions, make_spaces  # noqa: F401  (re-exported)
 from metarobo.config_keys import load_checked
 from metarobo.errors import ConfigError
 from metarobo.scene import Scene, scene_from_config
-from metarobo.walker import (
-    GaitMap,
-    amplitude_limit_mm,
-    build_gait_map,
-    design_hash,
-    floor_params,
-)
+from metarobo.walker import GaitMap, build_gait_map, design_hash, floor_params
 
-__all__ = ["DEFAULT_CONFIG", "DEFAULT_MAP", "MODELS", "OBS_DIM", "WalkerBatch", "WalkerEnv", "WalkerSettings", "clip_actions", "load_gait_map", "make_batch", "make_spaces", "render_frame", "walker_scene"]
+__all__ = ["DEFAULT_CONFIG", "DEFAULT_MAP", "MODELS", "OBS_DIM", "WalkerBatch", "WalkerEnv", "WalkerSettings", "clip_actions", "load_gait_map", "make_batch",
+           "make_spaces", "render_frame", "walker_scene"]
 
 _ROOT = Path(__file__).resolve().parents[1]
 #: the walker design the env uses by default (the path-optimised design on the floor)
 DEFAULT_CONFIG = _ROOT / "experiments" / "walker_floor.yaml"
 #: the shipped gait map of DEFAULT_CONFIG with the default floor
 DEFAULT_MAP = Path(__file__).resolve().parent / "data" / "walker_gait_map.npz"
-OBS_DIM = 9
-#: observations are clipped to +-OBS_BOUND (a walker 1000 units out has long been terminated)
-OBS_BOUND = 1000.0
 #: grid of the gait map built for a new design or floor: frequencies (Hz) and amplitude fractions
 MAP_FREQUENCIES_HZ = np.arange(6.0, 30.01, 3.0)
 MAP_AMP_FRACTIONS = np.linspace(0.0, 1.0, 5)
-
-
-@dataclass(frozen=True)
-class WalkerSettings:
-    """Env parameters: control period (s), episode length (s), forward direction (-1 left, +1
-    right), reward weights (mm/s), action ranges (Hz, mm) and the stage's moving mass (g)."""
-
-    control_period_s: float = 0.02
-    episode_time_s: float = 5.0
-    forward: float = 1.0
-    smoothness_penalty: float = 1.0
-    fall_penalty: float = 100.0
-    frequency_range_hz: tuple[float, float] = (6.0, 30.0)
-    amplitude_min_mm: float = 0.2
-    amplitude_cap_mm: float = 3.0
-    moving_mass_g: float = 40.0
-
-    def __post_init__(self) -> None:
-        if not self.control_period_s > 0:
-            raise ConfigError(f"control_period_s must be positive, got {self.control_period_s}")
-        if not self.episode_time_s >= self.control_period_s:
-            raise ConfigError(f"episode_time_s ({self.episode_time_s}) must cover at least one control period ({self.control_period_s})")
-        if self.forward not in (-1.0, 1.0):
-            raise ConfigError(f"forward must be -1 (walk left) or +1 (walk right), got {self.forward}")
-        lo, hi = self.frequency_range_hz
-        if not 0 < lo < hi:
-            raise ConfigError(f"frequency_range_hz must be 0 < low < high, got {self.frequency_range_hz}")
-
-    @property
-    def max_steps(self) -> int:
-        return round(self.episode_time_s / self.control_period_s)
-
-    def actuation(self, a: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Frequency f (Hz), amplitude fraction u and amplitude A (mm) of actions ``a`` (B, 2) in
-        [-1, 1]: f over ``frequency_range_hz``, A = A_min + u (A_lim(f) - A_min) inside the stage's
-        envelope for the moving mass."""
-        lo, hi = self.frequency_range_hz
-        f = lo + 0.5 * (a[:, 0] + 1) * (hi - lo)
-        u = 0.5 * (a[:, 1] + 1)
-        a_lim = amplitude_limit_mm(f, self.moving_mass_g, self.amplitude_cap_mm)
-        return f, u, self.amplitude_min_mm + u * (a_lim - self.amplitude_min_mm)
 
 
 def walker_scene(config: str | Path | None = None) -> Scene:
@@ -169,104 +122,6 @@ def _check_covers(gmap: GaitMap, settings: WalkerSettings) -> None:
     lo, hi = settings.frequency_range_hz
     if lo < gmap.frequency_hz[0] - 1e-9 or hi > gmap.frequency_hz[-1] + 1e-9:
         raise ConfigError(f"frequency_range_hz {settings.frequency_range_hz} is outside the gait map's {gmap.frequency_hz[0]:g}..{gmap.frequency_hz[-1]:g} Hz")
-
-
-class WalkerBatch:
-    """Batched reduced-model state of B walkers (torch float32, CPU): one call steps all of them."""
-
-    def __init__(self, gmap: GaitMap, settings: WalkerSettings, n: int) -> None:
-        self.s, self.n = settings, n
-        f, u = gmap.frequency_hz, gmap.amp_fraction
-        if np.any(np.abs(np.diff(f) - (f[1] - f[0])) > 1e-9) or np.any(np.abs(np.diff(u) - (u[1] - u[0])) > 1e-9):
-            raise ConfigError("the gait map needs uniform frequency and amplitude grids")
-        self.f0, self.df, self.u0, self.du = float(f[0]), float(f[1] - f[0]), float(u[0]), float(u[1] - u[0])
-        self.nf, self.nu = len(f), len(u)
-        n_coef = gmap.foot.shape[-1]
-        self.n_harm = (n_coef - 1) // 2
-        foot = gmap.foot.copy()
-        foot[..., 0] -= gmap.foot[..., 0].mean((0, 1))  # the foot's mean offset from the body, removed from the observation
-        chans = [gmap.velocity_mm_s[..., None], gmap.tilt_mean_rad[..., None], gmap.tilt_amp_rad[..., None],
-                 gmap.fallen[..., None].astype(float), foot.reshape(self.nf, self.nu, -1)]
-        self.table = torch.tensor(np.concatenate(chans, -1), dtype=torch.float32)
-        self.tau = max(float(gmap.tau_s), 1e-6)
-        self.decay = math.exp(-settings.control_period_s / self.tau)
-        self.mean_gain = self.tau / settings.control_period_s * (1 - self.decay)
-        self.harm = torch.arange(1, self.n_harm + 1, dtype=torch.float32)
-        self.x = torch.zeros(n)
-        self.v = torch.zeros(n)
-        self.phase = torch.zeros(n)
-        self.a_prev = torch.zeros(n, 2)
-        self.steps = torch.zeros(n, dtype=torch.int64)
-        self.lut = self._sample(torch.zeros(n), torch.zeros(n))
-        self.f_hz, self.amp_mm, self.u = torch.zeros(n), torch.zeros(n), torch.zeros(n)
-
-    # --- map lookup
-    def _sample(self, f: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
-        """Bilinear interpolation of the map channels at (f Hz, u) (B,) -> (B, C)."""
-        fi = ((f - self.f0) / self.df).clamp(0, self.nf - 1 - 1e-4)
-        ui = ((u - self.u0) / self.du).clamp(0, self.nu - 1 - 1e-4)
-        i, j = fi.floor().long(), ui.floor().long()
-        wf, wu = (fi - i).unsqueeze(-1), (ui - j).unsqueeze(-1)
-        t = self.table
-        return (t[i, j] * (1 - wf) + t[i + 1, j] * wf) * (1 - wu) + (t[i, j + 1] * (1 - wf) + t[i + 1, j + 1] * wf) * wu
-
-    def _actuation(self, a: torch.Tensor) -> None:
-        self.f_hz, self.u, self.amp_mm = self.s.actuation(a)
-
-    # --- state
-    def reset(self, idx: torch.Tensor, phase: torch.Tensor, action: torch.Tensor) -> None:
-        """Reset walkers ``idx`` at rest with drive phase ``phase`` (rad) and actuation ``action``."""
-        self.x[idx], self.v[idx], self.phase[idx], self.steps[idx] = 0.0, 0.0, phase, 0
-        self.a_prev[idx] = action
-        a = self.a_prev.clone()
-        self._actuation(a)
-        self.lut = self._sample(self.f_hz, self.u)
-
-    def observe(self) -> torch.Tensor:
-        lut, ph = self.lut, self.phase
-        tilt = lut[:, 1] + lut[:, 2] * torch.sin(ph)
-        tri = 1 - 4 * torch.abs(torch.remainder(ph / (2 * math.pi) + 0.25, 1.0) - 0.5)
-        k = ph.unsqueeze(-1) * self.harm
-        basis = torch.cat([torch.ones_like(ph).unsqueeze(-1), torch.cos(k), torch.sin(k)], -1)  # (B, 2K+1)
-        foot = (lut[:, 4:].reshape(-1, 2, basis.shape[-1]) * basis.unsqueeze(1)).sum(-1)
-        obs = torch.stack([
-            self.s.forward * self.v / 10.0, tilt / 0.01, torch.sin(ph), torch.cos(ph), self.amp_mm * tri / self.s.amplitude_cap_mm,
-            self.a_prev[:, 0], self.a_prev[:, 1], foot[:, 0], foot[:, 1],
-        ], -1)
-        return torch.nan_to_num(obs, nan=0.0).clamp(-OBS_BOUND, OBS_BOUND)
-
-    def step(self, a: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Advance all walkers one control period under actions ``a`` (B, 2) in [-1, 1]; return
-        (reward (B,), forward velocity mm/s (B,), terminated (B,), truncated (B,))."""
-        self._actuation(a)
-        self.lut = self._sample(self.f_hz, self.u)
-        v_ss = self.lut[:, 0]
-        v_mean = v_ss + (self.v - v_ss) * self.mean_gain
-        self.v = v_ss + (self.v - v_ss) * self.decay
-        dt = self.s.control_period_s
-        self.x = self.x + v_mean * dt
-        self.phase = torch.remainder(self.phase + 2 * math.pi * self.f_hz * dt, 2 * math.pi)
-        self.steps += 1
-        fwd = self.s.forward * v_mean
-        fallen = (self.lut[:, 3] > 0.5) | ~torch.isfinite(self.x) | ~torch.isfinite(self.v)
-        reward = fwd - self.s.smoothness_penalty * ((a - self.a_prev) ** 2).sum(-1) - self.s.fall_penalty * fallen.float()
-        self.a_prev = a.clone()
-        return reward, fwd, fallen, self.steps >= self.s.max_steps
-
-
-def clip_actions(actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Clip actions to [-1, 1] (non-finite entries become 0); return them (float32) and the number
-    of entries changed per row."""
-    a = np.asarray(actions, dtype=np.float64)
-    bad = ~np.isfinite(a)
-    clipped = np.clip(np.where(bad, 0.0, a), -1.0, 1.0)
-    changed = (bad | (clipped != a)).reshape(a.shape[0] if a.ndim > 1 else 1, -1).sum(-1)
-    return clipped.astype(np.float32), changed
-
-
-def make_spaces() -> tuple[gym.spaces.Box, gym.spaces.Box]:
-    """(observation space, action space) of one walker."""
-    return (gym.spaces.Box(-OBS_BOUND, OBS_BOUND, (OBS_DIM,), np.float32), gym.spaces.Box(-1.0, 1.0, (2,), np.float32))
 
 
 class WalkerEnv(gym.Env):

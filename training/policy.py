@@ -168,7 +168,7 @@ def train_policy(cfg: PolicyConfig, out: Path, progress: bool = True) -> dict:
 
 def episode_steps(env_opts: dict) -> int:
     """Control periods per episode of the env options ``env_opts`` (their WalkerSettings fields)."""
-    from envs.walker import WalkerSettings
+    from envs.task import WalkerSettings
 
     names = {f.name for f in dataclasses.fields(WalkerSettings)}
     return WalkerSettings(**{k: v for k, v in env_opts.items() if k in names}).max_steps
