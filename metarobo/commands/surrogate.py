@@ -50,7 +50,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run_generate(args: argparse.Namespace) -> int:
     from metarobo.outputs import prepare_out_dir
-    from training.dataset import MANIFEST, generate, load_experiment, parse_shard
+    from metarobo.surrogate import load_experiment
+    from training.dataset import MANIFEST, generate, parse_shard
 
     exp = load_experiment(args.config)
     shard = parse_shard(args.shard)
@@ -65,7 +66,7 @@ def run_generate(args: argparse.Namespace) -> int:
 
 def run_train(args: argparse.Namespace) -> int:
     from metarobo.outputs import prepare_out_dir, write_json
-    from training.dataset import load_experiment
+    from metarobo.surrogate import load_experiment
     from training.surrogate import TrainSettings, export_weights, train
 
     exp = load_experiment(args.config)
@@ -80,7 +81,7 @@ def run_train(args: argparse.Namespace) -> int:
     if trainer.is_global_zero:
         metrics = {k: float(v) for k, v in trainer.callback_metrics.items()}
         best = trainer.checkpoint_callback.best_model_path
-        from training.surrogate import load_surrogate
+        from metarobo.surrogate import load_surrogate
 
         export_weights(load_surrogate(best) if best else module, out / "surrogate.ckpt")
         write_json(out / "train.json", {"epochs": trainer.current_epoch, "best_checkpoint": best, "metrics": metrics,
@@ -92,8 +93,7 @@ def run_train(args: argparse.Namespace) -> int:
 
 def run_eval(args: argparse.Namespace) -> int:
     from metarobo.outputs import prepare_out_dir
-    from training.dataset import load_experiment
-    from training.surrogate import load_surrogate
+    from metarobo.surrogate import load_experiment, load_surrogate
     from training.surrogate_eval import evaluate
 
     provenance = load_surrogate(args.checkpoint).hparams.provenance or {}
