@@ -17,7 +17,9 @@ from metarobo.overlap import MAX_OVERLAP_MM, block_overlap
 from metarobo.paths import COSTS, PhaseSamples, Target, periodicity, simulate_phases
 from metarobo.scene import Scene
 
-__all__ = ["DEFAULT_ERROR_FACTORS", "PERTURBATION_MODES", "RobustnessResult", "SweepResult", "fa_sweep", "failed_elements", "perturb", "robustness", "sweep_factors"]
+__all__ = ["DEFAULT_ERROR_FACTORS", "PERTURBATION_MODES", "RobustnessResult", "SweepResult", "drive_frequencies_hz", "fa_sweep", "failed_elements",
+           "modes_summary", "perturb", "robustness",
+           "sweep_factors"]
 
 PERTURBATION_MODES = ("thesis", "block")
 #: error factors e_f of :func:`robustness` by default (the thesis's Fig. 5 D range)
@@ -66,7 +68,7 @@ def failed_elements(scene: Scene, q: torch.Tensor, max_overlap_mm: float | None 
         v1, v2 = void_angles_ref(scene.design.corners.to(q), h)  # (H,) or (B, H)
         dth = q[:, :, h[:, 0], 2] - q[:, :, h[:, 2], 2]  # (B, n_t, H)
         lowest = torch.minimum(*void_angles(v1.unsqueeze(-2), v2.unsqueeze(-2), dth))
-        bad |= (lowest < math.radians(contact.min_angle_deg)).flatten(1).any(1)
+        bad |= (lowest < math.radians(contact.min_angle_deg)).flatten(1).any(1)  # type: ignore[attr-defined]  # the contact effect
     ok = (~bad).nonzero().squeeze(-1)
     if ok.numel() and max_overlap_mm is not None:
         corners = scene.design.corners
@@ -182,7 +184,7 @@ def robustness(
     target: Target,
     frequency_hz: float,
     amplitude_mm: float,
-    error_factors: np.ndarray | list[float] = DEFAULT_ERROR_FACTORS,
+    error_factors: np.ndarray | list[float] | tuple[float, ...] = DEFAULT_ERROR_FACTORS,
     n_seeds: int = 5,
     mode: str = "thesis",
     seed: int = 0,
@@ -216,3 +218,32 @@ def robustness(
         ex_c.append(corners[keep[first]].numpy() if first is not None else None)
         ex_p.append(ph.last[first].to(torch.float64).numpy() if first is not None else None)
     return RobustnessResult(np.asarray(error_factors, dtype=float), mode, costs, bad, ex_c, ex_p, time.perf_counter() - start)
+
+
+# ---------------------------------------------------------------------------- natural frequencies
+def drive_frequencies_hz(scene) -> list[float]:
+    """Frequencies (Hz) of the scene's periodic drive and strut signals, in config order."""
+    out = []
+    for actuator in (*scene.drives, *scene.struts):
+        f = getattr(actuator.signal, "frequency_hz", None)
+        if f is not None:
+            out.append(float(f))
+    return out
+
+
+def modes_summary(scene: Scene, n_modes: int = 6) -> dict:
+    """The ``n_modes`` lowest natural frequencies (Hz) of a scene with its clamps and drives held,
+    how many of them are rigid-body modes (0 Hz), its drive frequencies (Hz) and their ratio to
+    the first elastic mode."""
+    from metarobo.system import System
+
+    hz = System(scene).natural_frequencies_hz(n_modes)[0].tolist()
+    drives = drive_frequencies_hz(scene)
+    elastic = [f for f in hz if f > 1e-6 * max(hz[-1], 1.0)]
+    return {
+        "natural_frequencies_hz": hz,
+        "n_rigid_body_modes": len(hz) - len(elastic),
+        "drive_frequencies_hz": drives,
+        "drive_over_first_elastic": [d / elastic[0] for d in drives] if elastic else [],
+        "n_blocks": scene.design.n_blocks,
+    }

@@ -7,6 +7,8 @@ module is imported):
 * no module outside the CLI imports :mod:`metarobo.cli` or :mod:`metarobo.commands`;
 * the CLI imports ``training`` and ``envs`` only inside a verb's function (lazily), so
   ``metarobo --help`` and the verbs that do not need them never load them;
+* inside the library, a module-level import never points to a higher layer of :data:`LAYERS`
+  (foundation < physics < studies < CLI); every module is placed in one;
 * the module-level imports inside ``metarobo`` form no cycle. Imports inside a function body
   ("lazy" imports, which run when the function is called) are allowed to point back up and are not
   edges of this graph; neither are imports under ``if TYPE_CHECKING:``.
@@ -26,6 +28,19 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 APPLICATIONS = ("training", "envs")
 CLI = ("metarobo.cli", "metarobo.commands")
+#: the layers of the library, lowest first: a module belongs to the entry with its longest prefix
+#: (``metarobo`` itself only by its exact name). metarobo.native is the native backend package of
+#: the architecture issue (fused, adjoint, csrc, effects move there).
+LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
+    ("foundation", ("metarobo", "metarobo.errors", "metarobo.outputs", "metarobo.config_keys", "metarobo.geometry", "metarobo.kinematics",
+                    "metarobo.signals", "metarobo.actuation", "metarobo.dofs", "metarobo.overlap", "metarobo.fused")),
+    ("physics", ("metarobo.effects", "metarobo.native", "metarobo.adjoint", "metarobo.scene", "metarobo.system", "metarobo.integrate",
+                 "metarobo.simulate")),
+    ("studies", ("metarobo.paths", "metarobo.optimize", "metarobo.optimize_outputs", "metarobo.search", "metarobo.studies", "metarobo.walker",
+                 "metarobo.multigait", "metarobo.multigait_report", "metarobo.surrogate", "metarobo.hardware", "metarobo.calibrate", "metarobo.tracking",
+                 "metarobo.synthetic_video", "metarobo.fabricate", "metarobo.plot", "metarobo.render", "metarobo.bench", "metarobo.simulation_outputs")),
+    ("cli", CLI),
+)
 
 
 @dataclass(frozen=True)
@@ -110,6 +125,32 @@ def layering_violations(imports: list[Import]) -> list[str]:
     return bad
 
 
+def layer_of(module: str, layers=LAYERS) -> int | None:
+    """Index of ``module``'s layer (longest matching prefix), None when it is in none."""
+    best, depth = None, -1
+    for k, (_, prefixes) in enumerate(layers):
+        for p in prefixes:
+            exact_only = "." not in p
+            if (module == p or (not exact_only and module.startswith(p + "."))) and len(p) > depth:
+                best, depth = k, len(p)
+    return best
+
+
+def layer_violations(graph: dict[str, set[str]], layers=LAYERS) -> list[str]:
+    """Module-level imports that point to a higher layer, and modules placed in no layer."""
+    bad = []
+    for a in sorted(graph):
+        la = layer_of(a, layers)
+        if la is None:
+            bad.append(f"{a} is in no layer: add it to LAYERS in tests/test_layering.py (and to docs/architecture.md)")
+            continue
+        for b in sorted(graph[a]):
+            lb = layer_of(b, layers)
+            if lb is not None and lb > la:
+                bad.append(f"{a} ({layers[la][0]}) imports {b} ({layers[lb][0]}) at module level: a lower layer never imports a higher one")
+    return bad
+
+
 def module_graph(imports: list[Import], package: str = "metarobo") -> dict[str, set[str]]:
     """Module-level (non-lazy) import edges between modules of ``package``."""
     graph: dict[str, set[str]] = {}
@@ -169,6 +210,10 @@ def test_no_import_cycle_inside_metarobo():
     assert find_cycles(module_graph(package_imports(ROOT))) == []
 
 
+def test_library_layers_point_down():
+    assert layer_violations(module_graph(package_imports(ROOT))) == []
+
+
 def test_applications_import_the_library_and_not_the_cli():
     """training/ and envs/ sit on the library; neither reaches into the CLI."""
     for app in APPLICATIONS:
@@ -218,6 +263,16 @@ def test_checker_catches_real_violations(tmp_path):
     graph = module_graph(imports)
     assert graph["metarobo.scene"] == {"metarobo.geometry", "metarobo.optimize"}  # 'from . import optimize' resolved to the module
     assert find_cycles(graph) == [["metarobo.optimize", "metarobo.scene"]]
+
+
+def test_layer_check_on_a_synthetic_graph():
+    layers = (("low", ("metarobo", "metarobo.geometry")), ("high", ("metarobo.optimize",)))
+    assert layer_of("metarobo", layers) == 0 and layer_of("metarobo.optimize.sub", layers) == 1
+    assert layer_of("metarobo.other", layers) is None  # 'metarobo' covers only the package itself
+    graph = {"metarobo.geometry": {"metarobo.optimize"}, "metarobo.optimize": {"metarobo.geometry"}, "metarobo.new": set()}
+    bad = layer_violations(graph, layers)
+    assert bad[0].startswith("metarobo.geometry (low) imports metarobo.optimize (high)")
+    assert bad[1].startswith("metarobo.new is in no layer") and len(bad) == 2
 
 
 def test_lazy_imports_do_not_close_cycles(tmp_path):

@@ -18,37 +18,17 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-def drive_frequencies_hz(scene) -> list[float]:
-    """Frequencies (Hz) of the scene's periodic drive and strut signals, in config order."""
-    out = []
-    for actuator in (*scene.drives, *scene.struts):
-        f = getattr(actuator.signal, "frequency_hz", None)
-        if f is not None:
-            out.append(float(f))
-    return out
-
-
 def run(args: argparse.Namespace) -> int:
-    from metarobo.errors import ConfigError
     from metarobo.config_keys import load_checked
+    from metarobo.errors import ConfigError
     from metarobo.scene import scene_from_config
-    from metarobo.system import System
+    from metarobo.studies import modes_summary
 
     if args.n_modes < 1:
         raise ConfigError(f"--n-modes must be at least 1, got {args.n_modes}")
     scene = scene_from_config(load_checked(args.config, "experiment"))
-    system = System(scene)
-    hz = system.natural_frequencies_hz(args.n_modes)[0].tolist()
-    drives = drive_frequencies_hz(scene)
-    elastic = [f for f in hz if f > 1e-6 * max(hz[-1], 1.0)]
-    result = {
-        "config": str(args.config),
-        "natural_frequencies_hz": hz,
-        "n_rigid_body_modes": len(hz) - len(elastic),
-        "drive_frequencies_hz": drives,
-        "drive_over_first_elastic": [d / elastic[0] for d in drives] if elastic else [],
-        "n_blocks": scene.design.n_blocks,
-    }
+    result = {"config": str(args.config), **modes_summary(scene, args.n_modes)}
+    hz, drives = result["natural_frequencies_hz"], result["drive_frequencies_hz"]
     if args.json:
         print(json.dumps(result))
         return 0
