@@ -79,7 +79,8 @@ def reduced_model_error(frequencies_hz=(10.5, 16.5, 22.5), amp_fractions=(0.375,
     k = np.arange(1, (gmap.foot.shape[-1] - 1) // 2 + 1)
     basis = np.concatenate([np.ones((24, 1)), np.cos(phase[:, None] * k), np.sin(phase[:, None] * k)], 1)  # (24, 2K+1)
     foot_full = np.einsum("pc,bdc->bpd", basis, full.foot.reshape(-1, 2, basis.shape[1]))
-    foot_map = np.einsum("pc,bdc->bpd", basis, lut[:, 4:].reshape(-1, 2, basis.shape[1]) + gmap.foot[..., 0].mean((0, 1))[None, :, None] * (np.arange(basis.shape[1]) == 0))
+    foot_map = np.einsum("pc,bdc->bpd", basis,
+                         lut[:, 4:].reshape(-1, 2, basis.shape[1]) + gmap.foot[..., 0].mean((0, 1))[None, :, None] * (np.arange(basis.shape[1]) == 0))
     v_full, v_map = full.velocity_mm_s.reshape(-1), lut[:, 0]
     return {
         "frequency_hz": f.tolist(), "amp_fraction": u.tolist(), "amplitude_mm": full.amplitude_mm.reshape(-1).tolist(),

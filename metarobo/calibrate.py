@@ -236,7 +236,8 @@ def _newton(energy: Callable[[torch.Tensor], torch.Tensor], x: torch.Tensor, tol
                     break
                 alpha = torch.where(worse[:, None], 0.5 * alpha, alpha)
             x = x + alpha * step
-    raise ConfigError(f"static equilibrium not found in {max_iter} Newton steps (residual force {float(g.detach().abs().max()):.3g} N): the displacement is too large for a stable state")
+    raise ConfigError(f"static equilibrium not found in {max_iter} Newton steps (residual force {float(g.detach().abs().max()):.3g} N):"
+                      " the displacement is too large for a stable state")
 
 
 def fit_static(

@@ -13,6 +13,7 @@ import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
+from types import FrameType
 
 
 def command_modules() -> list[str]:
@@ -39,7 +40,7 @@ def _noting_ctrl_c() -> Iterator[threading.Event]:
     (ignored, or another handler) or off the main thread."""
     seen = threading.Event()
 
-    def handler(signum: int, frame: object) -> None:
+    def handler(signum: int, frame: FrameType | None) -> None:
         seen.set()
         signal.default_int_handler(signum, frame)
 

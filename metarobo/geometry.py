@@ -206,8 +206,8 @@ def rotating_squares(
     if not (0 <= abs(alpha) < math.pi / 4):
         raise DesignError(f"rotating-squares angle must be within (-45, 45) degrees, got {angle_deg}")
     h = (spacing - hinge_ratio * spacing) / (2 * math.cos(alpha))
-    ii, jj = np.meshgrid(np.arange(n_cols), np.arange(n_rows))  # (rows, cols)
-    ii, jj = ii.ravel(), jj.ravel()
+    grid_i, grid_j = np.meshgrid(np.arange(n_cols), np.arange(n_rows))  # (rows, cols)
+    ii, jj = grid_i.ravel(), grid_j.ravel()
     rot = np.where((ii + jj) % 2 == 0, -alpha, alpha)
     base = np.array([0.0, 0.5, 1.0, 1.5]) * np.pi
     ang = base[None, :] + rot[:, None]

@@ -36,6 +36,7 @@ from metarobo.geometry import (
     _neighbour_pairs,
     convex_separation,
 )
+from metarobo.overlap import MAX_OVERLAP_MM
 from metarobo.paths import (
     COSTS,
     PhaseSamples,
@@ -45,7 +46,6 @@ from metarobo.paths import (
     target_from_config,
 )
 from metarobo.scene import Scene
-from metarobo.overlap import MAX_OVERLAP_MM
 from metarobo.signals import RaisedCosine, Sine
 from metarobo.simulate import stable_step
 from metarobo.system import System
@@ -490,14 +490,16 @@ class PathProblem:
             if name.startswith("actuator"):
                 continue
             if value > tol:
-                raise ConfigError(f"constraint {name} is violated by the start design ({self._explain(name)}); relax optimizer.constraints or change the design")
+                raise ConfigError(f"constraint {name} is violated by the start design ({self._explain(name)});"
+                                  " relax optimizer.constraints or change the design")
         if self.opt.constraints.actuator:
             corner = self.lower.copy()
             corner[: self.n_geom] = 0.0
             ga, _ = self.constraints(corner, gradient=False)
             for name, value in zip(self.constraint_names, ga):
                 if name.startswith("actuator") and value > tol:
-                    raise ConfigError(f"constraint {name} cannot be met anywhere in the f-A bounds ({self._explain(name, corner)}); lower the bounds or raise the limit")
+                    raise ConfigError(f"constraint {name} cannot be met anywhere in the f-A bounds ({self._explain(name, corner)});"
+                                      " lower the bounds or raise the limit")
 
     def _explain(self, name: str, x: np.ndarray | None = None) -> str:
         m = self.measures(self.x0 if x is None else x)
@@ -782,7 +784,8 @@ def conditions_from_config(cfg: dict) -> list[Condition]:
         out = []
         for i, c in enumerate(cfg["conditions"]):
             try:
-                out.append(Condition(float(c["frequency_hz"]), float(c["amplitude_mm"]), target_from_config(c.get("target", cfg.get("target", {})), base_dir), float(c.get("weight", 1.0))))
+                target = target_from_config(c.get("target", cfg.get("target", {})), base_dir)
+                out.append(Condition(float(c["frequency_hz"]), float(c["amplitude_mm"]), target, float(c.get("weight", 1.0))))
             except KeyError as exc:
                 raise ConfigError(f"conditions[{i}]: missing key {exc}") from exc
         return out

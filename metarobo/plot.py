@@ -12,14 +12,15 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.collections import PolyCollection
 
-__all__ = ["animate", "deformed_corners", "family_label", "plot_design_path", "plot_floor_study", "plot_geometry", "plot_history", "plot_robustness", "plot_scan", "plot_sweep",
-           "plot_trajectory"]
+__all__ = ["animate", "deformed_corners", "family_label", "plot_design_path", "plot_floor_study", "plot_geometry", "plot_history", "plot_robustness",
+           "plot_scan", "plot_sweep", "plot_trajectory"]
 
 _INITIAL, _FINAL, _PATH, _TARGET = "#1f77b4", "#2ca02c", "#1f4fb4", "k"
 
 
 def _blocks(ax, corners: np.ndarray, color: str, alpha: float = 0.35, outline: bool = False) -> None:
-    kw = {"facecolors": "none", "edgecolors": color, "linewidths": 0.8} if outline else {"facecolors": color, "edgecolors": color, "alpha": alpha, "linewidths": 0.5}
+    kw = ({"facecolors": "none", "edgecolors": color, "linewidths": 0.8} if outline
+          else {"facecolors": color, "edgecolors": color, "alpha": alpha, "linewidths": 0.5})
     ax.add_collection(PolyCollection(list(corners), **kw))
 
 
@@ -259,7 +260,8 @@ def deformed_corners(corners: np.ndarray, q: np.ndarray) -> np.ndarray:
 
 def _magnification(corners: np.ndarray, displacement: np.ndarray, visible: float = 0.15) -> float:
     """Factor (>= 1) that makes the largest ``displacement`` (..., 2) mm ``visible`` x the block size."""
-    size = float(np.sqrt(np.abs(0.5 * (corners[..., 0] * np.roll(corners[..., 1], -1, -1) - np.roll(corners[..., 0], -1, -1) * corners[..., 1]).sum(-1))).mean())
+    x, y = corners[..., 0], corners[..., 1]
+    size = float(np.sqrt(np.abs(0.5 * (x * np.roll(y, -1, -1) - np.roll(x, -1, -1) * y).sum(-1))).mean())
     peak = float(np.abs(displacement).max()) if displacement.size else 0.0
     return max(1.0, visible * size / peak) if peak > 0 else 1.0
 

@@ -187,7 +187,8 @@ def _stiffness(preset: Any) -> tuple[float, float, float]:
         if not (math.isfinite(v) and v > 0):
             raise ConfigError(f"material.stiffness.{key} must be a positive finite number ({unit}), got {v}")
         values.append(v)
-    return tuple(values)
+    k_stretch, k_shear, k_rot = values
+    return k_stretch, k_shear, k_rot
 
 
 def _effects_from_config(cfg: dict) -> list[Effect]:
@@ -226,7 +227,8 @@ def scene_from_config(cfg: dict, design: Design | None = None) -> Scene:
                 )
             )
         struts = [
-            Strut(blk(s["block_a"]), blk(s["block_b"]), make_signal(s.get("signal", {})), bool(s.get("pinned_midpoint", False)), float(s.get("actuator_mass", 0.0)))
+            Strut(blk(s["block_a"]), blk(s["block_b"]), make_signal(s.get("signal", {})), bool(s.get("pinned_midpoint", False)),
+                  float(s.get("actuator_mass", 0.0)))
             for s in cfg.get("struts", [])
         ]
     except (KeyError, ValueError) as exc:

@@ -116,7 +116,8 @@ class Tracks:
             "mm_per_px": self.mm_per_px,
             "scale_source": self.scale_source,
             "markers": {
-                n: {"n_lost_frames": len(lost[n]), "lost_frames": lost[n], "median_size_px": float(np.nanmedian(self.size_px[:, k])) if np.isfinite(self.size_px[:, k]).any() else None}
+                n: {"n_lost_frames": len(lost[n]), "lost_frames": lost[n],
+                    "median_size_px": float(np.nanmedian(self.size_px[:, k])) if np.isfinite(self.size_px[:, k]).any() else None}
                 for k, n in enumerate(self.names)
             },
             **self.info,

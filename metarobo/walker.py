@@ -19,6 +19,7 @@ import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -184,7 +185,9 @@ def amplitude_limit_mm(frequency_hz, moving_mass_g: float, amplitude_cap_mm: flo
     f = frequency_hz if isinstance(frequency_hz, torch.Tensor) else np.asarray(frequency_hz, dtype=float)
     cap = min(amplitude_cap_mm, limits.half_travel_mm)
     lim = (limits.max_speed_mm_s / (2 * math.pi * f)).clip(max=cap)
-    return lim.clip(max=accel / corner / (f * f)) if isinstance(f, np.ndarray) else torch.minimum(lim, accel / corner / (f * f))
+    if isinstance(f, np.ndarray):
+        return lim.clip(max=accel / corner / (f * f))
+    return torch.minimum(torch.as_tensor(lim), accel / corner / (f * f))
 
 
 # ---------------------------------------------------------------------------- standing check
@@ -230,7 +233,7 @@ class GaitMap:
 
     def save(self, path: str | Path) -> None:
         arrays = {k: v for k, v in vars(self).items() if isinstance(v, np.ndarray)}
-        np.savez_compressed(path, tau_s=np.asarray(self.tau_s), meta=np.asarray(json.dumps(self.meta)), **arrays)
+        np.savez_compressed(path, tau_s=np.asarray(self.tau_s), meta=np.asarray(json.dumps(self.meta)), **arrays)  # type: ignore[arg-type]  # numpy stub
 
     @classmethod
     def load(cls, path: str | Path) -> GaitMap:
@@ -332,7 +335,7 @@ def floor_study(scene: Scene, target: Target, frequency_hz: float, amplitude_mm:
     velocity over the last ``n_cycles`` periods on the floor (mm/s), and the deepest penetration
     of two blocks in each run (mm; beyond ``max_overlap_mm`` a run is refused, None only reports).
     Returns plain arrays/floats."""
-    kw = {"cfl": 1.0, "dtype": torch.float32, "energy": False, "max_energy_error": None, "max_overlap_mm": max_overlap_mm}
+    kw: dict[str, Any] = {"cfl": 1.0, "dtype": torch.float32, "energy": False, "max_energy_error": None, "max_overlap_mm": max_overlap_mm}
     n = target.n_points
     out: dict = {"frequency_hz": frequency_hz, "amplitude_mm": amplitude_mm, "n_periods": n_periods}
     for name, sc in (("free", free_scene(scene)), ("floor", floor_scene(scene, floor))):

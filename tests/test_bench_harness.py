@@ -105,7 +105,8 @@ def test_shipped_reference_is_used_only_while_its_check_still_reproduces(tiny, t
 
 def test_cli_accuracy_end_to_end_and_refuses_a_full_folder(tiny, tmp_path, capsys):
     out = tmp_path / "acc"
-    argv = ["bench", "accuracy", "--config", str(tiny), "--out", str(out), "--quick", "--t-end", "0.0008", "--n-out", "3", "--solvers", "verlet", "--in-process"]
+    argv = ["bench", "accuracy", "--config", str(tiny), "--out", str(out), "--quick", "--t-end", "0.0008", "--n-out", "3", "--solvers", "verlet",
+            "--in-process"]
     assert main(argv) == 0
     rows = _read(out / "work_precision.csv")
     assert {r["dtype"] for r in rows} == {"float64", "float32"} and any(r["note"] == "default" for r in rows)

@@ -30,7 +30,8 @@ def _cost(corners, f, a, k_shear, solver="verlet", adjoint=False, dt=None, t_end
 
 def _params():
     base = small_scene(n_cols=3, n_rows=2)
-    return [base.design.corners.clone(), torch.tensor(40.0, dtype=torch.float64), torch.tensor(2.0, dtype=torch.float64), torch.tensor(3.683, dtype=torch.float64)]
+    f64 = torch.float64
+    return [base.design.corners.clone(), torch.tensor(40.0, dtype=f64), torch.tensor(2.0, dtype=f64), torch.tensor(3.683, dtype=f64)]
 
 
 def _fd(fun, params, which, index, h):

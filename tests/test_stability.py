@@ -34,7 +34,8 @@ def test_slender_blocks_aspect_1_to_20():
     blk = torch.tensor([[10.0, 0.0], [0.0, 0.5], [-10.0, 0.0], [0.0, -0.5]], dtype=torch.float64)
     corners = torch.stack([blk, blk + torch.tensor([21.0, 0.0], dtype=torch.float64)])
     d = Design(corners, 2, 1).validate()
-    sc = Scene(d, (Hinges(), GroundDamping(), Contact()), clamps=(Clamp(0),), drives=(PrescribedMotion(1, Sine(30.0, 0.5), direction_deg=90, lateral="free"),), endeffector=None)
+    drive = PrescribedMotion(1, Sine(30.0, 0.5), direction_deg=90, lateral="free")
+    sc = Scene(d, (Hinges(), GroundDamping(), Contact()), clamps=(Clamp(0),), drives=(drive,), endeffector=None)
     tr = simulate(sc, 0.02, n_out=10)
     _ok(tr)
     assert tr.diagnostics["omega_max_rad_s"] > 0

@@ -221,7 +221,8 @@ def _simulate_robust(scene: Scene, sb: SampleBatch, exp: Experiment, dt: float, 
     amps = torch.as_tensor(sb.amplitude_mm, dtype=torch.float64)
     with torch.no_grad():
         try:
-            return simulate_batch(scene, corners, sb.frequency_hz, amps, d.n_points, d.n_periods, dt, compile=compile, dtype=dt_type).numpy(), np.ones(len(amps), bool)
+            paths = simulate_batch(scene, corners, sb.frequency_hz, amps, d.n_points, d.n_periods, dt, compile=compile, dtype=dt_type)
+            return paths.numpy(), np.ones(len(amps), bool)
         except SimulationError:
             out = np.full((len(amps), 2, d.n_points, 2), np.nan)
             valid = np.zeros(len(amps), bool)

@@ -201,7 +201,8 @@ def _episode_velocities(act, n_episodes: int, env_opts: dict, seed: int, bar: tq
     return x[:, -1] / t[-1], t, x, fell
 
 
-def evaluate_policy_velocity(model, n_episodes: int, env_opts: dict, seed: int, bar: tqdm | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def evaluate_policy_velocity(model, n_episodes: int, env_opts: dict, seed: int,
+                             bar: tqdm | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Deterministic policy rollouts: per-episode mean forward velocity (mm/s), times, positions,
     falls; ``bar`` counts the env steps."""
     return _episode_velocities(lambda obs: model.predict(obs, deterministic=True)[0], n_episodes, env_opts, seed, bar)
@@ -306,7 +307,8 @@ def write_model_card(out: Path, info: dict, result: dict | None, command: str) -
         f"# walker_{info['algorithm']}: {info['algorithm'].upper()} policy for `{info['env_id']}`", "",
         f"- env: `{info['env_id']}` (envs/walker.py, {_MODEL_NAMES[info['env'].get('model', 'full')]}, design hash `{info.get('design_hash')}`),"
         f" options {info['env']}",
-        f"- algorithm: stable-baselines3 {info['algorithm'].upper()}, MlpPolicy, policy_kwargs {info.get('policy_kwargs')}, hyperparameters {info['hyperparameters']}",
+        f"- algorithm: stable-baselines3 {info['algorithm'].upper()}, MlpPolicy, policy_kwargs {info.get('policy_kwargs')},"
+        f" hyperparameters {info['hyperparameters']}",
         f"- seed {info['seed']}, {info['total_timesteps']} env steps over {info['n_envs']} parallel envs, {info['train_wall_s']:.0f} s training wall time",
         f"- reproduce: `{command}`", "",
     ]

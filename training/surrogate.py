@@ -76,7 +76,8 @@ class SurrogateModule(SurrogatePredictor, pl.LightningModule):
         loss = nn.functional.mse_loss(out, (y - self.y_mean) / self.y_std)
         pred = (out * self.y_std + self.y_mean).reshape_as(traj) * a[:, None, None]
         self.log(f"{stage}_loss", loss, prog_bar=stage != "train", on_epoch=True, on_step=False, sync_dist=True, batch_size=len(traj))
-        self.log(f"{stage}_rmse_mm", trajectory_rmse_mm(pred, traj), prog_bar=stage == "val", on_epoch=True, on_step=False, sync_dist=True, batch_size=len(traj))
+        self.log(f"{stage}_rmse_mm", trajectory_rmse_mm(pred, traj), prog_bar=stage == "val", on_epoch=True, on_step=False, sync_dist=True,
+                 batch_size=len(traj))
         return loss
 
     def training_step(self, batch, batch_idx):

@@ -165,7 +165,8 @@ def plot_work_precision(path: Path, rows: list[dict]) -> None:
             continue
         ax.scatter(r["s_per_traj"], max(r["error_mm"], 1e-9), marker="*" if r["kind"] == "surrogate" else "o", s=80 if r["kind"] == "surrogate" else 30)
         ax.annotate(r["label"], (r["s_per_traj"], max(r["error_mm"], 1e-9)), fontsize=7, xytext=(4, 4), textcoords="offset points")
-    ax.set(xscale="log", yscale="log", xlabel="wall seconds per trajectory (CPU machine)", ylabel="trajectory error vs reference (mm RMS)", title="work-precision")
+    ax.set(xscale="log", yscale="log", xlabel="wall seconds per trajectory (CPU machine)", ylabel="trajectory error vs reference (mm RMS)",
+           title="work-precision")
     ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=120)

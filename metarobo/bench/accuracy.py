@@ -31,8 +31,8 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from metarobo.errors import ConfigError, SimulationError
 from metarobo.config_keys import load_checked
+from metarobo.errors import ConfigError, SimulationError
 from metarobo.scene import Scene, scene_from_config
 from metarobo.simulate import DEFAULT_CFL, DEFAULT_SOLVER, simulate, simulation_options
 
@@ -357,7 +357,8 @@ def work_precision(
         n = max(2, round((n - 1) * 0.5 * period / t_horizon) + 1)
         t_horizon = 0.5 * period
     check = REFERENCE_CHECK["quick" if quick else "full"]
-    shipped = SHIPPED_REFERENCES["quick"] if quick and t_end is None and n_out is None and _scene_key(cfg) == _scene_key(config_mapping(DEFAULT_CONFIG)) else None
+    default_scene = quick and t_end is None and n_out is None and _scene_key(cfg) == _scene_key(config_mapping(DEFAULT_CONFIG))
+    shipped = SHIPPED_REFERENCES["quick"] if default_scene else None
     ref = _reference(cfg, t_horizon, n, check, out, None if reference is None else Path(reference), threads, isolate, shipped)
     check_err, check_gerr = _errors(ref["check_path"], ref["check_grad"], ref)
     omega = System(scene).omega_max()
@@ -368,7 +369,7 @@ setting: dt * omega_max (verlet, euler, rk4; omega_max = {omega:.6g} rad/s) or r
 error_mm: max over outputs of the endeffector deviation from the reference (mm)
 grad_rel_error: |g - g_ref| / |g_ref| of d mean(|u_endeffector|^2) / d (corners, f, A)
 wall_s: forward + backward (s); wall_forward_s: forward with the graph recorded (s); {threads} torch thread(s) per case
-peak_mem_mb: peak RSS (ru_maxrss) of the case's own subprocess minus its high-water mark after imports, scene building and a warm-up over one output interval (MB)"""
+peak_mem_mb: peak RSS (ru_maxrss) of the case's own subprocess minus its high-water mark after imports, scene building and a warm-up over one output interval (MB)"""  # noqa: E501  (report header lines, written as they are)
     rows = []
     for case in tqdm(cases or work_precision_cases(quick), desc="work-precision", unit="case"):
         row: dict[str, Any] = dataclasses.asdict(case)

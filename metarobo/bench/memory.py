@@ -43,7 +43,8 @@ MODES = {
     "checkpoint": {"solver": "verlet", "cfl": DEFAULT_CFL, "checkpoint": True, "native": False},
     "adjoint": {"solver": "dopri5", "rtol": ADJOINT_RTOL, "atol": ADJOINT_RTOL * ATOL_PER_RTOL, "adjoint": True},
 }
-COLUMNS = ["mode", "periods", "n_out", "wall_s", "wall_forward_s", "n_force_evals", "peak_mem_mb", "mb_per_period", "grad_rel_diff_vs_autograd", "projected_mem_mb", "projected_wall_s", "note"]
+COLUMNS = ["mode", "periods", "n_out", "wall_s", "wall_forward_s", "n_force_evals", "peak_mem_mb", "mb_per_period", "grad_rel_diff_vs_autograd",
+           "projected_mem_mb", "projected_wall_s", "note"]
 
 
 def gradient_memory(
@@ -82,7 +83,7 @@ def gradient_memory(
 modes: native = verlet cfl {DEFAULT_CFL}, native run and discrete adjoint; autograd = the same steps, autograd through them; checkpoint = same with checkpoint=True; adjoint = dopri5 rtol {ADJOINT_RTOL:g} continuous adjoint
 wall_s: forward + backward (s); peak_mem_mb: peak RSS of the case's subprocess above its baseline (MB); mb_per_period = peak_mem_mb / periods
 grad_rel_diff_vs_autograd: |g - g_autograd| / |g_autograd| at the same horizon
-skipped rows: 'projected' values from the same mode's previous horizon, linear in the horizon, not measured"""
+skipped rows: 'projected' values from the same mode's previous horizon, linear in the horizon, not measured"""  # noqa: E501  (report header lines, written as they are)
     rows: list[dict] = []
     grads: dict[tuple[str, float], np.ndarray] = {}
     cases = [(mode, p) for p in periods for mode in MODES]

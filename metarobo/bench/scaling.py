@@ -130,7 +130,7 @@ def scaling(
 force_eval_us: System.rhs per call (torch path, us), median of {repeats} loops of {n_calls}; setup_s: System + omega_max (s); sim_s: one simulate call after the setup (omega_max cached; s)
 step_us = sim_s / n_force_evals (us); period_s = sim_s / periods (s per simulated period)
 us_per_block_*: per block and batch element (us); ratio_to_13x7: us_per_block_eval over the 13 x 7 batch-1 value
-peak_mem_mb: peak RSS of the case's subprocess above its mark after the rhs timing loops (MB)"""
+peak_mem_mb: peak RSS of the case's subprocess above its mark after the rhs timing loops (MB)"""  # noqa: E501  (report header lines, written as they are)
     for series, (nc, nr), batch in tqdm(cases, desc="scaling", unit="case"):
         cfg = copy.deepcopy(base)
         cfg["grid"] = {"n_cols": nc, "n_rows": nr}
@@ -167,7 +167,8 @@ def plot_scaling(rows: list[dict], path: Path) -> None:
     for ax, (key, label) in zip(axes, panels):
         for series, marker in (("grid", "o"), ("batch", "s")):
             rs = sorted((r for r in rows if r["series"] == series), key=lambda r: r["n_blocks"] * r["batch"])
-            ax.plot([r["n_blocks"] * r["batch"] for r in rs], [r[key] for r in rs], marker=marker, label=f"{series} (force eval)" if key != "period_s" else series)
+            label = f"{series} (force eval)" if key != "period_s" else series
+            ax.plot([r["n_blocks"] * r["batch"] for r in rs], [r[key] for r in rs], marker=marker, label=label)
             if key == "us_per_block_eval":
                 ax.plot([r["n_blocks"] * r["batch"] for r in rs], [r["us_per_block_step"] for r in rs], marker=marker, ls="--", label=f"{series} (whole step)")
         ax.set_xscale("log")

@@ -182,7 +182,8 @@ def run_memory(args: argparse.Namespace) -> int:
     started = time.perf_counter()
     out = prepare_out_dir(args.out, force=args.force)
     periods = tuple(args.periods) if args.periods else (0.05, 0.1, 0.2) if args.quick else PERIODS
-    _, summary = gradient_memory(out, args.config, grid=args.grid, periods=periods, max_mem_mb=args.max_mem_mb, max_case_s=args.max_case_s, threads=args.threads)
+    _, summary = gradient_memory(out, args.config, grid=args.grid, periods=periods, max_mem_mb=args.max_mem_mb, max_case_s=args.max_case_s,
+                                 threads=args.threads)
     summary.update(quick=args.quick, config=args.config)
     print(summary["recommendation"])
     return _finish(out, summary, started, "memory.csv")

@@ -18,7 +18,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     g.add_argument("config", help="surrogate config, e.g. experiments/surrogate_multigait.yaml")
     g.add_argument("--out", required=True, help="dataset folder (an existing one of the same config is resumed)")
     g.add_argument("--shard", default=None, help="i/N: simulate only batches k with k %% N == i (default: all)")
-    g.add_argument("--compile", action="store_true", help="torch.compile the steps; each new drive frequency changes the steps per output interval and can compile anew (minutes), so with one frequency per batch the eager default is faster")
+    g.add_argument("--compile", action="store_true", help="torch.compile the steps; each new drive frequency changes the steps per output interval"
+                                                          " and can compile anew (minutes), so with one frequency per batch the eager default is faster")
     g.add_argument("--force", action="store_true", help=FORCE_HELP)
     g.add_argument("--quiet", action="store_true", help="no progress bar")
     g.set_defaults(func=run_generate)

@@ -21,6 +21,7 @@ number of points or feature layout.
 from __future__ import annotations
 
 import pickle
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -127,6 +128,7 @@ class SurrogatePredictor:
 
     layout: FeatureLayout
     net: GridCNN
+    __call__: Callable[..., torch.Tensor]  # the nn.Module it is mixed into
     reference: torch.Tensor
     x_mean: torch.Tensor
     x_std: torch.Tensor
