@@ -22,6 +22,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -64,7 +65,7 @@ __all__ = [
     "problem_from_config",
 ]
 
-PARAMETRISATIONS = {"free_corners": FreeCorners, "bond_shifts": BondShifts}
+PARAMETRISATIONS: dict[str, type[FreeCorners] | type[BondShifts]] = {"free_corners": FreeCorners, "bond_shifts": BondShifts}
 _DTYPES = {"float64": torch.float64, "float32": torch.float32}
 #: simulation keys of the ``simulate`` command that the optimiser does not use (it sets its own output times)
 _SIMULATE_ONLY = {"n_out"}
@@ -284,8 +285,8 @@ class PathProblem:
         return self.n_geom + self.n_freq + self.n_amp
 
     def _range(self, bounds: tuple[float, float] | None, start: torch.Tensor, name: str, unit: str) -> tuple[np.ndarray, np.ndarray]:
-        lo, hi = (0.5, 2.0) if bounds is None else (bounds[0] / start, bounds[1] / start)
-        lo, hi = np.broadcast_to(np.asarray(lo, dtype=float), start.shape), np.broadcast_to(np.asarray(hi, dtype=float), start.shape)
+        lo_f, hi_f = (0.5, 2.0) if bounds is None else (bounds[0] / start, bounds[1] / start)
+        lo, hi = np.broadcast_to(np.asarray(lo_f, dtype=float), start.shape), np.broadcast_to(np.asarray(hi_f, dtype=float), start.shape)
         for s, l, h in zip(start.tolist(), lo, hi):
             if not (l <= 1.0 <= h) or not l > 0:
                 raise ConfigError(f"optimizer bounds for {name} [{l * s:g}, {h * s:g}] {unit} exclude (or are not above 0 at) the start value {s:g} {unit}")
@@ -453,7 +454,7 @@ class PathProblem:
             ratio = design.hinge_vectors().norm(dim=-1) / self.hinge_l0
             out += [((lo - ratio) / lo).max(), ((ratio - hi) / hi).max()]
         if c.actuator:
-            speed, accel = actuator_peaks(self.signal_type, f, a)
+            speed, accel = actuator_peaks(self.signal_type, f, a)  # type: ignore[arg-type]  # a scene with the actuator constraint has a signal
             out += [(speed / c.max_speed_mm_s - 1).max(), (accel / c.max_accel_mm_s2 - 1).max()]
         return torch.stack(out) if out else torch.zeros(0, dtype=torch.float64)
 
@@ -610,7 +611,7 @@ def optimize(
         return _result(records, state["wall"], "maxeval reached (resumed run had nothing left to do)", problem)
 
     bar = tqdm(total=remaining, desc=label, unit="eval", disable=not progress, dynamic_ncols=True)
-    opt = None  # the MMA run in progress
+    opt: Any = None  # the MMA run in progress (an nlopt.opt)
 
     def record(rec: dict) -> None:
         records.append(rec)

@@ -161,7 +161,7 @@ def study_kwargs(problem: PathProblem) -> dict:
     return {**problem.sim.kwargs(None), "compile": False}
 
 
-def optimized_problem(folder: str) -> PathProblem:
+def optimized_problem(folder: str | Path) -> PathProblem:
     path = Path(folder) / OPTIMIZED
     if not path.exists():
         raise ConfigError(f"{folder} is not a 'metarobo optimize' output folder ({OPTIMIZED} is missing)")
@@ -206,6 +206,6 @@ def robustness_study(folder: str | Path, max_error: float, n_errors: int, seeds:
     stats = rb.stats()
     write_json(out / "robustness.json", {"mode": mode, "seeds": seeds, "seed": seed, "wall_s": rb.wall_s, "per_error_factor": stats})
     np.savez(out / "robustness.npz", error_factors=rb.error_factors, n_invalid=np.array(rb.n_invalid),
-             **{f"costs_mm_{k}": c for k, c in enumerate(rb.costs_mm)})
+             **{f"costs_mm_{k}": c for k, c in enumerate(rb.costs_mm)})  # type: ignore[arg-type]  # numpy stub
     plot.plot_robustness(out / "robustness.png", rb, problem.base.corners.numpy())
     return stats, rb.wall_s, out
