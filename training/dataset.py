@@ -96,7 +96,6 @@ class DatasetError(ConfigError):
     """A dataset folder that cannot be used as asked: corrupt or mismatched files, another config."""
 
 
-
 def simulator_version() -> str:
     """metarobo's version and a short hash of the simulator's source files."""
     from importlib.metadata import version
@@ -116,7 +115,6 @@ def config_hash(exp: Experiment) -> str:
     """sha256 (hex, 16 digits) of the dataset settings and the scene config (what the samples mean)."""
     payload = {"format": FORMAT_VERSION, "dataset": exp.data.to_dict(), "scene": portable_scene_cfg(exp.scene_cfg)}
     return hashlib.sha256(json.dumps(payload, sort_keys=True, default=str).encode()).hexdigest()[:16]
-
 
 
 def van_der_corput(i: int) -> float:

@@ -52,6 +52,7 @@ __all__ = [
     "trajectory_rmse_mm",
 ]
 
+
 def trajectory_rmse_mm(pred: torch.Tensor, true: torch.Tensor) -> torch.Tensor:
     """RMS Euclidean point error (mm) over all samples and phase points of ``(B, n, 2)`` paths."""
     return (pred - true).pow(2).sum(-1).mean().sqrt()

@@ -26,6 +26,7 @@ FREQUENCY_SAMPLING = ("uniform", "van_der_corput")
 #: the simulation dtypes a dataset may use, by name
 DTYPES = {"float64": torch.float64, "float32": torch.float32}
 
+
 @dataclass(frozen=True)
 class DatasetConfig:
     """How samples are drawn and simulated (the ``dataset:`` mapping of a surrogate config).
