@@ -63,7 +63,9 @@ def reduced_model_error(frequencies_hz=(10.5, 16.5, 22.5), amp_fractions=(0.375,
     the map's bilinear interpolation. Minutes on 2 CPU cores."""
     import math
 
-    from envs.walker import WalkerBatch, WalkerSettings, load_gait_map
+    from envs.map_model import WalkerBatch
+    from envs.task import WalkerSettings
+    from envs.walker import load_gait_map
     from metarobo.walker import build_gait_map
 
     settings = WalkerSettings(**env_opts)
@@ -77,7 +79,8 @@ def reduced_model_error(frequencies_hz=(10.5, 16.5, 22.5), amp_fractions=(0.375,
     k = np.arange(1, (gmap.foot.shape[-1] - 1) // 2 + 1)
     basis = np.concatenate([np.ones((24, 1)), np.cos(phase[:, None] * k), np.sin(phase[:, None] * k)], 1)  # (24, 2K+1)
     foot_full = np.einsum("pc,bdc->bpd", basis, full.foot.reshape(-1, 2, basis.shape[1]))
-    foot_map = np.einsum("pc,bdc->bpd", basis, lut[:, 4:].reshape(-1, 2, basis.shape[1]) + gmap.foot[..., 0].mean((0, 1))[None, :, None] * (np.arange(basis.shape[1]) == 0))
+    foot_map = np.einsum("pc,bdc->bpd", basis,
+                         lut[:, 4:].reshape(-1, 2, basis.shape[1]) + gmap.foot[..., 0].mean((0, 1))[None, :, None] * (np.arange(basis.shape[1]) == 0))
     v_full, v_map = full.velocity_mm_s.reshape(-1), lut[:, 0]
     return {
         "frequency_hz": f.tolist(), "amp_fraction": u.tolist(), "amplitude_mm": full.amplitude_mm.reshape(-1).tolist(),
@@ -93,7 +96,8 @@ def full_model_velocity(pairs: list[tuple[float, float]], t_end_s: float = 1.0, 
     """Steady forward velocity (mm/s) of the env's design in the full floor model for constant
     actuations ``pairs`` [(f Hz, A mm), ...], simulated as the gait map was (float32, cfl 1, from
     rest to ``t_end_s``, mean over the last whole periods in ``window_s``), all in one batch."""
-    from envs.walker import WalkerSettings, load_gait_map
+    from envs.task import WalkerSettings
+    from envs.walker import load_gait_map
     from metarobo.paths import with_actuation
     from metarobo.simulate import simulate
     from metarobo.walker import floor_scene, forward_velocity

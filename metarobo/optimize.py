@@ -22,6 +22,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -36,6 +37,7 @@ from metarobo.geometry import (
     _neighbour_pairs,
     convex_separation,
 )
+from metarobo.overlap import MAX_OVERLAP_MM
 from metarobo.paths import (
     COSTS,
     PhaseSamples,
@@ -45,7 +47,6 @@ from metarobo.paths import (
     target_from_config,
 )
 from metarobo.scene import Scene
-from metarobo.overlap import MAX_OVERLAP_MM
 from metarobo.signals import RaisedCosine, Sine
 from metarobo.simulate import stable_step
 from metarobo.system import System
@@ -64,7 +65,7 @@ __all__ = [
     "problem_from_config",
 ]
 
-PARAMETRISATIONS = {"free_corners": FreeCorners, "bond_shifts": BondShifts}
+PARAMETRISATIONS: dict[str, type[FreeCorners] | type[BondShifts]] = {"free_corners": FreeCorners, "bond_shifts": BondShifts}
 _DTYPES = {"float64": torch.float64, "float32": torch.float32}
 #: simulation keys of the ``simulate`` command that the optimiser does not use (it sets its own output times)
 _SIMULATE_ONLY = {"n_out"}
@@ -286,8 +287,8 @@ class PathProblem:
         return self.n_geom + self.n_freq + self.n_amp
 
     def _range(self, bounds: tuple[float, float] | None, start: torch.Tensor, name: str, unit: str) -> tuple[np.ndarray, np.ndarray]:
-        lo, hi = (0.5, 2.0) if bounds is None else (bounds[0] / start, bounds[1] / start)
-        lo, hi = np.broadcast_to(np.asarray(lo, dtype=float), start.shape), np.broadcast_to(np.asarray(hi, dtype=float), start.shape)
+        lo_f, hi_f = (0.5, 2.0) if bounds is None else (bounds[0] / start, bounds[1] / start)
+        lo, hi = np.broadcast_to(np.asarray(lo_f, dtype=float), start.shape), np.broadcast_to(np.asarray(hi_f, dtype=float), start.shape)
         for s, l, h in zip(start.tolist(), lo, hi):
             if not (l <= 1.0 <= h) or not l > 0:
                 raise ConfigError(f"optimizer bounds for {name} [{l * s:g}, {h * s:g}] {unit} exclude (or are not above 0 at) the start value {s:g} {unit}")
@@ -485,7 +486,7 @@ class PathProblem:
             ratio = design.hinge_vectors().norm(dim=-1) / self.hinge_l0
             out += [((lo - ratio) / lo).max(), ((ratio - hi) / hi).max()]
         if c.actuator:
-            speed, accel = actuator_peaks(self.signal_type, f, a)
+            speed, accel = actuator_peaks(self.signal_type, f, a)  # type: ignore[arg-type]  # a scene with the actuator constraint has a signal
             out += [(speed / c.max_speed_mm_s - 1).max(), (accel / c.max_accel_mm_s2 - 1).max()]
         return torch.stack(out) if out else torch.zeros(0, dtype=torch.float64)
 
@@ -522,14 +523,16 @@ class PathProblem:
             if name.startswith("actuator"):
                 continue
             if value > tol:
-                raise ConfigError(f"constraint {name} is violated by the start design ({self._explain(name)}); relax optimizer.constraints or change the design")
+                raise ConfigError(f"constraint {name} is violated by the start design ({self._explain(name)});"
+                                  " relax optimizer.constraints or change the design")
         if self.opt.constraints.actuator:
             corner = self.lower.copy()
             corner[: self.n_geom] = 0.0
             ga, _ = self.constraints(corner, gradient=False)
             for name, value in zip(self.constraint_names, ga):
                 if name.startswith("actuator") and value > tol:
-                    raise ConfigError(f"constraint {name} cannot be met anywhere in the f-A bounds ({self._explain(name, corner)}); lower the bounds or raise the limit")
+                    raise ConfigError(f"constraint {name} cannot be met anywhere in the f-A bounds ({self._explain(name, corner)});"
+                                      " lower the bounds or raise the limit")
 
     def _explain(self, name: str, x: np.ndarray | None = None) -> str:
         m = self.measures(self.x0 if x is None else x)
@@ -640,7 +643,7 @@ def optimize(
         return _result(records, state["wall"], "maxeval reached (resumed run had nothing left to do)", problem)
 
     bar = tqdm(total=remaining, desc=label, unit="eval", disable=not progress, dynamic_ncols=True)
-    opt = None  # the MMA run in progress
+    opt: Any = None  # the MMA run in progress (an nlopt.opt)
 
     def record(rec: dict) -> None:
         records.append(rec)
@@ -814,7 +817,8 @@ def conditions_from_config(cfg: dict) -> list[Condition]:
         out = []
         for i, c in enumerate(cfg["conditions"]):
             try:
-                out.append(Condition(float(c["frequency_hz"]), float(c["amplitude_mm"]), target_from_config(c.get("target", cfg.get("target", {})), base_dir), float(c.get("weight", 1.0))))
+                target = target_from_config(c.get("target", cfg.get("target", {})), base_dir)
+                out.append(Condition(float(c["frequency_hz"]), float(c["amplitude_mm"]), target, float(c.get("weight", 1.0))))
             except KeyError as exc:
                 raise ConfigError(f"conditions[{i}]: missing key {exc}") from exc
         return out

@@ -12,14 +12,15 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.collections import PolyCollection
 
-__all__ = ["animate", "deformed_corners", "family_label", "plot_design_path", "plot_geometry", "plot_history", "plot_robustness", "plot_scan", "plot_sweep",
-           "plot_trajectory"]
+__all__ = ["animate", "deformed_corners", "family_label", "plot_design_path", "plot_floor_study", "plot_geometry", "plot_history", "plot_robustness",
+           "plot_scan", "plot_sweep", "plot_trajectory"]
 
 _INITIAL, _FINAL, _PATH, _TARGET = "#1f77b4", "#2ca02c", "#1f4fb4", "k"
 
 
 def _blocks(ax, corners: np.ndarray, color: str, alpha: float = 0.35, outline: bool = False) -> None:
-    kw = {"facecolors": "none", "edgecolors": color, "linewidths": 0.8} if outline else {"facecolors": color, "edgecolors": color, "alpha": alpha, "linewidths": 0.5}
+    kw = ({"facecolors": "none", "edgecolors": color, "linewidths": 0.8} if outline
+          else {"facecolors": color, "edgecolors": color, "alpha": alpha, "linewidths": 0.5})
     ax.add_collection(PolyCollection(list(corners), **kw))
 
 
@@ -259,7 +260,8 @@ def deformed_corners(corners: np.ndarray, q: np.ndarray) -> np.ndarray:
 
 def _magnification(corners: np.ndarray, displacement: np.ndarray, visible: float = 0.15) -> float:
     """Factor (>= 1) that makes the largest ``displacement`` (..., 2) mm ``visible`` x the block size."""
-    size = float(np.sqrt(np.abs(0.5 * (corners[..., 0] * np.roll(corners[..., 1], -1, -1) - np.roll(corners[..., 0], -1, -1) * corners[..., 1]).sum(-1))).mean())
+    x, y = corners[..., 0], corners[..., 1]
+    size = float(np.sqrt(np.abs(0.5 * (x * np.roll(y, -1, -1) - np.roll(x, -1, -1) * y).sum(-1))).mean())
     peak = float(np.abs(displacement).max()) if displacement.size else 0.0
     return max(1.0, visible * size / peak) if peak > 0 else 1.0
 
@@ -300,4 +302,26 @@ def animate(path: str | Path, corners: np.ndarray, q: np.ndarray, scene, trail: 
 
     anim = FuncAnimation(fig, update, frames=frames.shape[0], blit=False)
     anim.save(str(path), writer=PillowWriter(fps=fps), dpi=70)
+    plt.close(fig)
+
+
+def plot_floor_study(path: Path, res: dict, forward: float) -> None:
+    """The walker's foot path without and with the floor against the target, and its body x on the floor."""
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(10, 4))
+    tgt = res["target_mm"]
+    ax1.plot(*np.vstack([tgt, tgt[:1]]).T, "k--", label="target ellipse")
+    for key, label in (("free", "no floor (optimisation model)"), ("floor", "on the floor")):
+        p = res[f"{key}_foot_path_mm"]
+        ax1.plot(*np.vstack([p, p[:1]]).T, "o-", ms=2, label=f"{label}, C = {res[f'{key}_cost_mm']:.1f} mm")
+    ax1.set_aspect("equal")
+    ax1.set_xlabel("foot x relative to body (mm)")
+    ax1.set_ylabel("foot y relative to body (mm)")
+    ax1.set_title("last drive period")
+    ax1.legend(fontsize=7)
+    ax2.plot(res["t_s"], res["body_x_mm"], color="C1")
+    ax2.set_xlabel("time (s)")
+    ax2.set_ylabel("body x (mm)")
+    ax2.set_title(f"on the floor: forward ({'-x' if forward < 0 else '+x'}) velocity {res['velocity_mm_s']:.2f} mm/s")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
     plt.close(fig)

@@ -19,6 +19,7 @@ import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -184,7 +185,9 @@ def amplitude_limit_mm(frequency_hz, moving_mass_g: float, amplitude_cap_mm: flo
     f = frequency_hz if isinstance(frequency_hz, torch.Tensor) else np.asarray(frequency_hz, dtype=float)
     cap = min(amplitude_cap_mm, limits.half_travel_mm)
     lim = (limits.max_speed_mm_s / (2 * math.pi * f)).clip(max=cap)
-    return lim.clip(max=accel / corner / (f * f)) if isinstance(f, np.ndarray) else torch.minimum(lim, accel / corner / (f * f))
+    if isinstance(f, np.ndarray):
+        return lim.clip(max=accel / corner / (f * f))
+    return torch.minimum(torch.as_tensor(lim), accel / corner / (f * f))
 
 
 # ---------------------------------------------------------------------------- standing check
@@ -230,7 +233,7 @@ class GaitMap:
 
     def save(self, path: str | Path) -> None:
         arrays = {k: v for k, v in vars(self).items() if isinstance(v, np.ndarray)}
-        np.savez_compressed(path, tau_s=np.asarray(self.tau_s), meta=np.asarray(json.dumps(self.meta)), **arrays)
+        np.savez_compressed(path, tau_s=np.asarray(self.tau_s), meta=np.asarray(json.dumps(self.meta)), **arrays)  # type: ignore[arg-type]  # numpy stub
 
     @classmethod
     def load(cls, path: str | Path) -> GaitMap:
@@ -332,7 +335,7 @@ def floor_study(scene: Scene, target: Target, frequency_hz: float, amplitude_mm:
     velocity over the last ``n_cycles`` periods on the floor (mm/s), and the deepest penetration
     of two blocks in each run (mm; beyond ``max_overlap_mm`` a run is refused, None only reports).
     Returns plain arrays/floats."""
-    kw = {"cfl": 1.0, "dtype": torch.float32, "energy": False, "max_energy_error": None, "max_overlap_mm": max_overlap_mm}
+    kw: dict[str, Any] = {"cfl": 1.0, "dtype": torch.float32, "energy": False, "max_energy_error": None, "max_overlap_mm": max_overlap_mm}
     n = target.n_points
     out: dict = {"frequency_hz": frequency_hz, "amplitude_mm": amplitude_mm, "n_periods": n_periods}
     for name, sc in (("free", free_scene(scene)), ("floor", floor_scene(scene, floor))):
@@ -355,3 +358,62 @@ def floor_study(scene: Scene, target: Target, frequency_hz: float, amplitude_mm:
             out["body_tilt_deg"] = np.degrees(body_state(sc, traj.q[0].double())[1].numpy())
     out["target_mm"] = target.points.double().numpy()
     return out
+
+
+# ---------------------------------------------------------------------------- studies of a walker config
+def drive_settings(cfg: dict) -> tuple[float, float, int, int, float]:
+    """(f Hz, A mm, n_periods, n_cycles, forward) of a walker config's strut signal, simulation and velocity keys."""
+    try:
+        sig = cfg["struts"][0]["signal"]
+        f, a = float(sig["frequency_hz"]), float(sig["amplitude_mm"])
+    except (KeyError, IndexError, TypeError) as exc:
+        raise ConfigError(f"the walker config needs struts[0].signal with frequency_hz and amplitude_mm ({exc})") from exc
+    vel = cfg.get("velocity", {}) or {}
+    sim = cfg.get("simulation", {}) or {}
+    return f, a, int(sim.get("n_periods", 20)), int(vel.get("n_cycles", 4)), float(vel.get("forward", 1.0))
+
+
+def overlap_tolerance(cfg: dict) -> float | None:
+    """``simulation.max_overlap_mm`` of a walker config (mm; None only reports), default the simulator's."""
+    return (cfg.get("simulation") or {}).get("max_overlap_mm", MAX_OVERLAP_MM)
+
+
+def run_floor_study(cfg: dict, out: Path) -> dict:
+    """:func:`floor_study` of a walker config (its strut signal, simulation and velocity keys) into
+    ``out``: ``floor_study.npz`` (the arrays), ``floor_study.png`` and ``result.json`` (the
+    scalars, with the forward direction and the velocity along x). Returns the scalars."""
+    from metarobo.outputs import write_json
+    from metarobo.paths import target_from_config
+    from metarobo.plot import plot_floor_study
+    from metarobo.scene import scene_from_config
+
+    scene = scene_from_config(cfg)
+    f, a, n_periods, n_cycles, forward = drive_settings(cfg)
+    target = target_from_config(cfg.get("target", {}), cfg.get("_base_dir", "."))
+    res = floor_study(scene, target, f, a, n_periods, n_cycles, forward, floor_params(scene), overlap_tolerance(cfg))
+    arrays = {k: v for k, v in res.items() if hasattr(v, "shape")}
+    np.savez(out / "floor_study.npz", **arrays)
+    plot_floor_study(out / "floor_study.png", res, forward)
+    scalars = {k: v for k, v in res.items() if k not in arrays}
+    scalars["forward"] = forward
+    scalars["velocity_x_mm_s"] = forward * res["velocity_mm_s"]
+    write_json(out / "result.json", scalars)
+    return scalars
+
+
+def run_velocity_optimisation(cfg: dict, out: Path, maxeval: int | None = None, progress: bool = True) -> dict:
+    """MMA on a velocity config (:func:`velocity_problem_from_config`) into ``out``:
+    ``history.jsonl``, ``design.npy`` and ``result.json`` (start and final velocity mm/s, f, A,
+    evaluations, wall time, stop reason). Returns the result."""
+    from metarobo.optimize import optimize
+    from metarobo.outputs import write_json
+
+    problem = velocity_problem_from_config(cfg, maxeval)
+    res = optimize(problem, out / "history.jsonl", progress=progress)
+    design, f, a = problem.unpack(torch.as_tensor(res.x_best))
+    design.save(out / "design.npy")
+    result = {"velocity_start_mm_s": -res.cost_initial_mm, "velocity_final_mm_s": -res.cost_best_mm, "n_evaluations": res.n_evaluations,
+              "frequency_hz": float(f[0]), "amplitude_mm": float(a[0]), "wall_s": res.wall_s, "stop_reason": res.stop_reason,
+              "forward": problem.forward, "n_cycles": problem.n_cycles}
+    write_json(out / "result.json", result)
+    return result

@@ -9,9 +9,9 @@ import math
 import pytest
 import yaml
 
-from metarobo import bench_accuracy
-from metarobo.bench_accuracy import Case, work_precision
-from metarobo.bench_memory import recommendation
+from metarobo.bench import accuracy as bench_accuracy
+from metarobo.bench.accuracy import Case, work_precision
+from metarobo.bench.memory import recommendation
 from metarobo.cli import main
 from metarobo.outputs import OutputExistsError
 
@@ -105,7 +105,8 @@ def test_shipped_reference_is_used_only_while_its_check_still_reproduces(tiny, t
 
 def test_cli_accuracy_end_to_end_and_refuses_a_full_folder(tiny, tmp_path, capsys):
     out = tmp_path / "acc"
-    argv = ["bench", "accuracy", "--config", str(tiny), "--out", str(out), "--quick", "--t-end", "0.0008", "--n-out", "3", "--solvers", "verlet", "--in-process"]
+    argv = ["bench", "accuracy", "--config", str(tiny), "--out", str(out), "--quick", "--t-end", "0.0008", "--n-out", "3", "--solvers", "verlet",
+            "--in-process"]
     assert main(argv) == 0
     rows = _read(out / "work_precision.csv")
     assert {r["dtype"] for r in rows} == {"float64", "float32"} and any(r["note"] == "default" for r in rows)
@@ -149,7 +150,7 @@ def test_memory_recommendation_from_rows():
 
 @pytest.mark.slow
 def test_memory_bench_tiny(tmp_path):
-    from metarobo.bench_memory import gradient_memory
+    from metarobo.bench.memory import gradient_memory
 
     out = tmp_path / "mem"
     out.mkdir()
@@ -163,7 +164,7 @@ def test_memory_bench_tiny(tmp_path):
 def test_bench_walker_reports_native_times():
     """``metarobo bench walker`` without the torch-path comparison (which takes minutes)."""
     from metarobo import fused
-    from metarobo.bench_walker import walker_speed
+    from metarobo.bench.walker import walker_speed
 
     if not fused.available():
         pytest.skip("no C++ compiler / libmvec: the native library cannot build here")

@@ -18,7 +18,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     g.add_argument("config", help="surrogate config, e.g. experiments/surrogate_multigait.yaml")
     g.add_argument("--out", required=True, help="dataset folder (an existing one of the same config is resumed)")
     g.add_argument("--shard", default=None, help="i/N: simulate only batches k with k %% N == i (default: all)")
-    g.add_argument("--compile", action="store_true", help="torch.compile the steps; each new drive frequency changes the steps per output interval and can compile anew (minutes), so with one frequency per batch the eager default is faster")
+    g.add_argument("--compile", action="store_true", help="torch.compile the steps; each new drive frequency changes the steps per output interval"
+                                                          " and can compile anew (minutes), so with one frequency per batch the eager default is faster")
     g.add_argument("--force", action="store_true", help=FORCE_HELP)
     g.add_argument("--quiet", action="store_true", help="no progress bar")
     g.set_defaults(func=run_generate)
@@ -50,7 +51,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run_generate(args: argparse.Namespace) -> int:
     from metarobo.outputs import prepare_out_dir
-    from training.dataset import MANIFEST, generate, load_experiment, parse_shard
+    from metarobo.surrogate import load_experiment
+    from training.dataset import MANIFEST, generate, parse_shard
 
     exp = load_experiment(args.config)
     shard = parse_shard(args.shard)
@@ -65,7 +67,7 @@ def run_generate(args: argparse.Namespace) -> int:
 
 def run_train(args: argparse.Namespace) -> int:
     from metarobo.outputs import prepare_out_dir, write_json
-    from training.dataset import load_experiment
+    from metarobo.surrogate import load_experiment
     from training.surrogate import TrainSettings, export_weights, train
 
     exp = load_experiment(args.config)
@@ -80,7 +82,7 @@ def run_train(args: argparse.Namespace) -> int:
     if trainer.is_global_zero:
         metrics = {k: float(v) for k, v in trainer.callback_metrics.items()}
         best = trainer.checkpoint_callback.best_model_path
-        from training.surrogate import load_surrogate
+        from metarobo.surrogate import load_surrogate
 
         export_weights(load_surrogate(best) if best else module, out / "surrogate.ckpt")
         write_json(out / "train.json", {"epochs": trainer.current_epoch, "best_checkpoint": best, "metrics": metrics,
@@ -92,8 +94,7 @@ def run_train(args: argparse.Namespace) -> int:
 
 def run_eval(args: argparse.Namespace) -> int:
     from metarobo.outputs import prepare_out_dir
-    from training.dataset import load_experiment
-    from training.surrogate import load_surrogate
+    from metarobo.surrogate import load_experiment, load_surrogate
     from training.surrogate_eval import evaluate
 
     provenance = load_surrogate(args.checkpoint).hparams.provenance or {}

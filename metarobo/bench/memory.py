@@ -2,7 +2,7 @@
 default, :mod:`metarobo.adjoint`), autograd through Verlet's steps (``native=False``), checkpointed
 autograd (``checkpoint=True``) and the continuous adjoint (dopri5, ``adjoint=True``) over growing
 horizons, each case in a fresh process (peak RSS above its baseline, see
-:mod:`metarobo.bench_accuracy`). Gradient of the mean squared endeffector displacement w.r.t.
+:mod:`metarobo.bench.accuracy`). Gradient of the mean squared endeffector displacement w.r.t.
 all corners, f and A.
 
 A case whose projection from the same mode's previous horizon (memory and time grow linearly
@@ -20,7 +20,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from metarobo.bench_accuracy import (
+from metarobo.bench.accuracy import (
     ATOL_PER_RTOL,
     DEFAULT_CONFIG,
     config_mapping,
@@ -43,7 +43,8 @@ MODES = {
     "checkpoint": {"solver": "verlet", "cfl": DEFAULT_CFL, "checkpoint": True, "native": False},
     "adjoint": {"solver": "dopri5", "rtol": ADJOINT_RTOL, "atol": ADJOINT_RTOL * ATOL_PER_RTOL, "adjoint": True},
 }
-COLUMNS = ["mode", "periods", "n_out", "wall_s", "wall_forward_s", "n_force_evals", "peak_mem_mb", "mb_per_period", "grad_rel_diff_vs_autograd", "projected_mem_mb", "projected_wall_s", "note"]
+COLUMNS = ["mode", "periods", "n_out", "wall_s", "wall_forward_s", "n_force_evals", "peak_mem_mb", "mb_per_period", "grad_rel_diff_vs_autograd",
+           "projected_mem_mb", "projected_wall_s", "note"]
 
 
 def gradient_memory(
@@ -82,7 +83,7 @@ def gradient_memory(
 modes: native = verlet cfl {DEFAULT_CFL}, native run and discrete adjoint; autograd = the same steps, autograd through them; checkpoint = same with checkpoint=True; adjoint = dopri5 rtol {ADJOINT_RTOL:g} continuous adjoint
 wall_s: forward + backward (s); peak_mem_mb: peak RSS of the case's subprocess above its baseline (MB); mb_per_period = peak_mem_mb / periods
 grad_rel_diff_vs_autograd: |g - g_autograd| / |g_autograd| at the same horizon
-skipped rows: 'projected' values from the same mode's previous horizon, linear in the horizon, not measured"""
+skipped rows: 'projected' values from the same mode's previous horizon, linear in the horizon, not measured"""  # noqa: E501  (report header lines, written as they are)
     rows: list[dict] = []
     grads: dict[tuple[str, float], np.ndarray] = {}
     cases = [(mode, p) for p in periods for mode in MODES]
