@@ -108,6 +108,10 @@ class SearchSettings:
     #: frequency). 0: no screening, the ``starts`` best scan points start.
     screen_starts: int = 0
     screen_maxeval: int = 30
+    #: the screening candidates come evenly from this many bands of the amplitude range (the best
+    #: of each (family, frequency) within its band): the scan cost favours large amplitudes (a large
+    #: wrong path scores better than a small one), basins at small amplitudes need their own share
+    screen_amplitude_bands: int = 1
     #: drive periods of the scan's simulations (None: ``simulation.n_periods``)
     scan_periods: int | None = None
 
@@ -131,6 +135,8 @@ class SearchSettings:
         if self.screen_starts and self.screen_starts <= self.starts:
             raise ConfigError(f"search.screen_starts ({self.screen_starts}) must exceed starts ({self.starts}) to screen, or be 0")
         _check_periods("search.scan_periods", self.scan_periods)
+        if not isinstance(self.screen_amplitude_bands, int) or self.screen_amplitude_bands < 1:
+            raise ConfigError(f"search.screen_amplitude_bands must be an integer of at least 1, got {self.screen_amplitude_bands!r}")
         if self.screen_starts < 0 or self.screen_maxeval < 1:
             raise ConfigError(f"search.screen_starts must be 0 or more and screen_maxeval at least 1, got {self.screen_starts}, {self.screen_maxeval}")
 
@@ -335,8 +341,8 @@ class _Search:
     def pick_starts(self, records: list[dict]) -> list[dict]:
         """The best distinct scan points: a point is skipped when an already chosen start of the same
         family lies within one grid cell of it in f and in A; when screening, when one of the same
-        family and frequency is chosen (the candidates spread over the resonances, the axis along
-        which MMA's outcome changes most)."""
+        family, frequency and amplitude band is chosen (the candidates spread over the resonances,
+        the axis along which MMA's outcome changes most), each band giving an equal share."""
         if "starts" in self.state:
             return self.state["starts"]
         F, A = self._grid()
@@ -351,17 +357,27 @@ class _Search:
 
         ok = sorted((r for r in records if r["cost_mm"] is not None and not (m and any(within(r, c, m) for c in crushed))),
                     key=lambda r: r["cost_shifted_mm"])
-        def taken(c: dict, r: dict) -> bool:  # screening: one candidate per family and frequency, at its best amplitude
-            if self.settings.screen_starts:
-                return c["family"] == r["family"] and abs(c["frequency_hz"] - r["frequency_hz"]) < 0.5 * df
+        s = self.settings
+        bands = s.screen_amplitude_bands if s.screen_starts else 1
+        edges = np.linspace(A.min(), A.max(), bands + 1)[1:-1]
+        band = {id(r): int(np.searchsorted(edges, r["amplitude_mm"], side="right")) for r in ok}
+
+        def taken(c: dict, r: dict) -> bool:  # screening: one candidate per family, frequency and amplitude band
+            if s.screen_starts:
+                return (c["family"] == r["family"] and abs(c["frequency_hz"] - r["frequency_hz"]) < 0.5 * df
+                        and c["band"] == band[id(r)])
             return within(c, r, 1)
 
         chosen: list[dict] = []
-        for r in ok:
-            if not any(taken(c, r) for c in chosen):
-                chosen.append({k: r[k] for k in ("family", "frequency_hz", "amplitude_mm", "shift", "cost_shifted_mm")})
-            if len(chosen) == self.settings.n_candidates:
-                break
+        for b in range(bands):  # the candidates of each band: an equal share, the remainder to the first bands
+            quota = s.n_candidates // bands + (b < s.n_candidates % bands)
+            mine: list[dict] = []
+            for r in (r for r in ok if band[id(r)] == b):
+                if len(mine) == quota:
+                    break
+                if not any(taken(c, r) for c in chosen + mine):
+                    mine.append({**{k: r[k] for k in ("family", "frequency_hz", "amplitude_mm", "shift", "cost_shifted_mm")}, "band": b})
+            chosen += mine
         if not chosen:
             raise ConfigError(f"search: every one of the {len(records)} scan points failed or broke a constraint; widen the families or bounds")
         self.state["starts"] = chosen

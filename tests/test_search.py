@@ -54,6 +54,7 @@ def test_settings_budgets_and_families():
     ({"screen_starts": 4, "screen_maxeval": 0}, "screen_maxeval at least 1"),
     ({"stages": [{"cost": "l2", "n_periods": 1}]}, "n_periods must be an integer of at least 2"),
     ({"scan_periods": 2.5}, "scan_periods must be an integer"),
+    ({"screen_amplitude_bands": 0}, "screen_amplitude_bands must be an integer of at least 1"),
 ])
 def test_bad_search_sections_are_refused(spec, message):
     with pytest.raises(ConfigError, match=message.replace("[", r"\[").replace("]", r"\]")):
@@ -163,6 +164,20 @@ def test_margin_skips_starts_next_to_failed_points(tmp_path):
     # grid f 60/80/100 Hz x A 1/3 mm; (100, 3) failed: its neighbours within one cell are skipped, and
     # (60, 1) lies within a cell of the chosen (60, 3)
     assert [(st["frequency_hz"], st["amplitude_mm"]) for st in starts] == [(60.0, 3.0)]
+
+
+@pytest.mark.parametrize("bands, expected", [
+    (1, [(60.0, 3.0), (80.0, 3.0), (100.0, 3.0)]),  # one per frequency, at its best amplitude: three of the four asked
+    (2, [(60.0, 1.0), (80.0, 1.0), (60.0, 3.0), (80.0, 3.0)]),  # two per band: the small amplitudes get their share
+])
+def test_screening_candidates_spread_over_frequencies_and_amplitude_bands(tmp_path, bands, expected):
+    cfg = search_config(families={"angle_deg": [15.0]}, starts=1, screen_starts=4, screen_amplitude_bands=bands)
+    search = _Search(problem_from_config(cfg), search_from_config(cfg["search"]), tmp_path / "b", False, cfg["design"])
+    fs, amps = search._grid()  # f 60/80/100 Hz x A 1/3 mm
+    records = [{"family": {"angle_deg": 15.0}, "frequency_hz": float(f), "amplitude_mm": float(a), "cost_mm": 1.0,
+                "cost_shifted_mm": 10.0 - float(a) + 0.01 * float(f), "shift": 0} for f, a in zip(fs, amps)]
+    starts = search.pick_starts(records)
+    assert [(st["frequency_hz"], st["amplitude_mm"]) for st in starts] == expected
 
 
 def test_screening_keeps_the_best_short_runs(tmp_path):
