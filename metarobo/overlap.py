@@ -131,6 +131,7 @@ def overlap_diagnostics(design: Design, q: torch.Tensor, t: torch.Tensor) -> dic
     if out["max_block_overlap_mm"] > 0:
         a, b = (int(i) for i in ov.blocks[k])
         ref = design.corners.detach() if design.corners.dim() == 3 else design.corners.detach()[k]
+        t = t.detach()  # differentiable output times (a free frequency): a diagnostic needs only the value
         out["block_overlap_time_s"] = float(t[ov.frame[k]] if t.dim() == 1 else t[k, ov.frame[k]])
         out["block_overlap_blocks"] = [a, b]
         out["block_overlap_rest_gap_mm"] = float(convex_separation(ref[a], ref[b]))
