@@ -20,9 +20,9 @@ drives:
     signal: {type: raised_cosine, frequency_hz: 20.0, amplitude_mm: 7.5}   # thesis start; A = peak-to-peak travel
 endeffector: lower_right
 target: {type: ellipse, ra_mm: 5.0, rb_mm: 10.0, direction: ccw, n_points: 51, phase0: 0.0}
-simulation: {n_periods: 20, solver: verlet, cfl: 1.0, dtype: float64}   # score period 20: the limit cycle (checked in result.json's verification)
+simulation: {n_periods: 60, solver: verlet, cfl: 1.0, dtype: float64}   # score period 60: this grid's lowest mode (7 Hz) settles slowly; the limit cycle is checked in result.json's verification
 optimizer:
-  maxeval: 700                      # MMA evaluations in all (starts + refinement); the scan's batched simulations come on top
+  maxeval: 1100                     # MMA evaluations in all (screening, starts, refinement); the scan's batched simulations come on top
   ftol_rel: 1.0e-6
   xtol_rel: 1.0e-6
   parametrisation: free_corners
@@ -43,8 +43,11 @@ search:                              # global search before MMA (docs/optimizati
   n_frequencies: 16                  # each scored at 16 x 8 (f, A) points over the bounds, one batch per family
   n_amplitudes: 8
   free_phase: true                   # the target's drive phase is chosen by the search (the thesis does not state it)
-  starts: 3                          # MMA from the 3 best distinct scan points ...
-  start_maxeval: 150                 # ... 150 evaluations each: phase-free cost, then Eq. 1
+  scan_periods: 20                   # the scan and the first stage score period 20 (cheaper), the l2 stage and the refinement period 60
+  screen_starts: 16                  # short MMA runs (30 evaluations of the first stage) from 16 candidates,
+  screen_maxeval: 30                 #   the best scan point of each (family, frequency)
+  starts: 2                          # the 2 best screened go on ...
+  start_maxeval: 200                 # ... 200 evaluations each: phase-free cost (period 20), then Eq. 1 (period 60)
   stages:
-    - {cost: phase_free, share: 0.4}
+    - {cost: phase_free, share: 0.4, n_periods: 20}
     - {cost: l2, share: 0.6}
