@@ -47,7 +47,7 @@ import torch
 
 from envs.map_model import WalkerBatch
 from envs.task import OBS_BOUND, OBS_DIM, WalkerSettings, clip_actions, make_spaces  # noqa: F401  (re-exported)
-from metarobo.config_keys import load_checked
+from metarobo.config import load_checked
 from metarobo.errors import ConfigError
 from metarobo.scene import Scene, scene_from_config
 from metarobo.walker import GaitMap, build_gait_map, design_hash, floor_params

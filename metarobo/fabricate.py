@@ -244,14 +244,9 @@ def _grid_from_config(path: Path) -> dict[str, int]:
     """``n_cols``/``n_rows`` from a run's ``config.yaml`` when present, else ``{}``."""
     if not path.exists():
         return {}
-    import yaml
+    from metarobo.config import read_config
 
-    try:
-        cfg = yaml.safe_load(path.read_text()) or {}
-    except (yaml.YAMLError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"could not read {path}: {exc}") from exc
-    if not isinstance(cfg, dict):
-        raise ConfigError(f"{path}: the config must be a mapping, got {type(cfg).__name__}")
+    cfg = read_config(path)[0]
     section = cfg.get("design") if isinstance(cfg.get("design"), dict) else cfg
     grid = {k: section[k] for k in ("n_cols", "n_rows") if k in section}
     if not all(isinstance(v, int) and not isinstance(v, bool) and v >= 1 for v in grid.values()):
@@ -273,12 +268,13 @@ def parse_formats(values: list[str] | None) -> tuple[str, ...]:
 def actuated_blocks(path: str | Path) -> list[int]:
     """Blocks a run folder's ``config.yaml`` drives (drives, then both ends of each strut), in
     order; empty for a design file or a folder without a config."""
-    from metarobo.scene import load_config, scene_from_config
+    from metarobo.config import load_checked
+    from metarobo.scene import scene_from_config
 
     config = Path(path) / "config.yaml"
     if not Path(path).is_dir() or not config.exists():
         return []
-    scene = scene_from_config(load_config(config))
+    scene = scene_from_config(load_checked(config, "experiment"))
     blocks = [d.block for d in scene.drives] + [b for st in scene.struts for b in (st.block_a, st.block_b)]
     return list(dict.fromkeys(blocks))
 

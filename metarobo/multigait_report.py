@@ -41,7 +41,7 @@ def run_study(config: str | Path, out: str | Path, only: str | None = None, forc
     subfolder per search (a search already finished there is kept), ``result.json``, ``result.md``
     (the table), ``paths.png`` and, with a checkpoint, ``fa_map.png`` (``map_n`` frequencies).
     Returns the result mapping."""
-    from metarobo.config_keys import load_checked
+    from metarobo.config import load_checked
     from metarobo.geometry import Design
     from metarobo.optimize import problem_from_config
     from metarobo.outputs import write_json

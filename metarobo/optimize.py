@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from metarobo.config import DTYPES, SIMULATION_DEFAULTS, simulation_section
 from metarobo.effects.contact import void_angles_ref
 from metarobo.errors import ConfigError, SimulationError
 from metarobo.geometry import (
@@ -37,7 +38,7 @@ from metarobo.geometry import (
     _neighbour_pairs,
     convex_separation,
 )
-from metarobo.overlap import MAX_OVERLAP_MM
+from metarobo.hardware.limits import XLA_5_55_1250
 from metarobo.paths import (
     COSTS,
     PhaseSamples,
@@ -66,7 +67,8 @@ __all__ = [
 ]
 
 PARAMETRISATIONS: dict[str, type[FreeCorners] | type[BondShifts]] = {"free_corners": FreeCorners, "bond_shifts": BondShifts}
-_DTYPES = {"float64": torch.float64, "float32": torch.float32}
+#: the optimiser's simulation defaults (metarobo.config: n_periods 10, the rest as a plain simulation)
+_SIM = SIMULATION_DEFAULTS["optimise"]
 #: simulation keys of the ``simulate`` command that the optimiser does not use (it sets its own output times)
 _SIMULATE_ONLY = {"n_out"}
 #: a failed trial simulation reports this factor times the largest recorded cost
@@ -95,34 +97,35 @@ class SimSettings:
     solver; the step is ``cfl / omega_max`` of the start design unless ``dt_s`` (s) is given, and
     stays fixed during the optimisation (the simulator refuses a step beyond its stability limit)."""
 
-    n_periods: int = 10
-    solver: str = "verlet"
-    cfl: float = 0.5
-    dt_s: float | None = None
-    dtype: str = "float64"
-    checkpoint: bool = False
-    compile: bool = False
+    n_periods: int = int(_SIM.n_periods)
+    solver: str = _SIM.solver
+    cfl: float = _SIM.cfl
+    dt_s: float | None = _SIM.dt_s
+    dtype: str = _SIM.dtype
+    checkpoint: bool = _SIM.checkpoint
+    compile: bool = _SIM.compile
     #: penetration depth (mm) between two blocks beyond which an evaluation fails (a failed trial
     #: for MMA); None only reports it (:mod:`metarobo.overlap`)
-    max_overlap_mm: float | None = MAX_OVERLAP_MM
+    max_overlap_mm: float | None = _SIM.max_overlap_mm
 
     def __post_init__(self) -> None:
         if self.max_overlap_mm is not None and not (isinstance(self.max_overlap_mm, (int, float)) and self.max_overlap_mm >= 0):
             raise ConfigError(f"simulation.max_overlap_mm must be a depth >= 0 (mm) or null, got {self.max_overlap_mm!r}")
         if self.n_periods < 2:
             raise ConfigError(f"simulation.n_periods must be at least 2 (periodicity compares the last two), got {self.n_periods}")
-        if self.dtype not in _DTYPES:
-            raise ConfigError(f"simulation.dtype must be one of {sorted(_DTYPES)}, got {self.dtype!r}")
+        if self.dtype not in DTYPES:
+            raise ConfigError(f"simulation.dtype must be one of {sorted(DTYPES)}, got {self.dtype!r}")
 
     def kwargs(self, dt: float | None) -> dict:
-        return {"solver": self.solver, "dt": dt, "cfl": self.cfl, "dtype": _DTYPES[self.dtype], "energy": False, "checkpoint": self.checkpoint,
+        return {"solver": self.solver, "dt": dt, "cfl": self.cfl, "dtype": DTYPES[self.dtype], "energy": False, "checkpoint": self.checkpoint,
                 "compile": self.compile, "max_overlap_mm": self.max_overlap_mm}
 
 
 @dataclass(frozen=True)
 class ConstraintSettings:
     """Manufacturability limits on the undeformed design (None switches a group off) and the
-    optional actuator limits (Xeryon XLA-5: 400 mm/s, 840 m/s^2). ``min_separation_mm`` keeps
+    optional actuator limits (default the Xeryon XLA-5's rated ones, :data:`~metarobo.hardware.limits.XLA_5_55_1250`:
+    400 mm/s, 840 m/s^2). ``min_separation_mm`` keeps
     neighbouring blocks (hinged and diagonal) apart: the gap angles alone do not, since they depend
     only on edge directions and stay unchanged when a block is moved into its neighbour."""
 
@@ -132,8 +135,8 @@ class ConstraintSettings:
     min_edge_mm: float | None = 3.0
     hinge_length_ratio: tuple[float, float] | None = (0.5, 2.0)
     actuator: bool = False
-    max_speed_mm_s: float = 400.0
-    max_accel_mm_s2: float = 840_000.0
+    max_speed_mm_s: float = XLA_5_55_1250.max_speed_mm_s
+    max_accel_mm_s2: float = 1e3 * XLA_5_55_1250.max_accel_m_s2
     tol: float = 1e-6
 
 
@@ -320,7 +323,7 @@ class PathProblem:
     def step(self) -> float:
         """The fixed simulation step (s), set once from the start design."""
         if self.dt is None:
-            self.dt = stable_step(System(self.scene, dtype=_DTYPES[self.sim.dtype]), self.sim.cfl)[0]
+            self.dt = stable_step(System(self.scene, dtype=DTYPES[self.sim.dtype]), self.sim.cfl)[0]
         return self.dt
 
     # --- objective
@@ -838,6 +841,17 @@ def problem_from_config(cfg: dict, maxeval: int | None = None) -> PathProblem:
     from metarobo.scene import scene_from_config
 
     scene = scene_from_config(cfg)
-    sim_spec = {k: v for k, v in (cfg.get("simulation", {}) or {}).items() if k not in _SIMULATE_ONLY}
-    sim = _settings(SimSettings, sim_spec, "simulation")
-    return PathProblem(scene, conditions_from_config(cfg), _optimizer_from_config(cfg.get("optimizer", {}), maxeval), sim)
+    return PathProblem(scene, conditions_from_config(cfg), _optimizer_from_config(cfg.get("optimizer", {}), maxeval), sim_settings(cfg))
+
+
+def sim_settings(cfg: dict) -> SimSettings:
+    """The optimiser's :class:`SimSettings` from a config's ``simulation:`` section (its defaults:
+    ``metarobo.config.SIMULATION_DEFAULTS["optimise"]``); keys of a plain simulation the optimiser
+    cannot honour (``t_end_s``, ``adjoint``, ...) are refused, ``n_out`` is ignored (it sets its own
+    output times)."""
+    given = set(cfg.get("simulation") or {}) - _SIMULATE_ONLY
+    known = set(SimSettings.__dataclass_fields__)
+    if given - known:
+        raise ConfigError(f"simulation: unknown keys {sorted(given - known)}; known: {sorted(known)}")
+    section = simulation_section(cfg, "optimise")
+    return SimSettings(**{k: getattr(section, k) for k in known})

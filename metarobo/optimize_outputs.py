@@ -14,11 +14,11 @@ import torch
 import yaml
 
 from metarobo import plot
+from metarobo.config import load_checked
 from metarobo.errors import ConfigError
 from metarobo.optimize import PathProblem, problem_from_config
 from metarobo.outputs import prepare_out_dir, write_json
 from metarobo.paths import signed_area
-from metarobo.scene import load_config
 from metarobo.studies import fa_sweep, robustness
 
 __all__ = ["HISTORY", "OPTIMIZED", "RESUME_MAY_CHANGE", "SEARCH", "check_resume_config", "config_differences", "optimized_config", "optimized_problem",
@@ -165,7 +165,7 @@ def optimized_problem(folder: str | Path) -> PathProblem:
     path = Path(folder) / OPTIMIZED
     if not path.exists():
         raise ConfigError(f"{folder} is not a 'metarobo optimize' output folder ({OPTIMIZED} is missing)")
-    return problem_from_config(load_config(path))
+    return problem_from_config(load_checked(path, "optimisation"))
 
 
 def sweep_study(folder: str | Path, n: int, step: float, force: bool = False) -> dict:

@@ -11,10 +11,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import tomllib
-import yaml
-
 from metarobo.actuation import Clamp, PrescribedMotion, Strut
+from metarobo.config import GRID_DEFAULTS, RotatingSquaresSection, read_config
 from metarobo.effects import EFFECTS, Effect, Hinges
 from metarobo.effects.hinges import STIFFNESS_SETS
 from metarobo.errors import ConfigError
@@ -86,24 +84,9 @@ class Scene:
 
 # ---------------------------------------------------------------------------- configs
 def load_config(path: str | Path) -> dict:
-    """Read a YAML or TOML experiment config into a dict (clear errors for missing/corrupt files)."""
-    path = Path(path)
-    if not path.exists():
-        raise ConfigError(f"config file {path} does not exist")
-    if not path.is_file():
-        raise ConfigError(f"config {path} is not a file (give a YAML or TOML config file)")
-    try:
-        text = path.read_text()
-    except UnicodeDecodeError:
-        raise ConfigError(f"config {path} is not a text file (give a YAML or TOML config file)") from None
-    try:
-        data = tomllib.loads(text) if path.suffix == ".toml" else yaml.safe_load(text)
-    except Exception as exc:
-        raise ConfigError(f"could not parse {path}: {exc}") from exc
-    if not isinstance(data, dict):
-        raise ConfigError(f"{path}: the config must be a mapping, got {type(data).__name__}")
-    data.setdefault("_base_dir", str(path.parent))
-    return data
+    """Read a YAML or TOML experiment config into a dict (:func:`metarobo.config.read_config`; no
+    key check: :func:`metarobo.config.load` reads and checks)."""
+    return read_config(path)[0]
 
 
 def grid_block(spec: Any, n_cols: int, n_rows: int) -> int:
@@ -141,14 +124,12 @@ def grid_block(spec: Any, n_cols: int, n_rows: int) -> int:
 
 def _design_from_config(cfg: dict) -> Design:
     grid = cfg.get("grid", {})
-    n_cols, n_rows = int(grid.get("n_cols", 13)), int(grid.get("n_rows", 7))
+    n_cols, n_rows = int(grid.get("n_cols", GRID_DEFAULTS["n_cols"])), int(grid.get("n_rows", GRID_DEFAULTS["n_rows"]))
     init = cfg.get("design", {"type": "rotating_squares"})
     kind = init.get("type", "rotating_squares")
     if kind == "rotating_squares":
-        return rotating_squares(
-            n_cols, n_rows, angle_deg=float(init.get("angle_deg", 15.0)), spacing=float(init.get("spacing_mm", 15.0)),
-            hinge_ratio=float(init.get("hinge_ratio", 0.15)),
-        )
+        rs = RotatingSquaresSection.of(init)
+        return rotating_squares(n_cols, n_rows, angle_deg=rs.angle_deg, spacing=rs.spacing_mm, hinge_ratio=rs.hinge_ratio)
     if kind == "file":
         p = Path(init["path"])
         if not p.is_absolute():

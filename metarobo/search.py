@@ -35,6 +35,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from metarobo.config import RotatingSquaresSection
 from metarobo.errors import ConfigError, SimulationError
 from metarobo.geometry import DesignError, rotating_squares
 from metarobo.optimize import (
@@ -234,11 +235,8 @@ class _Search:
         base = self.problem.base
         if not family:
             return base
-        init = self.design_spec
-        params = {"angle_deg": init.get("angle_deg", 15.0), "spacing_mm": init.get("spacing_mm", 15.0),
-                  "hinge_ratio": init.get("hinge_ratio", 0.15), **family}
-        return rotating_squares(base.n_cols, base.n_rows, angle_deg=float(params["angle_deg"]),
-                                spacing=float(params["spacing_mm"]), hinge_ratio=float(params["hinge_ratio"]))
+        rs = RotatingSquaresSection.of({**self.design_spec, **family})
+        return rotating_squares(base.n_cols, base.n_rows, angle_deg=rs.angle_deg, spacing=rs.spacing_mm, hinge_ratio=rs.hinge_ratio)
 
     def start_problem(self, start: dict, stage: Stage, shift: int, maxeval: int) -> PathProblem:
         p = self.problem

@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from metarobo.config import VELOCITY_DEFAULTS, VelocitySection, simulation_section
 from metarobo.effects import Floor, FloorFriction, Gravity
 from metarobo.errors import ConfigError
 from metarobo.hardware.limits import XLA_5_55_1250, StageLimits
@@ -107,7 +108,7 @@ def body_state(scene: Scene, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tenso
 
 
 def forward_velocity(
-    scene: Scene, traj: Trajectory, frequency_hz: torch.Tensor | float, n_cycles: int | torch.Tensor, forward: float = 1.0
+    scene: Scene, traj: Trajectory, frequency_hz: torch.Tensor | float, n_cycles: int | torch.Tensor, forward: float = VELOCITY_DEFAULTS.forward
 ) -> torch.Tensor:
     """Mean forward body velocity (B,) in mm/s over the last ``n_cycles`` drive periods of ``traj``
     (an int or one per batch element): forward * (x(t_end) - x(t_end - n_cycles / f)) f / n_cycles,
@@ -165,11 +166,8 @@ class VelocityProblem(PathProblem):
 def velocity_problem_from_config(cfg: dict, maxeval: int | None = None) -> VelocityProblem:
     """The walker-velocity problem of a config: a path-optimisation config (scene on the floor,
     ``target`` only sets the samples per period) plus ``velocity: {n_cycles, forward}``."""
-    spec = dict(cfg.get("velocity", {}) or {})
-    unknown = set(spec) - {"n_cycles", "forward"}
-    if unknown:
-        raise ConfigError(f"velocity: unknown keys {sorted(unknown)}; known: ['forward', 'n_cycles']")
-    return VelocityProblem(problem_from_config(cfg, maxeval), int(spec.get("n_cycles", 4)), float(spec.get("forward", 1.0)))
+    vel = VelocitySection.of(cfg)
+    return VelocityProblem(problem_from_config(cfg, maxeval), vel.n_cycles, vel.forward)
 
 
 # ---------------------------------------------------------------------------- actuator envelope
@@ -327,7 +325,7 @@ def free_scene(scene: Scene) -> Scene:
 
 
 def floor_study(scene: Scene, target: Target, frequency_hz: float, amplitude_mm: float, n_periods: int, n_cycles: int,
-                forward: float = 1.0, floor: dict | None = None, max_overlap_mm: float | None = MAX_OVERLAP_MM) -> dict:
+                forward: float = VELOCITY_DEFAULTS.forward, floor: dict | None = None, max_overlap_mm: float | None = MAX_OVERLAP_MM) -> dict:
     """Simulate the walker without floor (pinned strut, the optimisation model) and on the floor
     (gravity, contact, friction; free strut) for ``n_periods`` drive periods (float32, cfl 1) and
     compare: the foot path of the last period relative to the body (mm, at the target's drive
@@ -368,14 +366,13 @@ def drive_settings(cfg: dict) -> tuple[float, float, int, int, float]:
         f, a = float(sig["frequency_hz"]), float(sig["amplitude_mm"])
     except (KeyError, IndexError, TypeError) as exc:
         raise ConfigError(f"the walker config needs struts[0].signal with frequency_hz and amplitude_mm ({exc})") from exc
-    vel = cfg.get("velocity", {}) or {}
-    sim = cfg.get("simulation", {}) or {}
-    return f, a, int(sim.get("n_periods", 20)), int(vel.get("n_cycles", 4)), float(vel.get("forward", 1.0))
+    vel, sim = VelocitySection.of(cfg), simulation_section(cfg, "walker_floor")
+    return f, a, int(sim.n_periods), vel.n_cycles, vel.forward
 
 
 def overlap_tolerance(cfg: dict) -> float | None:
     """``simulation.max_overlap_mm`` of a walker config (mm; None only reports), default the simulator's."""
-    return (cfg.get("simulation") or {}).get("max_overlap_mm", MAX_OVERLAP_MM)
+    return simulation_section(cfg, "walker_floor").max_overlap_mm
 
 
 def run_floor_study(cfg: dict, out: Path) -> dict:

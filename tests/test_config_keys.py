@@ -14,7 +14,7 @@ import yaml
 from metarobo.actuation import Clamp, PrescribedMotion, Strut
 from metarobo.calibrate import DYNAMIC_PARAMETERS, StaticSpecimen
 from metarobo.cli import main
-from metarobo.config_keys import ANY_KEYS, KINDS, WALKER_ENV, Either, Leaf, Typed, check_keys
+from metarobo.config import ANY_KEYS, KINDS, WALKER_ENV, Either, Leaf, Typed, check_keys
 from metarobo.effects import EFFECTS
 from metarobo.errors import ConfigError
 from metarobo.hardware.replay import Segment
@@ -75,18 +75,18 @@ def test_typo_fails_naming_file_key_and_the_right_key(name, kind, mutate, key, r
     with pytest.raises(ConfigError) as err:
         check_keys(cfg, kind, path)
     msg = str(err.value)
-    assert msg.startswith(f"{path}: unknown key {key}") and f"(did you mean {right!r}?)" in msg and "\n" not in msg
+    assert msg == f"{path}: {key.strip(chr(39))}: unknown key (did you mean {right!r}?)", msg
 
 
 @pytest.mark.parametrize("mutate, message", [
     (lambda c: c["effects"].append("contactt"), "effects[3]: unknown type 'contactt' (did you mean 'contact'?)"),
     (lambda c: c["target"].__setitem__("type", "elipse"), "target.type: unknown type 'elipse' (did you mean 'ellipse'?)"),
     (lambda c: c["target"].__setitem__("type", ["figure8"]), "target.type: unknown type ['figure8']"),
-    (lambda c: c.__setitem__("grid", None), "grid must be a mapping, got None (leave the key out for its defaults)"),
-    (lambda c: c.__setitem__("drives", {"block": 1}), "drives must be a list, got {'block': 1}"),
-    (lambda c: c.__setitem__("clamps", ["top_right", {"blok": 3}]), "unknown key 'clamps[1].blok' (did you mean 'block'?)"),
-    (lambda c: c.__setitem__(7, 1), "unknown key '7'; allowed in the top level: grid, design"),
-    (lambda c: c["effects"].append({"zeta": 0.1}), "effects[3] needs a type: one of hinges, ground_damping"),
+    (lambda c: c.__setitem__("grid", None), "grid: must be a mapping, got None (leave the key out for its defaults)"),
+    (lambda c: c.__setitem__("drives", {"block": 1}), "drives: must be a list, got {'block': 1}"),
+    (lambda c: c.__setitem__("clamps", ["top_right", {"blok": 3}]), "clamps[1].blok: unknown key (did you mean 'block'?)"),
+    (lambda c: c.__setitem__(7, 1), "7: unknown key; allowed in the top level: grid, design"),
+    (lambda c: c["effects"].append({"zeta": 0.1}), "effects[3]: needs a type: one of hinges, ground_damping"),
 ])
 def test_wrong_types_and_shapes_fail_in_one_line(mutate, message):
     path = EXPERIMENTS / "figure8_small.yaml"
@@ -103,11 +103,11 @@ def test_numbers_yaml_reads_as_text_become_numbers_and_nan_is_refused():
     cfg = yaml.safe_load("effects: [hinges, {type: ground_damping, zeta: 1e-2}]\ngrid: {n_cols: 1e1, n_rows: 4}\n")
     check_keys(cfg, "scene", path)
     assert cfg["effects"][1]["zeta"] == 0.01 and cfg["grid"]["n_cols"] == 10 and isinstance(cfg["grid"]["n_cols"], int)
-    with pytest.raises(ConfigError, match=re.escape("effects[0].zeta must be a finite number >= 0, got nan")):
+    with pytest.raises(ConfigError, match=re.escape("effects[0].zeta: must be a finite number >= 0, got nan")):
         check_keys({"effects": [{"type": "ground_damping", "zeta": "nan"}]}, "scene", path)
-    with pytest.raises(ConfigError, match=re.escape("grid.n_rows must be an integer >= 1 <= 1000, got 2.5")):
+    with pytest.raises(ConfigError, match=re.escape("grid.n_rows: must be an integer >= 1 <= 1000, got 2.5")):
         check_keys({"grid": {"n_rows": 2.5}}, "scene", path)
-    with pytest.raises(ConfigError, match=re.escape("simulation.cfl must be a positive finite number, got -1")):
+    with pytest.raises(ConfigError, match=re.escape("simulation.cfl: must be a positive finite number, got -1")):
         check_keys({"simulation": {"cfl": -1}}, "scene", path)
 
 
@@ -132,7 +132,7 @@ def test_cli_verbs_refuse_a_typo_before_any_work(tmp_path, capsys, argv, name, m
     out = tmp_path / "out"
     assert main([*argv, str(path), "--out", str(out)] if argv[0] != "modes" else [*argv, str(path)]) == 2
     err = capsys.readouterr().err.strip()
-    assert err.count("\n") == 0 and str(path) in err and f"unknown key {typo!r} (did you mean" in err
+    assert err.count("\n") == 0 and re.search(rf"{re.escape(str(path))}:\d+: {typo}: unknown key \(did you mean", err), err
     assert not out.exists()
 
 
@@ -140,7 +140,7 @@ def test_replay_checks_the_schedule(tmp_path, capsys):
     path = tmp_path / "s.yaml"
     path.write_text("moving_mass_g: 20\nsegment:\n  - {frequency_hz: 14, amplitude_mm: 2.0, duration_s: 1.0}\n")
     assert main(["replay", str(path), "--dry-run", "--log", str(tmp_path / "run.mcap")]) == 2
-    assert "unknown key 'segment' (did you mean 'segments'?)" in capsys.readouterr().err
+    assert f"{path}:2: segment: unknown key (did you mean 'segments'?)" in capsys.readouterr().err
 
 
 def _fields(cls) -> set[str]:

@@ -177,7 +177,7 @@ def _optimize(cfg: dict, cli: bool) -> None:
             if rc == 0:
                 assert_finite_result(Path(tmp) / "out")
             return
-        from metarobo.config_keys import load_checked
+        from metarobo.config import load_checked
         from metarobo.errors import UserError
         from metarobo.optimize import problem_from_config
 
@@ -274,12 +274,11 @@ SHIPPED_KINDS = {"demo_small": "experiment", "bench_13x7": "experiment", "figure
 
 
 def _read(kind: str, path: Path) -> None:
-    from metarobo.config_keys import load_checked
+    from metarobo.config import load_checked, simulation_section
     from metarobo.hardware.replay import load_schedule
     from metarobo.multigait import search_settings
     from metarobo.optimize import problem_from_config
     from metarobo.scene import scene_from_config
-    from metarobo.simulate import simulation_options
     from training.dataset import load_experiment
     from training.policy import PolicyConfig
 
@@ -293,7 +292,7 @@ def _read(kind: str, path: Path) -> None:
         cfg = load_checked(path, kind)
         scene = scene_from_config(cfg)
         if kind == "experiment":
-            simulation_options(cfg, scene)
+            simulation_section(cfg, "simulate").simulate_kwargs(scene)
         elif kind in ("optimisation", "multigait"):
             problem_from_config(cfg)
             if kind == "multigait":

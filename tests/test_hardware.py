@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import os
+import re
 import shutil
 import signal
 import threading
@@ -408,7 +409,7 @@ def test_load_schedule_errors_name_the_key(tmp_path, monkeypatch):
     with pytest.raises(ConfigError, match="moving_mass_g"):
         load_schedule(path)
     path.write_text("moving_mass_g: 20\nsegments:\n  - {frequency_hz: 14, amplitude: 2, duration_s: 1}\n")
-    with pytest.raises(ConfigError, match=r"unknown key 'segments\[0\]\.amplitude' \(did you mean 'amplitude_mm'\?\)"):
+    with pytest.raises(ConfigError, match=re.escape(f"{path}:3: segments[0].amplitude: unknown key (did you mean 'amplitude_mm'?)")):
         load_schedule(path)
     path.write_text("moving_mass_g: 20\nsignal: {t_s: [0, 0.1, 0.2, 0.3], position_mm: [0, 1, 0, -1]}\n")
     schedule, _ = load_schedule(path)

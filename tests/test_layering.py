@@ -32,7 +32,7 @@ CLI = ("metarobo.cli", "metarobo.commands")
 #: (``metarobo`` itself only by its exact name). metarobo.native is the native backend package of
 #: the architecture issue (fused, adjoint, csrc, effects move there).
 LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
-    ("foundation", ("metarobo", "metarobo.errors", "metarobo.outputs", "metarobo.config_keys", "metarobo.geometry", "metarobo.kinematics",
+    ("foundation", ("metarobo", "metarobo.errors", "metarobo.outputs", "metarobo.config", "metarobo.geometry", "metarobo.kinematics",
                     "metarobo.signals", "metarobo.actuation", "metarobo.dofs", "metarobo.overlap", "metarobo.fused")),
     ("physics", ("metarobo.effects", "metarobo.native", "metarobo.adjoint", "metarobo.scene", "metarobo.system", "metarobo.integrate",
                  "metarobo.simulate")),

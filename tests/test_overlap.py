@@ -14,12 +14,13 @@ import yaml
 from conftest import small_scene
 
 from metarobo.cli import main
+from metarobo.config import simulation_section
 from metarobo.errors import SimulationError
 from metarobo.geometry import convex_separation, rotating_squares
 from metarobo.overlap import MAX_OVERLAP_MM, block_overlap
 from metarobo.render import deformed_corners
 from metarobo.scene import load_config, scene_from_config
-from metarobo.simulate import simulate, simulation_options
+from metarobo.simulate import simulate
 from metarobo.studies import failed_elements
 
 EXPERIMENTS = Path(__file__).resolve().parents[1] / "experiments"
@@ -113,7 +114,7 @@ def test_issue_case_demo_small_at_30_mm_fails_and_shipped_settings_pass(tmp_path
     for name in ("demo_small", "figure8_small"):  # the shipped settings: hinged neighbours near, never inside
         c = load_config(EXPERIMENTS / f"{name}.yaml")
         scene = scene_from_config(c)
-        assert simulate(scene, **simulation_options(c, scene)).diagnostics["max_block_overlap_mm"] == 0.0, name
+        assert simulate(scene, **simulation_section(c).simulate_kwargs(scene)).diagnostics["max_block_overlap_mm"] == 0.0, name
 
 
 def test_failed_elements_flags_overlapping_elements():

@@ -162,8 +162,8 @@ def test_config_that_is_no_text_file_is_one_line(kind, tmp_path, capsys):
 
 
 @pytest.mark.parametrize(("stiffness", "message"), [
-    ("{k_stretch: -1.0, k_shear: 3.0, k_rot: 2.0}", "material.stiffness.k_stretch must be a positive finite number (N/mm), got -1.0"),
-    ("{k_stretch: 19.0, k_shear: .nan, k_rot: 2.0}", "material.stiffness.k_shear must be a positive finite number (N/mm), got nan"),
+    ("{k_stretch: -1.0, k_shear: 3.0, k_rot: 2.0}", "scene.yaml:4: material.stiffness.k_stretch: must be a positive finite number (N/mm), got -1.0"),
+    ("{k_stretch: 19.0, k_shear: .nan, k_rot: 2.0}", "scene.yaml:4: material.stiffness.k_shear: must be a positive finite number (N/mm), got nan"),
     ("{k_stretch: 19.0, k_shear: 3.0}", "material.stiffness: missing k_rot"),
     ("{k_stretch: 19.0, k_shear: 3.0, k_rot: 2.0, k_bend: 1.0}", "k_bend"),
 ])

@@ -44,6 +44,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from metarobo.config import simulation_section
 from metarobo.errors import ConfigError, SimulationError
 from metarobo.geometry import Design
 from metarobo.optimize import conditions_from_config
@@ -317,7 +318,7 @@ def generate(exp: Experiment, root: str | Path, shard: tuple[int, int] = (0, 1),
     root = Path(root)
     root.mkdir(parents=True, exist_ok=True)
     i, n = shard
-    dt = stable_step(System(exp.scene), float(exp.scene_cfg.get("simulation", {}).get("cfl", 0.5)))[0]
+    dt = stable_step(System(exp.scene), simulation_section(exp.scene_cfg, "simulate").cfl)[0]
     expected = _manifest(exp, dt)
     man_path = root / MANIFEST
     if man_path.exists():

@@ -31,10 +31,10 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from metarobo.config_keys import load_checked
+from metarobo.config import SIMULATION_DEFAULTS, load_checked, simulation_section, torch_dtype
 from metarobo.errors import ConfigError, SimulationError
 from metarobo.scene import Scene, scene_from_config
-from metarobo.simulate import DEFAULT_CFL, DEFAULT_SOLVER, simulate, simulation_options
+from metarobo.simulate import DEFAULT_CFL, DEFAULT_SOLVER, simulate
 
 __all__ = [
     "DEFAULT_CONFIG",
@@ -81,10 +81,7 @@ class Case:
 
     def simulate_kwargs(self, omega_max: float) -> dict[str, Any]:
         """Keywords of :func:`simulate` for this case (``omega_max`` in rad/s sets rk4's step)."""
-        dtypes = {"float64": torch.float64, "float32": torch.float32}
-        if self.dtype not in dtypes:
-            raise ConfigError(f"dtype must be float64 or float32, got {self.dtype!r}")
-        kw: dict[str, Any] = {"solver": self.solver, "dtype": dtypes[self.dtype]}
+        kw: dict[str, Any] = {"solver": self.solver, "dtype": torch_dtype(self.dtype)}
         if self.solver in ("verlet", "euler"):
             kw["cfl"] = self.setting
         elif self.solver in FIXED_STEP:
@@ -193,7 +190,7 @@ def measure(cfg: dict, sim: dict[str, Any], gradient: bool, batch: int = 1, thre
 
     torch.set_num_threads(threads)
     base = scene_from_config(cfg)
-    warm_t = float(sim["t_end"]) / (int(sim.get("n_out", 250)) - 1)
+    warm_t = float(sim["t_end"]) / (int(sim.get("n_out", SIMULATION_DEFAULTS["simulate"].n_out)) - 1)
     _run(base, {**sim, "t_end": warm_t, "n_out": 2}, gradient, batch)
     baseline = peak_rss_mb()
     runs = [_run(base, sim, gradient, batch) for _ in range(repeats)]
@@ -237,7 +234,7 @@ def config_mapping(config: str | Path | dict) -> dict:
 def _config(config: str | Path | dict, t_end: float | None, n_out: int | None) -> tuple[dict, float, int]:
     """(config mapping, horizon s, outputs): the config's simulation horizon unless overridden."""
     cfg = config_mapping(config)
-    opts = simulation_options(cfg, scene_from_config(cfg))
+    opts = simulation_section(cfg, "simulate").simulate_kwargs(scene_from_config(cfg))
     return cfg, float(t_end or opts["t_end"]), int(n_out or opts["n_out"])
 
 

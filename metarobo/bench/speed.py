@@ -12,9 +12,9 @@ import torch
 
 from metarobo import adjoint
 from metarobo.bench.accuracy import differentiable_scene
-from metarobo.config_keys import load_checked
+from metarobo.config import load, load_checked
 from metarobo.scene import scene_from_config
-from metarobo.simulate import simulate, simulation_options
+from metarobo.simulate import simulate
 from metarobo.system import System
 
 __all__ = ["effect_costs", "interleaved", "reference_path", "speed", "time_call"]
@@ -107,9 +107,9 @@ def speed(config: str, repeats: int = 5, compile: bool = True, batch: int = 64, 
     :func:`interleaved`). ``cfl`` overrides the config's
     dt * omega_max. ``native`` False times the torch path (compiled unless ``compile`` is False)
     where the native Verlet run and adjoint would otherwise run."""
-    cfg = load_checked(config, "experiment")
-    scene = scene_from_config(cfg)
-    opts = {**simulation_options(cfg, scene), "energy": False, "compile": compile, "max_energy_error": None, "native": native}
+    cfg = load(config, "experiment")
+    scene = scene_from_config(cfg.data)
+    opts = {**cfg.simulation("simulate").simulate_kwargs(scene), "energy": False, "compile": compile, "max_energy_error": None, "native": native}
     if cfl is not None:
         opts["cfl"] = cfl
 

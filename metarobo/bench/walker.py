@@ -33,17 +33,18 @@ def _median_s(fn, repeats: int):
 def walker_speed(repeats: int = 5, torch_path: bool = True, floor_time_s: float = 0.2) -> dict:
     """Median wall times (s) of ``repeats`` native calls, and one torch-path call each when
     ``torch_path`` (the evaluation alone takes minutes there), with the agreement of the two."""
+    from metarobo.config import load_checked
     from metarobo.optimize import problem_from_config
-    from metarobo.scene import load_config, scene_from_config
+    from metarobo.scene import scene_from_config
     from metarobo.simulate import simulate
 
     if not fused.enabled_and_available():
         raise SystemExit("metarobo bench walker: the native library is unavailable here (no C++ compiler, or METAROBO_FUSED=0)")
     out: dict = {"threads": torch.get_num_threads(), "repeats": repeats}
-    problem = problem_from_config(load_config(_EXPERIMENTS / "walker.yaml"))
+    problem = problem_from_config(load_checked(_EXPERIMENTS / "walker.yaml", "optimisation"))
     x = problem.x0.copy()
     out["path_evaluation_native_s"], native_eval = _median_s(lambda: problem.evaluate(x, gradient=True), repeats)
-    floor = scene_from_config(load_config(_EXPERIMENTS / "walker_floor.yaml"))
+    floor = scene_from_config(load_checked(_EXPERIMENTS / "walker_floor.yaml", "optimisation"))
     kw = {"cfl": 1.0, "dtype": torch.float32, "energy": False, "max_energy_error": None, "n_out": 11}
     run = lambda native: simulate(floor, floor_time_s, native=native, **kw)
     out["floor_forward_native_s"], native_traj = _median_s(lambda: run(True), repeats)

@@ -30,7 +30,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     """Run the fit and print one line per parameter."""
     from metarobo.calibrate import run_dynamic, run_static
-    from metarobo.config_keys import load_checked
+    from metarobo.config import load_checked
 
     cfg = load_checked(args.config, f"calibration_{args.kind}")
     out = prepare_out_dir(args.out, force=args.force)

@@ -19,7 +19,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from metarobo.config_keys import load_checked
+    from metarobo.config import load_checked
     from metarobo.errors import ConfigError
     from metarobo.scene import scene_from_config
     from metarobo.studies import modes_summary

@@ -8,7 +8,7 @@ import time
 from pathlib import Path
 
 from metarobo import plot
-from metarobo.config_keys import check_keys
+from metarobo.config import load_checked
 from metarobo.errors import ConfigError
 from metarobo.optimize import append_history, load_history, optimize, problem_from_config
 from metarobo.optimize_outputs import (  # noqa: F401  (OPTIMIZED: the output folder's names, read as cmd.OPTIMIZED too)
@@ -23,7 +23,6 @@ from metarobo.optimize_outputs import (  # noqa: F401  (OPTIMIZED: the output fo
     write_yaml,
 )
 from metarobo.outputs import prepare_out_dir
-from metarobo.scene import load_config
 from metarobo.search import run_search, search_from_config
 from metarobo.studies import PERTURBATION_MODES
 
@@ -68,8 +67,7 @@ def _out_dir(args: argparse.Namespace, progress_file: str) -> Path:
 
 
 def run_optimize(args: argparse.Namespace) -> int:
-    cfg = load_config(args.config)
-    check_keys(cfg, "optimisation", args.config)
+    cfg = load_checked(args.config, "optimisation")
     problem = problem_from_config(cfg, maxeval=args.maxeval)
     settings = search_from_config(cfg.get("search"))
     if settings is not None and settings.free_phase and cfg.get("target", {}).get("type") not in ("figure8", "ellipse"):

@@ -28,7 +28,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run_floor(args: argparse.Namespace) -> int:
-    from metarobo.config_keys import load_checked
+    from metarobo.config import load_checked
     from metarobo.outputs import prepare_out_dir
     from metarobo.walker import run_floor_study
 
@@ -43,7 +43,7 @@ def run_floor(args: argparse.Namespace) -> int:
 
 
 def run_velocity(args: argparse.Namespace) -> int:
-    from metarobo.config_keys import load_checked
+    from metarobo.config import load_checked
     from metarobo.outputs import prepare_out_dir
     from metarobo.walker import run_velocity_optimisation
 

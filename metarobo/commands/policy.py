@@ -38,7 +38,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run_train(args: argparse.Namespace) -> int:
-    from metarobo.config_keys import load_checked
+    from metarobo.config import load_checked
     from metarobo.outputs import prepare_out_dir
     from training.policy import (
         PolicyConfig,

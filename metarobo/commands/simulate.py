@@ -22,18 +22,18 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from metarobo.config_keys import load_checked
+    import dataclasses
+
+    from metarobo.config import load
     from metarobo.scene import scene_from_config
-    from metarobo.simulate import simulate, simulation_options
+    from metarobo.simulate import simulate
     from metarobo.simulation_outputs import start_line, write_simulation_outputs
 
-    cfg = load_checked(args.config, "experiment")
-    if args.solver:
-        cfg.setdefault("simulation", {})["solver"] = args.solver
-    if args.dtype:
-        cfg.setdefault("simulation", {})["dtype"] = args.dtype
-    scene = scene_from_config(cfg)
-    opts = simulation_options(cfg, scene)
+    config = load(args.config, "experiment")
+    overrides = {k: v for k, v in (("solver", args.solver), ("dtype", args.dtype)) if v}
+    sim = dataclasses.replace(config.simulation("simulate"), **overrides)
+    scene = scene_from_config(config.data)
+    opts = sim.simulate_kwargs(scene)
     out = prepare_out_dir(args.out, force=args.force)
     shutil.copy(args.config, out / ("config" + Path(args.config).suffix))
     print(start_line(scene, opts), file=sys.stderr, flush=True)

@@ -32,6 +32,7 @@ from enum import IntFlag
 from pathlib import Path
 
 from metarobo.errors import ConfigError
+from metarobo.hardware.limits import XLA_5_55_1250
 
 __all__ = [
     "BAUDRATE",
@@ -53,7 +54,8 @@ __all__ = [
 
 BAUDRATE = 115200
 ACCE_FULL_SCALE = 65500
-ACCE_FULL_SCALE_MM_S2 = 840e3
+#: full scale of ACCE: the stage's rated acceleration (mm/s^2)
+ACCE_FULL_SCALE_MM_S2 = 1e3 * XLA_5_55_1250.max_accel_m_s2
 
 
 class ProtocolError(ValueError):

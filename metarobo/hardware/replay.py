@@ -34,9 +34,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
-from metarobo.config_keys import check_keys
+from metarobo.config import load
 from metarobo.errors import ConfigError
 from metarobo.hardware.limits import (
     WAVEFORMS,
@@ -209,11 +208,7 @@ def load_schedule(path: str | Path) -> tuple[Schedule, dict[str, Any]]:
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"schedule file {path} not found")
-    try:
-        config = yaml.safe_load(path.read_text())
-    except (yaml.YAMLError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"{path}: not valid YAML ({exc})") from None
-    check_keys(config, "schedule", path)
+    config = {k: v for k, v in load(path, "schedule").data.items() if not k.startswith("_")}
     return schedule_from_dict(config, path.parent), config
 
 

@@ -10,9 +10,7 @@ import copy
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-import torch
-
-from metarobo.config_keys import load_checked
+from metarobo.config import DTYPES, RotatingSquaresSection, load_checked
 from metarobo.errors import ConfigError
 from metarobo.geometry import Design, rotating_squares
 from metarobo.optimize import ConstraintSettings, _constraints_from_config
@@ -23,8 +21,6 @@ __all__ = ["DTYPES", "FREQUENCY_SAMPLING", "NOT_SAMPLE_KEYS", "DatasetConfig", "
 #: how batch k's drive frequency is drawn: iid uniform, or the base-2 van der Corput point k + 1
 #: (16, 14, 18, 13, 17, ... Hz for [12, 20]), which covers the range evenly with few batches
 FREQUENCY_SAMPLING = ("uniform", "van_der_corput")
-#: the simulation dtypes a dataset may use, by name
-DTYPES = {"float64": torch.float64, "float32": torch.float32}
 
 
 @dataclass(frozen=True)
@@ -152,11 +148,11 @@ def load_experiment(path: str | Path) -> Experiment:
     design_spec = scene_cfg.get("design", {})
     if design_spec.get("type", "rotating_squares") != "rotating_squares":
         raise ConfigError(f"{path}: the surrogate needs a rotating_squares start design in the scene config (features are offsets from it)")
-    reference = rotating_reference(scene.design, float(design_spec.get("angle_deg", 15.0)), scene_cfg)
+    reference = rotating_reference(scene.design, RotatingSquaresSection.of(design_spec).angle_deg, scene_cfg)
     return Experiment(scene_cfg, scene, data, dict(cfg.get("training", {}) or {}), reference, path)
 
 
 def rotating_reference(like: Design, angle_deg: float, scene_cfg: dict) -> Design:
     """The rotating-squares design of ``like``'s grid at ``angle_deg`` with the scene config's spacing and hinge ratio."""
-    spec = scene_cfg.get("design", {})
-    return rotating_squares(like.n_cols, like.n_rows, angle_deg, float(spec.get("spacing_mm", 15.0)), float(spec.get("hinge_ratio", 0.15)))
+    rs = RotatingSquaresSection.of(scene_cfg.get("design"))
+    return rotating_squares(like.n_cols, like.n_rows, angle_deg, rs.spacing_mm, rs.hinge_ratio)
