@@ -15,7 +15,7 @@ __all__ = ["start_line", "write_simulation_outputs"]
 
 
 def write_simulation_outputs(out: Path, traj, scene, opts: dict, animation: bool = True) -> dict:
-    """Write a simulation's files into ``out`` (``opts``: the :func:`metarobo.simulate.simulation_options`
+    """Write a simulation's files into ``out`` (``opts``: the :meth:`metarobo.config.SimulationSection.simulate_kwargs`
     it ran with); returns ``result.json``'s content."""
     from metarobo.render import animate, plot_simulation
 
