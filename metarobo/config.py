@@ -450,7 +450,8 @@ class _Source:
         return self.path
 
     def fail(self, at: str, problem: str) -> None:
-        raise ConfigError(f"{self.where(at)}: {at}: {problem}" if at else f"{self.path}: {problem}")
+        where = self.where(at)
+        raise ConfigError(": ".join(part for part in (where, at, problem) if part))
 
 
 def _where(at: str) -> str:
@@ -598,8 +599,9 @@ def simulation_section(cfg: dict, use: str = "simulate", source: ConfigFile | No
     when ``source`` is given)."""
     if use not in SIMULATION_DEFAULTS:
         raise ValueError(f"unknown simulation use {use!r}; known: {sorted(SIMULATION_DEFAULTS)}")
-    spec = dict(cfg.get("simulation") or {})
-    src = _Source(str(source.path), source.lines) if source is not None else _Source("config", {})
+    spec = cfg.get("simulation") or {}
+    spec = dict(spec) if isinstance(spec, dict) else spec
+    src = _Source(str(source.path), source.lines) if source is not None else _Source("", {})
     _check(spec, SCENE["simulation"], "simulation", src)
     return dataclasses.replace(SIMULATION_DEFAULTS[use], **spec)
 
@@ -635,8 +637,9 @@ class VelocitySection:
 
     @classmethod
     def of(cls, cfg: dict) -> VelocitySection:
-        spec = dict(cfg.get("velocity") or {})
-        _check(spec, OPTIMISATION["velocity"], "velocity", _Source("config", {}))
+        spec = cfg.get("velocity") or {}
+        spec = dict(spec) if isinstance(spec, dict) else spec
+        _check(spec, OPTIMISATION["velocity"], "velocity", _Source("", {}))
         return cls(int(spec.get("n_cycles", cls.n_cycles)), float(spec.get("forward", cls.forward)))
 
 
