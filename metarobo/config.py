@@ -51,9 +51,9 @@ from metarobo.errors import ConfigError
 from metarobo.overlap import MAX_OVERLAP_MM
 
 __all__ = [
-    "ANY_KEYS", "DESIGN_DEFAULTS", "DTYPES", "GRID_DEFAULTS", "KINDS", "SIMULATION_DEFAULTS", "VELOCITY_DEFAULTS", "ConfigFile", "Either", "Leaf",
-    "RotatingSquaresSection", "SimulationSection", "Typed", "VelocitySection", "check_keys", "load", "load_checked", "read_config",
-    "simulation_section", "torch_dtype",
+    "ANY_KEYS", "DEFAULT_DESIGN_TYPE", "DESIGN_DEFAULTS", "DTYPES", "GRID_DEFAULTS", "KINDS", "SIMULATION_DEFAULTS", "VELOCITY_DEFAULTS",
+    "ConfigFile", "Either", "Leaf", "RotatingSquaresSection", "SimulationSection", "Typed", "VelocitySection", "check_keys", "design_type", "load",
+    "load_checked", "read_config", "simulation_section", "torch_dtype",
 ]
 
 #: a mapping whose keys are data, not names (checked by its reader)
@@ -207,9 +207,11 @@ TARGET = Typed("figure8", {"figure8": CURVE, "ellipse": CURVE,
                            "file": {"path": TEXT, "n_points": CURVE["n_points"], "direction": CURVE["direction"], "center": FLAG}})
 DTYPE = _choice("float64", "float32")
 
+#: the start design when ``design:`` (or its ``type``) is left out (:class:`RotatingSquaresSection`)
+DEFAULT_DESIGN_TYPE = "rotating_squares"
 SCENE = {
     "grid": {"n_cols": GRID_AXIS, "n_rows": GRID_AXIS},
-    "design": Typed("rotating_squares", {"rotating_squares": {"angle_deg": NUM, "spacing_mm": POS, "hinge_ratio": NUM}, "file": {"path": TEXT}}),
+    "design": Typed(DEFAULT_DESIGN_TYPE, {"rotating_squares": {"angle_deg": NUM, "spacing_mm": POS, "hinge_ratio": NUM}, "file": {"path": TEXT}}),
     "material": {"stiffness": Either(TEXT, STIFFNESS), "areal_density": POS, "added_mass": ANY_KEYS},
     "effects": [EFFECTS],
     "clamps": [Either(BLOCK, {"block": BLOCK, "dofs": [Leaf("choice", choices=(0, 1, 2, "x", "y", "theta"))]})],
@@ -623,6 +625,11 @@ class RotatingSquaresSection:
 
 
 DESIGN_DEFAULTS = RotatingSquaresSection()
+
+
+def design_type(spec: dict | None) -> str:
+    """The ``type`` of a ``design:`` mapping (:data:`DEFAULT_DESIGN_TYPE` when left out)."""
+    return (spec or {}).get("type", DEFAULT_DESIGN_TYPE)
 #: blocks along x and y when ``grid:`` leaves them out (the thesis's 13 x 7 path cases)
 GRID_DEFAULTS = {"n_cols": 13, "n_rows": 7}
 

@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from metarobo.actuation import Clamp, PrescribedMotion, Strut
-from metarobo.config import GRID_DEFAULTS, RotatingSquaresSection, read_config
+from metarobo.config import GRID_DEFAULTS, RotatingSquaresSection, design_type, read_config
 from metarobo.effects import EFFECTS, Effect, Hinges
 from metarobo.effects.hinges import STIFFNESS_SETS
 from metarobo.errors import ConfigError
@@ -125,8 +125,8 @@ def grid_block(spec: Any, n_cols: int, n_rows: int) -> int:
 def _design_from_config(cfg: dict) -> Design:
     grid = cfg.get("grid", {})
     n_cols, n_rows = int(grid.get("n_cols", GRID_DEFAULTS["n_cols"])), int(grid.get("n_rows", GRID_DEFAULTS["n_rows"]))
-    init = cfg.get("design", {"type": "rotating_squares"})
-    kind = init.get("type", "rotating_squares")
+    init = cfg.get("design") or {}
+    kind = design_type(init)
     if kind == "rotating_squares":
         rs = RotatingSquaresSection.of(init)
         return rotating_squares(n_cols, n_rows, angle_deg=rs.angle_deg, spacing=rs.spacing_mm, hinge_ratio=rs.hinge_ratio)

@@ -35,7 +35,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from metarobo.config import RotatingSquaresSection
+from metarobo.config import DEFAULT_DESIGN_TYPE, RotatingSquaresSection, design_type
 from metarobo.errors import ConfigError, SimulationError
 from metarobo.geometry import DesignError, rotating_squares
 from metarobo.optimize import (
@@ -214,7 +214,7 @@ class _Search:
     def __init__(self, problem: PathProblem, settings: SearchSettings, folder: Path, progress: bool, design_spec: dict) -> None:
         if len(problem.conditions) != 1:
             raise ConfigError("search works with one condition (the multi-gait search has its own)")
-        if settings.families and design_spec.get("type", "rotating_squares") != "rotating_squares":
+        if settings.families and design_type(design_spec) != "rotating_squares":
             raise ConfigError("search.families varies rotating-squares designs: set design.type to rotating_squares")
         o = problem.opt
         if (o.optimize_frequency and o.frequency_bounds_hz is None) or (o.optimize_amplitude and o.amplitude_bounds_mm is None):
@@ -439,7 +439,7 @@ def run_search(problem: PathProblem, settings: SearchSettings, folder: str | Pat
     of MMA evaluations; scan simulations are counted apart); writes and resumes ``folder``.
     ``design_spec`` is the config's ``design:`` section (the families vary its parameters)."""
     t0 = time.perf_counter()
-    s = _Search(problem, settings, Path(folder), progress, design_spec or {"type": "rotating_squares"})
+    s = _Search(problem, settings, Path(folder), progress, design_spec or {"type": DEFAULT_DESIGN_TYPE})
     if settings.mma_budget >= problem.opt.maxeval:
         screening = f"{settings.screen_starts} screened x screen_maxeval {settings.screen_maxeval} and " if settings.screen_starts else ""
         raise ConfigError(f"search: {screening}{settings.starts} starts x start_maxeval {settings.start_maxeval} leave nothing of"

@@ -184,6 +184,7 @@ def test_the_readers_take_their_defaults_from_the_config_module():
 
     d = scene_from_config({"effects": ["hinges"]}).design
     assert (d.n_cols, d.n_rows) == (GRID_DEFAULTS["n_cols"], GRID_DEFAULTS["n_rows"])
+    assert config.design_type(None) == config.DEFAULT_DESIGN_TYPE == KINDS["scene"]["design"].default == "rotating_squares"
 
 
 def test_one_dtype_map():

@@ -10,7 +10,7 @@ import copy
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-from metarobo.config import DTYPES, RotatingSquaresSection, load_checked
+from metarobo.config import DTYPES, RotatingSquaresSection, design_type, load_checked
 from metarobo.errors import ConfigError
 from metarobo.geometry import Design, rotating_squares
 from metarobo.optimize import ConstraintSettings, _constraints_from_config
@@ -146,7 +146,7 @@ def load_experiment(path: str | Path) -> Experiment:
     scene = scene_from_config(scene_cfg)
     data = DatasetConfig.from_dict(cfg.get("dataset", {}), base)
     design_spec = scene_cfg.get("design", {})
-    if design_spec.get("type", "rotating_squares") != "rotating_squares":
+    if design_type(design_spec) != "rotating_squares":
         raise ConfigError(f"{path}: the surrogate needs a rotating_squares start design in the scene config (features are offsets from it)")
     reference = rotating_reference(scene.design, RotatingSquaresSection.of(design_spec).angle_deg, scene_cfg)
     return Experiment(scene_cfg, scene, data, dict(cfg.get("training", {}) or {}), reference, path)
