@@ -23,6 +23,7 @@ import torch
 
 from envs.task import Measurement, WalkerSettings, WalkerTask
 from metarobo import adjoint as native
+from metarobo.config import SIMULATION_DEFAULTS
 from metarobo.errors import ConfigError
 from metarobo.integrate import DIVERGENCE_BOUND, integrate
 from metarobo.scene import Scene
@@ -37,6 +38,8 @@ from metarobo.walker import (
 
 __all__ = ["PUSH_MM_S", "SETTLE_S", "FullWalkerBatch"]
 
+#: the floor model's step and dtype (the walker configs' settings)
+_FLOOR = SIMULATION_DEFAULTS["walker_floor"]
 #: seconds the design settles on the floor (actuator idle) before the first episode
 SETTLE_S = 0.3
 #: largest horizontal body velocity (mm/s) of the placement push a walker gets at reset
@@ -54,8 +57,8 @@ class FullWalkerBatch(WalkerTask):
         cfl: dt * omega_max of the Verlet steps (1.0: the walker configs' setting).
     """
 
-    def __init__(self, scene: Scene, settings: WalkerSettings, n: int, floor: dict | None = None, cfl: float = 1.0,
-                 dtype: torch.dtype = torch.float32) -> None:
+    def __init__(self, scene: Scene, settings: WalkerSettings, n: int, floor: dict | None = None, cfl: float = _FLOOR.cfl,
+                 dtype: torch.dtype = _FLOOR.torch_dtype) -> None:
         super().__init__(settings, n)
         check_stands(scene, floor)  # a design that falls over at rest is refused by name
         fs = floor_scene(scene, floor)

@@ -583,15 +583,16 @@ class SimulationSection:
         }
 
 
-#: the ``simulation:`` defaults per use of a config. They differ in ``n_periods`` only: a plain
-#: simulation (``simulate``, benchmarks, ``modes``) runs 5 drive periods; an optimisation scores
-#: the last of 10 (``optimize``, ``sweep``, ``robustness``, ``optimize-velocity``, multi-gait
-#: searches: at least 2, the periodicity compares the last two); the walker's floor study
-#: (``walker-floor``) runs 20, long enough for the gait on the floor to settle
+#: the ``simulation:`` defaults per use of a config. A plain simulation (``simulate``, benchmarks,
+#: the training data's step) runs 5 drive periods; an optimisation scores the last of 10
+#: (``optimize``, ``sweep``, ``robustness``, ``optimize-velocity``, multi-gait searches: at least
+#: 2, the periodicity compares the last two); the walker's floor study (``walker-floor``) runs 20,
+#: long enough for the gait on the floor to settle, with Verlet at cfl 1 in float32 (the floor
+#: model's settings, also the walker env's :class:`~envs.full_model.FullWalkerBatch`)
 SIMULATION_DEFAULTS: dict[str, SimulationSection] = {
     "simulate": SimulationSection(),
     "optimise": SimulationSection(n_periods=10),
-    "walker_floor": SimulationSection(n_periods=20),
+    "walker_floor": SimulationSection(n_periods=20, cfl=1.0, dtype="float32"),
 }
 
 

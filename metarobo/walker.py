@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from metarobo.config import VELOCITY_DEFAULTS, VelocitySection, simulation_section
+from metarobo.config import SIMULATION_DEFAULTS, VELOCITY_DEFAULTS, SimulationSection, VelocitySection, simulation_section
 from metarobo.effects import Floor, FloorFriction, Gravity
 from metarobo.errors import ConfigError
 from metarobo.hardware.limits import XLA_5_55_1250, StageLimits
@@ -325,15 +325,17 @@ def free_scene(scene: Scene) -> Scene:
 
 
 def floor_study(scene: Scene, target: Target, frequency_hz: float, amplitude_mm: float, n_periods: int, n_cycles: int,
-                forward: float = VELOCITY_DEFAULTS.forward, floor: dict | None = None, max_overlap_mm: float | None = MAX_OVERLAP_MM) -> dict:
+                forward: float = VELOCITY_DEFAULTS.forward, floor: dict | None = None, max_overlap_mm: float | None = MAX_OVERLAP_MM,
+                sim: SimulationSection = SIMULATION_DEFAULTS["walker_floor"]) -> dict:
     """Simulate the walker without floor (pinned strut, the optimisation model) and on the floor
-    (gravity, contact, friction; free strut) for ``n_periods`` drive periods (float32, cfl 1) and
-    compare: the foot path of the last period relative to the body (mm, at the target's drive
+    (gravity, contact, friction; free strut) for ``n_periods`` drive periods (``sim``'s solver, step
+    and dtype: by default Verlet at cfl 1 in float32) and compare: the foot path of the last period relative to the body (mm, at the target's drive
     phases), its l2 cost against ``target`` (mm, thesis Eq. 1) and span, and the mean forward body
     velocity over the last ``n_cycles`` periods on the floor (mm/s), and the deepest penetration
     of two blocks in each run (mm; beyond ``max_overlap_mm`` a run is refused, None only reports).
     Returns plain arrays/floats."""
-    kw: dict[str, Any] = {"cfl": 1.0, "dtype": torch.float32, "energy": False, "max_energy_error": None, "max_overlap_mm": max_overlap_mm}
+    kw: dict[str, Any] = {"solver": sim.solver, "dt": sim.dt_s, "cfl": sim.cfl, "dtype": sim.torch_dtype, "energy": False, "max_energy_error": None,
+                          "max_overlap_mm": max_overlap_mm}
     n = target.n_points
     out: dict = {"frequency_hz": frequency_hz, "amplitude_mm": amplitude_mm, "n_periods": n_periods}
     for name, sc in (("free", free_scene(scene)), ("floor", floor_scene(scene, floor))):
@@ -387,7 +389,8 @@ def run_floor_study(cfg: dict, out: Path) -> dict:
     scene = scene_from_config(cfg)
     f, a, n_periods, n_cycles, forward = drive_settings(cfg)
     target = target_from_config(cfg.get("target", {}), cfg.get("_base_dir", "."))
-    res = floor_study(scene, target, f, a, n_periods, n_cycles, forward, floor_params(scene), overlap_tolerance(cfg))
+    res = floor_study(scene, target, f, a, n_periods, n_cycles, forward, floor_params(scene), overlap_tolerance(cfg),
+                      simulation_section(cfg, "walker_floor"))
     arrays = {k: v for k, v in res.items() if hasattr(v, "shape")}
     np.savez(out / "floor_study.npz", **arrays)
     plot_floor_study(out / "floor_study.png", res, forward)

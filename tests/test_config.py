@@ -125,11 +125,12 @@ def test_values_name_their_line_and_toml_names_the_file(tmp_path):
         load(toml, "scene")
 
 
-def test_simulation_defaults_differ_per_use_in_n_periods_only():
+def test_simulation_defaults_per_use():
     base = dataclasses.asdict(SIMULATION_DEFAULTS["simulate"])
     assert {use: d.n_periods for use, d in SIMULATION_DEFAULTS.items()} == {"simulate": 5, "optimise": 10, "walker_floor": 20}
-    for d in SIMULATION_DEFAULTS.values():
-        assert {k: v for k, v in dataclasses.asdict(d).items() if k != "n_periods"} == {k: v for k, v in base.items() if k != "n_periods"}
+    differ = {"simulate": {}, "optimise": {"n_periods": 10}, "walker_floor": {"n_periods": 20, "cfl": 1.0, "dtype": "float32"}}
+    for use, d in SIMULATION_DEFAULTS.items():
+        assert {k: v for k, v in dataclasses.asdict(d).items() if v != base[k]} == differ[use]
     assert simulation_section({}, "optimise").n_periods == 10 and simulation_section({"simulation": {"n_periods": 3}}, "optimise").n_periods == 3
     with pytest.raises(ConfigError, match=re.escape("simulation.n_perods: unknown key (did you mean 'n_periods'?)")):
         simulation_section({"simulation": {"n_perods": 3}})
@@ -177,6 +178,13 @@ def test_the_readers_take_their_defaults_from_the_config_module():
     walker = {"struts": [{"signal": {"frequency_hz": 5.0, "amplitude_mm": 1.0}}]}
     assert drive_settings(walker) == (5.0, 1.0, 20, VELOCITY_DEFAULTS.n_cycles, VELOCITY_DEFAULTS.forward) == (5.0, 1.0, 20, 4, 1.0)
     assert overlap_tolerance(walker) == SIMULATION_DEFAULTS["walker_floor"].max_overlap_mm
+    from envs.full_model import FullWalkerBatch
+    from metarobo.walker import floor_study
+
+    floor = SIMULATION_DEFAULTS["walker_floor"]
+    assert inspect.signature(floor_study).parameters["sim"].default is floor and (floor.cfl, floor.dtype) == (1.0, "float32")
+    kw = inspect.signature(FullWalkerBatch).parameters
+    assert (kw["cfl"].default, kw["dtype"].default) == (floor.cfl, torch.float32)
     kw = inspect.signature(rotating_squares).parameters
     assert (kw["angle_deg"].default, kw["spacing"].default, kw["hinge_ratio"].default) == (
         DESIGN_DEFAULTS.angle_deg, DESIGN_DEFAULTS.spacing_mm, DESIGN_DEFAULTS.hinge_ratio)
