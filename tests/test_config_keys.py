@@ -159,6 +159,9 @@ def test_schema_follows_the_settings_classes_of_the_readers():
     assert set(opt["optimizer"]) == (_fields(OptimizerSettings) - {"frequency_bounds_hz", "amplitude_bounds_mm"}) | {"bounds"}
     assert set(opt["optimizer"]["constraints"]) == _fields(ConstraintSettings)
     assert set(KINDS["multigait"]["search"]["surrogate_assisted"]) == _fields(SurrogateSearchSettings)
+    from metarobo.config import PATH_SEARCH
+    from metarobo.search import SearchSettings, Stage
+    assert set(PATH_SEARCH) == _fields(SearchSettings) and set(PATH_SEARCH["stages"][0]) == _fields(Stage)
     assert set(KINDS["calibration_dynamic"]["fit"]["initial"]) == set(DYNAMIC_PARAMETERS)
     assert set(KINDS["calibration_static"]["specimen"]) == _fields(StaticSpecimen)
     assert set(KINDS["schedule"]["segments"][0]) == _fields(Segment)
