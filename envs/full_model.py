@@ -1,7 +1,7 @@
 """The env's full model: every sub-env is the walker on the floor (metarobo.walker.floor_scene: 11 x 5
 blocks, hinges, contact, ground damping, gravity, penalty floor, regularised friction, free strut),
 all of them advanced over each control period in one batched native Verlet run
-(metarobo.adjoint, ``csrc/world.h``; the torch path where the native library is unavailable).
+(metarobo.native.verlet, ``csrc/strut.h``, ``csrc/floor.h``; the torch path where the native library is unavailable).
 
 The actuator follows the stage's own motion (:class:`metarobo.signals.StageStroke`): at each control
 period the commanded (f, A) take effect from the stroke's current position and direction, so the
@@ -21,7 +21,7 @@ import math
 import torch
 
 from envs.walker import OBS_BOUND
-from metarobo import adjoint as native
+from metarobo.native import verlet as native
 from metarobo.errors import ConfigError
 from metarobo.integrate import DIVERGENCE_BOUND, integrate
 from metarobo.scene import Scene

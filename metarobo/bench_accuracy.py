@@ -70,7 +70,7 @@ class Case:
 
     setting: dt * omega_max (cfl) for the fixed-step solvers (verlet, euler, torchdiffeq rk4),
     rtol for the adaptive ones (atol = ATOL_PER_RTOL * rtol). gradient_mode: native (Verlet as
-    one native operator with its discrete adjoint, :mod:`metarobo.adjoint`), autograd (through
+    one native operator with its discrete adjoint, :mod:`metarobo.native.verlet`), autograd (through
     the solver's steps, torch path), checkpoint (autograd, recomputing each output interval),
     adjoint (continuous adjoint), none (forward only)."""
 
@@ -91,7 +91,7 @@ class Case:
             kw["dt"] = self.setting / omega_max
         else:
             kw.update(rtol=self.setting, atol=self.setting * ATOL_PER_RTOL)
-        kw["native"] = self.gradient_mode in ("native", "none")
+        kw["backend"] = "auto" if self.gradient_mode in ("native", "none") else "torch"
         if self.gradient_mode == "checkpoint":
             kw["checkpoint"] = True
         if self.gradient_mode == "adjoint":

@@ -1,5 +1,5 @@
 """Gradient memory and time behind ``metarobo bench memory``: Verlet's native discrete adjoint (the
-default, :mod:`metarobo.adjoint`), autograd through Verlet's steps (``native=False``), checkpointed
+default, :mod:`metarobo.native.verlet`), autograd through Verlet's steps (``backend="torch"``), checkpointed
 autograd (``checkpoint=True``) and the continuous adjoint (dopri5, ``adjoint=True``) over growing
 horizons, each case in a fresh process (peak RSS above its baseline, see
 :mod:`metarobo.bench_accuracy`). Gradient of the mean squared endeffector displacement w.r.t.
@@ -38,9 +38,9 @@ PERIODS = (5, 50, 500)
 #: adaptive tolerance of the adjoint mode (atol = ATOL_PER_RTOL * rtol)
 ADJOINT_RTOL = 1e-6
 MODES = {
-    "autograd": {"solver": "verlet", "cfl": DEFAULT_CFL, "native": False},
+    "autograd": {"solver": "verlet", "cfl": DEFAULT_CFL, "backend": "torch"},
     "native": {"solver": "verlet", "cfl": DEFAULT_CFL},
-    "checkpoint": {"solver": "verlet", "cfl": DEFAULT_CFL, "checkpoint": True, "native": False},
+    "checkpoint": {"solver": "verlet", "cfl": DEFAULT_CFL, "checkpoint": True, "backend": "torch"},
     "adjoint": {"solver": "dopri5", "rtol": ADJOINT_RTOL, "atol": ADJOINT_RTOL * ATOL_PER_RTOL, "adjoint": True},
 }
 COLUMNS = ["mode", "periods", "n_out", "wall_s", "wall_forward_s", "n_force_evals", "peak_mem_mb", "mb_per_period", "grad_rel_diff_vs_autograd", "projected_mem_mb", "projected_wall_s", "note"]

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from metarobo import fused
+from metarobo.native import build as native_build
 
 __all__ = ["walker_speed"]
 
@@ -37,7 +37,7 @@ def walker_speed(repeats: int = 5, torch_path: bool = True, floor_time_s: float 
     from metarobo.scene import load_config, scene_from_config
     from metarobo.simulate import simulate
 
-    if not fused.enabled_and_available():
+    if not native_build.enabled_and_available():
         raise SystemExit("metarobo bench walker: the native library is unavailable here (no C++ compiler, or METAROBO_FUSED=0)")
     out: dict = {"threads": torch.get_num_threads(), "repeats": repeats}
     problem = problem_from_config(load_config(_EXPERIMENTS / "walker.yaml"))
@@ -45,21 +45,21 @@ def walker_speed(repeats: int = 5, torch_path: bool = True, floor_time_s: float 
     out["path_evaluation_native_s"], native_eval = _median_s(lambda: problem.evaluate(x, gradient=True), repeats)
     floor = scene_from_config(load_config(_EXPERIMENTS / "walker_floor.yaml"))
     kw = {"cfl": 1.0, "dtype": torch.float32, "energy": False, "max_energy_error": None, "n_out": 11}
-    run = lambda native: simulate(floor, floor_time_s, native=native, **kw)
-    out["floor_forward_native_s"], native_traj = _median_s(lambda: run(True), repeats)
+    run = lambda backend: simulate(floor, floor_time_s, backend=backend, **kw)
+    out["floor_forward_native_s"], native_traj = _median_s(lambda: run("native"), repeats)
     out["floor_forward_steps"] = native_traj.diagnostics["n_steps"]
     out["floor_simulated_s"] = floor_time_s
     if torch_path:
-        fused.set_enabled(False)
+        native_build.set_enabled(False)
         try:
             start = time.perf_counter()
             torch_eval = problem.evaluate(x, gradient=True)
             out["path_evaluation_torch_s"] = time.perf_counter() - start
             start = time.perf_counter()
-            torch_traj = run(False)
+            torch_traj = run("torch")
             out["floor_forward_torch_s"] = time.perf_counter() - start
         finally:
-            fused.set_enabled(True)
+            native_build.set_enabled(True)
         out["path_cost_difference_mm"] = abs(native_eval.cost_mm - torch_eval.cost_mm)
         out["path_gradient_relative_difference"] = float(np.abs(native_eval.grad - torch_eval.grad).max() / np.abs(torch_eval.grad).max())
         out["floor_trajectory_difference_mm"] = float((native_traj.q - torch_traj.q).abs().max())

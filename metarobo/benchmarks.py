@@ -10,7 +10,7 @@ from pathlib import Path
 
 import torch
 
-from metarobo import adjoint
+from metarobo.native import verlet as native_verlet
 from metarobo.bench_accuracy import differentiable_scene
 from metarobo.config_keys import load_checked
 from metarobo.scene import scene_from_config
@@ -52,8 +52,8 @@ def effect_costs(config: str, batch: int = 1, n_calls: int = 300) -> dict[str, f
         return lambda: [fn() for _ in range(n_calls)]
 
     rows = {"kinematics": per_call(loop(lambda: system.kinematics(t, ex)))}
-    for term in system.terms:
-        rows[term.name] = per_call(loop(lambda term=term: term.force(kin, out)))
+    for i, term in enumerate(system.terms):
+        rows[term.name] = per_call(loop(lambda i=i: system.term_force(i, kin, out)))
     rows["rhs (total)"] = per_call(loop(lambda: system.rhs(t, z, p, False)))
     return rows
 
@@ -98,18 +98,18 @@ def _perturbed(scene, n: int, jitter_mm: float = 0.1, seed: int = 0):
     return scene.replace(design=scene.design.with_corners(c.unsqueeze(0) + noise))
 
 
-def speed(config: str, repeats: int = 5, compile: bool = True, batch: int = 64, cfl: float | None = None, native: bool = True) -> dict:
+def speed(config: str, repeats: int = 5, compile: bool = True, batch: int = 64, cfl: float | None = None, backend: str = "auto") -> dict:
     """Forward and value+gradient wall time (median of ``repeats`` after the first call, which is
     reported separately as it pays any compilation) of a config's simulation; the gradient is of
     the endeffector's mean squared displacement w.r.t. all corners, f and A. Also the endeffector
     error (mm) against :func:`reference_path`, and the cost of ``batch`` designs in one call over
     one design, in float64 and float32 (``batch`` 0 skips them; timed in alternation, see
     :func:`interleaved`). ``cfl`` overrides the config's
-    dt * omega_max. ``native`` False times the torch path (compiled unless ``compile`` is False)
-    where the native Verlet run and adjoint would otherwise run."""
+    dt * omega_max. ``backend`` "torch" times the torch path (compiled unless ``compile`` is False)
+    where the native Verlet run and adjoint would otherwise run (:func:`metarobo.simulate.simulate`)."""
     cfg = load_checked(config, "experiment")
     scene = scene_from_config(cfg)
-    opts = {**simulation_options(cfg, scene), "energy": False, "compile": compile, "max_energy_error": None, "native": native}
+    opts = {**simulation_options(cfg, scene), "energy": False, "compile": compile, "max_energy_error": None, "backend": backend}
     if cfl is not None:
         opts["cfl"] = cfl
 
@@ -133,7 +133,7 @@ def speed(config: str, repeats: int = 5, compile: bool = True, batch: int = 64, 
     if batch:
         many = _perturbed(scene, batch)
         system = System(many)
-        ratios["batch_kernels"] = ["native verlet run"] if native and adjoint.applies(system, opts["solver"], False) else system.fused_terms()
+        ratios["batch_kernels"] = ["native verlet run"] if backend != "torch" and native_verlet.applies(system, opts["solver"], False) else system.fused_terms()
         for name, dtype in (("", torch.float64), ("_float32", torch.float32)):
             single, batched, ratio = interleaved(forward(scene, dtype), forward(many, dtype), repeats)
             ratios[f"batch{batch}_over_single{name}"] = ratio

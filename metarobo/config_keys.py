@@ -191,7 +191,7 @@ SCENE = {
     "endeffector": _opt(BLOCK),
     "simulation": {
         "t_end_s": POS, "n_periods": POS, "n_out": N_OUT, "solver": TEXT, "dt_s": _opt(POS), "cfl": POS, "rtol": POS, "atol": POS,
-        "adjoint": FLAG, "dtype": DTYPE, "device": TEXT, "checkpoint": FLAG, "compile": FLAG, "native": FLAG, "max_overlap_mm": _opt(NONNEG)},
+        "adjoint": FLAG, "dtype": DTYPE, "device": TEXT, "checkpoint": FLAG, "compile": FLAG, "backend": _choice("auto", "native", "torch"), "max_overlap_mm": _opt(NONNEG)},
 }
 CONSTRAINTS = {
     "min_corner_angle_deg": _opt(NUM), "min_gap_angle_deg": _opt(NUM), "min_separation_mm": _opt(NUM), "min_edge_mm": _opt(NUM),

@@ -148,17 +148,20 @@ class DofMap:
         self.n_strut_coords = n - self.n_free
         self.strut_idx = torch.stack([self.s_a * 3, self.s_a * 3 + 1, self.s_b * 3, self.s_b * 3 + 1], -1).reshape(-1)
 
-    def strut_batch_last(self, batch: int) -> tuple[torch.Tensor, torch.Tensor]:
-        """The native run's struts: index (S, 4) int64 (block a, block b, pinned, first state row
-        after the 3n block rows) and parameters (S, 11, B): weights wa, wb, rest length L0 (mm),
-        direction e0 (2), reference centroids xa, xb (2 each, mm), reduced mass mr (Mg) and total
-        mass M (Mg), designs last and contiguous (differentiable)."""
+    def native_params(self) -> dict:
+        """The native backend's strut slots (csrc/layout.h): ``strut_index`` (S, 4) int64 (block a,
+        block b, pinned, first state row after the 3n block rows) and the rows of the stacked ``strut``
+        slot, each (1 or B, S): weights wa, wb, rest length l0 (mm), direction e0 (2), reference
+        centroids xa, xb (2 each, mm), reduced mass mr (Mg) and total mass mt (Mg); {} without struts."""
+        if not self.struts:
+            return {}
         n3 = self.mass_full.shape[1] * 3
         rows = [n3 + off - self.n_free for off in self.s_off]
         index = torch.stack([self.s_a.cpu(), self.s_b.cpu(), torch.tensor(self.s_pinned, dtype=torch.int64), torch.tensor(rows)], -1)
-        parts = [self.s_wa, self.s_wb, self.s_L0, *self.s_e0.unbind(-1), *self.s_xa.unbind(-1), *self.s_xb.unbind(-1), self.s_mr, self.s_M]
-        prm = torch.stack(torch.broadcast_tensors(*parts), -1)  # (Bd, S, 11)
-        return index.contiguous(), prm.expand(batch, *prm.shape[1:]).permute(1, 2, 0).contiguous()
+        (e0x, e0y), (xax, xay), (xbx, xby) = self.s_e0.unbind(-1), self.s_xa.unbind(-1), self.s_xb.unbind(-1)
+        rows = {"wa": self.s_wa, "wb": self.s_wb, "l0": self.s_L0, "e0x": e0x, "e0y": e0y, "xax": xax, "xay": xay, "xbx": xbx,
+                "xby": xby, "mr": self.s_mr, "mt": self.s_M}
+        return {"strut_index": index.contiguous(), **{f"strut.{k}": v for k, v in rows.items()}}
 
     def _strut_coords(self, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Centre displacement (B, S, 2) and angle psi (B, S) from z (or zdot)."""

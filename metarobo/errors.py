@@ -5,7 +5,7 @@ from __future__ import annotations
 from metarobo.geometry import DesignError
 from metarobo.outputs import OutputExistsError
 
-__all__ = ["ConfigError", "SimulationError", "UserError", "overflow_error"]
+__all__ = ["BackendError", "ConfigError", "SimulationError", "UserError", "overflow_error"]
 
 
 class ConfigError(ValueError):
@@ -14,6 +14,10 @@ class ConfigError(ValueError):
 
 class SimulationError(RuntimeError):
     """A run that stopped (non-finite state, unstable step); the message names time, block and cause."""
+
+
+class BackendError(ValueError):
+    """``backend="native"`` asked for a scene or option the native backend lacks; the message names it."""
 
 
 def overflow_error(what: str, dtype: str) -> SimulationError:
@@ -27,4 +31,4 @@ def overflow_error(what: str, dtype: str) -> SimulationError:
 
 
 #: exceptions shown to CLI users as one line
-UserError = (DesignError, ConfigError, SimulationError, OutputExistsError, FileNotFoundError)
+UserError = (DesignError, ConfigError, SimulationError, BackendError, OutputExistsError, FileNotFoundError)

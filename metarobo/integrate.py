@@ -25,7 +25,8 @@ from dataclasses import dataclass, field
 import torch
 from torch.utils.checkpoint import checkpoint as torch_checkpoint
 
-from metarobo import adjoint as adjoint_native
+from metarobo.errors import BackendError
+from metarobo.native import verlet as native_verlet
 from metarobo.errors import SimulationError, overflow_error
 
 __all__ = ["SYMPLECTIC", "IntegrationResult", "integrate", "is_symplectic"]
@@ -196,17 +197,17 @@ def _fixed_step(system, z0, p0, t_out, dt_target, solver, powers, checkpoint, co
 
 
 def _native_verlet(system, z0, p0, t_out, dt_target, powers):
-    """Verlet as one native operator (:func:`metarobo.adjoint.run`), with the same steps per output
+    """Verlet as one native operator (:func:`metarobo.native.verlet.run`), with the same steps per output
     interval as :func:`_fixed_step`."""
     t_host = t_out.detach().cpu().tolist()
     plans, hs = _schedule(t_host, t_out, dt_target)
     steps = [n * size for n, size in plans]
-    zs, ps, bad, books = adjoint_native.run(system, z0, p0, t_out, steps, hs, DIVERGENCE_BOUND, powers)
+    zs, ps, bad, books = native_verlet.run(system, z0, p0, t_out, steps, hs, DIVERGENCE_BOUND, powers)
     if bad >= 0:
         _check_finite(system, zs, ps, t_host, bad)
     D, W = books if books is not None else (zs.new_zeros(zs.shape[:2]),) * 2
     n_steps = sum(steps)
-    return IntegrationResult(zs, ps, D, W, n_steps, n_steps + 1, extra={"dt_taken_s": float(hs.detach().max()), "native": True})
+    return IntegrationResult(zs, ps, D, W, n_steps, n_steps + 1, extra={"dt_taken_s": float(hs.detach().max()), "backend": "native"})
 
 
 def _fixed_step_loop(system, z0, p0, t_out, dt_target, solver, powers, checkpoint, compile):
@@ -332,23 +333,54 @@ def _torchdiffeq(system, z0, p0, t_out, solver, dt, rtol, atol, adjoint, powers,
     return IntegrationResult(z, p, D, W, n_steps=-1, n_force_evals=func.n_evals)
 
 
+#: the backends :func:`integrate` (and :func:`metarobo.simulate.simulate`) accept
+BACKENDS = ("auto", "native", "torch")
+
+
+def native_unsupported(system, solver: str, powers: bool, needs_grad: bool, checkpoint: bool = False, adjoint: bool = False) -> str | None:
+    """Why the native backend does not run this system and run, naming the effect or option (None:
+    it does)."""
+    if adjoint:
+        return "adjoint=True (the continuous adjoint of a torchdiffeq method)"
+    if checkpoint:
+        return "checkpoint=True (asks for autograd through the torch steps)"
+    return native_verlet.unsupported(system, solver, powers, needs_grad)
+
+
 def integrate(system, z0, p0, t_out, solver="verlet", dt=None, rtol=1e-7, atol=1e-9, adjoint=False, powers=True, checkpoint=False, options=None, compile=False,
-              native=True) -> IntegrationResult:
+              backend="auto") -> IntegrationResult:
     """Integrate from (z0, p0) at t_out[0] and return the states at every time in ``t_out`` (s).
     ``compile``: run the fixed-step solvers' steps through ``torch.compile`` (:func:`compiled_steps`).
-    ``native``: run Verlet as one native operator with its discrete adjoint where
-    :func:`metarobo.adjoint.applies` (not with ``checkpoint``, which asks for autograd through the steps)."""
+    ``backend``: ``"native"`` runs Verlet as one native operator with its discrete adjoint
+    (:mod:`metarobo.native.verlet`) and raises :class:`~metarobo.errors.BackendError` naming what it
+    lacks; ``"torch"`` the torch steps (or torchdiffeq); ``"auto"`` the native run where it covers the
+    scene, else the torch path, with the reason in ``extra["backend_fallback"]``. ``extra["backend"]``
+    says which ran."""
+    if backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
     if t_out.dim() != 1 or t_out.numel() < 2:
         raise ValueError("t_out must be a 1-D tensor of at least two output times")
     if not bool((torch.diff(t_out) > 0).all()):
         raise ValueError("output times must be strictly increasing")
-    if is_symplectic(solver):
+    symplectic = is_symplectic(solver)
+    if symplectic:
         if adjoint:
             raise ValueError(f"solver {solver!r} differentiates by autograd through the steps; adjoint=True needs a torchdiffeq method")
         if dt is None:
             raise ValueError(f"solver {solver!r} needs a step dt")
+    reason = None
+    if backend != "torch":
         needs_grad = torch.is_grad_enabled() and (z0.requires_grad or p0.requires_grad or t_out.requires_grad or bool(system.grad_slots()))
-        if native and not checkpoint and adjoint_native.applies(system, solver, powers, needs_grad):
+        reason = native_unsupported(system, solver, powers, needs_grad, checkpoint, adjoint)
+        if reason is None:
             return _native_verlet(system, z0, p0, t_out, float(dt), powers)
-        return _fixed_step(system, z0, p0, t_out, float(dt), solver, powers, checkpoint, compile)
-    return _torchdiffeq(system, z0, p0, t_out, solver, dt, rtol, atol, adjoint, powers, options)
+        if backend == "native":
+            raise BackendError(f"backend='native' cannot run this simulation: {reason}; use backend='auto' or 'torch'")
+    if symplectic:
+        res = _fixed_step(system, z0, p0, t_out, float(dt), solver, powers, checkpoint, compile)
+    else:
+        res = _torchdiffeq(system, z0, p0, t_out, solver, dt, rtol, atol, adjoint, powers, options)
+    res.extra["backend"] = "torch"
+    if reason is not None:
+        res.extra["backend_fallback"] = reason
+    return res

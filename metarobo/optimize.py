@@ -47,7 +47,7 @@ from metarobo.paths import (
 from metarobo.scene import Scene
 from metarobo.overlap import MAX_OVERLAP_MM
 from metarobo.signals import RaisedCosine, Sine
-from metarobo.simulate import stable_step
+from metarobo.simulate import backend_summary, stable_step
 from metarobo.system import System
 
 __all__ = [
@@ -339,6 +339,8 @@ class PathProblem:
 
     #: the last periods the cost reads (a frequency scan outputs only those)
     periods_scored: int = 1
+    #: the backend of the last gradient evaluation (:func:`metarobo.simulate.backend_summary`; {} before one)
+    gradient_backend: dict = {}
 
     def costs(self, phases: PhaseSamples) -> torch.Tensor:
         """Per-condition cost (C,) in mm of the last period (or one per batch element of a
@@ -356,6 +358,7 @@ class PathProblem:
             total = (self.weights * costs).sum()
         grad = None
         if gradient:
+            self.gradient_backend = backend_summary(phases.trajectory.diagnostics)
             (g,) = torch.autograd.grad(total, xt)
             grad = g.numpy().copy()
             if not np.isfinite(grad).all():

@@ -9,12 +9,12 @@ from dataclasses import dataclass, field
 import torch
 
 from metarobo.errors import SimulationError, overflow_error
-from metarobo.integrate import integrate, is_symplectic
+from metarobo.integrate import BACKENDS, integrate, is_symplectic
 from metarobo.overlap import MAX_OVERLAP_MM, check_overlap, overlap_diagnostics
 from metarobo.scene import Scene
 from metarobo.system import System
 
-__all__ = ["DEFAULT_CFL", "DEFAULT_SOLVER", "MAX_STEPS", "Trajectory", "simulate", "stable_step"]
+__all__ = ["DEFAULT_CFL", "DEFAULT_SOLVER", "MAX_STEPS", "Trajectory", "backend_summary", "simulate", "stable_step"]
 
 DEFAULT_SOLVER = "verlet"
 #: default dt * omega_max for the fixed-step schemes (linear stability limit: 2). 0.5 keeps a wide
@@ -37,7 +37,9 @@ class Trajectory:
     ``energy=False``.
     diagnostics: solver, dt_s (the step asked for, or the stability-limited one), dt_taken_s
     (fixed-step solvers: the largest step taken, after each output interval is split into
-    :func:`~metarobo.integrate.chunk_plan`'s equal steps), omega_max_rad_s, n_steps, n_force_evals, wall_s,
+    :func:`~metarobo.integrate.chunk_plan`'s equal steps), omega_max_rad_s, backend (``"native"`` or
+    ``"torch"``, which ran), native (backend == "native"), backend_fallback (only where ``backend="auto"``
+    ran the torch path: why, naming the effect or option), n_steps, n_force_evals, wall_s,
     energy_balance_rel_error and energy_check (one line: passed, or not checked and why; see
     :func:`_energy_check`), max_contact_violation_deg (if contact is on), max_block_overlap_mm
     (and where: block_overlap_time_s, block_overlap_blocks, block_overlap_batch_element; see
@@ -90,7 +92,7 @@ def simulate(
     max_overlap_mm: float | None = MAX_OVERLAP_MM,
     overlap_frames: torch.Tensor | None = None,
     compile: bool = False,
-    native: bool = True,
+    backend: str = "auto",
 ) -> Trajectory:
     """Simulate ``scene`` from rest for ``t_end`` seconds.
 
@@ -105,16 +107,20 @@ def simulate(
             energy balance diagnostic (False: faster, ``Trajectory.energies`` is empty).
         checkpoint: recompute each run of at most 16 steps in the backward pass of autograd through
             the fixed steps, trading time for memory on long or batched gradient runs (asks for
-            that path: the native run below is not used).
+            the torch backend).
         compile: run through ``torch.compile`` (fixed-step solvers: several steps per compiled
             graph; others: the force evaluation). Several times faster per step after a one-off
             compile per shape and grad mode (tens of seconds to minutes, cached on disk by torch);
             worth it for long runs, sweeps and optimisation loops.
-        native: run ``verlet`` as one native operator with a hand-written discrete adjoint
-            (:mod:`metarobo.adjoint`) where it covers the scene (CPU; hinges, contact, ground
-            damping; clamps and drives; with ``energy`` only when no gradient is recorded): the same
-            trajectory, energies and gradients to rounding, no compilation, memory for the output
-            states only. ``compile`` and the torch path then do not apply; False forces them.
+        backend: ``"auto"`` (default) runs ``verlet`` as one native operator with its discrete
+            adjoint (:mod:`metarobo.native.verlet`) where it covers the scene (CPU; effects with a
+            native implementation, each once; clamps, drives, struts; with ``energy`` only when no
+            gradient is recorded and there is no world): the same trajectory, energies and
+            gradients to rounding, no compilation, memory for the output states only; elsewhere the
+            torch path, and ``diagnostics["backend_fallback"]`` says why. ``"native"`` raises
+            :class:`~metarobo.errors.BackendError` naming the effect or option the native backend
+            lacks instead of falling back; ``"torch"`` always runs the torch path (``compile``
+            applies only there). ``diagnostics["backend"]`` says which ran.
         max_energy_error: raise :class:`SimulationError` when the energy balance is off by more than
             this fraction, or when blocks were pushed through the contact barrier (None: only report).
         max_overlap_mm: raise :class:`SimulationError` when two blocks penetrate each other by more
@@ -164,7 +170,7 @@ def simulate(
         p0 = p0.clone()
         p0[:, :nf] = system.dofs.m_free * torch.as_tensor(qdot0, dtype=dtype, device=system.device).reshape(-1, system.n_blocks * 3)[:, free]
     res = integrate(system, z0, p0, t_out, solver=solver, dt=dt, rtol=rtol, atol=atol, adjoint=adjoint, powers=energy, checkpoint=checkpoint, options=options, compile=compile,
-                    native=native)
+                    backend=backend)
     # full states (and energies) at every output time in one vectorised call over the times
     if energy:
         def at(t, z, p):
@@ -193,7 +199,9 @@ def simulate(
         "dt_s": dt,
         "omega_max_rad_s": omega,
         **({"dt_taken_s": res.extra["dt_taken_s"]} if "dt_taken_s" in res.extra else {}),
-        "native": bool(res.extra.get("native", False)),
+        "backend": res.extra["backend"],
+        "native": res.extra["backend"] == "native",
+        **({"backend_fallback": res.extra["backend_fallback"]} if "backend_fallback" in res.extra else {}),
         "n_steps": res.n_steps,
         "n_force_evals": res.n_force_evals,
         "wall_s": wall,
@@ -216,6 +224,12 @@ def simulate(
     if max_overlap_mm is not None:
         check_overlap(diag, max_overlap_mm, scene)
     return Trajectory(t=t_out, q=q, qdot=qd, energies=energies, diagnostics=diag, endeffector=scene.endeffector)
+
+
+def backend_summary(diagnostics: dict) -> dict:
+    """What result.json writers record about the backend of a run: ``backend`` (which ran) and, where
+    ``backend="auto"`` fell back to the torch path, ``backend_fallback`` (why)."""
+    return {k: diagnostics[k] for k in ("backend", "backend_fallback") if k in diagnostics}
 
 
 def _energy_check(energies: dict[str, torch.Tensor], system: System, max_energy_error: float | None) -> dict:
@@ -275,12 +289,12 @@ def simulation_options(cfg: dict, scene: Scene) -> dict:
     """Keyword arguments of :func:`simulate` from a config's ``simulation:`` mapping.
 
     Keys: t_end_s or n_periods (of the drive), n_out, solver, dt_s, cfl, rtol, atol, adjoint,
-    dtype (float64|float32), device, checkpoint, compile, native, max_overlap_mm (mm, null: only
-    report overlapping blocks)."""
+    dtype (float64|float32), device, checkpoint, compile, backend (auto|native|torch), max_overlap_mm
+    (mm, null: only report overlapping blocks)."""
     from metarobo.errors import ConfigError
 
     sim = dict(cfg.get("simulation", {}))
-    known = {"t_end_s", "n_periods", "n_out", "solver", "dt_s", "cfl", "rtol", "atol", "adjoint", "dtype", "device", "checkpoint", "compile", "native", "max_overlap_mm"}
+    known = {"t_end_s", "n_periods", "n_out", "solver", "dt_s", "cfl", "rtol", "atol", "adjoint", "dtype", "device", "checkpoint", "compile", "backend", "max_overlap_mm"}
     unknown = set(sim) - known
     if unknown:
         raise ConfigError(f"simulation: unknown keys {sorted(unknown)}; known: {sorted(known)}")
@@ -294,6 +308,9 @@ def simulation_options(cfg: dict, scene: Scene) -> dict:
     dtypes = {"float64": torch.float64, "float32": torch.float32}
     if sim.get("dtype", "float64") not in dtypes:
         raise ConfigError(f"simulation.dtype must be float64 or float32, got {sim['dtype']!r}")
+    backend = sim.get("backend", "auto")
+    if backend not in BACKENDS:
+        raise ConfigError(f"simulation.backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
     max_overlap = sim.get("max_overlap_mm", MAX_OVERLAP_MM)
     if max_overlap is not None and not (isinstance(max_overlap, (int, float)) and max_overlap >= 0):
         raise ConfigError(f"simulation.max_overlap_mm must be a depth >= 0 (mm) or null (only report overlapping blocks), got {max_overlap!r}")
@@ -310,6 +327,6 @@ def simulation_options(cfg: dict, scene: Scene) -> dict:
         "device": sim.get("device", "cpu"),
         "checkpoint": bool(sim.get("checkpoint", False)),
         "compile": bool(sim.get("compile", False)),
-        "native": bool(sim.get("native", True)),
+        "backend": backend,
         "max_overlap_mm": max_overlap,
     }

@@ -19,6 +19,7 @@ from metarobo.effects.hinges import HingeTerm
 from metarobo.errors import overflow_error
 from metarobo.geometry import mass_properties
 from metarobo.kinematics import Kinematics, compute_kinematics
+from metarobo.native import pair as native_pair
 
 __all__ = ["System"]
 
@@ -82,17 +83,26 @@ class System:
         #: forces read velocities (damping, friction): the integrator then predicts them
         self.velocity_dependent = any(t.needs_velocities or t.dissipative for t in self.terms)
         self.batch_size = self._infer_batch()
-        for term in self.terms:
-            term.prepare_fused(self, self.batch_size)
+        #: per term, its batched native kernel for the torch backend's force evaluations (or None)
+        self._pair = native_pair.prepare(self)
         self._rhs_impl = self._rhs
 
     def hinge_term(self) -> HingeTerm | None:
         return self._hinge_term
 
     def fused_terms(self) -> list[str]:
-        """Names of the terms that compute their forces with a hand-vectorised kernel
-        (:mod:`metarobo.fused`) in runs that record no gradient."""
-        return [t.name for t in self.terms if t._fused is not None]
+        """Names of the terms that compute their forces with a batched native kernel
+        (:mod:`metarobo.native.pair`) in runs that record no gradient."""
+        return [t.name for t, k in zip(self.terms, self._pair) if k is not None]
+
+    def term_force(self, i: int, kin: Kinematics, out: torch.Tensor) -> None:
+        """Add term ``i``'s generalised forces into ``out`` (B, n, 3): its batched native kernel where
+        it applies (:mod:`metarobo.native.pair`), else its torch definition."""
+        kernel = self._pair[i]
+        if kernel is not None and kernel.applies(kin.q, out):
+            kernel(kin.q, out)
+        else:
+            self.terms[i].force(kin, out)
 
     def _infer_batch(self) -> int:
         sizes = {self.corners.shape[0], *self._term_batch_sizes()}
@@ -142,13 +152,13 @@ class System:
         Q = z.new_zeros(z.shape[0], self.n_blocks, 3)
         if powers:
             Qd = z.new_zeros(z.shape[0], self.n_blocks, 3)
-            for term in self.terms:
-                term.force(kin, Qd if term.dissipative else Q)
+            for i, term in enumerate(self.terms):
+                self.term_force(i, kin, Qd if term.dissipative else Q)
             p_diss = -(Qd * kin.qd).sum((-1, -2))
             Q = Q + Qd
             return zd, self.dofs.reduce(Q, ex), m, (p_diss, self.dofs.actuator_power(Q, ex))
-        for term in self.terms:
-            term.force(kin, Q)
+        for i in range(len(self.terms)):
+            self.term_force(i, kin, Q)
         return zd, self.dofs.reduce(Q, ex), m, None
 
     def state_at(self, t: torch.Tensor, z: torch.Tensor, p: torch.Tensor) -> Expanded:

@@ -1,4 +1,4 @@
-"""The native Verlet run and its hand-written discrete adjoint (metarobo.adjoint) give the torch
+"""The native Verlet run and its discrete adjoint (metarobo.native.verlet) give the torch
 path's trajectories and autograd's gradients, run only where they cover the scene, and fail loudly."""
 
 from pathlib import Path
@@ -8,7 +8,9 @@ import pytest
 import torch
 from conftest import Contact, GroundDamping, Hinges, small_scene
 
-from metarobo import adjoint, fused
+from metarobo.native import build as fused
+from metarobo.native import layout
+from metarobo.native import verlet as adjoint
 from metarobo.actuation import PrescribedMotion, Strut
 from metarobo.effects import Floor, FloorFriction, Gravity
 from metarobo.errors import SimulationError
@@ -45,7 +47,7 @@ def _leaves(batch=1, effects=None, amp=2.0, signal=None, seed=0, contact=None):
 def _value_and_grads(scene_fn, leaves, native, t_end=T_END, t_out_fn=None, **kw):
     for x in leaves:
         x.grad = None
-    tr = simulate(scene_fn(), t_end, n_out=9, energy=False, native=native, t_out=None if t_out_fn is None else t_out_fn(), **kw)
+    tr = simulate(scene_fn(), t_end, n_out=9, energy=False, backend="native" if native else "torch", t_out=None if t_out_fn is None else t_out_fn(), **kw)
     loss = (tr.endeffector_path() ** 2).sum() + tr.q[..., 2].square().sum()
     loss.backward()
     return tr, [None if x.grad is None else x.grad.clone() for x in leaves]
@@ -154,16 +156,17 @@ def test_the_operator_rejects_inconsistent_inputs():
     sc = small_scene()
     system = System(sc)
     B, nz = 1, system.dofs.n_free
-    params = adjoint._parameters(system, B)
+    inputs = layout.assemble(system, B)
+    params = inputs.params
     z = torch.zeros(nz, B, dtype=torch.float64)
     steps, hs = torch.tensor([2]), torch.tensor([1e-5], dtype=torch.float64)
     presc = torch.zeros(2, system.dofs.p_idx.numel(), B, dtype=torch.float64)
-    args = (system.hinges, params, system.dofs.free_idx, system.dofs.p_idx, 0.0, 1.0, -1.0, True, 1e6, [], [])
+    args = (system.hinges, params, system.dofs.free_idx, system.dofs.p_idx, inputs.consts, True, 1e6, [], [])
     torch.ops.metarobo.verlet_run(z, z, z, steps, hs, presc, *args)  # consistent: runs
     with pytest.raises(RuntimeError, match="prescribed values must be a contiguous CPU"):
         torch.ops.metarobo.verlet_run(z, z, z, steps, hs, presc[:1], *args)
     with pytest.raises(RuntimeError, match="masses must be"):
-        bad = [*params[:11], params[11][:-1]]
+        bad = [*params[:-1], params[-1][:-1]]
         torch.ops.metarobo.verlet_run(z, z, z, steps, hs, presc, system.hinges, bad, *args[2:])
     with pytest.raises(RuntimeError, match="at least one step"):
         torch.ops.metarobo.verlet_run(z, z, z, torch.tensor([0]), hs, presc[:0], *args)
@@ -196,7 +199,7 @@ def test_energy_books_equal_the_torch_path(batch):
         with torch.no_grad():
             sc = scene_fn()
             a = simulate(sc, T_END, n_out=9)
-            b = simulate(sc, T_END, n_out=9, native=False)
+            b = simulate(sc, T_END, n_out=9, backend="torch")
     finally:
         torch.set_num_threads(threads)
     assert a.diagnostics["native"] and not b.diagnostics["native"]
@@ -227,10 +230,10 @@ def test_the_walker_world_equals_the_torch_path(pinned):
     threads = torch.get_num_threads()
     try:
         torch.set_num_threads(2)
-        native = simulate(sc, 0.03, native=True, **kw)
+        native = simulate(sc, 0.03, backend="native", **kw)
     finally:
         torch.set_num_threads(threads)
-    torch_path = simulate(sc, 0.03, native=False, **kw)
+    torch_path = simulate(sc, 0.03, backend="torch", **kw)
     assert native.diagnostics["native"] and not torch_path.diagnostics["native"]
     moved = float((torch_path.q[:, -1] - torch_path.q[:, 0]).abs().max())
     assert moved > 0.1  # the scene really moves (mm, rad)

@@ -162,10 +162,10 @@ def test_memory_bench_tiny(tmp_path):
 
 def test_bench_walker_reports_native_times():
     """``metarobo bench walker`` without the torch-path comparison (which takes minutes)."""
-    from metarobo import fused
+    from metarobo.native import build as native_build
     from metarobo.bench_walker import walker_speed
 
-    if not fused.available():
+    if not native_build.available():
         pytest.skip("no C++ compiler / libmvec: the native library cannot build here")
     res = walker_speed(repeats=1, torch_path=False, floor_time_s=0.01)
     assert res["path_evaluation_native_s"] > 0 and res["floor_forward_native_s"] > 0

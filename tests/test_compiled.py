@@ -13,7 +13,7 @@ from metarobo.simulate import simulate
 def test_compiled_steps_match_eager(solver):
     sc = small_scene(n_cols=3, n_rows=2)
     a = simulate(sc, 0.01, n_out=5, solver=solver)
-    b = simulate(sc, 0.01, n_out=5, solver=solver, compile=True, native=False)
+    b = simulate(sc, 0.01, n_out=5, solver=solver, compile=True, backend="torch")
     assert torch.allclose(a.q, b.q, atol=1e-12)
     assert a.diagnostics["energy_balance_rel_error"] == pytest.approx(b.diagnostics["energy_balance_rel_error"], abs=1e-9)
 
@@ -25,7 +25,7 @@ def test_compiled_gradient_matches_eager_and_graphs_are_reused():
     def grad(scale: float, compile: bool) -> torch.Tensor:
         sc = small_scene(n_cols=3, n_rows=2)
         corners = (sc.design.corners * scale).requires_grad_(True)
-        tr = simulate(sc.replace(design=sc.design.with_corners(corners)), 0.01, n_out=5, compile=compile, energy=False, native=False)
+        tr = simulate(sc.replace(design=sc.design.with_corners(corners)), 0.01, n_out=5, compile=compile, energy=False, backend="torch")
         tr.endeffector_path().square().sum().backward()
         return corners.grad
 

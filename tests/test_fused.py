@@ -1,4 +1,4 @@
-"""The hand-vectorised pair-force kernels (metarobo.fused) give the torch path's forces, are used
+"""The batched pair-force kernels (metarobo.native.pair) give the torch path's forces, are used
 only where they may be (CPU batches without gradients), and fall back cleanly when they cannot build."""
 
 import warnings
@@ -7,7 +7,7 @@ import pytest
 import torch
 from conftest import small_scene
 
-from metarobo import fused
+from metarobo.native import build as fused
 from metarobo.kinematics import compute_kinematics
 from metarobo.simulate import simulate
 from metarobo.system import System
@@ -55,9 +55,9 @@ def _state(system, batch, rot=1.0, seed=1):
 def _term_forces(system, q):
     kin = compute_kinematics(torch.tensor(0.0), q, torch.zeros_like(q), system.centroids, system.arms0, False)
     outs = {}
-    for term in system.terms:
+    for i, term in enumerate(system.terms):
         out = torch.zeros_like(q)
-        term.force(kin, out)
+        system.term_force(i, kin, out)
         outs[term.name] = out
     return outs
 
@@ -66,8 +66,8 @@ def _term_forces(system, q):
 def test_kernels_match_the_torch_forces_in_float64(per_hinge):
     sc = _batch_scene(per_hinge_stiffness=per_hinge)
     on, off = _systems(sc)
-    assert on.terms[0]._fused is not None and on.terms[2]._fused is not None
-    assert off.terms[0]._fused is None
+    assert on._pair[0] is not None and on._pair[2] is not None
+    assert off._pair[0] is None
     q = _state(on, B)
     a, b = _term_forces(on, q), _term_forces(off, q)
     assert b["contact"].abs().max() > 1.0  # the barrier is engaged in some pairs
@@ -102,14 +102,14 @@ def test_batched_simulation_is_the_torch_one():
 
 def test_small_batches_and_autograd_keep_the_torch_path():
     sc = _batch_scene(batch=B - 1)
-    assert System(sc).terms[0]._fused is None  # below MIN_BATCH
+    assert System(sc)._pair[0] is None  # below MIN_BATCH
     sc = _batch_scene()
     corners = sc.design.corners.clone().requires_grad_(True)
     sc = sc.replace(design=sc.design.with_corners(corners))
     system = System(sc)
-    assert system.terms[0]._fused is not None
+    assert system._pair[0] is not None
     x = torch.zeros(B, system.n_blocks, 3)
-    assert not fused.applies(system.terms[0]._fused, x, torch.zeros_like(x))  # the geometry carries a gradient
+    assert not system._pair[0].applies(x, torch.zeros_like(x))  # the geometry carries a gradient
     # gradient runs with the energy books: autograd through the torch path, bit-identical with the kernels off
     simulate(sc, 0.004, n_out=3).endeffector_path().square().sum().backward()
     g = corners.grad.clone()
@@ -133,5 +133,5 @@ def test_a_failed_build_warns_once_and_falls_back(monkeypatch, tmp_path):
         warnings.simplefilter("error")
         assert not fused.available()  # no second warning, no second try
     sc = _batch_scene()
-    assert System(sc).terms[0]._fused is None
+    assert System(sc)._pair[0] is None
     assert torch.isfinite(simulate(sc, 0.002, n_out=2).q).all()

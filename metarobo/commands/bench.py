@@ -61,7 +61,7 @@ def run_speed(args: argparse.Namespace) -> int:
 
     if args.batch < 0 or (args.cfl is not None and not 0 < args.cfl < 2):
         raise SystemExit("metarobo bench speed: --batch must be >= 0 and --cfl in (0, 2) (Verlet's stability limit)")
-    res = speed(args.config, repeats=args.repeats, compile=not args.eager, batch=args.batch, cfl=args.cfl, native=not args.torch_path)
+    res = speed(args.config, repeats=args.repeats, compile=not args.eager, batch=args.batch, cfl=args.cfl, backend="torch" if args.torch_path else "auto")
     print(json.dumps(res) if args.json else "\n".join(f"{k}: {v}" for k, v in res.items()))
     return 0
 

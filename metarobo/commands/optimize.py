@@ -19,6 +19,7 @@ from metarobo.errors import ConfigError
 from metarobo.optimize import PathProblem, append_history, load_history, optimize, problem_from_config
 from metarobo.outputs import prepare_out_dir, write_json
 from metarobo.paths import signed_area
+from metarobo.simulate import backend_summary
 from metarobo.scene import load_config
 from metarobo.search import run_search, search_from_config
 from metarobo.studies import PERTURBATION_MODES, fa_sweep, robustness
@@ -198,7 +199,10 @@ def write_optimize_outputs(out: Path, cfg: dict, problem: PathProblem, res, sear
         "dt_s": problem.dt,
         "n_periods": problem.sim.n_periods,
         "verification": problem.verify(res.x_best),
+        **backend_summary(final.phases.trajectory.diagnostics),
     }
+    if problem.gradient_backend:
+        summary["gradient_backend"] = problem.gradient_backend
     if search is not None:
         summary["search"] = search
     write_json(out / "result.json", summary)

@@ -28,7 +28,7 @@ def run(args: argparse.Namespace) -> int:
     from metarobo.render import animate, plot_simulation
     from metarobo.config_keys import load_checked
     from metarobo.scene import scene_from_config
-    from metarobo.simulate import simulate, simulation_options
+    from metarobo.simulate import backend_summary, simulate, simulation_options
 
     cfg = load_checked(args.config, "experiment")
     if args.solver:
@@ -49,7 +49,8 @@ def run(args: argparse.Namespace) -> int:
         qdot=traj.qdot[0].cpu().numpy(),
         **{f"energy_{k}": v[0].cpu().numpy() for k, v in traj.energies.items()},
     )
-    result = {k: d[k] for k in ("wall_s", "n_force_evals", "n_steps", "solver", "dtype", "dt_s", "dt_taken_s", "omega_max_rad_s", "native") if k in d}
+    result = {k: d[k] for k in ("wall_s", "n_force_evals", "n_steps", "solver", "dtype", "dt_s", "dt_taken_s", "omega_max_rad_s") if k in d}
+    result.update(backend_summary(d))
     result["energy_check"] = d["energy_check"]
     if d["energy_balance_checked"]:  # a number for an unchecked balance would read as if it had passed
         result["energy_balance_rel_error"] = d["energy_balance_rel_error"]

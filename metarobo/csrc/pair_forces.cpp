@@ -1,24 +1,23 @@
 // Batched hinge forces and contact torques with the designs as the innermost, contiguous dimension (see
-// metarobo/fused.py), registered as the torch operators metarobo::hinge_forces and
-// metarobo::contact_torques. Same model as metarobo/effects/hinges.py + metarobo/kinematics.py:
-// per hinge from corner p of block a to corner q of block b, v = x_q - x_p,
-// E = 1/2 k_s (|v| - l0)^2 + 1/2 k_sh l0^2 gamma^2 + 1/2 k_r (theta_b - theta_a)^2,
-// gamma = atan2(w x v, w . v), w = R(theta_a/2) R(theta_b/2) v0.
-// Every loop over the batch is a `#pragma omp simd` loop; sin, cos and atan2 come from glibc's
-// vector math library (libmvec), so the trigonometry runs on whole vectors of designs.
+// metarobo/native/pair.py), registered as the torch operators metarobo::hinge_forces and
+// metarobo::contact_torques; and metarobo::layout, the parameter layout of all native operators
+// (layout.h). The physics is that of hinge.h and contact_barrier.h, the same code the Verlet run and its
+// adjoint evaluate. Every loop over the batch is a `#pragma omp simd` loop; sin, cos and atan2 come from
+// glibc's vector math library (libmvec), so the trigonometry runs on whole vectors of designs.
 #include <ATen/core/Tensor.h>
 #include <torch/library.h>
 
 #include <cmath>
+#include <string>
 #include <cstdint>
 #include <vector>
 
 #include "contact_barrier.h"
+#include "hinge.h"
+#include "layout.h"
 #include "vector_math.h"
 
 namespace {
-
-using metarobo_vm::vatan2;
 
 // Batch-first (B, ...) <-> batch-last (R, B) copies in tiles of 8 rows: every source cache line
 // is read once and each of the 8 destination rows is written sequentially.
@@ -84,32 +83,7 @@ void hinge_forces(int64_t B, int64_t n, int64_t H, const T* __restrict q, const 
     T* fb = f + bb * 3 * B;
 #pragma omp simd
     for (int64_t b = 0; b < B; ++b) {
-      const T cha = csa[b], sha = csa[B + b], chb = csb[b], shb = csb[B + b];
-      const T c_a = cha * cha - sha * sha, s_a = T(2) * cha * sha;
-      const T c_b = chb * chb - shb * shb, s_b = T(2) * chb * shb;
-      const T rpx = c_a * rp0[b] - s_a * rp0[B + b], rpy = s_a * rp0[b] + c_a * rp0[B + b];
-      const T rqx = c_b * rq0[b] - s_b * rq0[B + b], rqy = s_b * rq0[b] + c_b * rq0[B + b];
-      const T vx = (cb0[b] + ub[b] + rqx) - (ca0[b] + ua[b] + rpx);
-      const T vy = (cb0[B + b] + ub[B + b] + rqy) - (ca0[B + b] + ua[B + b] + rpy);
-      const T len2 = vx * vx + vy * vy;
-      const T len = std::sqrt(len2);
-      const T cw = cha * chb - sha * shb;
-      const T sw = sha * chb + cha * shb;
-      const T wx = cw * w0[b] - sw * w0[B + b];
-      const T wy = sw * w0[b] + cw * w0[B + b];
-      const T gamma = vatan2(wx * vy - wy * vx, wx * vx + wy * vy);
-      const T fs = ksh[b] * (len - l0h[b]) / len;
-      const T fsh = kgh[b] * gamma / len2;
-      const T gx = fs * vx - fsh * vy;
-      const T gy = fs * vy + fsh * vx;
-      const T tc = T(0.5) * kgh[b] * gamma;
-      const T td = krh[b] * (ub[2 * B + b] - ua[2 * B + b]);
-      fb[b] -= gx;
-      fb[B + b] -= gy;
-      fb[2 * B + b] += tc - td - (rqx * gy - rqy * gx);
-      fa[b] += gx;
-      fa[B + b] += gy;
-      fa[2 * B + b] += tc + td + (rpx * gy - rpy * gx);
+      metarobo_hinge::add_forces(b, B, csa, csb, ua, ub, ca0, cb0, rp0, rq0, w0, l0h, ksh, kgh, krh, fa, fb);
     }
   }
   add_batch_first(f, 3 * n, B, 3 * n, 1, out);
@@ -139,7 +113,7 @@ void contact_torques(int64_t B, int64_t n, int64_t H, const T* __restrict q, con
     T* tb = tau + bb * B;
 #pragma omp simd
     for (int64_t b = 0; b < B; ++b) {
-      const T d = metarobo_contact::torque(tha[b] - thb[b], r1[b], r2[b], kh[b], c, w, inv_w, xm);  // dE/dtheta_a
+      const T d = metarobo_contact::contact_grad<T, T>(tha[b] - thb[b], r1[b], r2[b], kh[b], c, w, inv_w, xm).dth;  // dE/dtheta_a
       ta[b] -= d;
       tb[b] += d;
     }
@@ -205,12 +179,17 @@ void contact_torques_op(const at::Tensor& q_in, const at::Tensor& pairs, const a
 
 }  // namespace
 
+std::string layout_op() { return metarobo_layout::layout_string(); }
+
 TORCH_LIBRARY(metarobo, m) {
+  m.def("layout() -> str");
   m.def("hinge_forces(Tensor q, Tensor centroids, Tensor arms0, Tensor hinges, Tensor v0, Tensor l0, Tensor ks, "
         "Tensor kshl2, Tensor kr, Tensor(a!) out) -> ()");
   m.def("contact_torques(Tensor q, Tensor pairs, Tensor k, Tensor void1, Tensor void2, float cutoff, float width, "
         "float x_min, Tensor(a!) out) -> ()");
 }
+
+TORCH_LIBRARY_IMPL(metarobo, CatchAll, m) { m.impl("layout", &layout_op); }
 
 TORCH_LIBRARY_IMPL(metarobo, CPU, m) {
   m.impl("hinge_forces", &hinge_forces_op);

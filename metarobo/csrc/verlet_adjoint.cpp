@@ -1,13 +1,13 @@
-// Velocity-Verlet runs and their discrete adjoint (exact gradients of the discrete solution) for
-// scenes of hinges, contact and ground damping with clamped and driven blocks (see
-// metarobo/adjoint.py), registered as the torch operators metarobo::verlet_run and
-// metarobo::verlet_adjoint. Same model as metarobo/effects/{hinges,contact,ground_damping}.py and
-// the same step as metarobo/integrate.py:
+// Velocity-Verlet runs and their discrete adjoint (exact gradients of the discrete solution) with
+// clamped and driven blocks and struts (see metarobo/native/verlet.py), registered as the torch
+// operators metarobo::verlet_run and metarobo::verlet_adjoint. The physics is one header per effect
+// (hinge.h, contact_barrier.h, ground_damping.h, gravity.h, floor.h, strut.h; the torch reference in
+// metarobo/effects/), the parameter layout that of layout.h, and the step that of metarobo/integrate.py:
 //   p_half = p + h/2 f;  z += h p_half / m;  p_pred = p_half + h/2 f (velocity-dependent forces) or p_half;
 //   f = F(z, p_pred; s(t + h));  p = p_half + h/2 f.
 // The conservative forces are Q = -dE/dq, so the reverse sweep needs H w (H the Hessian of E over the
-// DOFs and the parameters, w the force cotangent): forward-mode dual numbers through the analytic
-// gradient of each hinge's energy. Everything is batch-last: (..., B), the designs innermost, so
+// DOFs and the parameters, w the force cotangent): forward-mode dual numbers (dual.h) through each
+// effect's analytic energy gradient or force law, the same templates the forward run evaluates. Everything is batch-last: (..., B), the designs innermost, so
 // every loop over the batch is a `#pragma omp simd` loop (libmvec trigonometry as in pair_forces.cpp).
 #include <ATen/Parallel.h>
 #include <ATen/core/Tensor.h>
@@ -24,108 +24,25 @@
 #include <vector>
 
 #include "contact_barrier.h"
+#include "dual.h"
+#include "floor.h"
+#include "gravity.h"
+#include "ground_damping.h"
+#include "hinge.h"
+#include "layout.h"
+#include "strut.h"
 #include "vector_math.h"
 #include "world.h"
 
 namespace {
 
-using metarobo_vm::vatan2;
-
-// ------------------------------------------------------------------ dual numbers (value, tangent)
-template <typename T>
-struct Dual {
-  T v, e;
-};
-template <typename T> inline Dual<T> operator+(Dual<T> a, Dual<T> b) { return {a.v + b.v, a.e + b.e}; }
-template <typename T> inline Dual<T> operator-(Dual<T> a, Dual<T> b) { return {a.v - b.v, a.e - b.e}; }
-template <typename T> inline Dual<T> operator-(Dual<T> a) { return {-a.v, -a.e}; }
-template <typename T> inline Dual<T> operator*(Dual<T> a, Dual<T> b) { return {a.v * b.v, a.e * b.v + a.v * b.e}; }
-template <typename T> inline Dual<T> operator/(Dual<T> a, Dual<T> b) {
-  const T r = T(1) / b.v;
-  return {a.v * r, (a.e - a.v * r * b.e) * r};
-}
-template <typename T> inline Dual<T> operator+(Dual<T> a, T b) { return {a.v + b, a.e}; }
-template <typename T> inline Dual<T> operator+(T a, Dual<T> b) { return {a + b.v, b.e}; }
-template <typename T> inline Dual<T> operator-(Dual<T> a, T b) { return {a.v - b, a.e}; }
-template <typename T> inline Dual<T> operator-(T a, Dual<T> b) { return {a - b.v, -b.e}; }
-template <typename T> inline Dual<T> operator*(Dual<T> a, T b) { return {a.v * b, a.e * b}; }
-template <typename T> inline Dual<T> operator*(T a, Dual<T> b) { return {a * b.v, a * b.e}; }
-template <typename T> inline Dual<T> dsqrt(Dual<T> a) {
-  const T s = std::sqrt(a.v);
-  return {s, a.e * T(0.5) / s};
-}
-template <typename T> inline Dual<T> datan2(Dual<T> y, Dual<T> x) {
-  return {vatan2(y.v, x.v), (x.v * y.e - y.v * x.e) / (x.v * x.v + y.v * y.v)};
-}
-template <typename T> inline T dsqrt(T a) { return std::sqrt(a); }
-template <typename T> inline T datan2(T y, T x) { return vatan2(y, x); }
-
-// ------------------------------------------------------------------ one hinge's energy gradient
-// E = 1/2 ks (|v| - l0)^2 + 1/2 kg gamma^2 + 1/2 kr phi^2, v = (cb + ub + R_b rb) - (ca + ua + R_a ra),
-// gamma = atan2(w x v, w . v), w = R((theta_a + theta_b)/2) v0, phi = theta_b - theta_a.
-// S is the state's scalar (T for forces, Dual<T> for Hessian-vector products); parameters are T.
-template <typename S>
-struct HingeGrad {
-  S ux, uy, ta;      // dE/d(u_a) = -dE/d(u_b) = dE/dc_a and dE/dtheta_a
-  S tb;              // dE/dtheta_b
-  S rax, ray, rbx, rby, v0x, v0y, l0, ks, kg, kr;  // dE/d(parameters)
-};
-
-template <typename S, typename T>
-inline HingeGrad<S> hinge_grad(S c_a, S s_a, S c_b, S s_b, S cw, S sw, S uax, S uay, S ubx, S uby, S phi, T cax, T cay,
-                               T cbx, T cby, T rax, T ray, T rbx, T rby, T v0x, T v0y, T l0, T ks, T kg, T kr) {
-  const S rpx = c_a * rax - s_a * ray, rpy = s_a * rax + c_a * ray;
-  const S rqx = c_b * rbx - s_b * rby, rqy = s_b * rbx + c_b * rby;
-  // the torch path's association (corner = (centroid + u) + arm): a design at rest then has v = v0
-  // exactly, and so no forces
-  const S vx = ((cbx + ubx) + rqx) - ((cax + uax) + rpx);
-  const S vy = ((cby + uby) + rqy) - ((cay + uay) + rpy);
-  const S len = dsqrt(vx * vx + vy * vy);
-  const S wx = cw * v0x - sw * v0y, wy = sw * v0x + cw * v0y;
-  const S cr = wx * vy - wy * vx, dt = wx * vx + wy * vy;
-  const S gamma = datan2(cr, dt);
-  const S stretch = len - l0;
-  const S dL = ks * stretch, dg = kg * gamma, dphi = kr * phi;
-  const S dg_r2 = dg / (cr * cr + dt * dt);  // one division per hinge for both shear terms
-  const S dcr = dg_r2 * dt, ddt = T(0) - dg_r2 * cr;
-  const S wbx = dcr * vy + ddt * vx, wby = ddt * vy - dcr * vx;
-  const S fl = dL / len;
-  const S vbx = ddt * wx - dcr * wy + fl * vx, vby = dcr * wx + ddt * wy + fl * vy;
-  const S mb = wx * wby - wy * wbx;
-  HingeGrad<S> g;
-  g.ux = T(0) - vbx;
-  g.uy = T(0) - vby;
-  g.tb = (rqx * vby - rqy * vbx) + T(0.5) * mb + dphi;
-  g.ta = (rpy * vbx - rpx * vby) + T(0.5) * mb - dphi;
-  g.rbx = c_b * vbx + s_b * vby;
-  g.rby = c_b * vby - s_b * vbx;
-  g.rax = T(0) - (c_a * vbx + s_a * vby);
-  g.ray = s_a * vbx - c_a * vby;
-  g.v0x = cw * wbx + sw * wby;
-  g.v0y = cw * wby - sw * wbx;
-  g.l0 = T(0) - dL;
-  g.ks = T(0.5) * stretch * stretch;
-  g.kg = T(0.5) * gamma * gamma;
-  g.kr = T(0.5) * phi * phi;
-  return g;
-}
+using metarobo_dual::Dual;
+using metarobo_layout::kParams;
+using metarobo_layout::ParamPtrs;
+using metarobo_layout::param_ptrs;
+namespace L = metarobo_layout;
 
 // ------------------------------------------------------------------ the model
-// The 12 parameter tensors of the operators, batch-last: centroids (n,2,B), arms0 (n,4,2,B), v0 (H,2,B),
-// l0, ks, kg (= k_shear l0^2), kr (H,B); contact ck, void1, void2 (H,B); ground damping cz (nz,B) of
-// the integrated coordinates; masses m (nz,B). Contact and damping ones may be empty (effect absent).
-constexpr int kParams = 12;
-
-template <typename P>  // const T (the parameters) or T (their cotangents)
-struct ParamPtrs {
-  P *centroids, *arms0, *v0, *l0, *ks, *kg, *kr, *ck, *void1, *void2, *cz, *m;
-};
-
-template <typename P, typename Get>
-ParamPtrs<P> param_ptrs(Get&& get) {
-  return {get(0), get(1), get(2), get(3), get(4), get(5), get(6), get(7), get(8), get(9), get(10), get(11)};
-}
-
 // States live in the full DOF layout (3n rows of B: block * 3 + dof): the integrated coordinates
 // are the free rows, driven rows hold the prescribed displacement, clamped rows stay 0. Per-row
 // inverse masses and damping are 0 off the free rows, so one pass over all rows updates the state
@@ -186,17 +103,7 @@ struct Model {
       T* fb = Q + r.b * 3 * B;
 #pragma omp simd
       for (int64_t b = 0; b < B; ++b) {
-        const T cha = csa[b], sha = csa[B + b], chb = csb[b], shb = csb[B + b];
-        const HingeGrad<T> g = hinge_grad<T, T>(
-            cha * cha - sha * sha, T(2) * cha * sha, chb * chb - shb * shb, T(2) * chb * shb, cha * chb - sha * shb,
-            sha * chb + cha * shb, ua[b], ua[B + b], ub[b], ub[B + b], ub[2 * B + b] - ua[2 * B + b], ca[b], ca[B + b],
-            cb[b], cb[B + b], ra[b], ra[B + b], rb[b], rb[B + b], w0[b], w0[B + b], l0[b], ks[b], kg[b], kr[b]);
-        fa[b] -= g.ux;
-        fa[B + b] -= g.uy;
-        fa[2 * B + b] -= g.ta;
-        fb[b] += g.ux;
-        fb[B + b] += g.uy;
-        fb[2 * B + b] -= g.tb;
+        metarobo_hinge::add_forces(b, B, csa, csb, ua, ub, ca, cb, ra, rb, w0, l0, ks, kg, kr, fa, fb);
       }
     }
     if (!contact) return;
@@ -210,7 +117,7 @@ struct Model {
       T* tb = Q + (bb * 3 + 2) * B;
 #pragma omp simd
       for (int64_t b = 0; b < B; ++b) {
-        const T d = metarobo_contact::torque(tha[b] - thb[b], r1[b], r2[b], k[b], c, width, inv_w, xm);  // dE/dtheta_a
+        const T d = metarobo_contact::contact_grad<T, T>(tha[b] - thb[b], r1[b], r2[b], k[b], c, width, inv_w, xm).dth;  // dE/dtheta_a
         ta[b] -= d;
         tb[b] += d;
       }
@@ -257,7 +164,7 @@ void step(const Model<T>& M, Scratch<T>& S, T h, const T* presc, const T* sig, T
     if (M.free_row[r]) {
 #pragma omp simd
       for (int64_t b = 0; b < B; ++b) {
-        const T fr = Qr[b] - cz[o + b] * pp[o + b] * inv_m[o + b];
+        const T fr = Qr[b] + metarobo_damping::force(cz[o + b], pp[o + b] * inv_m[o + b]);
         f[o + b] = fr;
         p[o + b] = ph[o + b] + hh * fr;
       }
@@ -279,7 +186,7 @@ void powers(const Model<T>& M, const Scratch<T>& S, const T* vel, const T* acc, 
       if (M.free_row[r])
         for (int64_t b = 0; b < B; ++b) {
           const T v = pp[r * B + b] * inv_m[r * B + b];
-          pd[b] += cz[r * B + b] * v * v;
+          pd[b] -= metarobo_damping::force(cz[r * B + b], v) * v;
         }
   for (int64_t j = 0; j < M.np; ++j)
     for (int64_t b = 0; b < B; ++b)
@@ -324,9 +231,8 @@ void force_vjp(const Model<T>& M, Scratch<T>& S, const T* q, const T* pp, const 
       const T dbx = fb[0] ? wb[b] : T(0), dby = fb[1] ? wb[B + b] : T(0), dbt = fb[2] ? wb[2 * B + b] : T(0);
       const D cha{csa[b], -csa[B + b] * T(0.5) * dat}, sha{csa[B + b], csa[b] * T(0.5) * dat};
       const D chb{csb[b], -csb[B + b] * T(0.5) * dbt}, shb{csb[B + b], csb[b] * T(0.5) * dbt};
-      const HingeGrad<D> g = hinge_grad<D, T>(
-          cha * cha - sha * sha, T(2) * cha * sha, chb * chb - shb * shb, T(2) * chb * shb, cha * chb - sha * shb,
-          sha * chb + cha * shb, D{ua[b], dax}, D{ua[B + b], day}, D{ub[b], dbx}, D{ub[B + b], dby},
+      const metarobo_hinge::HingeGrad<D> g = metarobo_hinge::hinge_grad_half<D, T>(
+          cha, sha, chb, shb, D{ua[b], dax}, D{ua[B + b], day}, D{ub[b], dbx}, D{ub[B + b], dby},
           D{ub[2 * B + b] - ua[2 * B + b], dbt - dat}, ca[b], ca[B + b], cb[b], cb[B + b], ra[b], ra[B + b], rb[b],
           rb[B + b], w0[b], w0[B + b], l0[b], ks[b], kg[b], kr[b]);
       ga[b] -= g.ux.e;
@@ -361,25 +267,15 @@ void force_vjp(const Model<T>& M, Scratch<T>& S, const T* q, const T* pp, const 
       T* gb = gq + (bb * 3 + 2) * B;
       const int64_t hB = h * B;
       for (int64_t b = 0; b < B; ++b) {
-        // Q_a -= d, Q_b += d with d = B'(a1) - B'(a2), a1 = void1 + dth, a2 = void2 - dth
-        const T s = seed(bb * 3 + 2, b) - seed(a * 3 + 2, b);  // cotangent of d
-        const T dth = tha[b] - thb[b];
-        const T x1r = (P.void1[hB + b] + dth - c) * inv_w, x2r = (P.void2[hB + b] - dth - c) * inv_w;
-        const bool in1 = x1r < T(0) && x1r > xm, in2 = x2r < T(0) && x2r > xm;
-        T x1 = x1r < T(0) ? x1r : T(0), x2 = x2r < T(0) ? x2r : T(0);
-        x1 = x1 > xm ? x1 : xm;
-        x2 = x2 > xm ? x2 : xm;
-        const T u1 = x1 * x1 - T(1), u2 = x2 * x2 - T(1);
-        const T k = P.ck[hB + b];
-        // B'(a) = k w x / (x^2 - 1)^2, B''(a) = -k (3 x^2 + 1) / (x^2 - 1)^3 inside the barrier
-        const T b1 = in1 ? -k * (T(3) * x1 * x1 + T(1)) / (u1 * u1 * u1) : T(0);
-        const T b2 = in2 ? -k * (T(3) * x2 * x2 + T(1)) / (u2 * u2 * u2) : T(0);
-        const T g1 = s * b1, g2 = -s * b2;  // cotangents of a1, a2
-        ga[b] += g1 - g2;
-        gb[b] += g2 - g1;
-        G.void1[hB + b] += g1;
-        G.void2[hB + b] += g2;
-        G.ck[hB + b] += s * width * (x1 / (u1 * u1) - x2 / (u2 * u2));
+        // Q_a -= dE/dtheta_a, Q_b += it: the energy gradient on duals along d_theta's tangent w_a - w_b
+        using D = Dual<T>;
+        const D dth{tha[b] - thb[b], seed(a * 3 + 2, b) - seed(bb * 3 + 2, b)};
+        const auto g = metarobo_contact::contact_grad<D, T>(dth, P.void1[hB + b], P.void2[hB + b], P.ck[hB + b], c, width, inv_w, xm);
+        ga[b] -= g.dth.e;
+        gb[b] += g.dth.e;
+        G.void1[hB + b] -= g.void1.e;
+        G.void2[hB + b] -= g.void2.e;
+        G.ck[hB + b] -= g.k.e;
       }
     }
   }
@@ -393,10 +289,11 @@ void force_vjp(const Model<T>& M, Scratch<T>& S, const T* q, const T* pp, const 
       continue;
     }
     for (int64_t b = 0; b < B; ++b) {
-      const T v = pp[o + b] * inv_m[o + b];
-      gpp[o + b] = -cz[o + b] * w[o + b] * inv_m[o + b];
-      G.cz[o + b] -= w[o + b] * v;                       // full-layout scratch, gathered at the end
-      G.m[o + b] += cz[o + b] * w[o + b] * v * inv_m[o + b];
+      const T v = pp[o + b] * inv_m[o + b];  // v = p_pred / m
+      const auto g = metarobo_damping::force_vjp(cz[o + b], v, w[o + b]);
+      gpp[o + b] = g.v * inv_m[o + b];
+      G.cz[o + b] += g.c;  // full-layout scratch, gathered at the end
+      G.m[o + b] -= g.v * v * inv_m[o + b];
     }
   }
 }
@@ -441,7 +338,7 @@ void by_dtype(at::ScalarType dt, F&& fn) {
 
 template <typename T>
 Model<T> make_model(const at::Tensor& hinges, at::TensorList params, const at::Tensor& free_idx, const at::Tensor& p_idx,
-                    double cutoff, double width, double x_min, bool predict, int64_t B, int64_t extra_rows = 0) {
+                    const at::Tensor& consts, bool predict, int64_t B, int64_t extra_rows = 0) {
   TORCH_CHECK(params.size() == kParams, "metarobo verlet kernels: expected ", kParams, " parameter tensors, got ", params.size());
   const auto dt = params[0].scalar_type();
   Model<T> M;
@@ -454,16 +351,18 @@ Model<T> make_model(const at::Tensor& hinges, at::TensorList params, const at::T
   check(hinges, "hinges", at::kLong, {M.H, 4});
   check(free_idx, "free_idx", at::kLong, {M.nz});
   check(p_idx, "p_idx", at::kLong, {M.np});
-  check(params[0], "centroids", dt, {M.n, 2, B});
-  check(params[1], "arms0", dt, {M.n, 4, 2, B});
-  check(params[2], "v0", dt, {M.H, 2, B});
-  for (int i = 3; i < 7; ++i) check(params[i], "hinge parameters", dt, {M.H, B});
-  M.contact = params[7].numel() > 0;
+  check(params[L::P_centroids], "centroids", dt, {M.n, 2, B});
+  check(params[L::P_arms0], "arms0", dt, {M.n, 4, 2, B});
+  check(params[L::P_v0], "v0", dt, {M.H, 2, B});
+  for (int i : {L::P_l0, L::P_ks, L::P_kg, L::P_kr}) check(params[i], "hinge parameters", dt, {M.H, B});
+  M.contact = params[L::P_ck].numel() > 0;
   if (M.contact)
-    for (int i = 7; i < 10; ++i) check(params[i], "contact parameters", dt, {M.H, B});
-  M.damping = params[10].numel() > 0;
-  if (M.damping) check(params[10], "damping", dt, {M.nz, B});
-  check(params[11], "masses", dt, {M.nz, B});
+    for (int i : {L::P_ck, L::P_void1, L::P_void2}) check(params[i], "contact parameters", dt, {M.H, B});
+  M.damping = params[L::P_cz].numel() > 0;
+  if (M.damping) check(params[L::P_cz], "damping", dt, {M.nz, B});
+  check(params[L::P_m], "masses", dt, {M.nz, B});
+  check(consts, "constants", at::kDouble, {L::kConsts});
+  const double* cst = consts.data_ptr<double>();
   const int64_t* hp = hinges.data_ptr<int64_t>();
   for (int64_t h = 0; h < M.H; ++h)
     TORCH_CHECK(hp[4 * h] >= 0 && hp[4 * h] < M.n && hp[4 * h + 2] >= 0 && hp[4 * h + 2] < M.n && hp[4 * h + 1] >= 0 &&
@@ -484,9 +383,9 @@ Model<T> make_model(const at::Tensor& hinges, at::TensorList params, const at::T
   M.prm = param_ptrs<const T>([&](int i) { return params[i].numel() ? params[i].template data_ptr<T>() : nullptr; });
   M.free_idx = free_idx.data_ptr<int64_t>();
   M.p_idx = p_idx.data_ptr<int64_t>();
-  M.cutoff = T(cutoff);
-  M.width = T(width);
-  M.x_min = T(x_min);
+  M.cutoff = T(cst[L::CUTOFF]);
+  M.width = T(cst[L::WIDTH]);
+  M.x_min = T(cst[L::X_MIN]);
   M.predict = predict;
   M.inv_m.assign(M.R * B, T(0));
   M.cz.assign(M.R * B, T(0));
@@ -497,15 +396,14 @@ Model<T> make_model(const at::Tensor& hinges, at::TensorList params, const at::T
   return M;
 }
 
-// The forward run's world (see world.h): world = [] or [strut index (S, 4) int64, strut parameters
-// (S, 11, B), strut-row damping (S, 4, B) or empty, strut signals (steps, S, 3, B), gravity weight (n, 2, B)
-// or empty, floor (4, B) or empty, constants (3,) float64: delta (mm), vs^2 (mm^2/s^2), friction (0/1)].
-constexpr int kWorld = 7;
+// The world (see world.h and layout.h's METAROBO_WORLD): [] or its kWorld tensors; its constants (floor
+// delta, slip velocity, friction) are in the operators' constants.
+using L::kWorld;
 
 int64_t world_rows(at::TensorList world) {
   if (world.empty()) return 0;
   TORCH_CHECK(world.size() == kWorld, "metarobo::verlet_run: the world is ", kWorld, " tensors or none");
-  const at::Tensor& sidx = world[0];
+  const at::Tensor& sidx = world[L::W_strut_index];
   TORCH_CHECK(sidx.scalar_type() == at::kLong && sidx.dim() == 2 && sidx.size(1) == 4 && sidx.is_contiguous(),
               "metarobo::verlet_run: strut index must be a contiguous (S, 4) int64 tensor");
   int64_t rows = 0;
@@ -514,22 +412,22 @@ int64_t world_rows(at::TensorList world) {
 }
 
 template <typename T>
-void attach_world(Model<T>& M, at::TensorList world, int64_t total_steps) {
+void attach_world(Model<T>& M, at::TensorList world, const at::Tensor& consts, int64_t total_steps) {
   if (world.empty()) return;
   auto& W = M.world;
-  const auto dt = world[1].scalar_type();
-  const int64_t S = world[0].size(0), B = M.B;
+  const auto dt = world[L::W_strut].scalar_type();
+  const int64_t S = world[L::W_strut_index].size(0), B = M.B;
   W.n = M.n;
   W.B = B;
   W.S = S;
   if (S) {
-    W.sidx = world[0].data_ptr<int64_t>();
-    check(world[1], "strut parameters", dt, {S, metarobo_world::kStrutParams, B});
-    check(world[3], "strut signals", dt, {total_steps, S, 3, B});
-    W.sprm = world[1].data_ptr<T>();
-    if (world[2].numel()) {
-      check(world[2], "strut damping", dt, {S, 4, B});
-      W.sdamp = world[2].data_ptr<T>();
+    W.sidx = world[L::W_strut_index].data_ptr<int64_t>();
+    check(world[L::W_strut], "strut parameters", dt, {S, L::kStrutParams, B});
+    check(world[L::W_strut_signals], "strut signals", dt, {total_steps, S, 3, B});
+    W.sprm = world[L::W_strut].data_ptr<T>();
+    if (world[L::W_strut_damping].numel()) {
+      check(world[L::W_strut_damping], "strut damping", dt, {S, 4, B});
+      W.sdamp = world[L::W_strut_damping].data_ptr<T>();
     }
     int64_t row = 3 * M.n;
     for (int64_t k = 0; k < S; ++k) {
@@ -546,18 +444,17 @@ void attach_world(Model<T>& M, at::TensorList world, int64_t total_steps) {
     }
     TORCH_CHECK(row == M.R, "metarobo::verlet_run: the strut rows do not fill the state");
   }
-  if (world[4].numel()) {
-    check(world[4], "gravity weight", dt, {M.n, 2, B});
-    W.weight = world[4].data_ptr<T>();
+  if (world[L::W_gravity].numel()) {
+    check(world[L::W_gravity], "gravity weight", dt, {M.n, 2, B});
+    W.weight = world[L::W_gravity].data_ptr<T>();
   }
-  check(world[6], "world constants", at::kDouble, {3});
-  const double* c = world[6].data_ptr<double>();
-  if (world[5].numel()) {
-    check(world[5], "floor parameters", dt, {4, B});
-    W.floor = world[5].data_ptr<T>();
-    W.delta = T(c[0]);
-    W.vs2 = T(c[1]);
-    W.friction = c[2] != 0;
+  const double* c = consts.data_ptr<double>();
+  if (world[L::W_floor].numel()) {
+    check(world[L::W_floor], "floor parameters", dt, {L::kFloorParams, B});
+    W.floor = world[L::W_floor].data_ptr<T>();
+    W.delta = T(c[L::DELTA]);
+    W.vs2 = T(c[L::VS2]);
+    W.friction = c[L::FRICTION] != 0;
   }
   W.velocities = W.friction || (S && W.sdamp);
   TORCH_CHECK(!W.velocities || M.np == 0, "metarobo::verlet_run: floor friction or damped struts with driven DOFs are not supported");
@@ -595,8 +492,7 @@ RunResult run_designs(const at::Tensor& z0, const at::Tensor& p0, const at::Tens
                                                              const at::Tensor& steps, const at::Tensor& hs,
                                                              const at::Tensor& presc, const at::Tensor& hinges,
                                                              at::TensorList params, const at::Tensor& free_idx,
-                                                             const at::Tensor& p_idx, double cutoff, double width,
-                                                             double x_min, bool predict, double bound, at::TensorList books,
+                                                             const at::Tensor& p_idx, const at::Tensor& consts, bool predict, double bound, at::TensorList books,
                                                              at::TensorList world) {
   const auto dt = z0.scalar_type();
   TORCH_CHECK(dt == at::kDouble || dt == at::kFloat, "metarobo::verlet_run: float32 or float64 states only");
@@ -621,13 +517,13 @@ RunResult run_designs(const at::Tensor& z0, const at::Tensor& p0, const at::Tens
   int64_t bad = -1;
   by_dtype(dt, [&](auto zero) {
     using T = decltype(zero);
-    Model<T> M = make_model<T>(hinges, params, free_idx, p_idx, cutoff, width, x_min, predict, B, world_rows(world));
+    Model<T> M = make_model<T>(hinges, params, free_idx, p_idx, consts, predict, B, world_rows(world));
     TORCH_CHECK(M.nz == nz, "metarobo::verlet_run: z0 has ", nz, " coordinates, free_idx ", M.nz);
     int64_t total_steps = 0;
     for (int64_t k = 0; k < K; ++k) total_steps += steps.data_ptr<int64_t>()[k];
-    attach_world(M, world, total_steps);
+    attach_world(M, world, consts, total_steps);
     TORCH_CHECK(!books_on || !M.world.any(), "metarobo::verlet_run: no energy books with struts, gravity or floor");
-    const T* sg = M.world.S ? world[3].data_ptr<T>() : nullptr;
+    const T* sg = M.world.S ? world[L::W_strut_signals].data_ptr<T>() : nullptr;
     const int64_t sg_step = 3 * M.world.S * B;
     Scratch<T> S(M);
     const int64_t N = nz * B;
@@ -698,7 +594,7 @@ std::vector<at::Tensor> adjoint_designs(const at::Tensor& zs, const at::Tensor& 
                                           const at::Tensor& gzs, const at::Tensor& gps, const at::Tensor& steps,
                                           const at::Tensor& hs, const at::Tensor& presc, const at::Tensor& hinges,
                                           at::TensorList params, const at::Tensor& free_idx, const at::Tensor& p_idx,
-                                          double cutoff, double width, double x_min, bool predict, at::TensorList world,
+                                          const at::Tensor& consts, bool predict, at::TensorList world,
                                           bool step_grads) {
   const auto dt = zs.scalar_type();
   TORCH_CHECK(dt == at::kDouble || dt == at::kFloat, "metarobo::verlet_adjoint: float32 or float64 states only");
@@ -712,24 +608,24 @@ std::vector<at::Tensor> adjoint_designs(const at::Tensor& zs, const at::Tensor& 
   for (const auto& p : params) grads.push_back(at::zeros(p.sizes(), p.options()));
   const size_t g_world = grads.size();
   if (!world.empty())
-    for (int i : {1, 2, 3, 4, 5}) grads.push_back(at::zeros(world[i].sizes(), world[i].options()));
+    for (int i = 1; i < kWorld; ++i) grads.push_back(at::zeros(world[i].sizes(), world[i].options()));
   grads.push_back(at::zeros({step_grads ? K : 0, B}, zs.options()));  // step sizes hs, per design (summed by the caller)
   by_dtype(dt, [&](auto zero) {
     using T = decltype(zero);
-    Model<T> M = make_model<T>(hinges, params, free_idx, p_idx, cutoff, width, x_min, predict, B, world_rows(world));
+    Model<T> M = make_model<T>(hinges, params, free_idx, p_idx, consts, predict, B, world_rows(world));
     TORCH_CHECK(M.nz == nz, "metarobo::verlet_adjoint: states have ", nz, " coordinates, free_idx ", M.nz);
     int64_t n_steps = 0;
     for (int64_t k = 0; k < K; ++k) n_steps += steps.data_ptr<int64_t>()[k];
-    attach_world(M, world, n_steps);
+    attach_world(M, world, consts, n_steps);
     const auto& W = M.world;
     const int64_t SB = 4 * W.S * B, sg_step = 3 * W.S * B;
-    const T* sg = W.S ? world[3].data_ptr<T>() : nullptr;
+    const T* sg = W.S ? world[L::W_strut_signals].data_ptr<T>() : nullptr;
     auto world_grad = [&](size_t i, bool on) { return on ? grads[g_world + i].template data_ptr<T>() : nullptr; };
-    T* gsprm = world_grad(0, W.S);
-    T* gsdamp = world_grad(1, W.S && W.sdamp);
-    T* gssig = world_grad(2, W.S);
-    T* gweight = world_grad(3, W.weight != nullptr);
-    T* gfloor = world_grad(4, W.floor != nullptr);
+    T* gsprm = world_grad(L::W_strut - 1, W.S);
+    T* gsdamp = world_grad(L::W_strut_damping - 1, W.S && W.sdamp);
+    T* gssig = world_grad(L::W_strut_signals - 1, W.S);
+    T* gweight = world_grad(L::W_gravity - 1, W.weight != nullptr);
+    T* gfloor = world_grad(L::W_floor - 1, W.floor != nullptr);
     const int64_t RB = M.R * B, N = nz * B, np = M.np;
     // damping and mass cotangents accumulate in the full layout, gathered at the end
     std::vector<T> gcz_full(RB, T(0)), gm_full(RB, T(0));
@@ -836,8 +732,8 @@ std::vector<at::Tensor> adjoint_designs(const at::Tensor& zs, const at::Tensor& 
     M.gather(gz.data(), grads[0].data_ptr<T>());
     M.gather(gp.data(), grads[1].data_ptr<T>());
     M.gather(gf.data(), grads[2].data_ptr<T>());
-    if (M.damping) M.gather(gcz_full.data(), grads[4 + 10].data_ptr<T>());
-    M.gather(gm_full.data(), grads[4 + 11].data_ptr<T>());
+    if (M.damping) M.gather(gcz_full.data(), grads[4 + L::P_cz].data_ptr<T>());
+    M.gather(gm_full.data(), grads[4 + L::P_m].data_ptr<T>());
   });
   return grads;
 }
@@ -897,33 +793,33 @@ std::vector<at::Tensor> join(const std::vector<std::vector<at::Tensor>>& parts) 
   return out;
 }
 
-// The world's batch-last tensors (world[1..5]) appended to a batch to cut into thread groups; how many.
+// The world's batch-last tensors (all but the strut index, the first) appended to a batch to cut into
+// thread groups; how many.
 size_t append_world(std::vector<at::Tensor>& batched, at::TensorList world) {
   if (world.empty()) return 0;
-  batched.insert(batched.end(), world.begin() + 1, world.begin() + 6);
-  return 5;
+  batched.insert(batched.end(), world.begin() + 1, world.end());
+  return kWorld - 1;
 }
 
-// A thread group's world: the shared index and constants around its columns of the batch-last
-// tensors, which start at t[first] ([] without a world).
+// A thread group's world: the shared strut index before its columns of the batch-last tensors, which
+// start at t[first] ([] without a world).
 std::vector<at::Tensor> group_world(at::TensorList world, const std::vector<at::Tensor>& t, size_t first) {
   if (world.empty()) return {};
-  std::vector<at::Tensor> w{world[0]};
-  w.insert(w.end(), t.begin() + first, t.begin() + first + 5);
-  w.push_back(world[6]);
+  std::vector<at::Tensor> w{world[L::W_strut_index]};
+  w.insert(w.end(), t.begin() + first, t.begin() + first + kWorld - 1);
   return w;
 }
 
 RunResult verlet_run_op(const at::Tensor& z0, const at::Tensor& p0, const at::Tensor& f0, const at::Tensor& steps,
                         const at::Tensor& hs, const at::Tensor& presc, const at::Tensor& hinges, at::TensorList params,
-                        const at::Tensor& free_idx, const at::Tensor& p_idx, double cutoff, double width, double x_min,
+                        const at::Tensor& free_idx, const at::Tensor& p_idx, const at::Tensor& consts,
                         bool predict, double bound, at::TensorList books, at::TensorList world) {
   TORCH_CHECK(z0.dim() == 2 && presc.dim() == 3 && presc.size(-1) == z0.size(1),
               "metarobo::verlet_run: z0 must be (nz, B) and the prescribed values (steps, np, B)");
   TORCH_CHECK(world.empty() || world.size() == kWorld, "metarobo::verlet_run: the world is ", kWorld, " tensors or none");
   const auto gs = groups(z0.size(1));
   if (gs.size() == 1)
-    return run_designs(z0, p0, f0, steps, hs, presc, hinges, params, free_idx, p_idx, cutoff, width, x_min, predict, bound, books,
+    return run_designs(z0, p0, f0, steps, hs, presc, hinges, params, free_idx, p_idx, consts, predict, bound, books,
                        world);
   std::vector<at::Tensor> batched(params.begin(), params.end());
   batched.insert(batched.end(), {z0, p0, f0, presc});
@@ -937,7 +833,7 @@ RunResult verlet_run_op(const at::Tensor& z0, const at::Tensor& p0, const at::Te
     const size_t nb = books.size();
     const auto w = group_world(world, t, kParams + 4 + nb);
     auto [z, p, f, b, dw] = run_designs(t[kParams], t[kParams + 1], t[kParams + 2], steps, hs, t[kParams + 3], hinges,
-                                        at::TensorList(t).slice(0, kParams), free_idx, p_idx, cutoff, width, x_min, predict,
+                                        at::TensorList(t).slice(0, kParams), free_idx, p_idx, consts, predict,
                                         bound, at::TensorList(t).slice(kParams + 4, nb), w);
     out[i] = {z, p, f, dw};
     bad[i] = b;
@@ -957,14 +853,14 @@ std::vector<at::Tensor> verlet_adjoint_op(const at::Tensor& zs, const at::Tensor
                                           const at::Tensor& gzs, const at::Tensor& gps, const at::Tensor& steps,
                                           const at::Tensor& hs, const at::Tensor& presc, const at::Tensor& hinges,
                                           at::TensorList params, const at::Tensor& free_idx, const at::Tensor& p_idx,
-                                          double cutoff, double width, double x_min, bool predict, at::TensorList world,
+                                          const at::Tensor& consts, bool predict, at::TensorList world,
                                           bool step_grads) {
   TORCH_CHECK(zs.dim() == 3 && presc.dim() == 3 && presc.size(-1) == zs.size(2),
               "metarobo::verlet_adjoint: zs must be (n_out, nz, B) and the prescribed values (steps, np, B)");
   TORCH_CHECK(world.empty() || world.size() == kWorld, "metarobo::verlet_adjoint: the world is ", kWorld, " tensors or none");
   const auto gs = groups(zs.size(2));
   if (gs.size() == 1)
-    return adjoint_designs(zs, ps, fs, gzs, gps, steps, hs, presc, hinges, params, free_idx, p_idx, cutoff, width, x_min, predict,
+    return adjoint_designs(zs, ps, fs, gzs, gps, steps, hs, presc, hinges, params, free_idx, p_idx, consts, predict,
                            world, step_grads);
   std::vector<at::Tensor> batched(params.begin(), params.end());
   batched.insert(batched.end(), {zs, ps, fs, gzs, gps, presc});
@@ -975,8 +871,7 @@ std::vector<at::Tensor> verlet_adjoint_op(const at::Tensor& zs, const at::Tensor
     const auto& t = in[i];
     const auto w = group_world(world, t, kParams + 6);
     out[i] = adjoint_designs(t[kParams], t[kParams + 1], t[kParams + 2], t[kParams + 3], t[kParams + 4], steps, hs,
-                             t[kParams + 5], hinges, at::TensorList(t).slice(0, kParams), free_idx, p_idx, cutoff, width,
-                             x_min, predict, w, step_grads);
+                             t[kParams + 5], hinges, at::TensorList(t).slice(0, kParams), free_idx, p_idx, consts, predict, w, step_grads);
   });
   return join(out);
 }
@@ -985,10 +880,10 @@ std::vector<at::Tensor> verlet_adjoint_op(const at::Tensor& zs, const at::Tensor
 
 TORCH_LIBRARY_FRAGMENT(metarobo, m) {
   m.def("verlet_run(Tensor z0, Tensor p0, Tensor f0, Tensor steps, Tensor hs, Tensor presc, Tensor hinges, Tensor[] params, "
-        "Tensor free_idx, Tensor p_idx, float cutoff, float width, float x_min, bool predict, float bound, Tensor[] books, "
+        "Tensor free_idx, Tensor p_idx, Tensor consts, bool predict, float bound, Tensor[] books, "
         "Tensor[] world) -> (Tensor, Tensor, Tensor, int, Tensor)");
   m.def("verlet_adjoint(Tensor zs, Tensor ps, Tensor fs, Tensor gzs, Tensor gps, Tensor steps, Tensor hs, Tensor presc, "
-        "Tensor hinges, Tensor[] params, Tensor free_idx, Tensor p_idx, float cutoff, float width, float x_min, bool predict, "
+        "Tensor hinges, Tensor[] params, Tensor free_idx, Tensor p_idx, Tensor consts, bool predict, "
         "Tensor[] world, bool step_grads) -> Tensor[]");
 }
 

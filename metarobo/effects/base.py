@@ -36,9 +36,6 @@ class Term:
     dissipative: bool = False
     #: True if :meth:`force` needs corner velocities in the kinematics
     needs_velocities: bool = False
-    #: inputs of the term's hand-vectorised kernel, the last one batch-last (..., B) (None: the term
-    #: computes its forces with torch only; see :meth:`prepare_fused` and :func:`metarobo.fused.applies`)
-    _fused: tuple[torch.Tensor, ...] | None = None
 
     def force(self, kin: Kinematics, out: torch.Tensor) -> None:
         """Add generalised forces (N, N, N*mm) into ``out`` of shape (B, n, 3)."""
@@ -48,9 +45,13 @@ class Term:
         """Stored energy (N*mm = mJ) per batch element, or None for non-conservative terms."""
         return None
 
-    def prepare_fused(self, system: System, batch: int) -> None:
-        """Set up a hand-vectorised kernel (:mod:`metarobo.fused`) for batches of ``batch`` states,
-        if the term has one and it pays on this system; called once when the system is built."""
+    def native_params(self, system: System) -> dict[str, torch.Tensor | float]:
+        """The term's parameters for the native backend (:mod:`metarobo.native`), by slot name of the
+        C++ layout (``csrc/layout.h``): batch-first tensors (1 or B, *shape), ``"slot.row"`` for a row
+        of a stacked slot, floats for constants. Implementing it is what makes a term native: a term
+        without it runs on the torch backend (``backend="auto"`` falls back and says so). Its physics
+        lives in its own header ``csrc/<name>.h``; docs/architecture.md, "Adding an effect"."""
+        raise NotImplementedError
 
 
 def as_param(value, system: System, n_items: int, what: str, positive: bool = True) -> torch.Tensor:

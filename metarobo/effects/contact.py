@@ -18,7 +18,6 @@ from dataclasses import dataclass
 
 import torch
 
-from metarobo import fused
 from metarobo.effects.base import Effect, Term, as_param
 
 __all__ = ["Contact", "void_angles", "void_angles_ref"]
@@ -79,18 +78,13 @@ class ContactTerm(Term):
         self.c = math.radians(effect.cutoff_angle_deg)
         self.x_min = -1.0 + effect.delta
 
-    def prepare_fused(self, system, batch: int) -> None:
-        """Batch-last copies of the stiffness and reference void angles for
-        :func:`metarobo.fused.contact_torques`, when the kernel can run this batch."""
-        if not fused.eligible(system.device, system.dtype, batch):
-            return
-        self._fused = (system.hinges.contiguous(), *self.batch_last(batch))
-
-    def batch_last(self, batch: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """k (N mm/rad) and the reference void angles (rad), each (H, B): broadcast to ``batch``
-        designs, designs last and contiguous (differentiable), as the native kernels read them."""
+    def native_params(self, system) -> dict:
+        """The native backend's contact slots (csrc/contact_barrier.h): ck = k (N mm/rad) and the
+        reference void angles void1, void2 (rad), each (1 or B, H); the cutoff (rad), the width
+        cutoff - minimum (rad) and x_min of the linear continuation."""
         nh = self.a.shape[0]
-        return tuple(fused.batch_last(x, batch, nh) for x in (self.k, self.void1, self.void2))
+        return {"ck": self.k.expand(self.k.shape[0], nh), "void1": self.void1, "void2": self.void2, "cutoff": self.c,
+                "width": self.c - self.m, "x_min": self.x_min}
 
     def angles(self, kin) -> tuple[torch.Tensor, torch.Tensor]:
         """The two void angles (rad) of every pair; ``kin.q`` is (B, n, 3) or, for a whole
@@ -111,9 +105,6 @@ class ContactTerm(Term):
         return e + de * w * (x - xc)
 
     def force(self, kin, out: torch.Tensor) -> None:
-        if fused.applies(self._fused, kin.q, out):
-            fused.contact_torques(kin.q, *self._fused, self.c, self.c - self.m, self.x_min, out)
-            return
         a1, a2 = self.angles(kin)
         d = self._barrier(a1, False) - self._barrier(a2, False)  # dE/dtheta_a
         th = out[:, :, 2]

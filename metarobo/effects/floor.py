@@ -28,7 +28,6 @@ from dataclasses import dataclass
 
 import torch
 
-from metarobo import fused
 from metarobo.effects.base import Effect, Term, as_param
 from metarobo.errors import ConfigError
 from metarobo.kinematics import cross2
@@ -86,12 +85,10 @@ class FloorTerm(Term):
         fy = self.normal_force(self.penetration(kin))
         corner_forces_to_blocks(torch.zeros_like(fy), fy, kin.arm, out)
 
-    def batch_last(self, batch: int, friction: FloorFrictionTerm | None = None) -> torch.Tensor:
-        """The native run's floor parameters (4, B): stiffness (N/mm per corner), height (mm) and,
-        from ``friction``, mu and the normal damping (N s/mm per corner) (0 without it)."""
-        zero = self.k.new_zeros(1, 1)
-        cols = (self.k, self.height, friction.mu if friction else zero, friction.c_n if friction else zero)
-        return torch.cat([fused.batch_last(c, batch, 1) for c in cols])
+    def native_params(self, system) -> dict:
+        """The native backend's floor slots (csrc/floor.h): rows k (N/mm per corner) and height (mm)
+        of the stacked floor slot, each (1 or B,), and the smoothing depth (mm)."""
+        return {"floor.k": self.k[:, 0], "floor.height": self.height[:, 0], "floor_delta": self.delta}
 
     def energy(self, kin) -> torch.Tensor:
         d = self.penetration(kin)
@@ -132,6 +129,11 @@ class FloorFrictionTerm(Term):
         self.mu = as_param(effect.mu, system, 1, "floor friction mu", positive=False)
         self.c_n = as_param(effect.damping_n_s_mm, system, 1, "floor damping_n_s_mm (N s/mm)", positive=False)
         self.vs2 = float(effect.slip_velocity_mm_s) ** 2
+
+    def native_params(self, system) -> dict:
+        """The native backend's friction slots (csrc/floor.h): rows mu and c_n (N s/mm per corner) of
+        the stacked floor slot, each (1 or B,), the slip velocity squared (mm^2/s^2), friction on."""
+        return {"floor.mu": self.mu[:, 0], "floor.c_n": self.c_n[:, 0], "slip_vs2": self.vs2, "friction": 1.0}
 
     def force(self, kin, out: torch.Tensor) -> None:
         d = self.floor.penetration(kin)

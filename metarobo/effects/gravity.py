@@ -12,7 +12,6 @@ from dataclasses import dataclass
 
 import torch
 
-from metarobo import fused
 from metarobo.effects.base import Effect, Term, as_param
 
 __all__ = ["STANDARD_GRAVITY_MM_S2", "Gravity"]
@@ -47,9 +46,9 @@ class GravityTerm(Term):
     def force(self, kin, out: torch.Tensor) -> None:
         out[..., :2] += self.weight
 
-    def batch_last(self, batch: int) -> torch.Tensor:
-        """The weights (n, 2, B) N, designs last and contiguous, as the native run reads them."""
-        return fused.batch_last(self.weight, batch, *self.weight.shape[1:])
+    def native_params(self, system) -> dict:
+        """The native backend's gravity slot (csrc/gravity.h): the weights (1 or B, n, 2) N."""
+        return {"gravity": self.weight}
 
     def energy(self, kin) -> torch.Tensor:
         return -(self.weight * kin.q[..., :2]).sum((-1, -2))

@@ -59,5 +59,17 @@ class GroundDampingTerm(Term):
             c_th = as_param(effect.c_theta, system, n, "c_theta (N mm s/rad)", positive=False).expand(-1, n)
         self.c = torch.stack([c_xy, c_xy, c_th], dim=-1) * system.dofs.damped_mask.to(c_xy)
 
+    def native_params(self, system) -> dict:
+        """The native backend's damping slots (csrc/ground_damping.h): cz (1 or B, nz), the damping
+        of the integrated coordinates (0 on strut rows), and with struts strut_damping (1 or B, S, 4),
+        that of the strut-derived rows xa, ya, xb, yb."""
+        dofs = system.dofs
+        c = self.c.reshape(self.c.shape[0], -1)
+        cz = c[:, dofs.free_idx]
+        out = {"cz": torch.cat([cz, cz.new_zeros(cz.shape[0], dofs.n_z - dofs.n_free)], -1)}
+        if dofs.struts:
+            out["strut_damping"] = torch.stack([self.c[:, dofs.s_a, 0], self.c[:, dofs.s_a, 1], self.c[:, dofs.s_b, 0], self.c[:, dofs.s_b, 1]], -1)
+        return out
+
     def force(self, kin, out: torch.Tensor) -> None:
         out.sub_(self.c * kin.qd)

@@ -14,7 +14,6 @@ from dataclasses import dataclass
 
 import torch
 
-from metarobo import fused
 from metarobo.effects.base import Effect, Term, add_pair_forces, as_param
 from metarobo.kinematics import Kinematics, cross2
 
@@ -61,23 +60,12 @@ class HingeTerm(Term):
         self.ksh_l2 = as_param(effect.k_shear, system, nh, "k_shear (N/mm)") * self.l0**2
         self.kr = as_param(effect.k_rot, system, nh, "k_rot (N*mm/rad)")
 
-    def prepare_fused(self, system, batch: int) -> None:
-        """Batch-last copies of the geometry and stiffness for :func:`metarobo.fused.hinge_forces`,
-        made once per system when the kernel can run this batch (:func:`metarobo.fused.eligible`)."""
-        if not fused.eligible(system.device, system.dtype, batch):
-            return
-        centroids, arms0, *per_hinge = self.batch_last(system, batch)
-        self._fused = (centroids, arms0, system.hinges.contiguous(), *per_hinge)
-
-    def batch_last(self, system, batch: int) -> tuple[torch.Tensor, ...]:
-        """The geometry and stiffness the native kernels read, each broadcast to ``batch`` designs
-        with the designs last and contiguous (differentiable): centroids (n, 2, B) mm, arms0
-        (n, 4, 2, B) mm, v0 (H, 2, B) mm, l0 (H, B) mm, k_stretch (H, B) N/mm, k_shear l0^2 (H, B)
-        N mm, k_rot (H, B) N mm/rad."""
-        n, nh = system.n_blocks, self.l0.shape[-1]
-        last = lambda x, *shape: fused.batch_last(x, batch, *shape)
-        return (last(system.centroids, n, 2), last(system.arms0, n, 4, 2), last(self.v0, nh, 2), last(self.l0, nh),
-                last(self.ks, nh), last(self.ksh_l2, nh), last(self.kr, nh))
+    def native_params(self, system) -> dict:
+        """The native backend's hinge slots (csrc/hinge.h): v0 (Bd, H, 2) mm, l0 (Bd, H) mm,
+        ks = k_stretch (N/mm), kg = k_shear l0^2 (N mm), kr = k_rot (N mm/rad), each (1 or B, H)."""
+        nh = self.l0.shape[-1]
+        full = lambda x: x.expand(x.shape[0], nh)
+        return {"v0": self.v0, "l0": self.l0, "ks": full(self.ks), "kg": full(self.ksh_l2), "kr": full(self.kr)}
 
     def strains(self, kin: Kinematics) -> tuple[torch.Tensor, ...]:
         """Hinge vector v (B, H, 2), its length, shear angle gamma (rad) and relative rotation phi (rad)."""
@@ -92,9 +80,6 @@ class HingeTerm(Term):
         return v, length, gamma, phi
 
     def force(self, kin: Kinematics, out: torch.Tensor) -> None:
-        if fused.applies(self._fused, kin.q, out):
-            fused.hinge_forces(kin.q, *self._fused, out)
-            return
         v, length, gamma, phi = self.strains(kin)
         fs = self.ks * (length - self.l0) / length
         fsh = self.ksh_l2 * gamma / (length * length)
