@@ -42,6 +42,12 @@ template <typename T> inline Dual<T> dsqrt(Dual<T> a) {
 template <typename T> inline Dual<T> datan2(Dual<T> y, Dual<T> x) {
   return {metarobo_vm::vatan2(y.v, x.v), (x.v * y.e - y.v * x.e) / (x.v * x.v + y.v * y.v)};
 }
+template <typename T> inline Dual<T> dsin(Dual<T> a) { return {metarobo_vm::vsin(a.v), metarobo_vm::vcos(a.v) * a.e}; }
+template <typename T> inline Dual<T> dcos(Dual<T> a) { return {metarobo_vm::vcos(a.v), -metarobo_vm::vsin(a.v) * a.e}; }
+inline double dsin(double a) { return metarobo_vm::vsin(a); }
+inline float dsin(float a) { return metarobo_vm::vsin(a); }
+inline double dcos(double a) { return metarobo_vm::vcos(a); }
+inline float dcos(float a) { return metarobo_vm::vcos(a); }
 inline double dsqrt(double a) { return std::sqrt(a); }
 inline float dsqrt(float a) { return std::sqrt(a); }
 inline double datan2(double y, double x) { return metarobo_vm::vatan2(y, x); }
@@ -54,5 +60,26 @@ template <typename T> inline T value(Dual<T> x) { return x.v; }
 
 // the tangent (0 for plain numbers)
 template <typename T> inline T tangent(Dual<T> x) { return x.e; }
+
+// The cotangents g (NI) of a law's inputs x (NI) from the cotangents w (NO) of its outputs: one dual
+// evaluation per input (those with active[j], or all; the others get 0). f(const Dual<T>* x, Dual<T>* y)
+// is the law templated on the scalar, the same code the forward pass runs on plain numbers. For the
+// laws with few inputs per item (a strut, a floor corner), where a hand-written reverse would be a
+// second copy of the physics.
+template <int NI, int NO, typename T, typename F>
+inline void vjp(F&& f, const T* x, const T* w, const bool* active, T* g) {
+  Dual<T> xd[NI], yd[NO];
+  for (int i = 0; i < NI; ++i) xd[i] = Dual<T>(x[i]);
+  for (int j = 0; j < NI; ++j) {
+    g[j] = T(0);
+    if (active && !active[j]) continue;
+    xd[j].e = T(1);
+    f(xd, yd);
+    T s = T(0);
+    for (int k = 0; k < NO; ++k) s += w[k] * yd[k].e;
+    g[j] = s;
+    xd[j].e = T(0);
+  }
+}
 
 }  // namespace metarobo_dual

@@ -1,30 +1,154 @@
-// Struts (body-mounted actuators; metarobo/dofs.py, metarobo/actuation.py): the World members of the
-// forward run and their reverse.
-// Struts. Per strut the integrated coordinates are the angle psi and, unless the midpoint is pinned, the
+// Struts (body-mounted actuators; metarobo/dofs.py, metarobo/actuation.py), written once: the three laws
+// below (drift of the angle, placement of the two blocks, reduction of their forces to the strut's
+// coordinates) are templated on the scalar; the World members run them on plain numbers forward and on
+// dual numbers in the reverse sweep (metarobo_dual::vjp: one evaluation per input, a strut has few).
+// Per strut the integrated coordinates are the angle psi and, unless the midpoint is pinned, the
 // centre displacement c (cx, cy); they are extra state rows after the 3n block rows. The x, y rows of its
 // two blocks a, b are derived each step:
 //   L = L0 + s(t), e = R(psi) e0, ua = c0 + c - wa L e - xa, ub = c0 + c + wb L e - xb, c0 = wa xa + wb xb,
 // and their velocities cd -/+ w (Ld e + L psid ep), ep = (-e_y, e_x). The generalised forces are
-// Q_c = fa + fb and Q_psi = L ep . (wb fb - wa fa). The psi coordinate's mass mr L^2 varies with time:
-// the drift divides by it at t + h/2, velocities at t + h.
-// The strut rows' ground damping is the law of ground_damping.h.
+// Q_c = fa + fb and Q_psi = L ep . (wb fb - wa fa), the derived rows' forces f with their ground damping
+// (ground_damping.h). The psi coordinate's mass mr L^2 varies with time: the drift divides by it at
+// t + h/2, velocities at t + h.
 #pragma once
 
+#include "dual.h"
 #include "ground_damping.h"
 #include "world.h"
 
+namespace metarobo_strut {
+
+// drift: dq_psi = h p_half / (mr L(t + h/2)^2), L = l0 + s(t + h/2)
+enum DriftIn { D_PH, D_H, D_MR, D_L0, D_SM, kDriftIn };
+template <typename S>
+inline void drift(const S* x, S* dq) {
+  const S L = x[D_L0] + x[D_SM];
+  dq[0] = x[D_H] * x[D_PH] / (x[D_MR] * L * L);
+}
+
+// placement of the two blocks: state (psi, c), momenta p_pred (psi, c), the strut's parameters, s and its rate
+enum PlaceIn { P_PSI, P_CX, P_CY, P_PPSI, P_PCX, P_PCY, P_WA, P_WB, P_L0, P_E0X, P_E0Y, P_XAX, P_XAY, P_XBX, P_XBY, P_MR, P_MT,
+               P_S, P_SD, kPlaceIn };
+enum PlaceOut { P_UAX, P_UAY, P_UBX, P_UBY, P_VAX, P_VAY, P_VBX, P_VBY, kPlaceOut };
+template <typename S, typename T>
+inline void place(const S* x, bool pinned, bool vel, S* u) {
+  using metarobo_dual::dcos;
+  using metarobo_dual::dsin;
+  const S c = dcos(x[P_PSI]), sn = dsin(x[P_PSI]);
+  const S ex = c * x[P_E0X] - sn * x[P_E0Y], ey = sn * x[P_E0X] + c * x[P_E0Y];
+  const S L = x[P_L0] + x[P_S];
+  const S cx = pinned ? S(T(0)) : x[P_CX], cy = pinned ? S(T(0)) : x[P_CY];
+  const S wa = x[P_WA], wb = x[P_WB];
+  const S c0x = wa * x[P_XAX] + wb * x[P_XBX], c0y = wa * x[P_XAY] + wb * x[P_XBY];
+  u[P_UAX] = c0x + cx - wa * (L * ex) - x[P_XAX];
+  u[P_UAY] = c0y + cy - wa * (L * ey) - x[P_XAY];
+  u[P_UBX] = c0x + cx + wb * (L * ex) - x[P_XBX];
+  u[P_UBY] = c0y + cy + wb * (L * ey) - x[P_XBY];
+  if (!vel) return;
+  const S psid = x[P_PPSI] / (x[P_MR] * L * L);
+  const S cdx = pinned ? S(T(0)) : x[P_PCX] / x[P_MT], cdy = pinned ? S(T(0)) : x[P_PCY] / x[P_MT];
+  const S rdx = x[P_SD] * ex + (L * psid) * -ey, rdy = x[P_SD] * ey + (L * psid) * ex;
+  u[P_VAX] = cdx - wa * rdx;
+  u[P_VAY] = cdy - wa * rdy;
+  u[P_VBX] = cdx + wb * rdx;
+  u[P_VBY] = cdy + wb * rdy;
+}
+
+// reduction: the derived rows' forces (without their damping), velocities and ground damping, psi, the
+// parameters the reduction reads, s
+enum ReduceIn { R_FAX, R_FAY, R_FBX, R_FBY, R_VAX, R_VAY, R_VBX, R_VBY, R_CAX, R_CAY, R_CBX, R_CBY, R_PSI, R_WA, R_WB, R_L0,
+                R_E0X, R_E0Y, R_S, kReduceIn };
+enum ReduceOut { R_QCX, R_QCY, R_QPSI, kReduceOut };
+template <typename S, typename T>
+inline void reduce(const S* x, bool damped, S* o) {
+  using metarobo_dual::dcos;
+  using metarobo_dual::dsin;
+  S fax = x[R_FAX], fay = x[R_FAY], fbx = x[R_FBX], fby = x[R_FBY];
+  if (damped) {
+    fax = fax + metarobo_damping::force(x[R_CAX], x[R_VAX]);
+    fay = fay + metarobo_damping::force(x[R_CAY], x[R_VAY]);
+    fbx = fbx + metarobo_damping::force(x[R_CBX], x[R_VBX]);
+    fby = fby + metarobo_damping::force(x[R_CBY], x[R_VBY]);
+  }
+  const S c = dcos(x[R_PSI]), sn = dsin(x[R_PSI]);
+  const S ex = c * x[R_E0X] - sn * x[R_E0Y], ey = sn * x[R_E0X] + c * x[R_E0Y];
+  const S L = x[R_L0] + x[R_S];
+  const S rx = x[R_WB] * fbx - x[R_WA] * fax, ry = x[R_WB] * fby - x[R_WA] * fay;
+  o[R_QCX] = fax + fbx;
+  o[R_QCY] = fay + fby;
+  o[R_QPSI] = L * (-ey * rx + ex * ry);
+}
+
+}  // namespace metarobo_strut
+
 namespace metarobo_world {
+
+// strut k's rows: blocks a, b, pinned, the centre's row (its first) and psi's row
+struct StrutRows {
+  int64_t a, b, pinned, row, rpsi;
+};
+inline StrutRows strut_rows(const int64_t* sidx, int64_t k) {
+  const int64_t* ix = sidx + 4 * k;
+  return {ix[0], ix[1], ix[2], ix[3], ix[3] + (ix[2] ? 0 : 2)};
+}
+
+// the drift's inputs of strut k, design b
+template <typename T>
+inline void drift_inputs(const World<T>& W, int64_t k, const T* ph, const T* sig, T h, int64_t b, T* x) {
+  using namespace metarobo_strut;
+  const int64_t B = W.B;
+  x[D_PH] = ph[strut_rows(W.sidx, k).rpsi * B + b];
+  x[D_H] = h;
+  x[D_MR] = W.prm(k, MR)[b];
+  x[D_L0] = W.prm(k, L0)[b];
+  x[D_SM] = sig[(k * 3 + S_MID) * B + b];
+}
+
+// the placement's inputs of strut k, design b (state q, momenta pp)
+template <typename T>
+inline void place_inputs(const World<T>& W, int64_t k, const T* q, const T* pp, const T* sig, int64_t b, T* x) {
+  using namespace metarobo_strut;
+  const int64_t B = W.B;
+  const StrutRows r = strut_rows(W.sidx, k);
+  x[P_PSI] = q[r.rpsi * B + b];
+  x[P_PPSI] = pp ? pp[r.rpsi * B + b] : T(0);
+  x[P_CX] = r.pinned ? T(0) : q[r.row * B + b];
+  x[P_CY] = r.pinned ? T(0) : q[(r.row + 1) * B + b];
+  x[P_PCX] = r.pinned || !pp ? T(0) : pp[r.row * B + b];
+  x[P_PCY] = r.pinned || !pp ? T(0) : pp[(r.row + 1) * B + b];
+  const int ids[] = {WA, WB, L0, E0X, E0Y, XAX, XAY, XBX, XBY, MR, MT};
+  for (int i = 0; i < kStrutParams; ++i) x[P_WA + i] = W.prm(k, ids[i])[b];
+  x[P_S] = sig[(k * 3 + S_END) * B + b];
+  x[P_SD] = sig[(k * 3 + SD_END) * B + b];
+}
+
+// the reduction's inputs of strut k, design b: F, Vd the derived rows' forces (undamped) and velocities (4, B)
+template <typename T>
+inline void reduce_inputs(const World<T>& W, int64_t k, const T* q, const T* sig, const T* F, const T* Vd, int64_t b, T* x) {
+  using namespace metarobo_strut;
+  const int64_t B = W.B;
+  for (int d = 0; d < 4; ++d) {
+    x[R_FAX + d] = F[d * B + b];
+    x[R_VAX + d] = Vd ? Vd[d * B + b] : T(0);
+    x[R_CAX + d] = W.sdamp ? W.sdamp[(k * 4 + d) * B + b] : T(0);
+  }
+  x[R_PSI] = q[strut_rows(W.sidx, k).rpsi * B + b];
+  const int ids[] = {WA, WB, L0, E0X, E0Y};
+  for (int i = 0; i < 5; ++i) x[R_WA + i] = W.prm(k, ids[i])[b];
+  x[R_S] = sig[(k * 3 + S_END) * B + b];
+}
 
 // psi rows: q += h p_half / (mr L(t + h/2)^2)
 template <typename T>
 inline void World<T>::drift(const T* ph, const T* sig, T h, T* q) const {
   for (int64_t k = 0; k < S; ++k) {
-    const int64_t r = (sidx[4 * k + 3] + (sidx[4 * k + 2] ? 0 : 2)) * B;
-    const T *mr = prm(k, MR), *l0 = prm(k, L0), *sm = sig + (k * 3 + S_MID) * B;
+    const int64_t r = strut_rows(sidx, k).rpsi * B;
 #pragma omp simd
     for (int64_t b = 0; b < B; ++b) {
-      const T L = l0[b] + sm[b];
-      q[r + b] += h * ph[r + b] / (mr[b] * L * L);
+      T x[metarobo_strut::kDriftIn], dq;
+      drift_inputs(*this, k, ph, sig, h, b, x);
+      metarobo_strut::drift(x, &dq);
+      q[r + b] += dq;
     }
   }
 }
@@ -32,78 +156,57 @@ inline void World<T>::drift(const T* ph, const T* sig, T h, T* q) const {
 // the derived x, y rows of the strut blocks (and, with velocities, their rates into V from p_pred)
 template <typename T>
 inline void World<T>::place(const T* sig, const T* pp, T* q) const {
+  using namespace metarobo_strut;
+  const bool vel = velocities;
   for (int64_t k = 0; k < S; ++k) {
-    const int64_t a = sidx[4 * k], bb = sidx[4 * k + 1], pinned = sidx[4 * k + 2], row = sidx[4 * k + 3];
-    const int64_t rpsi = (row + (pinned ? 0 : 2)) * B, rc = row * B;
-    const T *wa = prm(k, WA), *wb = prm(k, WB), *l0 = prm(k, L0), *ex0 = prm(k, E0X), *ey0 = prm(k, E0Y);
-    const T *xax = prm(k, XAX), *xay = prm(k, XAY), *xbx = prm(k, XBX), *xby = prm(k, XBY), *mr = prm(k, MR), *mt = prm(k, MT);
-    const T *s = sig + (k * 3 + S_END) * B, *sd = sig + (k * 3 + SD_END) * B;
-    T *cp = trig.data() + k * 2 * B, *sp = cp + B;
-    T *uax = q + a * 3 * B, *uay = uax + B, *ubx = q + bb * 3 * B, *uby = ubx + B;
-    T *vax = V.data() + a * 3 * B, *vay = vax + B, *vbx = V.data() + bb * 3 * B, *vby = vbx + B;
-    const bool vel = velocities;
+    const StrutRows r = strut_rows(sidx, k);
+    T *ua = q + r.a * 3 * B, *ub = q + r.b * 3 * B, *va = V.data() + r.a * 3 * B, *vb = V.data() + r.b * 3 * B;
 #pragma omp simd
     for (int64_t b = 0; b < B; ++b) {
-      const T psi = q[rpsi + b];
-      const T c = metarobo_vm::vcos(psi), sn = metarobo_vm::vsin(psi);
-      cp[b] = c;
-      sp[b] = sn;
-      const T ex = c * ex0[b] - sn * ey0[b], ey = sn * ex0[b] + c * ey0[b];
-      const T L = l0[b] + s[b];
-      const T cx = pinned ? T(0) : q[rc + b], cy = pinned ? T(0) : q[rc + B + b];
-      const T c0x = wa[b] * xax[b] + wb[b] * xbx[b], c0y = wa[b] * xay[b] + wb[b] * xby[b];
-      uax[b] = c0x + cx - wa[b] * (L * ex) - xax[b];
-      uay[b] = c0y + cy - wa[b] * (L * ey) - xay[b];
-      ubx[b] = c0x + cx + wb[b] * (L * ex) - xbx[b];
-      uby[b] = c0y + cy + wb[b] * (L * ey) - xby[b];
+      T x[kPlaceIn], u[kPlaceOut];
+      place_inputs(*this, k, q, vel ? pp : nullptr, sig, b, x);
+      metarobo_strut::place<T, T>(x, r.pinned, vel, u);
+      ua[b] = u[P_UAX];
+      ua[B + b] = u[P_UAY];
+      ub[b] = u[P_UBX];
+      ub[B + b] = u[P_UBY];
       if (vel) {
-        const T psid = pp[rpsi + b] / (mr[b] * L * L);
-        const T cdx = pinned ? T(0) : pp[rc + b] / mt[b], cdy = pinned ? T(0) : pp[rc + B + b] / mt[b];
-        const T rdx = sd[b] * ex + (L * psid) * -ey, rdy = sd[b] * ey + (L * psid) * ex;
-        vax[b] = cdx - wa[b] * rdx;
-        vay[b] = cdy - wa[b] * rdy;
-        vbx[b] = cdx + wb[b] * rdx;
-        vby[b] = cdy + wb[b] * rdy;
+        va[b] = u[P_VAX];
+        va[B + b] = u[P_VAY];
+        vb[b] = u[P_VBX];
+        vb[B + b] = u[P_VBY];
       }
     }
   }
 }
 
-// the struts' generalised forces from the (undamped) forces on their derived rows into their state rows,
-// the strut-row ground damping (ground_damping.h) applied first; keeps the damped forces in last_F
+// the struts' generalised forces from the forces on their derived rows (the other effects', in Q) into
+// their state rows, the strut-row ground damping applied; keeps the undamped forces in last_F
 template <typename T>
-inline void World<T>::strut_forces(const T* sig, T* Q) const {
+inline void World<T>::strut_forces(const T* q, const T* sig, T* Q) const {
+  using namespace metarobo_strut;
+  const bool damped = velocities && sdamp;
   for (int64_t k = 0; k < S; ++k) {
-    const int64_t a = sidx[4 * k], bb = sidx[4 * k + 1], pinned = sidx[4 * k + 2], row = sidx[4 * k + 3];
-    const T *wa = prm(k, WA), *wb = prm(k, WB), *l0 = prm(k, L0), *ex0 = prm(k, E0X), *ey0 = prm(k, E0Y);
-    const T *s = sig + (k * 3 + S_END) * B, *cd = sdamp + k * 4 * B;
-    const T *cp = trig.data() + k * 2 * B, *sp = cp + B;
-    T *fax = Q + a * 3 * B, *fay = fax + B, *fbx = Q + bb * 3 * B, *fby = fbx + B;
-    const T *vax = V.data() + a * 3 * B, *vay = vax + B, *vbx = V.data() + bb * 3 * B, *vby = vbx + B;
-    T *qc = Q + row * B, *qpsi = Q + (row + (pinned ? 0 : 2)) * B;
+    const StrutRows r = strut_rows(sidx, k);
     T* lf = last_F.data() + k * 4 * B;
-    const bool damped = velocities && sdamp;
+    T* vd = Vk.data() + k * 4 * B;
+    for (int d = 0; d < 2; ++d)
+      for (int64_t b = 0; b < B; ++b) {
+        lf[d * B + b] = Q[(r.a * 3 + d) * B + b];
+        lf[(2 + d) * B + b] = Q[(r.b * 3 + d) * B + b];
+        vd[d * B + b] = V[(r.a * 3 + d) * B + b];
+        vd[(2 + d) * B + b] = V[(r.b * 3 + d) * B + b];
+      }
 #pragma omp simd
     for (int64_t b = 0; b < B; ++b) {
-      T gax = fax[b], gay = fay[b], gbx = fbx[b], gby = fby[b];
-      if (damped) {
-        gax += metarobo_damping::force(cd[b], vax[b]);
-        gay += metarobo_damping::force(cd[B + b], vay[b]);
-        gbx += metarobo_damping::force(cd[2 * B + b], vbx[b]);
-        gby += metarobo_damping::force(cd[3 * B + b], vby[b]);
+      T x[kReduceIn], o[kReduceOut];
+      reduce_inputs(*this, k, q, sig, lf, damped ? vd : nullptr, b, x);
+      metarobo_strut::reduce<T, T>(x, damped, o);
+      if (!r.pinned) {
+        Q[r.row * B + b] = o[R_QCX];
+        Q[(r.row + 1) * B + b] = o[R_QCY];
       }
-      const T ex = cp[b] * ex0[b] - sp[b] * ey0[b], ey = sp[b] * ex0[b] + cp[b] * ey0[b];
-      const T L = l0[b] + s[b];
-      const T rx = wb[b] * gbx - wa[b] * gax, ry = wb[b] * gby - wa[b] * gay;
-      lf[b] = gax;
-      lf[B + b] = gay;
-      lf[2 * B + b] = gbx;
-      lf[3 * B + b] = gby;
-      if (!pinned) {
-        qc[b] = gax + gbx;
-        qc[B + b] = gay + gby;
-      }
-      qpsi[b] = L * (-ey * rx + ex * ry);
+      Q[r.rpsi * B + b] = o[R_QPSI];
     }
   }
 }
@@ -120,171 +223,108 @@ inline void World<T>::derived_velocities(T* out) const {
   }
 }
 
-// Part 1, before the force VJP. Given the cotangent w of f on the strut rows, write the seeds of the
-// derived rows' forces into ws (block rows of a and b), and keep in g_e and g_V the cotangents of e and
-// of the derived rows' velocities that the reduction Q_c = Fa + Fb, Q_psi = L ep . (wb Fb - wa Fa) and
-// the strut-row damping F = Q - c v give. F, Vd: the step's recorded forces (after damping) and
-// velocities of the derived rows (S, 4, B); q: its state; gprm, gdamp, gsig: parameter, damping and
-// signal cotangents (+=). (psi's own cotangent from the reduction comes through e, in place_vjp.)
+// Part 1, before the force VJP: the reverse of the reduction. Given the cotangent w of f on the strut
+// rows, write the seeds of the derived rows' (undamped) forces into ws (block rows of a and b); add the
+// damping, parameter and signal cotangents into gdamp, gprm, gsig and the derived velocities' into g_V;
+// keep psi's in g_e (S, B) for place_vjp. F, Vd: the step's recorded undamped forces and velocities of
+// the derived rows (S, 4, B); q: its state.
 template <typename T>
 inline void World<T>::reduce_vjp(const T* q, const T* sig, const T* F, const T* Vd, const T* w, T* ws, T* gprm, T* gdamp, T* gsig) const {
-  std::fill(g_e.begin(), g_e.end(), T(0));
+  using namespace metarobo_strut;
+  using D = metarobo_dual::Dual<T>;
+  const bool damped = velocities && sdamp;
+  bool active[kReduceIn];
+  for (int j = 0; j < kReduceIn; ++j) active[j] = damped || j < R_VAX || j >= R_PSI;
+  auto law = [&](const D* x, D* y) { metarobo_strut::reduce<D, T>(x, damped, y); };
   for (int64_t k = 0; k < S; ++k) {
-    const int64_t a = sidx[4 * k], bb = sidx[4 * k + 1], pinned = sidx[4 * k + 2], row = sidx[4 * k + 3];
-    const int64_t rpsi = row + (pinned ? 0 : 2);
-    const T *wa = prm(k, WA), *wb = prm(k, WB), *l0 = prm(k, L0), *ex0 = prm(k, E0X), *ey0 = prm(k, E0Y);
-    const T* s = sig + (k * 3 + S_END) * B;
-    const T *fk = F + k * 4 * B, *vk = Vd + k * 4 * B;
-    const T* cd = sdamp ? sdamp + k * 4 * B : nullptr;
-    const T *wc = w + row * B, *wpsi = w + rpsi * B;
-    T *sax = ws + a * 3 * B, *say = sax + B, *sbx = ws + bb * 3 * B, *sby = sbx + B;
-    T *gex = g_e.data() + k * 2 * B, *gey = gex + B;
-    T *gwa = gprm + (k * kStrutParams + WA) * B, *gwb = gprm + (k * kStrutParams + WB) * B;
-    T* gl0 = gprm + (k * kStrutParams + L0) * B;
-    T* gs = gsig + (k * 3 + S_END) * B;
-    T* gd = gdamp ? gdamp + k * 4 * B : nullptr;
-    T *gvx_a = g_V.data() + a * 3 * B, *gvy_a = gvx_a + B, *gvx_b = g_V.data() + bb * 3 * B, *gvy_b = gvx_b + B;
-    const bool vel = velocities && sdamp;
+    const StrutRows r = strut_rows(sidx, k);
     for (int64_t b = 0; b < B; ++b) {
-      const T psi = q[rpsi * B + b], c = metarobo_vm::vcos(psi), sn = metarobo_vm::vsin(psi);
-      const T ex = c * ex0[b] - sn * ey0[b], ey = sn * ex0[b] + c * ey0[b];  // e; ep = (-ey, ex)
-      const T L = l0[b] + s[b];
-      const T fax = fk[b], fay = fk[B + b], fbx = fk[2 * B + b], fby = fk[3 * B + b];
-      const T rx = wb[b] * fbx - wa[b] * fax, ry = wb[b] * fby - wa[b] * fay;
-      const T cx = pinned ? T(0) : wc[b], cy = pinned ? T(0) : wc[B + b], wp = wpsi[b];
-      // cotangents of the damped derived-row forces
-      const T gfax = cx - wa[b] * L * -ey * wp, gfay = cy - wa[b] * L * ex * wp;
-      const T gfbx = cx + wb[b] * L * -ey * wp, gfby = cy + wb[b] * L * ex * wp;
-      T gL = wp * (-ey * rx + ex * ry);
-      T gex_ = wp * L * ry, gey_ = -wp * L * rx;  // Q_psi = L e . R90^T rel_f
-      gwa[b] -= wp * L * (-ey * fax + ex * fay);
-      gwb[b] += wp * L * (-ey * fbx + ex * fby);
-      sax[b] = gfax;
-      say[b] = gfay;
-      sbx[b] = gfbx;
-      sby[b] = gfby;
-      if (vel) {
-        // F = Q - c v: the seeds above are those of Q too; v's cotangent goes on to place_vjp
-        const T vax = vk[b], vay = vk[B + b], vbx = vk[2 * B + b], vby = vk[3 * B + b];
-        const auto da = metarobo_damping::force_vjp(cd[b], vax, gfax), db = metarobo_damping::force_vjp(cd[B + b], vay, gfay);
-        const auto dc = metarobo_damping::force_vjp(cd[2 * B + b], vbx, gfbx), dd = metarobo_damping::force_vjp(cd[3 * B + b], vby, gfby);
-        gd[b] += da.c;
-        gd[B + b] += db.c;
-        gd[2 * B + b] += dc.c;
-        gd[3 * B + b] += dd.c;
-        gvx_a[b] += da.v;
-        gvy_a[b] += db.v;
-        gvx_b[b] += dc.v;
-        gvy_b[b] += dd.v;
+      T x[kReduceIn], g[kReduceIn];
+      reduce_inputs(*this, k, q, sig, F + k * 4 * B, damped ? Vd + k * 4 * B : nullptr, b, x);
+      const T wk[kReduceOut] = {r.pinned ? T(0) : w[r.row * B + b], r.pinned ? T(0) : w[(r.row + 1) * B + b], w[r.rpsi * B + b]};
+      metarobo_dual::vjp<kReduceIn, kReduceOut>(law, x, wk, active, g);
+      const int64_t rows[4] = {r.a * 3, r.a * 3 + 1, r.b * 3, r.b * 3 + 1};
+      for (int d = 0; d < 4; ++d) {
+        ws[rows[d] * B + b] = g[R_FAX + d];
+        if (damped) {
+          g_V[rows[d] * B + b] += g[R_VAX + d];
+          gdamp[(k * 4 + d) * B + b] += g[R_CAX + d];
+        }
       }
-      gex[b] += gex_;
-      gey[b] += gey_;
-      gl0[b] += gL;
-      gs[b] += gL;
+      g_e[k * B + b] = g[R_PSI];
+      const int ids[] = {WA, WB, L0, E0X, E0Y};
+      for (int i = 0; i < 5; ++i) gprm[(k * kStrutParams + ids[i]) * B + b] += g[R_WA + i];
+      gsig[(k * 3 + S_END) * B + b] += g[R_S];
     }
   }
 }
 
-// Part 2, after the force VJP: gq holds the cotangents of every block row (the derived ones included).
-// Carry the derived rows' through place() to psi, the centre and the parameters, finish e's (into psi
-// and e0), and add the strut rows' cotangents of q and p_pred into gq and gpp.
+// Part 2, after the force VJP: the reverse of the placement. gq holds the cotangents of every block row
+// (the derived ones included) and g_V those of the derived velocities: carry them to the strut rows'
+// state (into gq, with psi's from the reduction) and p_pred (into gpp), the parameters and the signals.
 template <typename T>
 inline void World<T>::place_vjp(const T* q, const T* pp, const T* sig, T* gq, T* gpp, T* gprm, T* gsig) const {
-  const int64_t r0 = 3 * n;
-  std::fill(g_rows_pp.begin(), g_rows_pp.end(), T(0));
+  using namespace metarobo_strut;
+  using D = metarobo_dual::Dual<T>;
+  const bool vel = velocities;
   for (int64_t k = 0; k < S; ++k) {
-    const int64_t a = sidx[4 * k], bb = sidx[4 * k + 1], pinned = sidx[4 * k + 2], row = sidx[4 * k + 3];
-    const int64_t rpsi = row + (pinned ? 0 : 2);
-    const T *wa = prm(k, WA), *wb = prm(k, WB), *l0 = prm(k, L0), *ex0 = prm(k, E0X), *ey0 = prm(k, E0Y);
-    const T *xax = prm(k, XAX), *xay = prm(k, XAY), *xbx = prm(k, XBX), *xby = prm(k, XBY), *mr = prm(k, MR), *mt = prm(k, MT);
-    const T *s = sig + (k * 3 + S_END) * B, *sd = sig + (k * 3 + SD_END) * B;
-    const T *gax = gq + a * 3 * B, *gay = gax + B, *gbx = gq + bb * 3 * B, *gby = gbx + B;
-    const T *gvax = g_V.data() + a * 3 * B, *gvay = gvax + B, *gvbx = g_V.data() + bb * 3 * B, *gvby = gvbx + B;
-    T *gex = g_e.data() + k * 2 * B, *gey = gex + B;
-    auto G = [&](int i) { return gprm + (k * kStrutParams + i) * B; };
-    T *gwa = G(WA), *gwb = G(WB), *gl0 = G(L0), *ge0x = G(E0X), *ge0y = G(E0Y);
-    T *gxax = G(XAX), *gxay = G(XAY), *gxbx = G(XBX), *gxby = G(XBY), *gmr = G(MR), *gmt = G(MT);
-    T *gs = gsig + (k * 3 + S_END) * B, *gsd = gsig + (k * 3 + SD_END) * B;
-    T *gppsi = g_rows_pp.data() + (rpsi - r0) * B, *gppc = g_rows_pp.data() + (row - r0) * B;
-    const bool vel = velocities;
-    for (int64_t b = 0; b < B; ++b) {
-      const T psi = q[rpsi * B + b], c = metarobo_vm::vcos(psi), sn = metarobo_vm::vsin(psi);
-      const T ex = c * ex0[b] - sn * ey0[b], ey = sn * ex0[b] + c * ey0[b];
-      const T L = l0[b] + s[b];
-      if (vel) {
-        // va = cd - wa reld, vb = cd + wb reld, reld = sd e + L psid R90 e, psid = pp_psi / (mr L^2), cd = pp_c / M
-        const T ga_x = gvax[b], ga_y = gvay[b], gb_x = gvbx[b], gb_y = gvby[b];
-        const T psid = pp[rpsi * B + b] / (mr[b] * L * L);
-        const T rdx = sd[b] * ex + L * psid * -ey, rdy = sd[b] * ey + L * psid * ex;
-        const T grx = -wa[b] * ga_x + wb[b] * gb_x, gry = -wa[b] * ga_y + wb[b] * gb_y;
-        gwa[b] -= ga_x * rdx + ga_y * rdy;
-        gwb[b] += gb_x * rdx + gb_y * rdy;
-        if (!pinned) {
-          const T gcdx = ga_x + gb_x, gcdy = ga_y + gb_y;
-          gppc[b] += gcdx / mt[b];
-          gppc[B + b] += gcdy / mt[b];
-          gmt[b] -= (gcdx * pp[row * B + b] + gcdy * pp[(row + 1) * B + b]) / (mt[b] * mt[b]);
-        }
-        gsd[b] += grx * ex + gry * ey;
-        gex[b] += sd[b] * grx + L * psid * gry;
-        gey[b] += sd[b] * gry - L * psid * grx;
-        const T gpsid = L * (-ey * grx + ex * gry);
-        const T gLv = psid * (-ey * grx + ex * gry) - T(2) * gpsid * psid / L;
-        gl0[b] += gLv;
-        gs[b] += gLv;
-        gppsi[b] += gpsid / (mr[b] * L * L);
-        gmr[b] -= gpsid * psid / mr[b];
-      }
-      const T uax = gax[b], uay = gay[b], ubx = gbx[b], uby = gby[b];
-      const T sx = uax + ubx, sy = uay + uby;
-      // ua = c0 + cc - wa L e - xa, ub = c0 + cc + wb L e - xb, c0 = wa xa + wb xb
-      const T gx = -wa[b] * uax + wb[b] * ubx, gy = -wa[b] * uay + wb[b] * uby;
-      gex[b] += L * gx;
-      gey[b] += L * gy;
-      const T gL = ex * gx + ey * gy;
-      gl0[b] += gL;
-      gs[b] += gL;
-      gwa[b] += xax[b] * sx + xay[b] * sy - L * (ex * uax + ey * uay);
-      gwb[b] += xbx[b] * sx + xby[b] * sy + L * (ex * ubx + ey * uby);
-      gxax[b] += wa[b] * sx - uax;
-      gxay[b] += wa[b] * sy - uay;
-      gxbx[b] += wb[b] * sx - ubx;
-      gxby[b] += wb[b] * sy - uby;
-      // e = R(psi) e0: de/dpsi = ep = (-ey, ex)
-      const T gpsi = gex[b] * -ey + gey[b] * ex;
-      ge0x[b] += c * gex[b] + sn * gey[b];
-      ge0y[b] += -sn * gex[b] + c * gey[b];
-      T* gqs = gq + rpsi * B;
-      gqs[b] += gpsi;
-      if (!pinned) {
-        gq[row * B + b] += sx;
-        gq[(row + 1) * B + b] += sy;
-      }
+    const StrutRows r = strut_rows(sidx, k);
+    bool active[kPlaceIn];
+    for (int j = 0; j < kPlaceIn; ++j) {
+      const bool rate = j == P_PPSI || j == P_PCX || j == P_PCY || j == P_MR || j == P_MT || j == P_SD;
+      const bool centre = j == P_CX || j == P_CY || j == P_PCX || j == P_PCY;
+      active[j] = (vel || !rate) && !(r.pinned && centre);
     }
-    for (int64_t r = row; r <= rpsi; ++r)
-      for (int64_t b = 0; b < B; ++b) gpp[r * B + b] += g_rows_pp[(r - r0) * B + b];
+    auto law = [&](const D* x, D* y) { metarobo_strut::place<D, T>(x, r.pinned, vel, y); };
+    const int64_t rows[4] = {r.a * 3, r.a * 3 + 1, r.b * 3, r.b * 3 + 1};
+    for (int64_t b = 0; b < B; ++b) {
+      T x[kPlaceIn], g[kPlaceIn], wk[kPlaceOut];
+      place_inputs(*this, k, q, vel ? pp : nullptr, sig, b, x);
+      for (int d = 0; d < 4; ++d) {
+        wk[P_UAX + d] = gq[rows[d] * B + b];
+        wk[P_VAX + d] = vel ? g_V[rows[d] * B + b] : T(0);
+      }
+      metarobo_dual::vjp<kPlaceIn, kPlaceOut>(law, x, wk, active, g);
+      gq[r.rpsi * B + b] += g[P_PSI] + g_e[k * B + b];
+      if (!r.pinned) {
+        gq[r.row * B + b] += g[P_CX];
+        gq[(r.row + 1) * B + b] += g[P_CY];
+      }
+      if (vel) {
+        gpp[r.rpsi * B + b] += g[P_PPSI];
+        if (!r.pinned) {
+          gpp[r.row * B + b] += g[P_PCX];
+          gpp[(r.row + 1) * B + b] += g[P_PCY];
+        }
+      }
+      const int ids[] = {WA, WB, L0, E0X, E0Y, XAX, XAY, XBX, XBY, MR, MT};
+      for (int i = 0; i < kStrutParams; ++i) gprm[(k * kStrutParams + ids[i]) * B + b] += g[P_WA + i];
+      gsig[(k * 3 + S_END) * B + b] += g[P_S];
+      gsig[(k * 3 + SD_END) * B + b] += g[P_SD];
+    }
   }
 }
 
-// Reverse of drift(): gz holds the cotangent of the new psi rows. Their p_half = p + h/2 f gets h gz /
-// (mr L^2), added into gp and, times h/2, into gf; the mass and signal cotangents; and the step
-// length's explicit one, gz p_half / (mr L^2), into gh (B; null: not asked).
+// Reverse of drift(): gz holds the cotangent of the new psi rows. Their p_half = p + h/2 f: its cotangent
+// goes into gp and, times h/2, into gf; the mass and signal cotangents into gprm, gsig; and the step
+// length's explicit one into gh (B; null: not asked).
 template <typename T>
 inline void World<T>::drift_vjp(const T* ph, const T* sig, T h, const T* gz, T* gp, T* gf, T* gprm, T* gsig, T* gh) const {
+  using namespace metarobo_strut;
+  using D = metarobo_dual::Dual<T>;
+  auto law = [](const D* x, D* y) { metarobo_strut::drift(x, y); };
   for (int64_t k = 0; k < S; ++k) {
-    const int64_t r = (sidx[4 * k + 3] + (sidx[4 * k + 2] ? 0 : 2)) * B;
-    const T *mr = prm(k, MR), *l0 = prm(k, L0), *sm = sig + (k * 3 + S_MID) * B;
-    T *gmr = gprm + (k * kStrutParams + MR) * B, *gl0 = gprm + (k * kStrutParams + L0) * B, *gsm = gsig + (k * 3 + S_MID) * B;
+    const int64_t r = strut_rows(sidx, k).rpsi * B;
     for (int64_t b = 0; b < B; ++b) {
-      const T L = l0[b] + sm[b], m = mr[b] * L * L, g = gz[r + b];
-      const T dq = h * ph[r + b] / m;
-      gp[r + b] += h * g / m;
-      gf[r + b] += T(0.5) * h * h * g / m;
-      if (gh) gh[b] += g * ph[r + b] / m;
-      gmr[b] -= g * dq / mr[b];
-      const T gL = -T(2) * g * dq / L;
-      gl0[b] += gL;
-      gsm[b] += gL;
+      T x[kDriftIn], g[kDriftIn];
+      drift_inputs(*this, k, ph, sig, h, b, x);
+      metarobo_dual::vjp<kDriftIn, 1>(law, x, gz + r + b, nullptr, g);
+      gp[r + b] += g[D_PH];
+      gf[r + b] += T(0.5) * h * g[D_PH];
+      if (gh) gh[b] += g[D_H];
+      gprm[(k * kStrutParams + MR) * B + b] += g[D_MR];
+      gprm[(k * kStrutParams + L0) * B + b] += g[D_L0];
+      gsig[(k * 3 + S_MID) * B + b] += g[D_SM];
     }
   }
 }

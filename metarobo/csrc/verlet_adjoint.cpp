@@ -459,10 +459,9 @@ void attach_world(Model<T>& M, at::TensorList world, const at::Tensor& consts, i
   W.velocities = W.friction || (S && W.sdamp);
   TORCH_CHECK(!W.velocities || M.np == 0, "metarobo::verlet_run: floor friction or damped struts with driven DOFs are not supported");
   W.V.assign(3 * M.n * B, T(0));
-  W.trig.assign(2 * S * B, T(0));
   W.last_F.assign(4 * S * B, T(0));
-  W.g_rows_pp.assign((M.R - 3 * M.n) * B, T(0));
-  W.g_e.assign(2 * S * B, T(0));
+  W.Vk.assign(4 * S * B, T(0));
+  W.g_e.assign(S * B, T(0));
   W.g_V.assign(3 * M.n * B, T(0));
 }
 

@@ -29,11 +29,11 @@ struct World {
   const T* floor = nullptr;       // (kFloorParams, B) or null
   bool friction = false, velocities = false;
   T delta = T(1), vs2 = T(1);
-  mutable std::vector<T> V, trig;  // block velocities (3n, B); cos, sin psi (S, 2, B)
-  mutable std::vector<T> last_F;   // the derived rows' forces of the last evaluation, damping included (S, 4, B)
-  // the reverse sweep's per-step cotangents of the strut rows' p_pred ((R - 3n), B), of e (S, 2, B) and
-  // of the block velocities the world's forces read (3n, B)
-  mutable std::vector<T> g_rows_pp, g_e, g_V;
+  mutable std::vector<T> V;           // block velocities (3n, B)
+  mutable std::vector<T> last_F, Vk;  // the derived rows' forces (before their damping) and velocities of the last evaluation (S, 4, B)
+  // the reverse sweep's per-step cotangents of psi from the reduction (S, B) and of the block velocities
+  // the world's forces read (3n, B)
+  mutable std::vector<T> g_e, g_V;
 
   bool any() const { return S > 0 || weight || floor; }
   const T* prm(int64_t k, int i) const { return sprm + (k * kStrutParams + i) * B; }
@@ -41,7 +41,7 @@ struct World {
   // ---------------------------------------------------------------- struts (strut.h)
   void drift(const T* ph, const T* sig, T h, T* q) const;
   void place(const T* sig, const T* pp, T* q) const;
-  void strut_forces(const T* sig, T* Q) const;
+  void strut_forces(const T* q, const T* sig, T* Q) const;
   void derived_velocities(T* out) const;
   void reduce_vjp(const T* q, const T* sig, const T* F, const T* Vd, const T* w, T* ws, T* gprm, T* gdamp, T* gsig) const;
   void place_vjp(const T* q, const T* pp, const T* sig, T* gq, T* gpp, T* gprm, T* gsig) const;
@@ -71,7 +71,7 @@ struct World {
   void forces(const T* q, const T* cs, const T* arms0, const T* centroids, const T* sig, T* Q) const {
     if (weight) gravity_forces(Q);
     if (floor) floor_forces(q, cs, arms0, centroids, Q);
-    if (S) strut_forces(sig, Q);
+    if (S) strut_forces(q, sig, Q);
   }
 
   // Start of a step's reverse: zero the velocity cotangents and rebuild the step's block velocities V
