@@ -38,10 +38,6 @@ from metarobo.signals import Sampled, StageStroke, _Periodic
 
 __all__ = ["applies", "run", "unsupported"]
 
-#: the world slots (csrc/layout.h) whose effects the energy books do not cover
-_WORLD_SLOTS = ("gravity", "floor.k")
-
-
 def _signal_ok(sig) -> bool:
     return isinstance(sig, (_Periodic, StageStroke)) or (isinstance(sig, Sampled) and sig.positions_mm.dim() == 1)
 
@@ -68,12 +64,6 @@ def unsupported(system, solver: str, powers: bool, needs_grad: bool = False) -> 
     if powers and needs_grad:
         return "energy books with a gradient (the adjoint has no cotangents for them; energy=False runs natively)"
     dofs = system.dofs
-    world = bool(dofs.struts) or any(n in ("gravity", "floor", "floor_friction") for n in names)
-    if powers and world:
-        return "energy books with struts, gravity or the floor (energy=False runs natively)"
-    velocities = "floor_friction" in names or (dofs.struts and "ground_damping" in names)
-    if velocities and dofs.p_idx.numel():
-        return "floor friction or damped struts together with driven DOFs (prescribed motion)"
     bad = [type(sig).__name__ for sig in dofs.signals if not _signal_ok(sig)]
     if bad:
         return f"drive signal {bad[0]} (the native backend evaluates periodic, stage-stroke and 1-D sampled signals)"
@@ -81,6 +71,16 @@ def unsupported(system, solver: str, powers: bool, needs_grad: bool = False) -> 
         return "the native backend is switched off (METAROBO_FUSED=0 or metarobo.native.build.set_enabled(False))"
     if not build.available():
         return f"the native library is unavailable ({build.failure()})"
+    if powers and dofs.struts:
+        return "energy books with struts (the world's effects keep none; energy=False runs natively)"
+    # what the world needs (csrc/world.h): which slots the scene's effects declare
+    world_slots = set(layout.names()["world"])
+    for term in system.terms:
+        declared = {k.split(".")[0] for k in term.native_params(system)}
+        if powers and declared & world_slots:
+            return f"energy books with effect {term.name!r} (the world's effects keep none; energy=False runs natively)"
+        if dofs.p_idx.numel() and ("friction" in declared or (dofs.struts and "strut_damping" in declared)):
+            return f"effect {term.name!r} reads block velocities the world does not have with driven DOFs (prescribed motion)"
     return None
 
 
