@@ -21,9 +21,9 @@ import math
 import torch
 
 from envs.walker import OBS_BOUND
-from metarobo.native import verlet as native
 from metarobo.errors import ConfigError
 from metarobo.integrate import DIVERGENCE_BOUND, integrate
+from metarobo.native import verlet as native
 from metarobo.scene import Scene
 from metarobo.signals import StageStroke
 from metarobo.system import System

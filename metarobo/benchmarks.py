@@ -10,9 +10,9 @@ from pathlib import Path
 
 import torch
 
-from metarobo.native import verlet as native_verlet
 from metarobo.bench_accuracy import differentiable_scene
 from metarobo.config_keys import load_checked
+from metarobo.native import verlet as native_verlet
 from metarobo.scene import scene_from_config
 from metarobo.simulate import simulate, simulation_options
 from metarobo.system import System

@@ -25,9 +25,8 @@ from dataclasses import dataclass, field
 import torch
 from torch.utils.checkpoint import checkpoint as torch_checkpoint
 
-from metarobo.errors import BackendError
+from metarobo.errors import BackendError, SimulationError, overflow_error
 from metarobo.native import verlet as native_verlet
-from metarobo.errors import SimulationError, overflow_error
 
 __all__ = ["SYMPLECTIC", "IntegrationResult", "integrate", "is_symplectic"]
 

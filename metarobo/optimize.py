@@ -252,6 +252,8 @@ class PathProblem:
         if scene.endeffector is None:
             raise ConfigError("the scene has no endeffector: set 'endeffector' in the config")
         self.scene, self.conditions, self.opt, self.sim = scene, list(conditions), opt, sim
+        #: the backend of the last gradient evaluation (:func:`metarobo.simulate.backend_summary`; {} before one)
+        self.gradient_backend: dict = {}
         self.base = scene.design.to(dtype=torch.float64)
         self.param = PARAMETRISATIONS[opt.parametrisation](self.base)
         self.theta0 = self.param.to_vector().detach().reshape(-1).clone()
@@ -339,8 +341,6 @@ class PathProblem:
 
     #: the last periods the cost reads (a frequency scan outputs only those)
     periods_scored: int = 1
-    #: the backend of the last gradient evaluation (:func:`metarobo.simulate.backend_summary`; {} before one)
-    gradient_backend: dict = {}
 
     def costs(self, phases: PhaseSamples) -> torch.Tensor:
         """Per-condition cost (C,) in mm of the last period (or one per batch element of a

@@ -8,12 +8,12 @@ import pytest
 import torch
 from conftest import Contact, GroundDamping, Hinges, small_scene
 
-from metarobo.native import build as fused
-from metarobo.native import layout
-from metarobo.native import verlet as adjoint
 from metarobo.actuation import PrescribedMotion, Strut
 from metarobo.effects import Floor, FloorFriction, Gravity
 from metarobo.errors import SimulationError
+from metarobo.native import build as fused
+from metarobo.native import layout
+from metarobo.native import verlet as adjoint
 from metarobo.scene import load_config, scene_from_config
 from metarobo.signals import RaisedCosine, Sampled
 from metarobo.simulate import simulate

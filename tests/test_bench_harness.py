@@ -162,8 +162,8 @@ def test_memory_bench_tiny(tmp_path):
 
 def test_bench_walker_reports_native_times():
     """``metarobo bench walker`` without the torch-path comparison (which takes minutes)."""
-    from metarobo.native import build as native_build
     from metarobo.bench_walker import walker_speed
+    from metarobo.native import build as native_build
 
     if not native_build.available():
         pytest.skip("no C++ compiler / libmvec: the native library cannot build here")

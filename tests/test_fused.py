@@ -7,8 +7,8 @@ import pytest
 import torch
 from conftest import small_scene
 
-from metarobo.native import build as fused
 from metarobo.kinematics import compute_kinematics
+from metarobo.native import build as fused
 from metarobo.simulate import simulate
 from metarobo.system import System
 

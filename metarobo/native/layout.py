@@ -36,7 +36,6 @@ class LayoutMismatch(Exception):
 def names() -> dict[str, list[str]]:
     """The C++ layout: ``{"params": [...], "world": [...], "strut": [...], "floor": [...], "consts": [...]}``
     (loads the library on first use)."""
-    global _names
     if _names is None:
         from metarobo.native import build
 

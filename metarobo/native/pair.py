@@ -17,7 +17,7 @@ path to rounding (tests/test_fused.py, tests/test_native_parity.py).
 
 from __future__ import annotations
 
-from typing import Callable
+from collections.abc import Callable
 
 import torch
 
