@@ -19,11 +19,11 @@ struct ContactGrad {
 
 // k (N mm/rad), cutoff c and width w = c - minimum angle (rad), inv_width = 1 / w, x_min (-1 + delta)
 template <typename S, typename T>
-inline ContactGrad<S> contact_grad(S dth, T void1, T void2, T k, T c, T width, T inv_width, T x_min) {
+METAROBO_INLINE ContactGrad<S> contact_grad(S dth, T void1, T void2, T k, T c, T width, T inv_width, T x_min) {
   using metarobo_dual::value;
   const S r1 = (void1 + dth - c) * inv_width, r2 = (void2 - dth - c) * inv_width;
-  const S o1 = value(r1) < T(0) ? r1 : S(T(0)), o2 = value(r2) < T(0) ? r2 : S(T(0));  // x
-  const S x1 = value(o1) > x_min ? o1 : S(x_min), x2 = value(o2) > x_min ? o2 : S(x_min);  // xc
+  const S o1 = value(r1) < T(0) ? r1 : metarobo_dual::lift<S>(T(0)), o2 = value(r2) < T(0) ? r2 : metarobo_dual::lift<S>(T(0));  // x
+  const S x1 = value(o1) > x_min ? o1 : metarobo_dual::lift<S>(x_min), x2 = value(o2) > x_min ? o2 : metarobo_dual::lift<S>(x_min);  // xc
   const S u1 = x1 * x1 - T(1), u2 = x2 * x2 - T(1);
   const S s1 = u1 * u1, s2 = u2 * u2;
   ContactGrad<S> g;
@@ -34,6 +34,13 @@ inline ContactGrad<S> contact_grad(S dth, T void1, T void2, T k, T c, T width, T
   const S e2 = T(0.25) * width * width * (T(1) / (x2 + T(1)) - T(1) / (x2 - T(1)) - T(2)) + width * width * x2 / s2 * (o2 - x2);
   g.k = e1 + e2;
   return g;
+}
+
+// Whether both voids of a pair are open (x >= 0 for both angles): the pair's energy and all its
+// derivatives are then exactly 0, and a reverse sweep may skip it.
+template <typename T>
+inline bool both_open(T dth, T void1, T void2, T c) {
+  return void1 + dth - c >= T(0) && void2 - dth - c >= T(0);
 }
 
 }  // namespace metarobo_contact

@@ -8,14 +8,30 @@
 
 #include "vector_math.h"
 
+// the per-item laws are inlined into their batch loops, so that those vectorise (`#pragma omp simd`)
+#define METAROBO_INLINE inline __attribute__((always_inline))
+
 namespace metarobo_dual {
 
 template <typename T>
 struct Dual {
   T v, e;
-  Dual() = default;
-  Dual(T value, T tangent = T(0)) : v(value), e(tangent) {}
 };
+
+// a plain constant as the scalar S (T or Dual<T>, tangent 0)
+template <typename S>
+struct Lift {
+  template <typename T>
+  static S of(T x) { return x; }
+};
+template <typename T>
+struct Lift<Dual<T>> {
+  static Dual<T> of(T x) { return {x, T(0)}; }
+};
+template <typename S, typename T>
+inline S lift(T x) {
+  return Lift<S>::of(x);
+}
 template <typename T> inline Dual<T> operator+(Dual<T> a, Dual<T> b) { return {a.v + b.v, a.e + b.e}; }
 template <typename T> inline Dual<T> operator-(Dual<T> a, Dual<T> b) { return {a.v - b.v, a.e - b.e}; }
 template <typename T> inline Dual<T> operator-(Dual<T> a) { return {-a.v, -a.e}; }
@@ -67,9 +83,9 @@ template <typename T> inline T tangent(Dual<T> x) { return x.e; }
 // laws with few inputs per item (a strut, a floor corner), where a hand-written reverse would be a
 // second copy of the physics.
 template <int NI, int NO, typename T, typename F>
-inline void vjp(F&& f, const T* x, const T* w, const bool* active, T* g) {
+METAROBO_INLINE void vjp(F&& f, const T* x, const T* w, const bool* active, T* g) {
   Dual<T> xd[NI], yd[NO];
-  for (int i = 0; i < NI; ++i) xd[i] = Dual<T>(x[i]);
+  for (int i = 0; i < NI; ++i) xd[i] = Dual<T>{x[i], T(0)};
   for (int j = 0; j < NI; ++j) {
     g[j] = T(0);
     if (active && !active[j]) continue;

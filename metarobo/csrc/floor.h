@@ -19,7 +19,7 @@ enum In { UY, CH, SH, VX, VY, W, RX, RY, CY, H, K, MU, CN, kIn };
 enum Out { QX, QY, QT, kOut };
 
 template <typename S>
-inline S depth(const S* x, S& ax, S& ay) {
+METAROBO_INLINE S depth(const S* x, S& ax, S& ay) {
   const S co = x[CH] * x[CH] - x[SH] * x[SH], si = (x[CH] + x[CH]) * x[SH];
   ax = co * x[RX] - si * x[RY];
   ay = si * x[RX] + co * x[RY];
@@ -27,15 +27,15 @@ inline S depth(const S* x, S& ax, S& ay) {
 }
 
 template <typename S, typename T>
-inline void corner(const S* x, T delta, T inv_delta, T vs2, bool friction, S* q) {
+METAROBO_INLINE void corner(const S* x, T delta, T inv_delta, T vs2, bool friction, S* q) {
   using metarobo_dual::dsqrt;
   using metarobo_dual::value;
   S ax, ay;
   const S d = depth(x, ax, ay);
-  const S dq = value(d) < T(0) ? S(T(0)) : (value(d) > delta ? S(delta) : d);
-  const S deep = value(d) > delta ? d - delta : S(T(0));
+  const S dq = value(d) < T(0) ? metarobo_dual::lift<S>(T(0)) : (value(d) > delta ? metarobo_dual::lift<S>(delta) : d);
+  const S deep = value(d) > delta ? d - delta : metarobo_dual::lift<S>(T(0));
   const S fn = x[K] * (T(0.5) * dq * dq * inv_delta + deep);
-  S fx = S(T(0)), fy = fn;
+  S fx = metarobo_dual::lift<S>(T(0)), fy = fn;
   if (friction) {
     const S cvx = x[VX] - x[W] * ay, cvy = x[VY] + x[W] * ax;
     fx = -(x[MU] * fn * cvx / dsqrt(cvx * cvx + vs2));
@@ -52,7 +52,7 @@ namespace metarobo_world {
 
 // the inputs of corner c of block i, design b
 template <typename T>
-inline void floor_inputs(const World<T>& wd, const T* q, const T* cs, const T* arms0, const T* centroids, int64_t i, int c, int64_t b,
+METAROBO_INLINE void floor_inputs(const World<T>& wd, const T* q, const T* cs, const T* arms0, const T* centroids, int64_t i, int c, int64_t b,
                          T* x) {
   using namespace metarobo_floor;
   const int64_t B = wd.B;

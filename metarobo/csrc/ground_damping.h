@@ -8,7 +8,7 @@
 namespace metarobo_damping {
 
 template <typename S>
-inline S force(S c, S v) {
+METAROBO_INLINE S force(S c, S v) {
   return -(c * v);
 }
 
@@ -18,9 +18,9 @@ struct Vjp {
   T c, v;
 };
 template <typename T>
-inline Vjp<T> force_vjp(T c, T v, T w) {
+METAROBO_INLINE Vjp<T> force_vjp(T c, T v, T w) {
   using D = metarobo_dual::Dual<T>;
-  return {w * force(D(c, T(1)), D(v)).e, w * force(D(c), D(v, T(1))).e};
+  return {w * force(D{c, T(1)}, D{v, T(0)}).e, w * force(D{c, T(0)}, D{v, T(1)}).e};
 }
 
 }  // namespace metarobo_damping

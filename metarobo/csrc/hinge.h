@@ -22,7 +22,7 @@ struct HingeGrad {
 // c_a, s_a, c_b, s_b: cos, sin of theta_a, theta_b; cw, sw: of (theta_a + theta_b)/2; u: the blocks'
 // displacements; phi = theta_b - theta_a; then the hinge's centroids, arms, v0 and stiffness
 template <typename S, typename T>
-inline HingeGrad<S> hinge_grad(S c_a, S s_a, S c_b, S s_b, S cw, S sw, S uax, S uay, S ubx, S uby, S phi, T cax, T cay,
+METAROBO_INLINE HingeGrad<S> hinge_grad(S c_a, S s_a, S c_b, S s_b, S cw, S sw, S uax, S uay, S ubx, S uby, S phi, T cax, T cay,
                                T cbx, T cby, T rax, T ray, T rbx, T rby, T v0x, T v0y, T l0, T ks, T kg, T kr) {
   using metarobo_dual::datan2;
   using metarobo_dual::dsqrt;
@@ -65,7 +65,7 @@ inline HingeGrad<S> hinge_grad(S c_a, S s_a, S c_b, S s_b, S cw, S sw, S uax, S 
 // The same from the half angles of the two blocks (cha = cos(theta_a/2), ...), as every caller keeps
 // them: cos/sin of the angles and of their mean follow without further trigonometry.
 template <typename S, typename T>
-inline HingeGrad<S> hinge_grad_half(S cha, S sha, S chb, S shb, S uax, S uay, S ubx, S uby, S phi, T cax, T cay, T cbx,
+METAROBO_INLINE HingeGrad<S> hinge_grad_half(S cha, S sha, S chb, S shb, S uax, S uay, S ubx, S uby, S phi, T cax, T cay, T cbx,
                                     T cby, T rax, T ray, T rbx, T rby, T v0x, T v0y, T l0, T ks, T kg, T kr) {
   return hinge_grad<S, T>(cha * cha - sha * sha, T(2) * cha * sha, chb * chb - shb * shb, T(2) * chb * shb,
                           cha * chb - sha * shb, sha * chb + cha * shb, uax, uay, ubx, uby, phi, cax, cay, cbx, cby, rax,
@@ -76,7 +76,7 @@ inline HingeGrad<S> hinge_grad_half(S cha, S sha, S chb, S shb, S uax, S uay, S 
 // (3, B) rows each). Pointers to the batch-last rows the hinge reads: half angles cs (2, B), states u
 // (3, B), centroids c (2, B), reference arms r (2, B), v0 (2, B), and its parameters l0, ks, kg, kr (B).
 template <typename T>
-inline void add_forces(int64_t b, int64_t B, const T* csa, const T* csb, const T* ua, const T* ub, const T* ca, const T* cb,
+METAROBO_INLINE void add_forces(int64_t b, int64_t B, const T* csa, const T* csb, const T* ua, const T* ub, const T* ca, const T* cb,
                        const T* ra, const T* rb, const T* w0, const T* l0, const T* ks, const T* kg, const T* kr, T* fa, T* fb) {
   const HingeGrad<T> g = hinge_grad_half<T, T>(csa[b], csa[B + b], csb[b], csb[B + b], ua[b], ua[B + b], ub[b], ub[B + b],
                                                ub[2 * B + b] - ua[2 * B + b], ca[b], ca[B + b], cb[b], cb[B + b], ra[b],

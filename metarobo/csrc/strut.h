@@ -21,7 +21,7 @@ namespace metarobo_strut {
 // drift: dq_psi = h p_half / (mr L(t + h/2)^2), L = l0 + s(t + h/2)
 enum DriftIn { D_PH, D_H, D_MR, D_L0, D_SM, kDriftIn };
 template <typename S>
-inline void drift(const S* x, S* dq) {
+METAROBO_INLINE void drift(const S* x, S* dq) {
   const S L = x[D_L0] + x[D_SM];
   dq[0] = x[D_H] * x[D_PH] / (x[D_MR] * L * L);
 }
@@ -31,13 +31,13 @@ enum PlaceIn { P_PSI, P_CX, P_CY, P_PPSI, P_PCX, P_PCY, P_WA, P_WB, P_L0, P_E0X,
                P_S, P_SD, kPlaceIn };
 enum PlaceOut { P_UAX, P_UAY, P_UBX, P_UBY, P_VAX, P_VAY, P_VBX, P_VBY, kPlaceOut };
 template <typename S, typename T>
-inline void place(const S* x, bool pinned, bool vel, S* u) {
+METAROBO_INLINE void place(const S* x, bool pinned, bool vel, S* u) {
   using metarobo_dual::dcos;
   using metarobo_dual::dsin;
   const S c = dcos(x[P_PSI]), sn = dsin(x[P_PSI]);
   const S ex = c * x[P_E0X] - sn * x[P_E0Y], ey = sn * x[P_E0X] + c * x[P_E0Y];
   const S L = x[P_L0] + x[P_S];
-  const S cx = pinned ? S(T(0)) : x[P_CX], cy = pinned ? S(T(0)) : x[P_CY];
+  const S cx = pinned ? metarobo_dual::lift<S>(T(0)) : x[P_CX], cy = pinned ? metarobo_dual::lift<S>(T(0)) : x[P_CY];
   const S wa = x[P_WA], wb = x[P_WB];
   const S c0x = wa * x[P_XAX] + wb * x[P_XBX], c0y = wa * x[P_XAY] + wb * x[P_XBY];
   u[P_UAX] = c0x + cx - wa * (L * ex) - x[P_XAX];
@@ -46,7 +46,7 @@ inline void place(const S* x, bool pinned, bool vel, S* u) {
   u[P_UBY] = c0y + cy + wb * (L * ey) - x[P_XBY];
   if (!vel) return;
   const S psid = x[P_PPSI] / (x[P_MR] * L * L);
-  const S cdx = pinned ? S(T(0)) : x[P_PCX] / x[P_MT], cdy = pinned ? S(T(0)) : x[P_PCY] / x[P_MT];
+  const S cdx = pinned ? metarobo_dual::lift<S>(T(0)) : x[P_PCX] / x[P_MT], cdy = pinned ? metarobo_dual::lift<S>(T(0)) : x[P_PCY] / x[P_MT];
   const S rdx = x[P_SD] * ex + (L * psid) * -ey, rdy = x[P_SD] * ey + (L * psid) * ex;
   u[P_VAX] = cdx - wa * rdx;
   u[P_VAY] = cdy - wa * rdy;
@@ -60,7 +60,7 @@ enum ReduceIn { R_FAX, R_FAY, R_FBX, R_FBY, R_VAX, R_VAY, R_VBX, R_VBY, R_CAX, R
                 R_E0X, R_E0Y, R_S, kReduceIn };
 enum ReduceOut { R_QCX, R_QCY, R_QPSI, kReduceOut };
 template <typename S, typename T>
-inline void reduce(const S* x, bool damped, S* o) {
+METAROBO_INLINE void reduce(const S* x, bool damped, S* o) {
   using metarobo_dual::dcos;
   using metarobo_dual::dsin;
   S fax = x[R_FAX], fay = x[R_FAY], fbx = x[R_FBX], fby = x[R_FBY];
@@ -87,14 +87,14 @@ namespace metarobo_world {
 struct StrutRows {
   int64_t a, b, pinned, row, rpsi;
 };
-inline StrutRows strut_rows(const int64_t* sidx, int64_t k) {
+METAROBO_INLINE StrutRows strut_rows(const int64_t* sidx, int64_t k) {
   const int64_t* ix = sidx + 4 * k;
   return {ix[0], ix[1], ix[2], ix[3], ix[3] + (ix[2] ? 0 : 2)};
 }
 
 // the drift's inputs of strut k, design b
 template <typename T>
-inline void drift_inputs(const World<T>& W, int64_t k, const T* ph, const T* sig, T h, int64_t b, T* x) {
+METAROBO_INLINE void drift_inputs(const World<T>& W, int64_t k, const T* ph, const T* sig, T h, int64_t b, T* x) {
   using namespace metarobo_strut;
   const int64_t B = W.B;
   x[D_PH] = ph[strut_rows(W.sidx, k).rpsi * B + b];
@@ -106,7 +106,7 @@ inline void drift_inputs(const World<T>& W, int64_t k, const T* ph, const T* sig
 
 // the placement's inputs of strut k, design b (state q, momenta pp)
 template <typename T>
-inline void place_inputs(const World<T>& W, int64_t k, const T* q, const T* pp, const T* sig, int64_t b, T* x) {
+METAROBO_INLINE void place_inputs(const World<T>& W, int64_t k, const T* q, const T* pp, const T* sig, int64_t b, T* x) {
   using namespace metarobo_strut;
   const int64_t B = W.B;
   const StrutRows r = strut_rows(W.sidx, k);
@@ -124,7 +124,7 @@ inline void place_inputs(const World<T>& W, int64_t k, const T* q, const T* pp, 
 
 // the reduction's inputs of strut k, design b: F, Vd the derived rows' forces (undamped) and velocities (4, B)
 template <typename T>
-inline void reduce_inputs(const World<T>& W, int64_t k, const T* q, const T* sig, const T* F, const T* Vd, int64_t b, T* x) {
+METAROBO_INLINE void reduce_inputs(const World<T>& W, int64_t k, const T* q, const T* sig, const T* F, const T* Vd, int64_t b, T* x) {
   using namespace metarobo_strut;
   const int64_t B = W.B;
   for (int d = 0; d < 4; ++d) {

@@ -269,6 +269,7 @@ void force_vjp(const Model<T>& M, Scratch<T>& S, const T* q, const T* pp, const 
       for (int64_t b = 0; b < B; ++b) {
         // Q_a -= dE/dtheta_a, Q_b += it: the energy gradient on duals along d_theta's tangent w_a - w_b
         using D = Dual<T>;
+        if (metarobo_contact::both_open(tha[b] - thb[b], P.void1[hB + b], P.void2[hB + b], c)) continue;  // no cotangent
         const D dth{tha[b] - thb[b], seed(a * 3 + 2, b) - seed(bb * 3 + 2, b)};
         const auto g = metarobo_contact::contact_grad<D, T>(dth, P.void1[hB + b], P.void2[hB + b], P.ck[hB + b], c, width, inv_w, xm);
         ga[b] -= g.dth.e;
