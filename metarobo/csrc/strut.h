@@ -26,15 +26,14 @@ METAROBO_INLINE void drift(const S* x, S* dq) {
   dq[0] = x[D_H] * x[D_PH] / (x[D_MR] * L * L);
 }
 
-// placement of the two blocks: state (psi, c), momenta p_pred (psi, c), the strut's parameters, s and its rate
-enum PlaceIn { P_PSI, P_CX, P_CY, P_PPSI, P_PCX, P_PCY, P_WA, P_WB, P_L0, P_E0X, P_E0Y, P_XAX, P_XAY, P_XBX, P_XBY, P_MR, P_MT,
+// placement of the two blocks: state (cos and sin of psi, c), momenta p_pred (psi, c), the strut's
+// parameters, s and its rate (psi enters through its cosine and sine: no trigonometry per dual evaluation)
+enum PlaceIn { P_COS, P_SIN, P_CX, P_CY, P_PPSI, P_PCX, P_PCY, P_WA, P_WB, P_L0, P_E0X, P_E0Y, P_XAX, P_XAY, P_XBX, P_XBY, P_MR, P_MT,
                P_S, P_SD, kPlaceIn };
 enum PlaceOut { P_UAX, P_UAY, P_UBX, P_UBY, P_VAX, P_VAY, P_VBX, P_VBY, kPlaceOut };
 template <typename S, typename T>
 METAROBO_INLINE void place(const S* x, bool pinned, bool vel, S* u) {
-  using metarobo_dual::dcos;
-  using metarobo_dual::dsin;
-  const S c = dcos(x[P_PSI]), sn = dsin(x[P_PSI]);
+  const S c = x[P_COS], sn = x[P_SIN];
   const S ex = c * x[P_E0X] - sn * x[P_E0Y], ey = sn * x[P_E0X] + c * x[P_E0Y];
   const S L = x[P_L0] + x[P_S];
   const S cx = pinned ? metarobo_dual::lift<S>(T(0)) : x[P_CX], cy = pinned ? metarobo_dual::lift<S>(T(0)) : x[P_CY];
@@ -54,15 +53,13 @@ METAROBO_INLINE void place(const S* x, bool pinned, bool vel, S* u) {
   u[P_VBY] = cdy + wb * rdy;
 }
 
-// reduction: the derived rows' forces (without their damping), velocities and ground damping, psi, the
-// parameters the reduction reads, s
-enum ReduceIn { R_FAX, R_FAY, R_FBX, R_FBY, R_VAX, R_VAY, R_VBX, R_VBY, R_CAX, R_CAY, R_CBX, R_CBY, R_PSI, R_WA, R_WB, R_L0,
+// reduction: the derived rows' forces (without their damping), velocities and ground damping, cos and
+// sin of psi, the parameters the reduction reads, s
+enum ReduceIn { R_FAX, R_FAY, R_FBX, R_FBY, R_VAX, R_VAY, R_VBX, R_VBY, R_CAX, R_CAY, R_CBX, R_CBY, R_COS, R_SIN, R_WA, R_WB, R_L0,
                 R_E0X, R_E0Y, R_S, kReduceIn };
 enum ReduceOut { R_QCX, R_QCY, R_QPSI, kReduceOut };
 template <typename S, typename T>
 METAROBO_INLINE void reduce(const S* x, bool damped, S* o) {
-  using metarobo_dual::dcos;
-  using metarobo_dual::dsin;
   S fax = x[R_FAX], fay = x[R_FAY], fbx = x[R_FBX], fby = x[R_FBY];
   if (damped) {
     fax = fax + metarobo_damping::force(x[R_CAX], x[R_VAX]);
@@ -70,7 +67,7 @@ METAROBO_INLINE void reduce(const S* x, bool damped, S* o) {
     fbx = fbx + metarobo_damping::force(x[R_CBX], x[R_VBX]);
     fby = fby + metarobo_damping::force(x[R_CBY], x[R_VBY]);
   }
-  const S c = dcos(x[R_PSI]), sn = dsin(x[R_PSI]);
+  const S c = x[R_COS], sn = x[R_SIN];
   const S ex = c * x[R_E0X] - sn * x[R_E0Y], ey = sn * x[R_E0X] + c * x[R_E0Y];
   const S L = x[R_L0] + x[R_S];
   const S rx = x[R_WB] * fbx - x[R_WA] * fax, ry = x[R_WB] * fby - x[R_WA] * fay;
@@ -110,7 +107,8 @@ METAROBO_INLINE void place_inputs(const World<T>& W, int64_t k, const T* q, cons
   using namespace metarobo_strut;
   const int64_t B = W.B;
   const StrutRows r = strut_rows(W.sidx, k);
-  x[P_PSI] = q[r.rpsi * B + b];
+  x[P_COS] = metarobo_vm::vcos(q[r.rpsi * B + b]);
+  x[P_SIN] = metarobo_vm::vsin(q[r.rpsi * B + b]);
   x[P_PPSI] = pp ? pp[r.rpsi * B + b] : T(0);
   x[P_CX] = r.pinned ? T(0) : q[r.row * B + b];
   x[P_CY] = r.pinned ? T(0) : q[(r.row + 1) * B + b];
@@ -132,7 +130,8 @@ METAROBO_INLINE void reduce_inputs(const World<T>& W, int64_t k, const T* q, con
     x[R_VAX + d] = Vd ? Vd[d * B + b] : T(0);
     x[R_CAX + d] = W.sdamp ? W.sdamp[(k * 4 + d) * B + b] : T(0);
   }
-  x[R_PSI] = q[strut_rows(W.sidx, k).rpsi * B + b];
+  x[R_COS] = metarobo_vm::vcos(q[strut_rows(W.sidx, k).rpsi * B + b]);
+  x[R_SIN] = metarobo_vm::vsin(q[strut_rows(W.sidx, k).rpsi * B + b]);
   const int ids[] = {WA, WB, L0, E0X, E0Y};
   for (int i = 0; i < 5; ++i) x[R_WA + i] = W.prm(k, ids[i])[b];
   x[R_S] = sig[(k * 3 + S_END) * B + b];
@@ -234,7 +233,7 @@ inline void World<T>::reduce_vjp(const T* q, const T* sig, const T* F, const T* 
   using D = metarobo_dual::Dual<T>;
   const bool damped = velocities && sdamp;
   bool active[kReduceIn];
-  for (int j = 0; j < kReduceIn; ++j) active[j] = damped || j < R_VAX || j >= R_PSI;
+  for (int j = 0; j < kReduceIn; ++j) active[j] = damped || j < R_VAX || j >= R_COS;
   auto law = [&](const D* x, D* y) { metarobo_strut::reduce<D, T>(x, damped, y); };
   for (int64_t k = 0; k < S; ++k) {
     const StrutRows r = strut_rows(sidx, k);
@@ -251,7 +250,7 @@ inline void World<T>::reduce_vjp(const T* q, const T* sig, const T* F, const T* 
           gdamp[(k * 4 + d) * B + b] += g[R_CAX + d];
         }
       }
-      g_e[k * B + b] = g[R_PSI];
+      g_e[k * B + b] = x[R_COS] * g[R_SIN] - x[R_SIN] * g[R_COS];  // d(cos, sin)/dpsi = (-sin, cos)
       const int ids[] = {WA, WB, L0, E0X, E0Y};
       for (int i = 0; i < 5; ++i) gprm[(k * kStrutParams + ids[i]) * B + b] += g[R_WA + i];
       gsig[(k * 3 + S_END) * B + b] += g[R_S];
@@ -285,7 +284,7 @@ inline void World<T>::place_vjp(const T* q, const T* pp, const T* sig, T* gq, T*
         wk[P_VAX + d] = vel ? g_V[rows[d] * B + b] : T(0);
       }
       metarobo_dual::vjp<kPlaceIn, kPlaceOut>(law, x, wk, active, g);
-      gq[r.rpsi * B + b] += g[P_PSI] + g_e[k * B + b];
+      gq[r.rpsi * B + b] += x[P_COS] * g[P_SIN] - x[P_SIN] * g[P_COS] + g_e[k * B + b];
       if (!r.pinned) {
         gq[r.row * B + b] += g[P_CX];
         gq[(r.row + 1) * B + b] += g[P_CY];
