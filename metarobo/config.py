@@ -220,7 +220,8 @@ SCENE = {
     "endeffector": _opt(BLOCK),
     "simulation": {
         "t_end_s": POS, "n_periods": POS, "n_out": N_OUT, "solver": TEXT, "dt_s": _opt(POS), "cfl": POS, "rtol": POS, "atol": POS,
-        "adjoint": FLAG, "dtype": DTYPE, "device": TEXT, "checkpoint": FLAG, "compile": FLAG, "native": FLAG, "max_overlap_mm": _opt(NONNEG)},
+        "adjoint": FLAG, "dtype": DTYPE, "device": TEXT, "checkpoint": FLAG, "compile": FLAG,
+        "backend": _choice("auto", "native", "torch"), "max_overlap_mm": _opt(NONNEG)},
 }
 CONSTRAINTS = {
     "min_corner_angle_deg": _opt(NUM), "min_gap_angle_deg": _opt(NUM), "min_separation_mm": _opt(NUM), "min_edge_mm": _opt(NUM),
@@ -559,7 +560,7 @@ class SimulationSection:
     device: str = "cpu"
     checkpoint: bool = False
     compile: bool = False
-    native: bool = True
+    backend: str = "auto"
     max_overlap_mm: float | None = MAX_OVERLAP_MM
 
     @property
@@ -580,7 +581,7 @@ class SimulationSection:
         return {
             "t_end": self.t_end(scene.drive_period), "n_out": int(self.n_out), "solver": self.solver, "dt": self.dt_s, "cfl": float(self.cfl),
             "rtol": float(self.rtol), "atol": float(self.atol), "adjoint": bool(self.adjoint), "dtype": self.torch_dtype, "device": self.device,
-            "checkpoint": bool(self.checkpoint), "compile": bool(self.compile), "native": bool(self.native), "max_overlap_mm": self.max_overlap_mm,
+            "checkpoint": bool(self.checkpoint), "compile": bool(self.compile), "backend": self.backend, "max_overlap_mm": self.max_overlap_mm,
         }
 
 

@@ -49,7 +49,7 @@ from metarobo.paths import (
 )
 from metarobo.scene import Scene
 from metarobo.signals import RaisedCosine, Sine
-from metarobo.simulate import stable_step
+from metarobo.simulate import backend_summary, stable_step
 from metarobo.system import System
 
 __all__ = [
@@ -258,6 +258,8 @@ class PathProblem:
         if scene.endeffector is None:
             raise ConfigError("the scene has no endeffector: set 'endeffector' in the config")
         self.scene, self.conditions, self.opt, self.sim = scene, list(conditions), opt, sim
+        #: the backend of the last gradient evaluation (:func:`metarobo.simulate.backend_summary`; {} before one)
+        self.gradient_backend: dict = {}
         self.base = scene.design.to(dtype=torch.float64)
         self.param = PARAMETRISATIONS[opt.parametrisation](self.base)
         self.theta0 = self.param.to_vector().detach().reshape(-1).clone()
@@ -362,6 +364,7 @@ class PathProblem:
             total = (self.weights * costs).sum()
         grad = None
         if gradient:
+            self.gradient_backend = backend_summary(phases.trajectory.diagnostics)
             (g,) = torch.autograd.grad(total, xt)
             grad = g.numpy().copy()
             if not np.isfinite(grad).all():

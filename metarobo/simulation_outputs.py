@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from metarobo.outputs import write_json
+from metarobo.simulate import backend_summary
 
 __all__ = ["start_line", "write_simulation_outputs"]
 
@@ -27,7 +28,8 @@ def write_simulation_outputs(out: Path, traj, scene, opts: dict, animation: bool
         qdot=traj.qdot[0].cpu().numpy(),
         **{f"energy_{k}": v[0].cpu().numpy() for k, v in traj.energies.items()},
     )
-    result = {k: d[k] for k in ("wall_s", "n_force_evals", "n_steps", "solver", "dtype", "dt_s", "dt_taken_s", "omega_max_rad_s", "native") if k in d}
+    result = {k: d[k] for k in ("wall_s", "n_force_evals", "n_steps", "solver", "dtype", "dt_s", "dt_taken_s", "omega_max_rad_s") if k in d}
+    result.update(backend_summary(d))
     result["energy_check"] = d["energy_check"]
     if d["energy_balance_checked"]:  # a number for an unchecked balance would read as if it had passed
         result["energy_balance_rel_error"] = d["energy_balance_rel_error"]

@@ -143,24 +143,9 @@ def test_the_simulate_defaults_are_simulates_keywords():
     d = SIMULATION_DEFAULTS["simulate"]
     assert (d.solver, d.cfl) == (DEFAULT_SOLVER, DEFAULT_CFL)
     for key, name in (("n_out", "n_out"), ("solver", "solver"), ("dt", "dt_s"), ("cfl", "cfl"), ("rtol", "rtol"), ("atol", "atol"), ("adjoint", "adjoint"),
-                      ("device", "device"), ("checkpoint", "checkpoint"), ("compile", "compile"), ("native", "native"), ("max_overlap_mm", "max_overlap_mm")):
+                      ("device", "device"), ("checkpoint", "checkpoint"), ("compile", "compile"), ("backend", "backend"), ("max_overlap_mm", "max_overlap_mm")):
         assert kw[key] == getattr(d, name), key
     assert kw["dtype"] == DTYPES[d.dtype] == torch.float64
-
-
-@pytest.mark.parametrize("path", [p for p in SHIPPED if "simulation" in yaml.safe_load(p.read_text())], ids=lambda p: p.stem)
-def test_simulate_kwargs_match_the_simulators_own_reader(path):
-    """Behaviour unchanged: the config module gives the keywords simulate.simulation_options gave
-    (while that reader still exists on this branch)."""
-    import metarobo.simulate as sim_mod
-    from metarobo.scene import scene_from_config
-
-    old = getattr(sim_mod, "simulation_options", None)
-    if old is None:
-        pytest.skip("metarobo.simulate no longer has its own reader")
-    cf = load(path, "experiment")
-    scene = scene_from_config(cf.data)
-    assert cf.simulation("simulate").simulate_kwargs(scene) == old(cf.data, scene)
 
 
 def test_the_readers_take_their_defaults_from_the_config_module():

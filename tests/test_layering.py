@@ -29,12 +29,12 @@ ROOT = Path(__file__).resolve().parents[1]
 APPLICATIONS = ("training", "envs")
 CLI = ("metarobo.cli", "metarobo.commands")
 #: the layers of the library, lowest first: a module belongs to the entry with its longest prefix
-#: (``metarobo`` itself only by its exact name). metarobo.native is the native backend package of
-#: the architecture issue (fused, adjoint, csrc, effects move there).
+#: (``metarobo`` itself only by its exact name). metarobo.native is the native backend (build,
+#: layout, the Verlet run and adjoint, the pair kernels; its C++ in metarobo/csrc).
 LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("foundation", ("metarobo", "metarobo.errors", "metarobo.outputs", "metarobo.config", "metarobo.geometry", "metarobo.kinematics",
-                    "metarobo.signals", "metarobo.actuation", "metarobo.dofs", "metarobo.overlap", "metarobo.fused")),
-    ("physics", ("metarobo.effects", "metarobo.native", "metarobo.adjoint", "metarobo.scene", "metarobo.system", "metarobo.integrate",
+                    "metarobo.signals", "metarobo.actuation", "metarobo.dofs", "metarobo.overlap")),
+    ("physics", ("metarobo.effects", "metarobo.native", "metarobo.scene", "metarobo.system", "metarobo.integrate",
                  "metarobo.simulate")),
     ("studies", ("metarobo.paths", "metarobo.optimize", "metarobo.optimize_outputs", "metarobo.search", "metarobo.studies", "metarobo.walker",
                  "metarobo.multigait", "metarobo.multigait_report", "metarobo.surrogate", "metarobo.hardware", "metarobo.calibrate", "metarobo.tracking",
