@@ -73,6 +73,10 @@ class Stage:
     #: drive periods this stage simulates (it scores the last); None: ``simulation.n_periods``. Fewer
     #: make early stages cheaper; the refinement always scores ``simulation.n_periods``
     n_periods: int | None = None
+    #: False: a trial design whose blocks overlap does not fail in this stage (MMA may pass through
+    #: overlapping designs on its way); the refinement, the starts' final comparison and the
+    #: verification keep ``simulation.max_overlap_mm``
+    check_overlap: bool = True
 
     def __post_init__(self) -> None:
         if self.cost not in COSTS:
@@ -82,6 +86,8 @@ class Stage:
         if not self.target_scale > 0:
             raise ConfigError(f"search.stages: target_scale must be positive, got {self.target_scale}")
         _check_periods("search.stages: n_periods", self.n_periods)
+        if not isinstance(self.check_overlap, bool):
+            raise ConfigError(f"search.stages: check_overlap must be true or false, got {self.check_overlap!r}")
 
 
 @dataclass(frozen=True)
@@ -115,6 +121,8 @@ class SearchSettings:
     screen_amplitude_bands: int = 1
     #: drive periods of the scan's simulations (None: ``simulation.n_periods``)
     scan_periods: int | None = None
+    #: False: scan points whose blocks overlap are scored, not skipped (see ``Stage.check_overlap``)
+    scan_check_overlap: bool = True
 
     def __post_init__(self) -> None:
         unknown = set(self.families) - set(FAMILY_KEYS)
@@ -136,6 +144,8 @@ class SearchSettings:
         if self.screen_starts and self.screen_starts <= self.starts:
             raise ConfigError(f"search.screen_starts ({self.screen_starts}) must exceed starts ({self.starts}) to screen, or be 0")
         _check_periods("search.scan_periods", self.scan_periods)
+        if not isinstance(self.scan_check_overlap, bool):
+            raise ConfigError(f"search.scan_check_overlap must be true or false, got {self.scan_check_overlap!r}")
         if not isinstance(self.screen_amplitude_bands, int) or self.screen_amplitude_bands < 1:
             raise ConfigError(f"search.screen_amplitude_bands must be an integer of at least 1, got {self.screen_amplitude_bands!r}")
         if self.screen_starts < 0 or self.screen_maxeval < 1:
@@ -251,7 +261,8 @@ class _Search:
         opt = dataclasses.replace(p.opt, cost=stage.cost, cost_options=stage.cost_options or p.opt.cost_options,
                                   maxeval=maxeval, frequency_scan=0, scan_starts=1)
         cond = Condition(start["frequency_hz"], start["amplitude_mm"], target)
-        sim = dataclasses.replace(p.sim, n_periods=stage.n_periods) if stage.n_periods else p.sim
+        sim = dataclasses.replace(p.sim, n_periods=stage.n_periods or p.sim.n_periods,
+                                  max_overlap_mm=p.sim.max_overlap_mm if stage.check_overlap else None)
         return PathProblem(p.scene.replace(design=design), [cond], opt, sim)
 
     # --- 1. scan
@@ -311,7 +322,7 @@ class _Search:
                                          self.settings.scan_periods or sim.n_periods, **kwargs)
                 except SimulationError:
                     continue  # every element of this frequency stays failed
-                failed[k] = failed_elements(scene, ph.own_q, sim.max_overlap_mm).numpy()
+                failed[k] = failed_elements(scene, ph.own_q, sim.max_overlap_mm if self.settings.scan_check_overlap else None).numpy()
                 shifts[k] = shift_costs(ph.last.to(torch.float64), self.target.points.to(torch.float64))
                 drift[k] = (ph.samples[:, -1] - ph.samples[:, -2]).norm(dim=-1).amax(-1).to(torch.float64)
         wall = (time.perf_counter() - start) / max(int(limits.sum()), 1)
@@ -408,7 +419,7 @@ class _Search:
         """The target shift that fits the start's current best path (``free_phase``), else ``shift``."""
         if not self.settings.free_phase or x is None:
             return shift
-        problem = self.start_problem(start, Stage(), shift, 1)
+        problem = self.start_problem(start, Stage(check_overlap=False), shift, 1)  # the phase needs no overlap check
         with torch.no_grad():
             ev = problem.evaluate(x, gradient=False)
         return best_shift(ev.phases.last[0].to(torch.float64), self.target)[0]
@@ -444,8 +455,13 @@ class _Search:
             x = np.asarray(entry["x"])
         shift = self.rephase(start, x, shift)
         problem = self.start_problem(start, Stage(), shift, 1)
-        with torch.no_grad():
-            ev = problem.evaluate(x, gradient=False)
+        try:
+            with torch.no_grad():
+                ev = problem.evaluate(x, gradient=False)
+        except SimulationError as exc:  # e.g. its blocks overlap, after stages without the check: it cannot win
+            self.state.setdefault("final_failed", {})[str(j)] = str(exc)
+            self.save()
+            return None
         return {"start": j, "x": x.tolist(), "shift": shift, "cost_mm": ev.cost_mm, "violation": problem.violation(x)}
 
 

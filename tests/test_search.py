@@ -55,6 +55,8 @@ def test_settings_budgets_and_families():
     ({"stages": [{"cost": "l2", "n_periods": 1}]}, "n_periods must be an integer of at least 2"),
     ({"scan_periods": 2.5}, "scan_periods must be an integer"),
     ({"screen_amplitude_bands": 0}, "screen_amplitude_bands must be an integer of at least 1"),
+    ({"scan_check_overlap": "no"}, "scan_check_overlap must be true or false"),
+    ({"stages": [{"cost": "l2", "check_overlap": 0}]}, "check_overlap must be true or false"),
 ])
 def test_bad_search_sections_are_refused(spec, message):
     with pytest.raises(ConfigError, match=message.replace("[", r"\[").replace("]", r"\]")):
@@ -183,8 +185,8 @@ def test_screening_candidates_spread_over_frequencies_and_amplitude_bands(tmp_pa
 def test_screening_keeps_the_best_short_runs(tmp_path):
     """Three scan points each get a short MMA run of the first stage's cost; the best one goes on,
     from the screen's result, and the budget counts the screening."""
-    cfg = search_config(starts=1, screen_starts=3, screen_maxeval=2, scan_periods=3,
-                        stages=[{"cost": "phase_free", "share": 0.5, "n_periods": 3}, {"cost": "l2", "share": 0.5}])
+    cfg = search_config(starts=1, screen_starts=3, screen_maxeval=2, scan_periods=3, scan_check_overlap=False,
+                        stages=[{"cost": "phase_free", "share": 0.5, "n_periods": 3, "check_overlap": False}, {"cost": "l2", "share": 0.5}])
     problem = problem_from_config(cfg, maxeval=12)
     settings = search_from_config(cfg["search"])
     assert settings.n_candidates == 3 and settings.mma_budget == 3 * 2 + 4
@@ -201,7 +203,11 @@ def test_screening_keeps_the_best_short_runs(tmp_path):
     # the early stage scores its own period count, the refinement the config's
     n_periods = problem.sim.n_periods
     assert n_periods != 3 and res.problem.sim.n_periods == n_periods
-    assert _Search(problem, settings, tmp_path / "u", False, cfg["design"]).start_problem(
-        {"family": {}, "frequency_hz": 80.0, "amplitude_mm": 2.0}, settings.stages[0], 0, 1).sim.n_periods == 3
+    search = _Search(problem, settings, tmp_path / "u", False, cfg["design"])
+    start = {"family": {}, "frequency_hz": 80.0, "amplitude_mm": 2.0}
+    assert search.start_problem(start, settings.stages[0], 0, 1).sim.n_periods == 3
+    # a stage without the overlap check only reports overlapping blocks; the others keep the config's tolerance
+    assert search.start_problem(start, Stage(check_overlap=False), 0, 1).sim.max_overlap_mm is None
+    assert search.start_problem(start, Stage(), 0, 1).sim.max_overlap_mm == problem.sim.max_overlap_mm is not None
     with pytest.raises(ConfigError, match="3 screened x screen_maxeval 2"):
         run_search(problem_from_config(cfg, maxeval=10), settings, tmp_path / "t", design_spec=cfg["design"], progress=False)
