@@ -153,11 +153,16 @@ def plot_memory(rows: list[dict], path: Path, title: str = "") -> None:
 
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.5))
     for ax, key, label in ((axes[0], "peak_mem_mb", "peak memory above baseline (MB)"), (axes[1], "wall_s", "forward + backward (s)")):
+        plotted = 0
         for mode, marker in zip(MODES, "o^sD"):
             rs = [r for r in rows if r["mode"] == mode and math.isfinite(r.get(key, math.nan)) and r[key] > 0]
             ax.plot([r["periods"] for r in rs], [r[key] for r in rs], marker=marker, label=mode)
-        ax.set_xscale("log")
-        ax.set_yscale("log")
+            plotted += len(rs)
+        if plotted:  # log axes need a positive value (a tiny case's memory above baseline can be 0)
+            ax.set_xscale("log")
+            ax.set_yscale("log")
+        else:
+            ax.text(0.5, 0.5, "no positive values measured", transform=ax.transAxes, ha="center")
         ax.set_xlabel("horizon (drive periods)")
         ax.set_ylabel(label)
         ax.grid(True, which="both", alpha=0.3)
