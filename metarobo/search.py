@@ -479,9 +479,13 @@ def run_search(problem: PathProblem, settings: SearchSettings, folder: str | Pat
     scan = s.scan()
     starts = s.pick_starts(scan)
     tol = problem.opt.constraints.tol
-    finals = [r for j in s.screen(starts) if (r := s.run_start(j, starts[j])) is not None]
+    kept = s.screen(starts)
+    finals = [r for j in kept if (r := s.run_start(j, starts[j])) is not None]
     if not finals:
-        raise ConfigError(f"search: all {len(starts)} starts failed at their first evaluation (see {folder}/{_STATE})")
+        ended = s.state.get("final_failed", {})
+        why = (f"{len(ended)} ended on a design that fails the final check (e.g. blocks overlapping after stages without the"
+               f" overlap check), the others failed at their first evaluation" if ended else "all failed at their first evaluation")
+        raise ConfigError(f"search: no start gave a valid design: of the {len(kept)} starts, {why} (see {folder}/{_STATE})")
     best = min(finals, key=lambda r: (r["violation"] > tol, r["cost_mm"]))
     start = starts[best["start"]]
     used = sum(e.get("n_evaluations", 0) for e in s.state["stages"].values())

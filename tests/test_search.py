@@ -211,3 +211,16 @@ def test_screening_keeps_the_best_short_runs(tmp_path):
     assert search.start_problem(start, Stage(), 0, 1).sim.max_overlap_mm == problem.sim.max_overlap_mm is not None
     with pytest.raises(ConfigError, match="3 screened x screen_maxeval 2"):
         run_search(problem_from_config(cfg, maxeval=10), settings, tmp_path / "t", design_spec=cfg["design"], progress=False)
+
+
+def test_no_valid_start_is_refused_naming_why(tmp_path, monkeypatch):
+    """Every start ended on a design that fails the final check: one line that says so."""
+    cfg = search_config(starts=2)
+
+    def overlapping(self, j, start):
+        self.state.setdefault("final_failed", {})[str(j)] = "blocks overlap"
+        return None
+
+    monkeypatch.setattr(_Search, "run_start", overlapping)
+    with pytest.raises(ConfigError, match="of the 2 starts, 2 ended on a design that fails the final check"):
+        run_search(problem_from_config(cfg), search_from_config(cfg["search"]), tmp_path / "n", design_spec=cfg["design"], progress=False)
