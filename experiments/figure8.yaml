@@ -5,7 +5,8 @@
 # Thesis-faithful: the static hinge set (SI Table 1; the thesis's optimisations came before the
 # dynamic tuning, SI section 4), PLA blocks 5 mm thick (areal density 6.18e-9 Mg/mm^2), damping
 # ratio 1.86 %, hinge contact, f and A free inside the thesis's range (10-25 Hz, 2-16 mm).
-# Result and timing: docs/optimization.md ('Thesis cases'); the design's figure: docs/figures/.
+# Result (session 10: C = 0.669 mm, 25.0 Hz / 12.04 mm, no block overlap) and timing: docs/optimization.md
+# ('Thesis cases'); the design's figure: docs/figures/thesis_figure8.png.
 grid: {n_cols: 13, n_rows: 7}
 design: {type: rotating_squares, angle_deg: 15, spacing_mm: 15, hinge_ratio: 0.15}   # the search's families replace the angle
 material: {stiffness: static}          # SI Table 1 static set; areal density: the default 6.18e-9 Mg/mm^2 (PLA, 5 mm)
@@ -43,11 +44,13 @@ search:                              # global search before MMA (docs/optimizati
   n_frequencies: 16                  # each scored at 16 x 8 (f, A) points over the bounds, one batch per family
   n_amplitudes: 8
   free_phase: true                   # the target's drive phase is chosen by the search (the thesis does not state it)
+  scan_check_overlap: false          # the scan and the stages pass through trial designs whose blocks overlap (reported, not failed);
+                                     # the refinement, the starts' final comparison and the verification keep the 0.05 mm check
   screen_starts: 24                  # short MMA runs (20 evaluations of the first stage) from 24 candidates:
   screen_maxeval: 20                 #   the best scan point of each (family, frequency) ...
   screen_amplitude_bands: 2          #   ... 12 with A in 2-9 mm, 12 in 9-16 mm (the scan cost favours large A)
   starts: 3                          # the 3 best screened go on ...
   start_maxeval: 200                 # ... 200 evaluations each: phase-free cost, then Eq. 1
   stages:
-    - {cost: phase_free, share: 0.4}
-    - {cost: l2, share: 0.6}
+    - {cost: phase_free, share: 0.4, check_overlap: false}
+    - {cost: l2, share: 0.6, check_overlap: false}
