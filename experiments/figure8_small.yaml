@@ -1,4 +1,4 @@
-# Small figure-eight path design: the README's first command (C 42.0 -> 3.46 mm, about 35 s on 2 CPU cores once the native kernels are built).
+# Small figure-eight path design: the README's first command (C 42.0 -> 3.46 mm; 46 s on 2 CPU cores with the native kernels' build, 24 s once built).
 # The thesis's figure-eight case (experiments/figure8.yaml) shrunk to 9 x 5 blocks: rotating squares
 # of 30 deg (first natural frequency 33 Hz with the static hinge set), driven vertically at the
 # top-left block, top-right and lower-middle blocks clamped, endeffector the lower-right block;
