@@ -102,13 +102,13 @@ def test_an_unknown_key_in_every_section_names_file_and_line(tmp_path, path):
 
 def test_the_issue_example_names_file_line_and_the_right_key(tmp_path, monkeypatch):
     text = (EXPERIMENTS / "figure8.yaml").read_text()
-    assert "simulation: {n_periods: 20" in text.splitlines()[22]
+    line = next(i for i, t in enumerate(text.splitlines(), 1) if t.startswith("simulation: {n_periods: 20"))
     (tmp_path / "experiments").mkdir()
     (tmp_path / "experiments" / "figure8.yaml").write_text(text.replace("{n_periods: 20", "{n_perods: 20"))
     monkeypatch.chdir(tmp_path)
     with pytest.raises(ConfigError) as err:
         load("experiments/figure8.yaml", "optimisation")
-    assert str(err.value) == "experiments/figure8.yaml:23: simulation.n_perods: unknown key (did you mean 'n_periods'?)"
+    assert str(err.value) == f"experiments/figure8.yaml:{line}: simulation.n_perods: unknown key (did you mean 'n_periods'?)"
 
 
 def test_values_name_their_line_and_toml_names_the_file(tmp_path):
