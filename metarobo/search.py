@@ -483,8 +483,10 @@ def run_search(problem: PathProblem, settings: SearchSettings, folder: str | Pat
     finals = [r for j in kept if (r := s.run_start(j, starts[j])) is not None]
     if not finals:
         ended = s.state.get("final_failed", {})
-        why = (f"{len(ended)} ended on a design that fails the final check (e.g. blocks overlapping after stages without the"
-               f" overlap check), the others failed at their first evaluation" if ended else "all failed at their first evaluation")
+        why = "all failed at their first evaluation"
+        if ended:
+            why = (f"{len(ended)} ended on a design that fails the final check (e.g. blocks overlapping after stages without the"
+                   f" overlap check)" + (", the others failed at their first evaluation" if len(ended) < len(kept) else ""))
         raise ConfigError(f"search: no start gave a valid design: of the {len(kept)} starts, {why} (see {folder}/{_STATE})")
     best = min(finals, key=lambda r: (r["violation"] > tol, r["cost_mm"]))
     start = starts[best["start"]]

@@ -222,5 +222,5 @@ def test_no_valid_start_is_refused_naming_why(tmp_path, monkeypatch):
         return None
 
     monkeypatch.setattr(_Search, "run_start", overlapping)
-    with pytest.raises(ConfigError, match="of the 2 starts, 2 ended on a design that fails the final check"):
+    with pytest.raises(ConfigError, match=r"of the 2 starts, 2 ended on a design that fails the final check \(e\.g\. [^)]*\) \(see"):
         run_search(problem_from_config(cfg), search_from_config(cfg["search"]), tmp_path / "n", design_spec=cfg["design"], progress=False)
