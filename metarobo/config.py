@@ -231,7 +231,7 @@ OPTIMIZER = {
     "max_shift_mm": POS, "length_scale_mm": _opt(POS), "optimize_frequency": FLAG, "optimize_amplitude": FLAG,
     "cost": _choice("l2", "phase_free", "fourier"), "frequency_scan": INDEX, "scan_starts": COUNT,
     "bounds": {"frequency_hz": _opt(PAIR), "amplitude_mm": _opt(PAIR)},
-    "cost_options": ANY_KEYS,
+    "cost_options": ANY_KEYS, "overlap_penalty": NONNEG,
     "constraints": CONSTRAINTS,
 }
 #: the global design search before MMA (``metarobo.search.SearchSettings``; its values are checked there)
@@ -239,7 +239,8 @@ PATH_SEARCH = {
     "families": {"angle_deg": None, "hinge_ratio": None, "spacing_mm": None}, "n_frequencies": None, "n_amplitudes": None, "free_phase": None,
     "starts": None, "margin_cells": None, "start_maxeval": None, "screen_starts": None, "screen_maxeval": None, "scan_periods": None,
     "screen_amplitude_bands": None, "scan_check_overlap": None,
-    "stages": [{"cost": None, "share": None, "target_scale": None, "cost_options": ANY_KEYS, "n_periods": None, "check_overlap": None}],
+    "stages": [{"cost": None, "share": None, "target_scale": None, "cost_options": ANY_KEYS, "n_periods": None, "check_overlap": None,
+                "overlap_penalty": None}],
 }
 OPTIMISATION = {
     **SCENE,

@@ -39,6 +39,7 @@ from metarobo.geometry import (
     convex_separation,
 )
 from metarobo.hardware.limits import XLA_5_55_1250
+from metarobo.overlap import overlap_penalty
 from metarobo.paths import (
     COSTS,
     PhaseSamples,
@@ -156,6 +157,11 @@ class OptimizerSettings:
     amplitude_bounds_mm: tuple[float, float] | None = None
     cost: str = "l2"
     cost_options: dict = field(default_factory=dict)
+    #: weight w >= 0 of the overlap penalty added to the cost: ``w * sqrt(sum of squared penetration
+    #: depths)`` (mm) of blocks over every sampled frame (:func:`~metarobo.overlap.overlap_penalty`).
+    #: With ``simulation.max_overlap_mm: null`` (or a search stage's ``check_overlap: false``) MMA is
+    #: steered away from overlapping designs instead of failing on them; 0: off
+    overlap_penalty: float = 0.0
     constraints: ConstraintSettings = ConstraintSettings()
     #: 0, or the number of drive frequencies (evenly over the frequency bounds) at which a fresh run
     #: first scores the start design (besides its start frequency), in one batched simulation; MMA
@@ -189,6 +195,8 @@ class OptimizerSettings:
             raise ConfigError(f"optimizer.max_shift_mm must be positive, got {self.max_shift_mm}")
         if self.cost not in COSTS:
             raise ConfigError(f"optimizer.cost must be one of {sorted(COSTS)}, got {self.cost!r}")
+        if not (isinstance(self.overlap_penalty, (int, float)) and self.overlap_penalty >= 0):
+            raise ConfigError(f"optimizer.overlap_penalty must be a weight >= 0, got {self.overlap_penalty!r}")
 
     @property
     def scale_mm(self) -> float:
@@ -245,6 +253,8 @@ class Evaluation:
     grad: np.ndarray | None
     phases: PhaseSamples
     wall_s: float
+    #: the weighted overlap penalty in ``cost_mm`` (mm; 0 without ``optimizer.overlap_penalty``)
+    overlap_penalty_mm: float = 0.0
 
 
 class PathProblem:
@@ -362,6 +372,10 @@ class PathProblem:
             phases = self.simulate(xt)
             costs = self.costs(phases)
             total = (self.weights * costs).sum()
+            penalty = total.new_zeros(())
+            if self.opt.overlap_penalty:
+                penalty = self.opt.overlap_penalty * overlap_penalty(self.unpack(xt)[0].corners, phases.trajectory.q)
+                total = total + penalty
         grad = None
         if gradient:
             self.gradient_backend = backend_summary(phases.trajectory.diagnostics)
@@ -370,7 +384,7 @@ class PathProblem:
             if not np.isfinite(grad).all():
                 raise FloatingPointError("the cost gradient is not finite (NaN or inf): check the design and the simulation settings")
         per = [float(periodicity(phases.samples[c].detach(), c_.target.size_mm)) for c, c_ in enumerate(self.conditions)]
-        return Evaluation(float(total.detach()), costs.detach().tolist(), per, grad, phases, time.perf_counter() - start)
+        return Evaluation(float(total.detach()), costs.detach().tolist(), per, grad, phases, time.perf_counter() - start, float(penalty.detach()))
 
     def frequency_scan(self, n: int) -> list[dict]:
         """History records of the start design's cost (:meth:`costs`: mm, or minus mm/s for the
@@ -690,6 +704,8 @@ def optimize(
                    "periodicity": ev.periodicity, "wall_s": ev.wall_s, "x": x.tolist()}
             if len(starts) > 1:
                 rec["start"] = state["start"]
+            if problem.opt.overlap_penalty:
+                rec["overlap_penalty_mm"] = ev.overlap_penalty_mm
             record(rec)
             bar.set_postfix(cost_mm=f"{ev.cost_mm:.4g}", viol=f"{viol:.2g}", s_per_eval=f"{ev.wall_s:.2f}")
             if callback is not None:

@@ -27,7 +27,7 @@ from metarobo.errors import SimulationError
 from metarobo.geometry import Design, convex_separation, mass_properties
 from metarobo.kinematics import compute_kinematics
 
-__all__ = ["MAX_OVERLAP_MM", "BlockOverlap", "block_overlap", "check_overlap", "overlap_diagnostics", "reachable_pairs"]
+__all__ = ["MAX_OVERLAP_MM", "BlockOverlap", "block_overlap", "check_overlap", "overlap_diagnostics", "overlap_penalty", "reachable_pairs"]
 
 #: penetration depth (mm) above which :func:`~metarobo.simulate.simulate` refuses a run (its
 #: ``max_overlap_mm`` default). Blocks of a valid design are disjoint at rest (hinged neighbours are
@@ -69,6 +69,35 @@ def reachable_pairs(corners: torch.Tensor, reach_mm: torch.Tensor) -> torch.Tens
     return (torch.cdist(centroid, centroid) <= room).any(0).triu(1).nonzero()
 
 
+def _penetrations(corners: torch.Tensor, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Every (batch element, frame, pair) whose blocks' circumcircles meet in ``q (B, n_t, n, 3)``
+    (finite) of reference design ``corners (n, 4, 2)`` or ``(B, n, 4, 2)`` mm: ``(e, t, blocks, pen)``,
+    element and frame indices ``(S,)``, block ids ``(S, 2)`` and the penetration depth ``(S,)`` mm
+    (negative: the separation). The broad phase carries no gradient; ``pen`` is differentiable
+    w.r.t. ``q`` and ``corners`` where they require it."""
+    corners = corners.to(q).reshape(-1, *corners.shape[-3:])
+    centroid, arms, radius = _reference(corners)
+    none = q.new_zeros(0, dtype=torch.long)
+    with torch.no_grad():
+        pairs = reachable_pairs(corners.detach(), q.detach()[..., :2].norm(dim=-1).amax(1).amax(0))
+        if pairs.numel() == 0:
+            return none, none, none.reshape(0, 2), q.new_zeros(0)
+        now = centroid.detach().unsqueeze(1) + q.detach()[..., :2]  # (B, n_t, n, 2)
+        a, b = pairs[:, 0], pairs[:, 1]
+        near = (now[..., a, :] - now[..., b, :]).norm(dim=-1) <= (radius[:, a] + radius[:, b]).unsqueeze(1)  # (B, n_t, P)
+        e, t, p = near.nonzero(as_tuple=True)
+    d = centroid.shape[0] > 1
+    pen = []
+    for s in range(0, e.numel(), _CHUNK):
+        es, ts, ps = e[s : s + _CHUNK], t[s : s + _CHUNK], p[s : s + _CHUNK]
+        ids = pairs[ps]  # (S, 2)
+        ref = es.unsqueeze(-1) if d else 0
+        qs = q[es.unsqueeze(-1), ts.unsqueeze(-1), ids]  # (S, 2, 3)
+        pos = compute_kinematics(q.new_zeros(()), qs, qs, centroid[ref, ids], arms[ref, ids], False).pos  # (S, 8, 2)
+        pen.append(-convex_separation(pos[:, :4], pos[:, 4:]))
+    return e, t, pairs[p], torch.cat(pen) if pen else q.new_zeros(0)
+
+
 def block_overlap(corners: torch.Tensor, q: torch.Tensor) -> BlockOverlap:
     """Deepest block-into-block penetration (mm) of the trajectory ``q (B, n_t, n, 3)`` (u_x mm,
     u_y mm, theta rad) of reference design ``corners (n, 4, 2)`` or ``(B, n, 4, 2)`` mm, over all
@@ -80,29 +109,12 @@ def block_overlap(corners: torch.Tensor, q: torch.Tensor) -> BlockOverlap:
     with torch.no_grad():
         q = torch.nan_to_num(q.detach().to(torch.float64), nan=0.0, posinf=0.0, neginf=0.0)
         B = q.shape[0]
-        centroid, arms, radius = _reference(corners.detach().to(q).reshape(-1, *corners.shape[-3:]))
         depth = q.new_zeros(B)
         frame = torch.zeros(B, dtype=torch.long, device=q.device)
         blocks = torch.full((B, 2), -1, dtype=torch.long, device=q.device)
-        pairs = reachable_pairs(corners.detach().to(q), q[..., :2].norm(dim=-1).amax(1).amax(0))
-        if pairs.numel() == 0:
-            return BlockOverlap(depth, frame, blocks)
-        now = centroid.unsqueeze(1) + q[..., :2]  # (B, n_t, n, 2)
-        a, b = pairs[:, 0], pairs[:, 1]
-        near = (now[..., a, :] - now[..., b, :]).norm(dim=-1) <= (radius[:, a] + radius[:, b]).unsqueeze(1)  # (B, n_t, P)
-        e, t, p = near.nonzero(as_tuple=True)
+        e, t, ids, pen = _penetrations(corners.detach(), q)
         if e.numel() == 0:
             return BlockOverlap(depth, frame, blocks)
-        d = centroid.shape[0] > 1
-        pen = []
-        for s in range(0, e.numel(), _CHUNK):
-            es, ts, ps = e[s : s + _CHUNK], t[s : s + _CHUNK], p[s : s + _CHUNK]
-            ids = pairs[ps]  # (S, 2)
-            ref = es.unsqueeze(-1) if d else 0
-            qs = q[es.unsqueeze(-1), ts.unsqueeze(-1), ids]  # (S, 2, 3)
-            pos = compute_kinematics(q.new_zeros(()), qs, qs, centroid[ref, ids], arms[ref, ids], False).pos  # (S, 8, 2)
-            pen.append(-convex_separation(pos[:, :4], pos[:, 4:]))
-        pen = torch.cat(pen)
         worst = q.new_full((B,), -torch.inf).scatter_reduce(0, e, pen, "amax")
         first = torch.full((B,), e.numel(), dtype=torch.long, device=q.device)
         at = (pen == worst[e]).nonzero().squeeze(-1)
@@ -111,8 +123,18 @@ def block_overlap(corners: torch.Tensor, q: torch.Tensor) -> BlockOverlap:
         k = first.clamp_max(e.numel() - 1)
         depth = torch.where(hit, worst, depth)
         frame = torch.where(hit, t[k], frame)
-        blocks = torch.where(hit.unsqueeze(-1), pairs[p[k]], blocks)
+        blocks = torch.where(hit.unsqueeze(-1), ids[k], blocks)
         return BlockOverlap(depth, frame, blocks)
+
+
+def overlap_penalty(corners: torch.Tensor, q: torch.Tensor) -> torch.Tensor:
+    """``sqrt(sum of squared penetration depths)`` (mm) over every output frame and block pair of
+    ``q (B, n_t, n, 3)`` (finite) of reference design ``corners`` mm, all batch elements together
+    (a scalar): 0 where no blocks overlap, differentiable w.r.t. ``q`` and ``corners``, so an
+    optimiser can be steered away from overlapping designs instead of failing on them (the root of a
+    sum of squares, as the path cost of Eq. 1)."""
+    _, _, _, pen = _penetrations(corners, q)
+    return (pen.clamp_min(0.0).square().sum() + 1e-30).sqrt()
 
 
 #: blocks closer than this at rest (mm) count as touching in the refusal's diagnosis

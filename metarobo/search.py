@@ -77,6 +77,10 @@ class Stage:
     #: overlapping designs on its way); the refinement, the starts' final comparison and the
     #: verification keep ``simulation.max_overlap_mm``
     check_overlap: bool = True
+    #: the weight of the overlap penalty in this stage's cost (see ``optimizer.overlap_penalty``, which
+    #: a search does not use: the refinement and the comparisons score Eq. 1 alone); with
+    #: ``check_overlap: false`` it steers MMA away from overlapping trial designs. 0: off
+    overlap_penalty: float = 0.0
 
     def __post_init__(self) -> None:
         if self.cost not in COSTS:
@@ -88,6 +92,8 @@ class Stage:
         _check_periods("search.stages: n_periods", self.n_periods)
         if not isinstance(self.check_overlap, bool):
             raise ConfigError(f"search.stages: check_overlap must be true or false, got {self.check_overlap!r}")
+        if not (isinstance(self.overlap_penalty, (int, float)) and self.overlap_penalty >= 0):
+            raise ConfigError(f"search.stages: overlap_penalty must be a weight >= 0, got {self.overlap_penalty!r}")
 
 
 @dataclass(frozen=True)
@@ -259,7 +265,8 @@ class _Search:
         design = self.family_design(start["family"])
         target = shifted_target(self.target, shift, stage.target_scale)
         opt = dataclasses.replace(p.opt, cost=stage.cost, cost_options=stage.cost_options or p.opt.cost_options,
-                                  maxeval=maxeval, frequency_scan=0, scan_starts=1)
+                                  maxeval=maxeval, frequency_scan=0, scan_starts=1,
+                                  overlap_penalty=stage.overlap_penalty)
         cond = Condition(start["frequency_hz"], start["amplitude_mm"], target)
         sim = dataclasses.replace(p.sim, n_periods=stage.n_periods or p.sim.n_periods,
                                   max_overlap_mm=p.sim.max_overlap_mm if stage.check_overlap else None)

@@ -14,6 +14,7 @@ from metarobo.effects.contact import Contact
 from metarobo.errors import ConfigError, SimulationError
 from metarobo.geometry import DesignError
 from metarobo.optimize import Evaluation, load_history, optimize, problem_from_config
+from metarobo.overlap import overlap_penalty
 from metarobo.paths import l2_cost, simulate_phases
 from metarobo.studies import fa_sweep, failed_elements, perturb, robustness
 
@@ -213,6 +214,30 @@ def test_trial_with_overlapping_blocks_is_recorded_failed(tmp_path, monkeypatch)
     assert len(records) == 3 and records[1]["cost_mm"] is None and "blocks overlap" in records[1]["failed"]
     assert "-0.65 mm apart at rest" in records[1]["failed"] and "(nearly) touch at rest" in records[1]["failed"]
     assert records[0]["cost_mm"] is not None and res.cost_best_mm == min(r["cost_mm"] for r in records if r["cost_mm"] is not None)
+
+
+def test_overlap_penalty_adds_to_the_cost_and_to_its_gradient():
+    """With the overlap check off and ``optimizer.overlap_penalty: w``, a design whose blocks overlap
+    scores Eq. 1 plus w x the penalty of its trajectory (recorded apart), its gradient matches central
+    differences, and a design without overlap scores Eq. 1 alone."""
+    cfg = tiny_config(optimizer={"max_shift_mm": 2.0, "constraints": {"hinge_length_ratio": [0.1, 3.0]}, "overlap_penalty": 10.0},
+                      simulation={"max_overlap_mm": None})
+    pb = problem_from_config(cfg)
+    plain = problem_from_config({**cfg, "optimizer": {**cfg["optimizer"], "overlap_penalty": 0.0}})
+    rng = np.random.default_rng(0)
+    x = _push_together(pb, 1.5) + 0.01 * rng.standard_normal(pb.x0.size)  # a generic pose: SAT's maximum has kinks where axes tie
+    ev, ev0 = pb.evaluate(x), plain.evaluate(x)
+    design = pb.unpack(torch.as_tensor(x))[0]
+    expected = 10.0 * float(overlap_penalty(design.corners.detach(), ev0.phases.trajectory.q.detach()))
+    assert expected > 1.0 and ev.overlap_penalty_mm == pytest.approx(expected, rel=1e-12)
+    assert ev.cost_mm == pytest.approx(ev0.cost_mm + expected, rel=1e-12)
+    d = rng.standard_normal(x.size)
+    h = 1e-6
+    fd = (pb.evaluate(x + h * d, gradient=False).cost_mm - pb.evaluate(x - h * d, gradient=False).cost_mm) / (2 * h)
+    assert float(ev.grad @ d) == pytest.approx(fd, rel=1e-5)
+    assert pb.evaluate(pb.x0, gradient=False).cost_mm == pytest.approx(plain.evaluate(pb.x0, gradient=False).cost_mm, abs=1e-9)
+    with pytest.raises(ConfigError, match="overlap_penalty must be a weight >= 0"):
+        problem_from_config(tiny_config(optimizer={"overlap_penalty": -1.0}))
 
 
 def test_frequency_scan_starts_mma_from_the_best_frequency(tmp_path):

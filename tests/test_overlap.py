@@ -17,7 +17,7 @@ from metarobo.cli import main
 from metarobo.config import simulation_section
 from metarobo.errors import SimulationError
 from metarobo.geometry import convex_separation, rotating_squares
-from metarobo.overlap import MAX_OVERLAP_MM, block_overlap
+from metarobo.overlap import MAX_OVERLAP_MM, block_overlap, overlap_penalty
 from metarobo.render import deformed_corners
 from metarobo.scene import load_config, scene_from_config
 from metarobo.simulate import simulate
@@ -75,6 +75,32 @@ def test_block_overlap_matches_all_pairs_brute_force_over_batch_and_frames():
     bad = q.clone()
     bad[0, 1, 3, 0] = math.nan  # non-finite frames are reported elsewhere, not as an overlap
     assert block_overlap(designs, bad).depth_mm[0] == 0
+
+
+def test_overlap_penalty_is_the_root_of_the_summed_squared_depths_with_its_gradient():
+    """sqrt(sum of squared penetration depths) over every frame and pair (brute force over all
+    pairs), 0 for disjoint blocks, and its gradient w.r.t. the states and the corners agrees with
+    central differences."""
+    design = rotating_squares(4, 3, 15.0)
+    q = torch.zeros(1, 3, 12, 3, dtype=torch.float64)
+    assert float(overlap_penalty(design.corners, q)) == pytest.approx(0.0, abs=1e-14)
+    q[0, 1, 5] = torch.tensor([4.5, 0.4, 0.05])  # block 5 pushed 1.7 mm into block 6 (a generic pose: SAT's
+    q[0, 2, 0] = torch.tensor([0.3, 4.8, -0.04])  # maximum is a kink where two axes tie); block 0 1.9 mm into block 4
+    q[0, 2, 5, 2] = 0.1
+    n = 12
+    a, b = torch.triu_indices(n, n, 1)
+    pos = torch.as_tensor(deformed_corners(design.corners, q[0]))  # (n_t, n, 4, 2)
+    depths = (-convex_separation(pos[:, a], pos[:, b])).clamp_min(0.0)
+    assert (depths > 0).sum() == 2
+    assert float(overlap_penalty(design.corners, q)) == pytest.approx(float(depths.square().sum().sqrt()), rel=1e-12)
+    qv = q.clone().requires_grad_(True)
+    cv = design.corners.clone().requires_grad_(True)
+    g_q, g_c = torch.autograd.grad(overlap_penalty(cv, qv), (qv, cv))
+    g = torch.Generator().manual_seed(1)
+    dq, dc = torch.randn(q.shape, generator=g, dtype=torch.float64), torch.randn(design.corners.shape, generator=g, dtype=torch.float64)
+    h = 1e-6
+    fd = (overlap_penalty(design.corners + h * dc, q + h * dq) - overlap_penalty(design.corners - h * dc, q - h * dq)) / (2 * h)
+    assert float((g_q * dq).sum() + (g_c * dc).sum()) == pytest.approx(float(fd), rel=1e-6)
 
 
 def test_crushing_drive_is_refused_naming_time_blocks_and_depth():
