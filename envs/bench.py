@@ -98,6 +98,7 @@ def full_model_velocity(pairs: list[tuple[float, float]], t_end_s: float = 1.0, 
     rest to ``t_end_s``, mean over the last whole periods in ``window_s``), all in one batch."""
     from envs.task import WalkerSettings
     from envs.walker import load_gait_map
+    from metarobo.options import Checks, SaveAt, Solver
     from metarobo.paths import with_actuation
     from metarobo.simulate import simulate
     from metarobo.walker import floor_scene, forward_velocity
@@ -107,8 +108,8 @@ def full_model_velocity(pairs: list[tuple[float, float]], t_end_s: float = 1.0, 
     fs = floor_scene(scene, gmap.meta["floor"])
     f = torch.tensor([p[0] for p in pairs], dtype=torch.float32)
     a = torch.tensor([p[1] for p in pairs], dtype=torch.float32)
-    traj = simulate(with_actuation(fs, f, a), t_end_s, n_out=round(t_end_s * 1000) + 1, cfl=1.0, dtype=torch.float32,
-                    max_energy_error=None, energy=False)
+    traj = simulate(with_actuation(fs, f, a), t_end_s, saveat=SaveAt(n_out=round(t_end_s * 1000) + 1), solver=Solver(cfl=1.0),
+                    checks=Checks(energy=False, max_energy_error=None), dtype=torch.float32)
     v = forward_velocity(fs, traj, f.double(), torch.clamp(torch.round(window_s * f.double()), min=1), forward=settings.forward)
     return {"frequency_hz": f.tolist(), "amplitude_mm": a.tolist(), "velocity_full_mm_s": v.tolist(), "wall_s": traj.diagnostics["wall_s"]}
 

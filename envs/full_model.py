@@ -26,6 +26,7 @@ from metarobo.config import SIMULATION_DEFAULTS
 from metarobo.errors import ConfigError
 from metarobo.integrate import DIVERGENCE_BOUND, integrate
 from metarobo.native import verlet as native
+from metarobo.options import Solver
 from metarobo.scene import Scene
 from metarobo.signals import StageStroke
 from metarobo.system import System
@@ -94,7 +95,7 @@ class FullWalkerBatch(WalkerTask):
         system = System(sc, dtype=dtype)
         z0 = torch.zeros(1, system.dofs.n_z, dtype=dtype)
         t_out = torch.tensor([0.0, SETTLE_S], dtype=dtype)
-        res = integrate(system, z0, torch.zeros_like(z0), t_out, dt=self.dt, powers=False)
+        res = integrate(system, z0, torch.zeros_like(z0), t_out, Solver(dt=self.dt), powers=False)
         return res.z[-1], res.p[-1]
 
     def _body(self, z: torch.Tensor, p: torch.Tensor):
@@ -112,7 +113,7 @@ class FullWalkerBatch(WalkerTask):
             if native.applies(system, "verlet", False):
                 zs, ps, _, _ = native.run(system, self.z, self.p, self.t_out, [self.n_sub], self.hs, DIVERGENCE_BOUND)
             else:  # no native library: the torch path (slow; raises on a non-finite state)
-                res = integrate(system, self.z, self.p, self.t_out, dt=float(self.hs[0]), powers=False)
+                res = integrate(system, self.z, self.p, self.t_out, Solver(dt=float(self.hs[0])), powers=False)
                 zs, ps = res.z, res.p
         return zs[-1], ps[-1]
 

@@ -35,9 +35,10 @@ from metarobo.actuation import Clamp, PrescribedMotion
 from metarobo.effects import GroundDamping, Hinges
 from metarobo.errors import ConfigError
 from metarobo.geometry import mass_properties, rotating_squares
+from metarobo.options import DEFAULT_CFL, Checks, SaveAt, Solver
 from metarobo.scene import Scene
 from metarobo.signals import Sampled
-from metarobo.simulate import DEFAULT_CFL, simulate
+from metarobo.simulate import simulate
 from metarobo.system import System
 
 __all__ = [
@@ -349,7 +350,7 @@ def fit_dynamic(
     def residuals(logs: torch.Tensor) -> torch.Tensor:
         """Offset-free residuals (B, n_t, m, 2) mm for log-parameters (B, p)."""
         sc = with_parameters(scene, {n: torch.exp(logs[:, j : j + 1]) for j, n in enumerate(names)})
-        traj = simulate(sc, t_end, t_out=t_out, cfl=cfl, energy=False, max_energy_error=None)
+        traj = simulate(sc, t_end, saveat=SaveAt(t_out=t_out), solver=Solver(cfl=cfl), checks=Checks(energy=False, max_energy_error=None))
         return _offset_free(marker_positions(traj, sc, blocks) - target, mask)
 
     x0 = np.log([initial[n] for n in names])
@@ -594,7 +595,8 @@ def run_dynamic(cfg: dict, out: Path) -> dict:
         cfl=float(fit_cfg.get("cfl", DEFAULT_CFL)), max_evals=int(fit_cfg.get("max_evals", 40)),
     )
     fitted = with_parameters(scene, fit.values)
-    traj = simulate(fitted, float(t_s[-1]), t_out=torch.as_tensor(t_s), cfl=fit.info["cfl"], energy=False, max_energy_error=None)
+    traj = simulate(fitted, float(t_s[-1]), saveat=SaveAt(t_out=torch.as_tensor(t_s)), solver=Solver(cfl=fit.info["cfl"]),
+                    checks=Checks(energy=False, max_energy_error=None))
     model = marker_positions(traj, fitted, blocks)[0].numpy()
     np.savez(out / "fit.npz", t_s=t_s, data_xy_mm=xy, model_xy_mm=model, blocks=np.array(blocks))
     plot_dynamic(out / "fit.png", t_s, xy, model, [f"m{k} (block {b})" for k, b in enumerate(blocks)], _title(fit))
@@ -613,7 +615,7 @@ def synthetic_tracks(scene: Scene, blocks: list[int], out: Path, syn: dict) -> t
 
     t_end, fps = float(syn.get("t_end_s", 0.08)), float(syn.get("fps", 1000.0))
     n = round(t_end * fps) + 1
-    traj = simulate(scene, (n - 1) / fps, n_out=n, cfl=float(syn.get("cfl", DEFAULT_CFL)))
+    traj = simulate(scene, (n - 1) / fps, saveat=SaveAt(n_out=n), solver=Solver(cfl=float(syn.get("cfl", DEFAULT_CFL))))
     video = out / "synthetic.avi"
     camera, _ = render_trajectory(
         video, traj, scene, blocks, mm_per_px=float(syn.get("mm_per_px", 0.1)), fps=fps,

@@ -48,7 +48,7 @@ import torch
 import yaml
 
 from metarobo.errors import ConfigError
-from metarobo.overlap import MAX_OVERLAP_MM
+from metarobo.options import Checks, Gradient, SaveAt, Solver
 
 __all__ = [
     "ANY_KEYS", "DEFAULT_DESIGN_TYPE", "DESIGN_DEFAULTS", "DTYPES", "GRID_DEFAULTS", "KINDS", "SIMULATION_DEFAULTS", "VELOCITY_DEFAULTS",
@@ -549,19 +549,19 @@ class SimulationSection:
 
     t_end_s: float | None = None
     n_periods: float = 5
-    n_out: int = 250
-    solver: str = "verlet"
-    dt_s: float | None = None
-    cfl: float = 0.5
-    rtol: float = 1e-7
-    atol: float = 1e-9
+    n_out: int = SaveAt.n_out
+    solver: str = Solver.name
+    dt_s: float | None = Solver.dt
+    cfl: float = Solver.cfl
+    rtol: float = Solver.rtol
+    atol: float = Solver.atol
     adjoint: bool = False
     dtype: str = "float64"
     device: str = "cpu"
     checkpoint: bool = False
     compile: bool = False
     backend: str = "auto"
-    max_overlap_mm: float | None = MAX_OVERLAP_MM
+    max_overlap_mm: float | None = Checks.max_overlap_mm
 
     @property
     def torch_dtype(self) -> torch.dtype:
@@ -575,13 +575,24 @@ class SimulationSection:
             raise ConfigError("simulation: give t_end_s (the scene has no periodic drive to count n_periods)")
         return float(self.n_periods) * float(torch.as_tensor(drive_period, dtype=torch.float64).max())
 
-    def simulate_kwargs(self, scene: Any) -> dict:
+    def gradient(self) -> Gradient:
+        """The gradient mode of ``adjoint`` and ``checkpoint`` (:class:`~metarobo.options.Gradient`)."""
+        return Gradient("adjoint" if self.adjoint else "checkpoint" if self.checkpoint else "discrete")
+
+    def simulate_args(self, scene: Any) -> dict[str, Any]:
         """Keyword arguments of :func:`metarobo.simulate.simulate` for ``scene`` (a
-        :class:`~metarobo.scene.Scene`: its drive period sets the horizon from ``n_periods``)."""
+        :class:`~metarobo.scene.Scene`: its drive period sets the horizon from ``n_periods``):
+        ``t_end`` (s), the option objects ``saveat``, ``solver``, ``gradient`` and ``checks``
+        (:mod:`metarobo.options`), ``dtype``, ``device``, ``compile`` and ``backend``. A value the
+        option objects refuse is one ConfigError line."""
+        try:
+            solver = Solver(self.solver, dt=self.dt_s, cfl=float(self.cfl), rtol=float(self.rtol), atol=float(self.atol))
+            saveat, checks = SaveAt(n_out=int(self.n_out)), Checks(max_overlap_mm=self.max_overlap_mm)
+        except ValueError as exc:
+            raise ConfigError(f"simulation: {exc}") from None
         return {
-            "t_end": self.t_end(scene.drive_period), "n_out": int(self.n_out), "solver": self.solver, "dt": self.dt_s, "cfl": float(self.cfl),
-            "rtol": float(self.rtol), "atol": float(self.atol), "adjoint": bool(self.adjoint), "dtype": self.torch_dtype, "device": self.device,
-            "checkpoint": bool(self.checkpoint), "compile": bool(self.compile), "backend": self.backend, "max_overlap_mm": self.max_overlap_mm,
+            "t_end": self.t_end(scene.drive_period), "saveat": saveat, "solver": solver, "gradient": self.gradient(), "checks": checks,
+            "dtype": self.torch_dtype, "device": self.device, "compile": bool(self.compile), "backend": self.backend,
         }
 
 

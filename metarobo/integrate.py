@@ -1,18 +1,16 @@
 """Time integrators behind one interface.
 
 State: integrated coordinates z (B, n_z), canonical momenta p = m_z(t) zdot, and two energy
-accumulators (dissipated energy D and actuator work W, mJ). Solvers:
+accumulators (dissipated energy D and actuator work W, mJ). The solvers come from the registry
+:data:`metarobo.solvers.SOLVERS`: the symplectic fixed-step schemes (``verlet``, ``euler``) run
+their registered steps here (or, for Verlet, as one native operator), every other one is a
+torchdiffeq method, adaptive or fixed step, with ``odeint`` or the continuous adjoint
+``odeint_adjoint``.
 
-* ``verlet``: velocity Verlet (kick-drift-kick), one force evaluation per step, symplectic for the
-  conservative part; velocity-dependent forces see the predicted end-of-step velocity, so the
-  scheme stays second order with damping. Stable for dt * omega_max < 2.
-* ``euler``: semi-implicit (symplectic) Euler, one force evaluation per step, first order.
-* any torchdiffeq method (``dopri5``, ``dopri8``, ``bosh3``, ``rk4``, ``euler_explicit`` = torchdiffeq's
-  ``euler``, ...), adaptive or fixed step, with ``odeint`` or the continuous adjoint ``odeint_adjoint``.
-
-Gradients: ``verlet``/``euler`` by autograd through the steps (exact gradients of the discrete
-solution; optional checkpointing per run of at most 16 steps bounds memory); torchdiffeq methods by autograd
-(exact for the discrete solver) or the continuous adjoint (exact as tolerances go to zero).
+Gradients (:class:`metarobo.options.Gradient`): ``verlet``/``euler`` by autograd through the steps
+(exact gradients of the discrete solution; optional checkpointing per run of at most 16 steps bounds
+memory) or Verlet's native discrete adjoint; torchdiffeq methods by autograd (exact for the discrete
+solver) or the continuous adjoint (exact as tolerances go to zero).
 """
 
 from __future__ import annotations
@@ -27,15 +25,10 @@ from torch.utils.checkpoint import checkpoint as torch_checkpoint
 
 from metarobo.errors import BackendError, SimulationError, overflow_error
 from metarobo.native import verlet as native_verlet
+from metarobo.options import Gradient, Solver
+from metarobo.solvers import SolverSpec
 
-__all__ = ["SYMPLECTIC", "IntegrationResult", "integrate", "is_symplectic"]
-
-SYMPLECTIC = ("verlet", "euler")
-TORCHDIFFEQ_ALIASES = {"euler_explicit": "euler"}
-
-
-def is_symplectic(solver: str) -> bool:
-    return solver in SYMPLECTIC
+__all__ = ["IntegrationResult", "integrate"]
 
 
 @dataclass
@@ -106,43 +99,12 @@ def chunk_plan(min_steps: int) -> tuple[int, int]:
     return n_chunks, (per if per == 1 else CHUNK_QUANTUM * -(-per // CHUNK_QUANTUM))
 
 
-def _steps(system, solver: str, m_const, z, p, D, W, f, pw, t0, h, n_steps: int, powers: bool):
-    """``n_steps`` fixed steps of size ``h`` from ``t0`` (0-d tensors, s); returns the new
-    (z, p, D, W) and, for Verlet, the force and powers at the end state. Every tensor it reads comes
-    through its arguments (the system included), so one ``torch.compile`` trace serves all systems
-    of the same shapes, and the eager path runs exactly the same code."""
-    predict = system.velocity_dependent
-    struts = bool(system.dofs.struts)
-    for j in range(n_steps):
-        t = t0 + j * h
-        if solver == "euler":
-            _, pdot, m, pw = system._rhs(t, z, p, powers)
-            p = p + h * pdot
-            z = z + h * p / m
-            if powers:
-                D = D + h * pw[0]
-                W = W + h * pw[1]
-            continue
-        p_half = p + 0.5 * h * f
-        m_mid = system.dofs.mass_z(system.dofs.signal_values(t + 0.5 * h, z.shape[0])) if struts else m_const
-        z = z + h * p_half / m_mid
-        # velocity-dependent forces (damping, friction) see the predicted end-of-step momentum
-        # p_half + h/2 f (error O(h^2)), which keeps the scheme second order
-        p_pred = p_half + 0.5 * h * f if predict else p_half
-        _, f_new, _, pw_new = system._rhs(t + h, z, p_pred, powers)
-        p = p_half + 0.5 * h * f_new
-        if powers:
-            D = D + 0.5 * h * (pw[0] + pw_new[0])
-            W = W + 0.5 * h * (pw[1] + pw_new[1])
-        f, pw = f_new, pw_new
-    return z, p, D, W, f, pw
+_compiled_steps: dict[tuple[str, bool, bool], object] = {}
 
 
-_compiled_steps: dict[tuple[bool, bool], object] = {}
-
-
-def compiled_steps(device_type: str = "cpu", powers: bool = False):
-    """:func:`_steps` under ``torch.compile`` (built on first use; one graph per batch size, dtype,
+def compiled_steps(spec: SolverSpec, device_type: str = "cpu", powers: bool = False):
+    """The steps of the symplectic solver ``spec`` (:attr:`~metarobo.solvers.SolverSpec.steps`) under
+    ``torch.compile`` (built on first use; one graph per batch size, dtype,
     grad mode and number of steps; the first call of each pays the compile). On the CPU the graph
     wrapper is generated as C++ (inductor's ``cpp_wrapper``): the Python wrapper's ~200 buffer
     allocations per call cost more than the kernel itself (bench scene, one thread: forward
@@ -154,13 +116,13 @@ def compiled_steps(device_type: str = "cpu", powers: bool = False):
     (torch 2.13), so those keep the default allocation. Other devices keep the defaults (not
     measured here: no GPU)."""
     cpu = device_type == "cpu"
-    key = (cpu, powers and cpu)
+    key = (spec.name, cpu, powers and cpu)
     if key not in _compiled_steps:
         import torch._dynamo
 
         torch._dynamo.config.cache_size_limit = max(torch._dynamo.config.cache_size_limit, 64)
         options = {"cpp_wrapper": True, "memory_planning": not powers} if cpu else None
-        _compiled_steps[key] = torch.compile(_steps, dynamic=False, options=options)
+        _compiled_steps[key] = torch.compile(spec.steps, dynamic=False, options=options)
     return _compiled_steps[key]
 
 
@@ -188,11 +150,11 @@ def _schedule(t_host: list[float], t_out: torch.Tensor, dt_target: float) -> tup
     return plans, (t_out[1:] - t_out[:-1]) / m_all
 
 
-def _fixed_step(system, z0, p0, t_out, dt_target, solver, powers, checkpoint, compile=False):
+def _fixed_step(system, z0, p0, t_out, dt_target, spec: SolverSpec, powers, checkpoint, compile=False):
     """Symplectic fixed-step loop; dt divides each output interval evenly (within 1e-9), in
     :func:`chunk_plan`'s chunks."""
     with _gc_paused():
-        return _fixed_step_loop(system, z0, p0, t_out, dt_target, solver, powers, checkpoint, compile)
+        return _fixed_step_loop(system, z0, p0, t_out, dt_target, spec, powers, checkpoint, compile)
 
 
 def _native_verlet(system, z0, p0, t_out, dt_target, powers):
@@ -209,8 +171,8 @@ def _native_verlet(system, z0, p0, t_out, dt_target, powers):
     return IntegrationResult(zs, ps, D, W, n_steps, n_steps + 1, extra={"dt_taken_s": float(hs.detach().max()), "backend": "native"})
 
 
-def _fixed_step_loop(system, z0, p0, t_out, dt_target, solver, powers, checkpoint, compile):
-    step_fn = compiled_steps(z0.device.type, powers) if compile else _steps
+def _fixed_step_loop(system, z0, p0, t_out, dt_target, spec: SolverSpec, powers, checkpoint, compile):
+    step_fn = compiled_steps(spec, z0.device.type, powers) if compile else spec.steps
     B = z0.shape[0]
     z, p = z0, p0
     D, W = z0.new_zeros(B), z0.new_zeros(B)
@@ -220,7 +182,7 @@ def _fixed_step_loop(system, z0, p0, t_out, dt_target, solver, powers, checkpoin
     m_const = None if system.dofs.struts else system.dofs.mass_z(None)  # masses only vary with struts
     f = pw = None
     checked = 0
-    if solver == "verlet":
+    if spec.start_force:
         _, f, _, pw = system.rhs(t_out[0], z, p, powers)
         evals += 1
     # the plan, step sizes and chunk start times of every interval, made in a few tensor ops
@@ -232,7 +194,7 @@ def _fixed_step_loop(system, z0, p0, t_out, dt_target, solver, powers, checkpoin
     for k, (n_chunks, size) in enumerate(plans):
         h = hs_list[k]
         for c in range(n_chunks):
-            args = (system, solver, m_const, z, p, D, W, f, pw, starts_list[k][c], h, size, powers)
+            args = (system, m_const, z, p, D, W, f, pw, starts_list[k][c], h, size, powers)
             if checkpoint and torch.is_grad_enabled():
                 z, p, D, W, f, pw = torch_checkpoint(step_fn, *args, use_reentrant=False)
             else:
@@ -303,18 +265,19 @@ class _AdjointSolve(torch.autograd.Function):
         return (None, None, *grads)
 
 
-def _torchdiffeq(system, z0, p0, t_out, solver, dt, rtol, atol, adjoint, powers, options):
+def _torchdiffeq(system, z0, p0, t_out, solver: Solver, adjoint: bool, powers):
     import torchdiffeq
 
-    method = TORCHDIFFEQ_ALIASES.get(solver, solver)
+    spec = solver.spec
+    method = spec.method
     nz = z0.shape[1]
     func = _ODEFunc(system, nz, powers)
     parts = [z0, p0] + ([z0.new_zeros(z0.shape[0], 2)] if powers else [])
     y0 = torch.cat(parts, dim=-1)
-    opts = dict(options or {})
-    if dt is not None and method in ("rk4", "euler", "midpoint", "explicit_adams", "implicit_adams", "heun3", "rk3"):
-        opts.setdefault("step_size", dt)
-    kwargs = dict(rtol=rtol, atol=atol, method=method, options=opts)
+    opts = dict(solver.options or {})
+    if solver.dt is not None and spec.fixed_step:
+        opts.setdefault("step_size", solver.dt)
+    kwargs = dict(rtol=solver.rtol, atol=solver.atol, method=method, options=opts)
     if adjoint:
         # the backward solve's step control watches the state adjoints only, not the parameter
         # integrals (torchdiffeq's seminorm; Kidger et al. 2021): the same gradients in fewer steps
@@ -336,19 +299,21 @@ def _torchdiffeq(system, z0, p0, t_out, solver, dt, rtol, atol, adjoint, powers,
 BACKENDS = ("auto", "native", "torch")
 
 
-def native_unsupported(system, solver: str, powers: bool, needs_grad: bool, checkpoint: bool = False, adjoint: bool = False) -> str | None:
+def native_unsupported(system, solver: str, powers: bool, needs_grad: bool, gradient: Gradient = Gradient()) -> str | None:
     """Why the native backend does not run this system and run, naming the effect or option (None:
     it does)."""
-    if adjoint:
-        return "adjoint=True (the continuous adjoint of a torchdiffeq method)"
-    if checkpoint:
-        return "checkpoint=True (asks for autograd through the torch steps)"
+    if gradient.adjoint:
+        return "Gradient('adjoint') (the continuous adjoint of a torchdiffeq method)"
+    if gradient.checkpoint:
+        return "Gradient('checkpoint') (asks for autograd through the torch steps)"
     return native_verlet.unsupported(system, solver, powers, needs_grad)
 
 
-def integrate(system, z0, p0, t_out, solver="verlet", dt=None, rtol=1e-7, atol=1e-9, adjoint=False, powers=True, checkpoint=False, options=None, compile=False,
+def integrate(system, z0, p0, t_out, solver: Solver = Solver(), gradient: Gradient = Gradient(), powers=True, compile=False,
               backend="auto") -> IntegrationResult:
-    """Integrate from (z0, p0) at t_out[0] and return the states at every time in ``t_out`` (s).
+    """Integrate from (z0, p0) at t_out[0] and return the states at every time in ``t_out`` (s) with
+    ``solver`` (its ``dt`` s set for the symplectic ones: :func:`metarobo.simulate.simulate` sets it
+    from ``cfl``) and ``gradient``'s mode.
     ``compile``: run the fixed-step solvers' steps through ``torch.compile`` (:func:`compiled_steps`).
     ``backend``: ``"native"`` runs Verlet as one native operator with its discrete adjoint
     (:mod:`metarobo.native.verlet`) and raises :class:`~metarobo.errors.BackendError` naming what it
@@ -361,24 +326,24 @@ def integrate(system, z0, p0, t_out, solver="verlet", dt=None, rtol=1e-7, atol=1
         raise ValueError("t_out must be a 1-D tensor of at least two output times")
     if not bool((torch.diff(t_out) > 0).all()):
         raise ValueError("output times must be strictly increasing")
-    symplectic = is_symplectic(solver)
-    if symplectic:
-        if adjoint:
-            raise ValueError(f"solver {solver!r} differentiates by autograd through the steps; adjoint=True needs a torchdiffeq method")
+    spec, dt = solver.spec, solver.dt
+    if spec.symplectic:
+        if gradient.adjoint:
+            raise ValueError(f"solver {spec.name!r} differentiates by autograd through the steps; Gradient('adjoint') needs a torchdiffeq method")
         if dt is None:
-            raise ValueError(f"solver {solver!r} needs a step dt")
+            raise ValueError(f"solver {spec.name!r} needs a step dt")
     reason = None
     if backend != "torch":
         needs_grad = torch.is_grad_enabled() and (z0.requires_grad or p0.requires_grad or t_out.requires_grad or bool(system.grad_slots()))
-        reason = native_unsupported(system, solver, powers, needs_grad, checkpoint, adjoint)
+        reason = native_unsupported(system, spec.name, powers, needs_grad, gradient)
         if reason is None:
             return _native_verlet(system, z0, p0, t_out, float(dt), powers)
         if backend == "native":
             raise BackendError(f"backend='native' cannot run this simulation: {reason}; use backend='auto' or 'torch'")
-    if symplectic:
-        res = _fixed_step(system, z0, p0, t_out, float(dt), solver, powers, checkpoint, compile)
+    if spec.symplectic:
+        res = _fixed_step(system, z0, p0, t_out, float(dt), spec, powers, gradient.checkpoint, compile)
     else:
-        res = _torchdiffeq(system, z0, p0, t_out, solver, dt, rtol, atol, adjoint, powers, options)
+        res = _torchdiffeq(system, z0, p0, t_out, solver, gradient.adjoint, powers)
     res.extra["backend"] = "torch"
     if reason is not None:
         res.extra["backend_fallback"] = reason

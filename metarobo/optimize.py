@@ -16,6 +16,7 @@ normalised by its limit). See docs/optimization.md.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import time
@@ -39,6 +40,7 @@ from metarobo.geometry import (
     convex_separation,
 )
 from metarobo.hardware.limits import XLA_5_55_1250
+from metarobo.options import Checks, Gradient, Solver
 from metarobo.paths import (
     COSTS,
     PhaseSamples,
@@ -116,9 +118,12 @@ class SimSettings:
         if self.dtype not in DTYPES:
             raise ConfigError(f"simulation.dtype must be one of {sorted(DTYPES)}, got {self.dtype!r}")
 
-    def kwargs(self, dt: float | None) -> dict:
-        return {"solver": self.solver, "dt": dt, "cfl": self.cfl, "dtype": DTYPES[self.dtype], "energy": False, "checkpoint": self.checkpoint,
-                "compile": self.compile, "max_overlap_mm": self.max_overlap_mm}
+    def kwargs(self, dt: float | None, **checks: Any) -> dict:
+        """:func:`~metarobo.simulate.simulate`'s keywords (but the output times) at step ``dt`` (s; None: from
+        ``cfl``), without the energy books; ``checks`` overrides :class:`~metarobo.options.Checks` fields."""
+        return {"solver": Solver(self.solver, dt=dt, cfl=self.cfl), "gradient": Gradient("checkpoint" if self.checkpoint else "discrete"),
+                "checks": dataclasses.replace(Checks(energy=False, max_overlap_mm=self.max_overlap_mm), **checks), "dtype": DTYPES[self.dtype],
+                "compile": self.compile}
 
 
 @dataclass(frozen=True)
@@ -439,7 +444,7 @@ class PathProblem:
         """One verification simulation of ``periods`` periods at step ``dt`` (s); see :meth:`verify`."""
         scored = self.sim.n_periods
         try:
-            ph = simulate_phases(scene, f, a, self.conditions[0].target.n_points, periods, **{**self.sim.kwargs(dt), "max_overlap_mm": None})
+            ph = simulate_phases(scene, f, a, self.conditions[0].target.n_points, periods, **self.sim.kwargs(dt, max_overlap_mm=None))
         except SimulationError as exc:
             return {f"cost{key}_mm": None, f"failed{key}": str(exc)}
         samples = ph.samples.to(torch.float64)  # (C, periods, n, 2)

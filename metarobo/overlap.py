@@ -144,8 +144,6 @@ def check_overlap(diag: dict, max_overlap_mm: float, scene) -> None:
     """Raise :class:`SimulationError` when ``diag`` (of :func:`overlap_diagnostics`) reports blocks
     of ``scene`` penetrating deeper than ``max_overlap_mm`` (mm), naming time, blocks, depth and the
     likely cause."""
-    if not max_overlap_mm >= 0:
-        raise ValueError(f"max_overlap_mm must be >= 0 (mm) or None, got {max_overlap_mm}")
     depth = diag["max_block_overlap_mm"]
     if not depth > max_overlap_mm:
         return
@@ -163,5 +161,5 @@ def check_overlap(diag: dict, max_overlap_mm: float, scene) -> None:
     raise SimulationError(
         f"blocks overlap: at t = {diag['block_overlap_time_s']:.4g} s, blocks {a} and {b}{where} are {depth:.3g} mm inside each other"
         f" ({gap:.3g} mm apart at rest; tolerance {max_overlap_mm:g} mm). The simulation has no block-to-block contact; {cause}"
-        " (simulate(max_overlap_mm=None) or, for `metarobo simulate`, simulation.max_overlap_mm: null only reports it)"
+        " (simulate(checks=Checks(max_overlap_mm=None)) or, for `metarobo simulate`, simulation.max_overlap_mm: null only reports it)"
     )

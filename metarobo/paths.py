@@ -25,6 +25,7 @@ import numpy as np
 import torch
 
 from metarobo.errors import ConfigError
+from metarobo.options import SaveAt
 from metarobo.scene import Scene
 from metarobo.simulate import Trajectory, simulate
 
@@ -266,7 +267,8 @@ def simulate_phases(
     so do the output times, and with them the fixed steps that split each output interval: the
     gradient is that of the discrete solution at its own sample times. A sample time equal to
     another element's (the union holds it once, from the first) adds ``p_dot`` times the difference
-    of the two times' derivatives.
+    of the two times' derivatives. ``simulate_kwargs``: :func:`simulate`'s keywords but the output
+    times (``solver``, ``gradient``, ``checks``, ``dtype``, ``compile``, ...).
     """
     if scene.endeffector is None:
         raise ConfigError("the scene has no endeffector: set 'endeffector' in the config")
@@ -281,8 +283,8 @@ def simulate_phases(
     t_out = torch.as_tensor(union)
     if times.requires_grad:  # differentiable output times: each taken from its first sample time
         t_out = torch.cat([times.new_zeros(1), times.reshape(-1)])[torch.as_tensor(first)].to(torch.float64)
-    traj = simulate(with_actuation(scene, f if f.numel() > 1 else f[0], a if a.numel() > 1 else a[0]), float(union[-1]), t_out=t_out,
-                    overlap_frames=own, **simulate_kwargs)
+    traj = simulate(with_actuation(scene, f if f.numel() > 1 else f[0], a if a.numel() > 1 else a[0]), float(union[-1]),
+                    saveat=SaveAt(t_out=t_out, overlap_frames=own), **simulate_kwargs)
     B = traj.q.shape[0]
     idx = own.expand(B, -1)
     ee = scene.endeffector

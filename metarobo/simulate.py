@@ -1,7 +1,9 @@
-"""``simulate(scene, t_end, ...)``: the one entry point from a scene to a trajectory with diagnostics."""
+"""``simulate(scene, t_end, saveat=..., solver=..., gradient=..., checks=...)``: the one entry point from a
+scene to a trajectory with diagnostics; the option objects are :mod:`metarobo.options`'s."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass, field
@@ -9,20 +11,13 @@ from dataclasses import dataclass, field
 import torch
 
 from metarobo.errors import SimulationError, overflow_error
-from metarobo.integrate import integrate, is_symplectic
-from metarobo.overlap import MAX_OVERLAP_MM, check_overlap, overlap_diagnostics
+from metarobo.integrate import integrate
+from metarobo.options import DEFAULT_CFL, DEFAULT_SOLVER, Checks, Gradient, SaveAt, Solver
+from metarobo.overlap import check_overlap, overlap_diagnostics
 from metarobo.scene import Scene
 from metarobo.system import System
 
 __all__ = ["DEFAULT_CFL", "DEFAULT_SOLVER", "MAX_STEPS", "Trajectory", "backend_summary", "simulate", "stable_step"]
-
-DEFAULT_SOLVER = "verlet"
-#: default dt * omega_max for the fixed-step schemes (linear stability limit: 2). 0.5 keeps a wide
-#: margin for the stiffening of contact at large rotations and for fast initial velocities (the hard
-#: cases in tests/test_stability.py and test_invariants.py break between 1.0 and 1.25); scenes
-#: whose energy balance has been checked run faster at larger values, e.g. the 13 x 7 benchmark at
-#: 1.9 (endeffector error 3.3e-4 mm against a tight dopri8 reference; ``metarobo bench accuracy``)
-DEFAULT_CFL = 0.5
 #: fixed steps beyond which a run is refused: a dt or cfl that small is a typo (1e9 steps of the
 #: 13 x 7 benchmark take hours; the step count of a far smaller one overflows)
 MAX_STEPS = 10**9
@@ -34,7 +29,7 @@ class Trajectory:
 
     t: (n_t,) s. q, qdot: (B, n_t, n_blocks, 3) as u_x mm, u_y mm, theta rad (and rates).
     energies: kinetic, stored, dissipated, work (B, n_t) in mJ (N mm); empty when simulated with
-    ``energy=False``.
+    ``Checks(energy=False)``.
     diagnostics: solver, dt_s (the step asked for, or the stability-limited one), dt_taken_s
     (fixed-step solvers: the largest step taken, after each output interval is split into
     :func:`~metarobo.integrate.chunk_plan`'s equal steps), omega_max_rad_s, backend (``"native"`` or
@@ -72,83 +67,65 @@ def stable_step(system: System, cfl: float = DEFAULT_CFL) -> tuple[float, float]
 def simulate(
     scene: Scene,
     t_end: float,
-    n_out: int = 250,
-    solver: str = DEFAULT_SOLVER,
-    dt: float | None = None,
-    cfl: float = DEFAULT_CFL,
-    rtol: float = 1e-7,
-    atol: float = 1e-9,
-    adjoint: bool = False,
-    t_out: torch.Tensor | None = None,
+    *,
+    saveat: SaveAt = SaveAt(),
+    solver: Solver = Solver(),
+    gradient: Gradient = Gradient(),
+    checks: Checks = Checks(),
     dtype: torch.dtype = torch.float64,
     device: torch.device | str = "cpu",
-    energy: bool = True,
-    checkpoint: bool = False,
-    allow_unstable: bool = False,
-    options: dict | None = None,
     q0: torch.Tensor | None = None,
     qdot0: torch.Tensor | None = None,
-    max_energy_error: float | None = 0.05,
-    max_overlap_mm: float | None = MAX_OVERLAP_MM,
-    overlap_frames: torch.Tensor | None = None,
     compile: bool = False,
     backend: str = "auto",
 ) -> Trajectory:
     """Simulate ``scene`` from rest for ``t_end`` seconds.
 
     Args:
-        t_end: duration (s); outputs at ``n_out`` equally spaced times from 0 (or at ``t_out``).
-        solver: ``verlet`` (default), ``euler`` or a torchdiffeq method (``dopri5``, ``rk4``, ...).
-        dt: fixed step (s); default ``cfl / omega_max`` for fixed-step solvers. A step with
-            dt * omega_max >= 2 is refused (unstable) unless ``allow_unstable``.
-        rtol, atol: tolerances of adaptive torchdiffeq methods.
-        adjoint: continuous adjoint gradients (torchdiffeq methods only).
-        energy: integrate dissipated energy and actuator work and record all energies for the
-            energy balance diagnostic (False: faster, ``Trajectory.energies`` is empty).
-        checkpoint: recompute each run of at most 16 steps in the backward pass of autograd through
-            the fixed steps, trading time for memory on long or batched gradient runs (asks for
-            the torch backend).
+        t_end: duration (s); outputs at ``saveat``'s times (default 250 equally spaced from 0).
+        saveat: output times and the frames each batch element's overlap is measured at
+            (:class:`~metarobo.options.SaveAt`).
+        solver: integrator, step (s) or cfl, tolerances (:class:`~metarobo.options.Solver`; default
+            velocity Verlet at dt = 0.5 / omega_max).
+        gradient: how gradients are taken (:class:`~metarobo.options.Gradient`: the discrete
+            solution's by the native adjoint or autograd, checkpointed autograd, continuous adjoint).
+        checks: energy books and the physical checks the run must pass
+            (:class:`~metarobo.options.Checks`: energy balance, contact barrier, block overlap in mm).
         compile: run through ``torch.compile`` (fixed-step solvers: several steps per compiled
             graph; others: the force evaluation). Several times faster per step after a one-off
             compile per shape and grad mode (tens of seconds to minutes, cached on disk by torch);
             worth it for long runs, sweeps and optimisation loops.
         backend: ``"auto"`` (default) runs ``verlet`` as one native operator with its discrete
             adjoint (:mod:`metarobo.native.verlet`) where it covers the scene (CPU; effects with a
-            native implementation, each once; clamps, drives, struts; with ``energy`` only when no
-            gradient is recorded and there is no world): the same trajectory, energies and
+            native implementation, each once; clamps, drives, struts; with the energy books only when
+            no gradient is recorded and there is no world): the same trajectory, energies and
             gradients to rounding, no compilation, memory for the output states only; elsewhere the
             torch path, and ``diagnostics["backend_fallback"]`` says why. ``"native"`` raises
             :class:`~metarobo.errors.BackendError` naming the effect or option the native backend
             lacks instead of falling back; ``"torch"`` always runs the torch path (``compile``
             applies only there). ``diagnostics["backend"]`` says which ran.
-        max_energy_error: raise :class:`SimulationError` when the energy balance is off by more than
-            this fraction, or when blocks were pushed through the contact barrier (None: only report).
-        max_overlap_mm: raise :class:`SimulationError` when two blocks penetrate each other by more
-            than this depth (mm) at an output time (:mod:`metarobo.overlap`; only output frames are
-            checked); None: only report ``max_block_overlap_mm`` in the diagnostics.
-        overlap_frames: ``(B, k)`` indices of the output times at which each batch element's
-            overlap is measured (default all: a batch of several drive frequencies outputs the union
-            of all their sample times, of which each element needs only its own).
         q0, qdot0: optional initial full DOFs (n, 3) or (B, n, 3) (mm, rad and rates); only the
             free DOFs are taken (driven, clamped and strut-driven DOFs follow their constraints).
     """
     if not t_end > 0:
         raise ValueError(f"t_end must be positive, got {t_end}")
     start = time.perf_counter()
+    spec = solver.spec
     system = System(scene, dtype=dtype, device=device)
-    if compile and not is_symplectic(solver):
+    if compile and not spec.symplectic:
         system.compile()
     B = system.batch_size
-    if t_out is None:
-        t_out = torch.linspace(0.0, float(t_end), int(n_out), dtype=dtype, device=system.device)
+    if saveat.t_out is None:
+        t_out = torch.linspace(0.0, float(t_end), int(saveat.n_out), dtype=dtype, device=system.device)
     else:
-        t_out = torch.as_tensor(t_out, dtype=dtype, device=system.device)
+        t_out = torch.as_tensor(saveat.t_out, dtype=dtype, device=system.device)
     omega = None
-    if is_symplectic(solver) or dt is not None:
+    dt = solver.dt
+    if spec.symplectic or dt is not None:
         omega = system.omega_max()
         if dt is None:
-            dt = cfl / omega
-        elif dt * omega >= 2.0 and not allow_unstable:
+            dt = solver.cfl / omega
+        elif dt * omega >= 2.0 and not solver.allow_unstable:
             raise SimulationError(
                 f"step dt = {dt:.3g} s is beyond the stability limit: dt * omega_max = {dt * omega:.3g} >= 2"
                 f" (omega_max = {omega:.4g} rad/s); use dt <= {2 / omega:.3g} s or an adaptive solver"
@@ -169,8 +146,8 @@ def simulate(
     if qdot0 is not None:
         p0 = p0.clone()
         p0[:, :nf] = system.dofs.m_free * torch.as_tensor(qdot0, dtype=dtype, device=system.device).reshape(-1, system.n_blocks * 3)[:, free]
-    res = integrate(system, z0, p0, t_out, solver=solver, dt=dt, rtol=rtol, atol=atol, adjoint=adjoint, powers=energy, checkpoint=checkpoint,
-                    options=options, compile=compile, backend=backend)
+    energy = checks.energy
+    res = integrate(system, z0, p0, t_out, dataclasses.replace(solver, dt=dt), gradient, powers=energy, compile=compile, backend=backend)
     # full states (and energies) at every output time in one vectorised call over the times
     if energy:
         def at(t, z, p):
@@ -192,8 +169,8 @@ def simulate(
         }
     wall = time.perf_counter() - start
     diag = {
-        "solver": solver,
-        "adjoint": adjoint,
+        "solver": spec.name,
+        "adjoint": gradient.adjoint,
         "dtype": str(dtype).replace("torch.", ""),
         "batch_size": B,
         "dt_s": dt,
@@ -206,6 +183,7 @@ def simulate(
         "n_force_evals": res.n_force_evals,
         "wall_s": wall,
     }
+    max_energy_error = checks.max_energy_error
     diag.update(_energy_check(energies, system, max_energy_error))
     contact = next((t for t in system.terms if t.name == "contact"), None)
     if contact is not None:
@@ -215,14 +193,14 @@ def simulate(
         diag["max_contact_violation_deg"] = max(0.0, math.degrees(worst))
     if max_energy_error is not None:  # first: a crushed run fails here, before the costlier overlap measure
         _check_physical(diag, max_energy_error)
-    if overlap_frames is None:
+    if saveat.overlap_frames is None:
         diag.update(overlap_diagnostics(scene.design, q, t_out))
     else:
-        frames = overlap_frames.to(q.device).expand(q.shape[0], -1)
+        frames = saveat.overlap_frames.to(q.device).expand(q.shape[0], -1)
         own = torch.gather(q, 1, frames[..., None, None].expand(-1, -1, *q.shape[2:]))
         diag.update(overlap_diagnostics(scene.design, own, t_out.to(q.device)[frames]))
-    if max_overlap_mm is not None:
-        check_overlap(diag, max_overlap_mm, scene)
+    if checks.max_overlap_mm is not None:
+        check_overlap(diag, checks.max_overlap_mm, scene)
     return Trajectory(t=t_out, q=q, qdot=qd, energies=energies, diagnostics=diag, endeffector=scene.endeffector)
 
 
@@ -239,7 +217,7 @@ def _energy_check(energies: dict[str, torch.Tensor], system: System, max_energy_
     "not checked: ..." (no books, no limit, or a drive with velocity jumps, whose impulsive
     actuator work the books do not see)."""
     if not energies:
-        return {"energy_balance_checked": False, "energy_check": "not checked: simulated without energy books (energy=False)"}
+        return {"energy_balance_checked": False, "energy_check": "not checked: simulated without energy books (Checks(energy=False))"}
     err = energy_balance_error(energies)
     rough = sorted({type(sig).__name__ for sig in system.dofs.signals if not sig.smooth})
     if rough:

@@ -16,7 +16,7 @@ __all__ = ["start_line", "write_simulation_outputs"]
 
 
 def write_simulation_outputs(out: Path, traj, scene, opts: dict, animation: bool = True) -> dict:
-    """Write a simulation's files into ``out`` (``opts``: the :meth:`metarobo.config.SimulationSection.simulate_kwargs`
+    """Write a simulation's files into ``out`` (``opts``: the :meth:`metarobo.config.SimulationSection.simulate_args`
     it ran with); returns ``result.json``'s content."""
     from metarobo.render import animate, plot_simulation
 
@@ -53,13 +53,14 @@ def start_line(scene, opts: dict) -> str:
     """What the run is about to do: simulated time (s), solver and, for fixed steps, about how many
     steps (the native run is one call without progress reports; ``simulate`` reuses the cached
     omega_max computed here)."""
-    from metarobo.integrate import chunk_plan, is_symplectic
+    from metarobo.integrate import chunk_plan
     from metarobo.system import System
 
-    head = f"simulating {opts['t_end']:.4g} s with {opts['solver']}"
-    if opts["dt"] is None and not is_symplectic(opts["solver"]):
+    solver = opts["solver"]
+    head = f"simulating {opts['t_end']:.4g} s with {solver.name}"
+    if solver.dt is None and not solver.spec.symplectic:
         return f"{head} (adaptive steps) ..."
-    dt = opts["dt"] or opts["cfl"] / System(scene, dtype=opts["dtype"], device=opts["device"]).omega_max()
-    intervals = max(opts["n_out"] - 1, 1)
+    dt = solver.dt or solver.cfl / System(scene, dtype=opts["dtype"], device=opts["device"]).omega_max()
+    intervals = max(opts["saveat"].n_out - 1, 1)
     chunks, per_chunk = chunk_plan(math.ceil(opts["t_end"] / intervals / dt))  # each output interval in equal steps
     return f"{head}: about {intervals * chunks * per_chunk:,} steps of at most {dt:.3g} s ..."

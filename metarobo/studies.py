@@ -3,6 +3,7 @@ robustness (thesis Eq. 4). Each map, and each error factor's seeds, is one batch
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass
@@ -13,6 +14,7 @@ import torch
 from metarobo.effects.contact import void_angles, void_angles_ref
 from metarobo.errors import ConfigError
 from metarobo.geometry import Design, DesignError
+from metarobo.options import Checks
 from metarobo.overlap import MAX_OVERLAP_MM, block_overlap
 from metarobo.paths import COSTS, PhaseSamples, Target, periodicity, simulate_phases
 from metarobo.scene import Scene
@@ -81,8 +83,9 @@ def _simulate_costs(scene: Scene, target: Target, f, a, n_periods: int, cost: st
                     simulate_kwargs: dict) -> tuple[PhaseSamples, torch.Tensor, torch.Tensor]:
     """One batched simulation keeping the last two periods: phase samples, cost (B,) mm (NaN for
     :func:`failed_elements`) and periodicity (B,) (NaN likewise)."""
-    kwargs = {**simulate_kwargs, "max_energy_error": None, "max_overlap_mm": None}  # failures are judged per element below
-    max_overlap = simulate_kwargs.get("max_overlap_mm", MAX_OVERLAP_MM)
+    checks = simulate_kwargs.get("checks", Checks())
+    kwargs = {**simulate_kwargs, "checks": dataclasses.replace(checks, max_energy_error=None, max_overlap_mm=None)}  # failures are judged per element below
+    max_overlap = checks.max_overlap_mm
     with torch.no_grad():
         ph = simulate_phases(scene, f, a, target.n_points, n_periods, n_keep=2, **kwargs)
         last = ph.last.to(torch.float64)

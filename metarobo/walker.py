@@ -29,6 +29,7 @@ from metarobo.effects import Floor, FloorFriction, Gravity
 from metarobo.errors import ConfigError
 from metarobo.hardware.limits import XLA_5_55_1250, StageLimits
 from metarobo.optimize import PathProblem, problem_from_config
+from metarobo.options import Checks, SaveAt, Solver
 from metarobo.overlap import MAX_OVERLAP_MM
 from metarobo.paths import (
     PhaseSamples,
@@ -194,7 +195,8 @@ def check_stands(scene: Scene, floor: dict | None = None, t_settle_s: float = 0.
     :class:`ConfigError` if it falls (body tilt above ``max_tilt_deg`` or body drop above
     ``max_drop_mm``); return the settled tilt (deg) and drop (mm)."""
     fs = with_actuation(floor_scene(scene, floor), 10.0, 0.0)
-    traj = simulate(fs, t_settle_s, n_out=31, cfl=1.0, dtype=torch.float32, max_energy_error=None, energy=False)
+    traj = simulate(fs, t_settle_s, saveat=SaveAt(n_out=31), solver=Solver(cfl=1.0), checks=Checks(energy=False, max_energy_error=None),
+                    dtype=torch.float32)
     pos, tilt = body_state(fs, traj.q[0])
     worst_tilt = math.degrees(float(tilt.abs().max()))
     drop = float(-pos[:, 1].min())
@@ -275,8 +277,8 @@ def build_gait_map(
     amp = amplitude_min_mm + u_grid[None, :] * (a_lim[:, None] - amplitude_min_mm)
     F, A = np.broadcast_to(f_grid[:, None], amp.shape).reshape(-1), amp.reshape(-1)
     f_t = torch.tensor(F, dtype=torch.float32)
-    traj = simulate(with_actuation(fs, f_t, torch.tensor(A, dtype=torch.float32)), t_end_s, n_out=n_out, cfl=1.0,
-                    dtype=torch.float32, max_energy_error=None, energy=False)
+    traj = simulate(with_actuation(fs, f_t, torch.tensor(A, dtype=torch.float32)), t_end_s, saveat=SaveAt(n_out=n_out), solver=Solver(cfl=1.0),
+                    checks=Checks(energy=False, max_energy_error=None), dtype=torch.float32)
     with torch.no_grad():
         t = traj.t.double()
         pos, tilt = body_state(fs, traj.q.double())
@@ -334,8 +336,8 @@ def floor_study(scene: Scene, target: Target, frequency_hz: float, amplitude_mm:
     velocity over the last ``n_cycles`` periods on the floor (mm/s), and the deepest penetration
     of two blocks in each run (mm; beyond ``max_overlap_mm`` a run is refused, None only reports).
     Returns plain arrays/floats."""
-    kw: dict[str, Any] = {"solver": sim.solver, "dt": sim.dt_s, "cfl": sim.cfl, "dtype": sim.torch_dtype, "energy": False, "max_energy_error": None,
-                          "max_overlap_mm": max_overlap_mm}
+    kw: dict[str, Any] = {"solver": Solver(sim.solver, dt=sim.dt_s, cfl=sim.cfl), "dtype": sim.torch_dtype,
+                          "checks": Checks(energy=False, max_energy_error=None, max_overlap_mm=max_overlap_mm)}
     n = target.n_points
     out: dict = {"frequency_hz": frequency_hz, "amplitude_mm": amplitude_mm, "n_periods": n_periods}
     for name, sc in (("free", free_scene(scene)), ("floor", floor_scene(scene, floor))):

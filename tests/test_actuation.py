@@ -8,6 +8,7 @@ from conftest import GroundDamping, Hinges
 
 from metarobo.actuation import Clamp, PrescribedMotion, Strut
 from metarobo.geometry import rotating_squares
+from metarobo.options import SaveAt, Solver
 from metarobo.scene import Scene
 from metarobo.signals import RaisedCosine, Sampled, Sine, StageStroke, Triangle
 from metarobo.simulate import simulate
@@ -19,7 +20,7 @@ def test_strut_length_follows_signal(pinned):
     d = rotating_squares(3, 3)
     sig = Triangle(40.0, 1.0)
     sc = Scene(d, (Hinges(), GroundDamping()), struts=(Strut(1, 7, sig, pinned_midpoint=pinned, actuator_mass=2e-6),), endeffector=2)
-    tr = simulate(sc, 0.03, n_out=16)
+    tr = simulate(sc, 0.03, saveat=SaveAt(n_out=16))
     sys_ = System(sc)
     X = sys_.centroids[0]
     pa, pb = X[1] + tr.q[0, :, 1, :2], X[7] + tr.q[0, :, 7, :2]
@@ -34,7 +35,7 @@ def test_strut_length_follows_signal(pinned):
 def test_free_strut_conserves_momentum_without_damping():
     d = rotating_squares(3, 3)
     sc = Scene(d, (Hinges(),), struts=(Strut(1, 7, Sine(40.0, 0.5)),))
-    tr = simulate(sc, 0.02, n_out=6, solver="dopri5", rtol=1e-10, atol=1e-12)
+    tr = simulate(sc, 0.02, saveat=SaveAt(n_out=6), solver=Solver("dopri5", rtol=1e-10, atol=1e-12))
     sys_ = System(sc)
     m = sys_.mass_full[0, :, 0]
     lin = (m[:, None] * tr.qdot[0, :, :, :2]).sum(1)
@@ -44,7 +45,7 @@ def test_free_strut_conserves_momentum_without_damping():
 def test_diagonal_drive_direction():
     d = rotating_squares(3, 3)
     sc = Scene(d, (Hinges(),), clamps=(Clamp(4),), drives=(PrescribedMotion(8, RaisedCosine(20.0, 2.0), direction_deg=45),))
-    tr = simulate(sc, 0.02, n_out=5)
+    tr = simulate(sc, 0.02, saveat=SaveAt(n_out=5))
     s = RaisedCosine(20.0, 2.0)(tr.t) / math.sqrt(2)
     assert torch.allclose(tr.q[0, :, 8, 0], s) and torch.allclose(tr.q[0, :, 8, 1], s)
 

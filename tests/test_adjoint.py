@@ -14,6 +14,7 @@ from metarobo.errors import SimulationError
 from metarobo.native import build as fused
 from metarobo.native import layout
 from metarobo.native import verlet as adjoint
+from metarobo.options import Checks, Gradient, SaveAt, Solver
 from metarobo.scene import load_config, scene_from_config
 from metarobo.signals import RaisedCosine, Sampled
 from metarobo.simulate import simulate
@@ -44,10 +45,11 @@ def _leaves(batch=1, effects=None, amp=2.0, signal=None, seed=0, contact=None):
     return scene, leaves
 
 
-def _value_and_grads(scene_fn, leaves, native, t_end=T_END, t_out_fn=None, **kw):
+def _value_and_grads(scene_fn, leaves, native, t_end=T_END, t_out_fn=None, checks=Checks(energy=False), **kw):
     for x in leaves:
         x.grad = None
-    tr = simulate(scene_fn(), t_end, n_out=9, energy=False, backend="native" if native else "torch", t_out=None if t_out_fn is None else t_out_fn(), **kw)
+    tr = simulate(scene_fn(), t_end, saveat=SaveAt(n_out=9, t_out=None if t_out_fn is None else t_out_fn()), checks=checks,
+                  backend="native" if native else "torch", **kw)
     loss = (tr.endeffector_path() ** 2).sum() + tr.q[..., 2].square().sum()
     loss.backward()
     return tr, [None if x.grad is None else x.grad.clone() for x in leaves]
@@ -76,7 +78,7 @@ def test_gradients_equal_autograd_with_contact_engaged():
     # a cutoff above the voids' opening (30 degrees) puts every pair inside the barrier from the start
     scene_fn, leaves = _leaves(amp=4.0, contact=Contact(k_contact=0.5, min_angle_deg=5.0, cutoff_angle_deg=40.0))
     system = System(scene_fn())
-    tr = simulate(scene_fn(), T_END, n_out=9, energy=False)
+    tr = simulate(scene_fn(), T_END, saveat=SaveAt(n_out=9), checks=Checks(energy=False))
     a1, a2 = system.terms[2].angles(SimpleNamespace(q=tr.q))
     assert float(torch.minimum(a1, a2).min().detach()) < system.terms[2].c  # the barrier is engaged
     _compare(scene_fn, leaves)
@@ -110,7 +112,7 @@ def test_native_gradient_matches_finite_differences_in_the_amplitude():
     def loss(a):
         base_scene = scene_fn()
         sc = base_scene.replace(drives=(PrescribedMotion(base_scene.drives[0].block, RaisedCosine(leaves[1].detach(), a)),))
-        tr = simulate(sc, T_END, n_out=9, energy=False)
+        tr = simulate(sc, T_END, saveat=SaveAt(n_out=9), checks=Checks(energy=False))
         return float((tr.endeffector_path() ** 2).sum() + tr.q[..., 2].square().sum())
 
     h = 1e-5
@@ -134,14 +136,14 @@ def test_scenes_it_does_not_cover_keep_the_torch_path():
     # friction reads every block's velocity, and driven DOFs' rates are not in the world
     rubbing = System(sc.replace(effects=(*sc.effects, Gravity(), Floor(), FloorFriction())))
     assert not adjoint.applies(rubbing, "verlet", False)
-    assert simulate(sc, 0.002, n_out=3).diagnostics["native"]  # energy books on by default, no gradient
+    assert simulate(sc, 0.002, saveat=SaveAt(n_out=3)).diagnostics["native"]  # energy books on by default, no gradient
     scene_fn, leaves = _leaves()
-    assert not simulate(scene_fn(), 0.002, n_out=3).diagnostics["native"]  # energy books and a gradient
-    assert simulate(sc, 0.002, n_out=3, energy=False).diagnostics["native"]
-    assert not simulate(sc, 0.002, n_out=3, energy=False, checkpoint=True).diagnostics["native"]
+    assert not simulate(scene_fn(), 0.002, saveat=SaveAt(n_out=3)).diagnostics["native"]  # energy books and a gradient
+    assert simulate(sc, 0.002, saveat=SaveAt(n_out=3), checks=Checks(energy=False)).diagnostics["native"]
+    assert not simulate(sc, 0.002, saveat=SaveAt(n_out=3), gradient=Gradient("checkpoint"), checks=Checks(energy=False)).diagnostics["native"]
     fused.set_enabled(False)
     try:
-        assert not simulate(sc, 0.002, n_out=3, energy=False).diagnostics["native"]
+        assert not simulate(sc, 0.002, saveat=SaveAt(n_out=3), checks=Checks(energy=False)).diagnostics["native"]
     finally:
         fused.set_enabled(True)
 
@@ -149,7 +151,7 @@ def test_scenes_it_does_not_cover_keep_the_torch_path():
 def test_a_diverging_native_run_names_the_time():
     sc = small_scene()
     with pytest.raises(SimulationError, match="non-finite or diverging state at t ="):
-        simulate(sc, 0.02, n_out=5, energy=False, dt=2.5 / System(sc).omega_max(), allow_unstable=True)
+        simulate(sc, 0.02, saveat=SaveAt(n_out=5), solver=Solver(dt=2.5 / System(sc).omega_max(), allow_unstable=True), checks=Checks(energy=False))
 
 
 def test_the_operator_rejects_inconsistent_inputs():
@@ -182,7 +184,7 @@ def test_threads_split_a_batch_without_changing_results():
         t2, g2 = _value_and_grads(scene_fn, leaves, True)
         sc = scene_fn()
         with pytest.raises(SimulationError, match="non-finite or diverging state at t ="):
-            simulate(sc, 0.02, n_out=5, energy=False, dt=2.5 / System(sc).omega_max(), allow_unstable=True)
+            simulate(sc, 0.02, saveat=SaveAt(n_out=5), solver=Solver(dt=2.5 / System(sc).omega_max(), allow_unstable=True), checks=Checks(energy=False))
     finally:
         torch.set_num_threads(threads)
     assert torch.allclose(t1.q, t2.q, rtol=0, atol=1e-12)
@@ -198,8 +200,8 @@ def test_energy_books_equal_the_torch_path(batch):
     try:
         with torch.no_grad():
             sc = scene_fn()
-            a = simulate(sc, T_END, n_out=9)
-            b = simulate(sc, T_END, n_out=9, backend="torch")
+            a = simulate(sc, T_END, saveat=SaveAt(n_out=9))
+            b = simulate(sc, T_END, saveat=SaveAt(n_out=9), backend="torch")
     finally:
         torch.set_num_threads(threads)
     assert a.diagnostics["native"] and not b.diagnostics["native"]
@@ -226,7 +228,7 @@ def test_the_walker_world_equals_the_torch_path(pinned):
     """Struts (pinned and free), gravity, floor and friction in the native run: the torch path's
     trajectory to rounding, on the floor with corners in contact and sliding; over two threads."""
     sc = _walker(pinned, batch=3)
-    kw = {"n_out": 6, "cfl": 1.0, "energy": False, "max_energy_error": None}
+    kw = {"saveat": SaveAt(n_out=6), "solver": Solver(cfl=1.0), "checks": Checks(energy=False, max_energy_error=None)}
     threads = torch.get_num_threads()
     try:
         torch.set_num_threads(2)
@@ -259,7 +261,7 @@ def test_strut_gradients_equal_autograd(pinned):
     threads = torch.get_num_threads()
     try:
         torch.set_num_threads(2)
-        _compare(scene_fn, leaves, cfl=1.0, max_energy_error=None)
+        _compare(scene_fn, leaves, solver=Solver(cfl=1.0), checks=Checks(energy=False, max_energy_error=None))
     finally:
         torch.set_num_threads(threads)
 
@@ -279,7 +281,7 @@ def test_floor_gradients_equal_autograd():
     threads = torch.get_num_threads()
     try:
         torch.set_num_threads(2)
-        _compare(scene_fn, [corners, f, a], cfl=1.0, max_energy_error=None, t_end=0.03)
+        _compare(scene_fn, [corners, f, a], solver=Solver(cfl=1.0), checks=Checks(energy=False, max_energy_error=None), t_end=0.03)
     finally:
         torch.set_num_threads(threads)
 
@@ -310,7 +312,7 @@ def test_step_size_gradients_equal_autograd(case):
         a = torch.tensor(2.0, dtype=torch.float64, requires_grad=True)
         leaves = [corners, f, a]
         scene_fn = lambda: with_actuation(base.replace(design=base.design.with_corners(corners)), f, a)
-        kw = {"t_end": 0.03, "cfl": 1.0, "max_energy_error": None}
+        kw = {"t_end": 0.03, "solver": Solver(cfl=1.0), "checks": Checks(energy=False, max_energy_error=None)}
     threads = torch.get_num_threads()
     try:
         torch.set_num_threads(2)
@@ -327,7 +329,7 @@ def test_native_gradient_matches_finite_differences_in_the_frequency_with_moving
 
     def loss(f):
         sc = base.replace(drives=(PrescribedMotion(base.drives[0].block, RaisedCosine(f, 2.0)),))
-        tr = simulate(sc, T_END, t_out=torch.arange(9, dtype=torch.float64) * (T_END * 40.0 / 8) / f, energy=False)
+        tr = simulate(sc, T_END, saveat=SaveAt(t_out=torch.arange(9, dtype=torch.float64) * (T_END * 40.0 / 8) / f), checks=Checks(energy=False))
         assert tr.diagnostics["native"]
         return (tr.endeffector_path() ** 2).sum() + tr.q[..., 2].square().sum()
 

@@ -13,6 +13,7 @@ from metarobo.bench import accuracy as bench_accuracy
 from metarobo.bench.accuracy import Case, work_precision
 from metarobo.bench.memory import recommendation
 from metarobo.cli import main
+from metarobo.options import Solver
 from metarobo.outputs import OutputExistsError
 
 TINY = {
@@ -27,7 +28,7 @@ TINY = {
 }
 #: cheaper than the real reference (dopri8 1e-11 adjoint) and check (Verlet cfl 0.1), still far
 #: tighter than the rows
-CHEAP_REFERENCE = {"solver": "dopri5", "rtol": 1e-10, "atol": 1e-12, "adjoint": False}
+CHEAP_REFERENCE = {"solver": Solver("dopri5", rtol=1e-10, atol=1e-12)}
 CHEAP_CHECK = {"full": Case("verlet", 0.2), "quick": Case("verlet", 0.2)}
 
 

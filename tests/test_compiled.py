@@ -5,6 +5,7 @@ import pytest
 import torch
 from conftest import small_scene
 
+from metarobo.options import Checks, SaveAt, Solver
 from metarobo.simulate import simulate
 
 
@@ -12,8 +13,8 @@ from metarobo.simulate import simulate
 @pytest.mark.parametrize("solver", ["verlet", "euler"])
 def test_compiled_steps_match_eager(solver):
     sc = small_scene(n_cols=3, n_rows=2)
-    a = simulate(sc, 0.01, n_out=5, solver=solver)
-    b = simulate(sc, 0.01, n_out=5, solver=solver, compile=True, backend="torch")
+    a = simulate(sc, 0.01, saveat=SaveAt(n_out=5), solver=Solver(solver))
+    b = simulate(sc, 0.01, saveat=SaveAt(n_out=5), solver=Solver(solver), compile=True, backend="torch")
     assert torch.allclose(a.q, b.q, atol=1e-12)
     assert a.diagnostics["energy_balance_rel_error"] == pytest.approx(b.diagnostics["energy_balance_rel_error"], abs=1e-9)
 
@@ -25,7 +26,8 @@ def test_compiled_gradient_matches_eager_and_graphs_are_reused():
     def grad(scale: float, compile: bool) -> torch.Tensor:
         sc = small_scene(n_cols=3, n_rows=2)
         corners = (sc.design.corners * scale).requires_grad_(True)
-        tr = simulate(sc.replace(design=sc.design.with_corners(corners)), 0.01, n_out=5, compile=compile, energy=False, backend="torch")
+        tr = simulate(sc.replace(design=sc.design.with_corners(corners)), 0.01, saveat=SaveAt(n_out=5), checks=Checks(energy=False), compile=compile,
+                      backend="torch")
         tr.endeffector_path().square().sum().backward()
         return corners.grad
 

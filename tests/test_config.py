@@ -8,6 +8,7 @@ import dataclasses
 import inspect
 import re
 from pathlib import Path
+from types import SimpleNamespace
 
 import pytest
 import torch
@@ -142,10 +143,10 @@ def test_the_simulate_defaults_are_simulates_keywords():
     kw = {k: p.default for k, p in inspect.signature(simulate).parameters.items() if p.default is not inspect.Parameter.empty}
     d = SIMULATION_DEFAULTS["simulate"]
     assert (d.solver, d.cfl) == (DEFAULT_SOLVER, DEFAULT_CFL)
-    for key, name in (("n_out", "n_out"), ("solver", "solver"), ("dt", "dt_s"), ("cfl", "cfl"), ("rtol", "rtol"), ("atol", "atol"), ("adjoint", "adjoint"),
-                      ("device", "device"), ("checkpoint", "checkpoint"), ("compile", "compile"), ("backend", "backend"), ("max_overlap_mm", "max_overlap_mm")):
-        assert kw[key] == getattr(d, name), key
-    assert kw["dtype"] == DTYPES[d.dtype] == torch.float64
+    args = d.simulate_args(SimpleNamespace(drive_period=0.1))  # a scene's drive period sets t_end
+    for key in ("saveat", "solver", "gradient", "checks", "device", "compile", "backend"):
+        assert args[key] == kw[key], key
+    assert args["dtype"] == kw["dtype"] == DTYPES[d.dtype] == torch.float64
 
 
 def test_the_readers_take_their_defaults_from_the_config_module():

@@ -6,6 +6,7 @@ from conftest import Contact, GroundDamping, Hinges, RelativeDamping, small_scen
 from metarobo.effects.contact import ContactTerm
 from metarobo.effects.ground_damping import GroundDampingTerm
 from metarobo.effects.relative_damping import RelativeDampingTerm
+from metarobo.options import Checks, SaveAt
 from metarobo.simulate import simulate
 
 
@@ -23,10 +24,10 @@ def test_unlisted_effect_never_evaluated(monkeypatch, absent, term_cls):
     monkeypatch.setattr(term_cls, "force", spy)
     monkeypatch.setattr(term_cls, "energy", energy_spy)
     effects = (Hinges(),) + tuple(v for k, v in listed.items() if k != absent)
-    simulate(small_scene(n_cols=3, n_rows=2, effects=effects), 0.002, n_out=3)
+    simulate(small_scene(n_cols=3, n_rows=2, effects=effects), 0.002, saveat=SaveAt(n_out=3))
     assert calls == {"n": 0, "energy": 0}
     # and when listed, it is evaluated at every force evaluation
-    tr = simulate(small_scene(n_cols=3, n_rows=2, effects=effects + (listed[absent],)), 0.002, n_out=3, energy=False)
+    tr = simulate(small_scene(n_cols=3, n_rows=2, effects=effects + (listed[absent],)), 0.002, saveat=SaveAt(n_out=3), checks=Checks(energy=False))
     assert calls["n"] == tr.diagnostics["n_force_evals"]
 
 

@@ -11,6 +11,7 @@ from metarobo.effects import Floor, FloorFriction, Gravity
 from metarobo.errors import ConfigError
 from metarobo.geometry import DEFAULT_AREAL_DENSITY, Design
 from metarobo.kinematics import compute_kinematics
+from metarobo.options import Checks, SaveAt, Solver
 from metarobo.scene import Scene
 from metarobo.simulate import simulate
 from metarobo.system import System
@@ -57,13 +58,13 @@ def test_floor_and_gravity_forces_are_energy_gradients():
 
 
 def test_block_at_rest_on_floor_stays_at_rest():
-    traj = simulate(_block_scene(), 0.1, n_out=21, dt=DT, q0=_q(y=-_rest_depth()))
+    traj = simulate(_block_scene(), 0.1, saveat=SaveAt(n_out=21), solver=Solver(dt=DT), q0=_q(y=-_rest_depth()))
     assert float((traj.q[0, :, 0] - _q(y=-_rest_depth())[0, 0]).abs().max()) < 1e-7
     assert float(traj.qdot.abs().max()) < 1e-5
 
 
 def test_dropped_block_settles_on_floor_without_drifting():
-    traj = simulate(_block_scene(), 0.3, n_out=61, dt=DT)
+    traj = simulate(_block_scene(), 0.3, saveat=SaveAt(n_out=61), solver=Solver(dt=DT))
     final = traj.q[0, -1, 0]
     assert abs(float(final[0])) < 1e-9 and abs(float(final[2])) < 1e-9  # symmetric: no sideways creep
     assert float(final[1]) == pytest.approx(-_rest_depth(), rel=1e-3)
@@ -74,7 +75,7 @@ def test_dropped_block_settles_on_floor_without_drifting():
 def test_sliding_block_decelerates_at_mu_g(mu):
     v0 = 300.0
     t_out = torch.linspace(0.0, 0.5 * v0 / (mu * G), 41, dtype=torch.float64)
-    traj = simulate(_block_scene(mu=mu), 1.0, t_out=t_out, dt=DT, q0=_q(y=-_rest_depth()), qdot0=_q(x=v0))
+    traj = simulate(_block_scene(mu=mu), 1.0, saveat=SaveAt(t_out=t_out), solver=Solver(dt=DT), q0=_q(y=-_rest_depth()), qdot0=_q(x=v0))
     t, vx = traj.t[5:], traj.qdot[0, 5:, 0, 0]
     slope = float(((t - t.mean()) * (vx - vx.mean())).sum() / ((t - t.mean()) ** 2).sum())
     assert -slope == pytest.approx(mu * G, rel=0.03)
@@ -84,7 +85,7 @@ def test_sliding_block_decelerates_at_mu_g(mu):
 def test_sliding_block_stops_and_stays():
     mu, v0 = 0.5, 200.0
     t_stop = v0 / (mu * G)
-    traj = simulate(_block_scene(mu=mu), 3 * t_stop, n_out=61, dt=DT, q0=_q(y=-_rest_depth()), qdot0=_q(x=v0))
+    traj = simulate(_block_scene(mu=mu), 3 * t_stop, saveat=SaveAt(n_out=61), solver=Solver(dt=DT), q0=_q(y=-_rest_depth()), qdot0=_q(x=v0))
     vx = traj.qdot[0, :, 0, 0]
     assert float(vx[-1].abs()) < 0.5  # mm/s: stopped to within the slip velocity scale
     assert float(traj.q[0, -1, 0, 0]) == pytest.approx(v0 * v0 / (2 * mu * G), rel=0.05)
@@ -96,7 +97,8 @@ def test_contact_never_adds_energy(friction):
     only); with damping and friction the mechanical energy only decreases and the balance
     kinetic + stored + dissipated stays closed."""
     q0, qd0 = _q(y=0.5, th=0.1), _q(x=80.0, th=3.0)
-    traj = simulate(_block_scene(friction=friction), 0.06, n_out=121, dt=DT / 4, q0=q0, qdot0=qd0, max_energy_error=None)
+    traj = simulate(_block_scene(friction=friction), 0.06, saveat=SaveAt(n_out=121), solver=Solver(dt=DT / 4), checks=Checks(max_energy_error=None),
+                    q0=q0, qdot0=qd0)
     e = traj.energies
     mech = e["kinetic"][0] + e["stored"][0]
     assert float(e["stored"][0].min()) < 0.2 * float(e["stored"][0, 0])  # it fell and hit the floor

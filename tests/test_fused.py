@@ -9,6 +9,7 @@ from conftest import small_scene
 
 from metarobo.kinematics import compute_kinematics
 from metarobo.native import build as fused
+from metarobo.options import SaveAt
 from metarobo.simulate import simulate
 from metarobo.system import System
 
@@ -90,10 +91,10 @@ def test_kernels_match_in_float32():
 
 def test_batched_simulation_is_the_torch_one():
     sc = _batch_scene()
-    a = simulate(sc, 0.01, n_out=5)
+    a = simulate(sc, 0.01, saveat=SaveAt(n_out=5))
     fused.set_enabled(False)
     try:
-        b = simulate(sc, 0.01, n_out=5)
+        b = simulate(sc, 0.01, saveat=SaveAt(n_out=5))
     finally:
         fused.set_enabled(True)
     assert torch.allclose(a.q, b.q, rtol=0, atol=1e-10)
@@ -111,12 +112,12 @@ def test_small_batches_and_autograd_keep_the_torch_path():
     x = torch.zeros(B, system.n_blocks, 3)
     assert not system._pair[0].applies(x, torch.zeros_like(x))  # the geometry carries a gradient
     # gradient runs with the energy books: autograd through the torch path, bit-identical with the kernels off
-    simulate(sc, 0.004, n_out=3).endeffector_path().square().sum().backward()
+    simulate(sc, 0.004, saveat=SaveAt(n_out=3)).endeffector_path().square().sum().backward()
     g = corners.grad.clone()
     corners.grad = None
     fused.set_enabled(False)
     try:
-        simulate(sc, 0.004, n_out=3).endeffector_path().square().sum().backward()
+        simulate(sc, 0.004, saveat=SaveAt(n_out=3)).endeffector_path().square().sum().backward()
     finally:
         fused.set_enabled(True)
     assert torch.equal(g, corners.grad)
@@ -134,4 +135,4 @@ def test_a_failed_build_warns_once_and_falls_back(monkeypatch, tmp_path):
         assert not fused.available()  # no second warning, no second try
     sc = _batch_scene()
     assert System(sc)._pair[0] is None
-    assert torch.isfinite(simulate(sc, 0.002, n_out=2).q).all()
+    assert torch.isfinite(simulate(sc, 0.002, saveat=SaveAt(n_out=2)).q).all()

@@ -292,7 +292,7 @@ def _read(kind: str, path: Path) -> None:
         cfg = load_checked(path, kind)
         scene = scene_from_config(cfg)
         if kind == "experiment":
-            simulation_section(cfg, "simulate").simulate_kwargs(scene)
+            simulation_section(cfg, "simulate").simulate_args(scene)
         elif kind in ("optimisation", "multigait"):
             problem_from_config(cfg)
             if kind == "multigait":

@@ -4,6 +4,7 @@ import torch
 from conftest import Contact, GroundDamping, Hinges, small_scene
 
 from metarobo.actuation import PrescribedMotion
+from metarobo.options import Checks, Gradient, SaveAt, Solver
 from metarobo.signals import RaisedCosine
 from metarobo.simulate import simulate
 
@@ -18,12 +19,8 @@ def _cost(corners, f, a, k_shear, solver="verlet", adjoint=False, dt=None, t_end
         effects=(Hinges(19.48, k_shear, 2.64), GroundDamping(), Contact()),
         drives=(PrescribedMotion(1, RaisedCosine(f, a)),),
     )
-    kw = dict(solver=solver, adjoint=adjoint, energy=False)
-    if solver == "verlet":
-        kw["dt"] = dt
-    else:
-        kw.update(rtol=1e-8, atol=1e-10)
-    tr = simulate(sc, t_end, n_out=7, **kw)
+    step = Solver(solver, dt=dt) if solver == "verlet" else Solver(solver, rtol=1e-8, atol=1e-10)
+    tr = simulate(sc, t_end, saveat=SaveAt(n_out=7), solver=step, gradient=Gradient("adjoint" if adjoint else "discrete"), checks=Checks(energy=False))
     p = tr.endeffector_path()
     return (p**2).sum() + tr.q[..., 2].sum()
 
@@ -61,11 +58,11 @@ def test_batch_equals_single_runs():
     g = torch.Generator().manual_seed(0)
     corners = base.design.corners + 0.2 * (torch.rand(3, 6, 4, 2, generator=g, dtype=torch.float64) - 0.5)
     batched = base.replace(design=base.design.with_corners(corners), drives=(PrescribedMotion(1, RaisedCosine(freqs, 2.0)),))
-    tb = simulate(batched, 0.01, n_out=6, dt=2e-5)
+    tb = simulate(batched, 0.01, saveat=SaveAt(n_out=6), solver=Solver(dt=2e-5))
     assert tb.q.shape[0] == 3
     for i in range(3):
         single = base.replace(design=base.design.with_corners(corners[i]), drives=(PrescribedMotion(1, RaisedCosine(float(freqs[i]), 2.0)),))
-        ts = simulate(single, 0.01, n_out=6, dt=2e-5)
+        ts = simulate(single, 0.01, saveat=SaveAt(n_out=6), solver=Solver(dt=2e-5))
         assert torch.allclose(tb.q[i], ts.q[0], atol=1e-12)
 
 

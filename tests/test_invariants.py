@@ -8,13 +8,14 @@ from conftest import Contact, Hinges, small_scene
 
 from metarobo.actuation import PrescribedMotion
 from metarobo.geometry import Design
+from metarobo.options import SaveAt, Solver
 from metarobo.simulate import simulate
 from metarobo.system import System
 
 
 def test_rest_state_stays_at_rest():
     sc = small_scene(drive=False)
-    tr = simulate(sc, 0.05, n_out=20)
+    tr = simulate(sc, 0.05, saveat=SaveAt(n_out=20))
     assert tr.q.abs().max() < 1e-12
 
 
@@ -28,7 +29,7 @@ def _perturbed(scene, amp=0.2, seed=0):
 
 def test_undamped_energy_conserved_adaptive():
     sc = small_scene(n_cols=3, n_rows=2, effects=(Hinges(), Contact()), drive=False)
-    tr = simulate(sc, 0.01, n_out=10, solver="dopri5", rtol=1e-10, atol=1e-12, q0=_perturbed(sc))
+    tr = simulate(sc, 0.01, saveat=SaveAt(n_out=10), solver=Solver("dopri5", rtol=1e-10, atol=1e-12), q0=_perturbed(sc))
     e = tr.energies["kinetic"] + tr.energies["stored"]
     assert float((e - e[:, :1]).abs().max() / e[0, 0]) < 1e-7
 
@@ -40,7 +41,7 @@ def test_undamped_energy_bounded_symplectic_200_periods():
     period = 2 * math.pi / w
     q0 = _perturbed(sc, 0.3)
     # 200 periods of the fastest mode at dt * omega_max = 0.5
-    tr = simulate(sc, 200 * period, n_out=201, q0=q0, cfl=0.5)
+    tr = simulate(sc, 200 * period, saveat=SaveAt(n_out=201), solver=Solver(cfl=0.5), q0=q0)
     e = (tr.energies["kinetic"] + tr.energies["stored"])[0]
     rel = (e - e[0]).abs() / e[0]
     assert rel.max() < 5e-2  # shadow-energy oscillation O((omega dt)^2)
@@ -53,7 +54,7 @@ def test_free_structure_conserves_momentum():
     sys_ = System(sc)
     g = torch.Generator().manual_seed(1)
     qd0 = (torch.rand(sc.design.n_blocks, 3, generator=g, dtype=torch.float64) - 0.5) * 20
-    tr = simulate(sc, 0.03, n_out=10, q0=_perturbed(sc), qdot0=qd0)
+    tr = simulate(sc, 0.03, saveat=SaveAt(n_out=10), q0=_perturbed(sc), qdot0=qd0)
     m, inertia = sys_.mass_full[0, :, 0], sys_.mass_full[0, :, 2]
     X = sys_.centroids[0]
     pos = X + tr.q[0, :, :, :2]
@@ -77,8 +78,8 @@ def test_rigid_motion_invariance():
     drive = base.drives[0]
     rot_drive = PrescribedMotion(drive.block, drive.signal, direction_deg=90 + math.degrees(beta))
     sc2 = base.replace(design=moved, drives=(rot_drive,))
-    a = simulate(base, 0.04, n_out=9)
-    b = simulate(sc2, 0.04, n_out=9)
+    a = simulate(base, 0.04, saveat=SaveAt(n_out=9))
+    b = simulate(sc2, 0.04, saveat=SaveAt(n_out=9))
     assert torch.allclose(_rotate(a.q[..., :2], beta), b.q[..., :2], atol=1e-9)
     assert torch.allclose(a.q[..., 2], b.q[..., 2], atol=1e-11)
 
@@ -102,7 +103,7 @@ def test_small_amplitude_frequency_matches_eigenfrequency():
     mode = s * vec[:, k]
     q0 = torch.zeros(n3, dtype=torch.float64).index_copy(0, moving, 1e-4 * mode / mode.abs().max()).reshape(-1, 3)
     period = 2 * math.pi / omega
-    tr = simulate(sc, 2 * period, n_out=81, q0=q0, solver="dopri5", rtol=1e-10, atol=1e-14)
+    tr = simulate(sc, 2 * period, saveat=SaveAt(n_out=81), solver=Solver("dopri5", rtol=1e-10, atol=1e-14), q0=q0)
     amp = (tr.q[0].reshape(81, -1)[:, moving] * (m * mode)).sum(-1) / (m * mode * mode).sum()
     expected = 1e-4 / mode.abs().max() * torch.cos(omega * tr.t)
     assert torch.allclose(amp, expected, atol=2e-3 * float(expected.abs().max()))
@@ -125,15 +126,15 @@ def test_natural_frequencies_by_lanczos_match_the_dense_solver(monkeypatch):
 
 def test_energy_balance_with_damping_and_drive():
     sc = small_scene(n_cols=3, n_rows=2)
-    tr = simulate(sc, 0.03, n_out=20, solver="dopri5", rtol=1e-9, atol=1e-12)
+    tr = simulate(sc, 0.03, saveat=SaveAt(n_out=20), solver=Solver("dopri5", rtol=1e-9, atol=1e-12))
     assert tr.diagnostics["energy_balance_rel_error"] < 1e-6
-    tr = simulate(sc, 0.03, n_out=20)
+    tr = simulate(sc, 0.03, saveat=SaveAt(n_out=20))
     assert tr.diagnostics["energy_balance_rel_error"] < 1e-2
 
 
 def test_driven_block_follows_signal():
     sc = small_scene()
-    tr = simulate(sc, 0.05, n_out=11)
+    tr = simulate(sc, 0.05, saveat=SaveAt(n_out=11))
     s = sc.drives[0].signal(tr.t)
     assert torch.allclose(tr.q[0, :, 2, 1], s)
     assert tr.q[0, :, 2, 0].abs().max() == 0  # lateral fixed
@@ -143,7 +144,7 @@ def test_driven_block_follows_signal():
 @pytest.mark.parametrize("solver", ["verlet", "euler", "rk4", "dopri5"])
 def test_solvers_agree(solver):
     sc = small_scene(n_cols=3, n_rows=2)
-    ref = simulate(sc, 0.02, n_out=11, solver="dopri5", rtol=1e-11, atol=1e-13)
-    tr = simulate(sc, 0.02, n_out=11, solver=solver, cfl=0.2 if solver == "euler" else 0.5, dt=None if solver != "rk4" else 2e-5)
+    ref = simulate(sc, 0.02, saveat=SaveAt(n_out=11), solver=Solver("dopri5", rtol=1e-11, atol=1e-13))
+    tr = simulate(sc, 0.02, saveat=SaveAt(n_out=11), solver=Solver(solver, dt=None if solver != "rk4" else 2e-5, cfl=0.2 if solver == "euler" else 0.5))
     tol = 5e-2 if solver == "euler" else 2e-3
     assert (tr.q - ref.q).abs().max() < tol

@@ -22,6 +22,7 @@ from metarobo.integrate import integrate
 from metarobo.kinematics import compute_kinematics
 from metarobo.native import build, layout
 from metarobo.native import verlet as native_verlet
+from metarobo.options import Checks, SaveAt, Solver
 from metarobo.signals import RaisedCosine
 from metarobo.simulate import simulate
 from metarobo.system import System
@@ -142,7 +143,7 @@ def _run(name, backend, n_steps, seed=0):
     z0, p0 = (x.requires_grad_(True) for x in _state(system, seed))
     dt = 0.5 / system.omega_max()
     t_out = torch.tensor([0.0, n_steps * dt], dtype=torch.float64)
-    res = integrate(system, z0, p0, t_out, dt=dt, powers=False, backend=backend)
+    res = integrate(system, z0, p0, t_out, Solver(dt=dt), powers=False, backend=backend)
     assert res.extra["backend"] == backend
     return (corners, z0, p0), res
 
@@ -173,10 +174,10 @@ def test_hessian_vector_products_trajectories_and_gradients(name, n_steps):
 @pytest.mark.parametrize("name", TORCH_ONLY)
 def test_effects_without_native_code_are_named_by_the_fallback(name):
     sc = _scene(name)
-    tr = simulate(sc, 0.002, n_out=3, energy=False)
+    tr = simulate(sc, 0.002, saveat=SaveAt(n_out=3), checks=Checks(energy=False))
     assert tr.diagnostics["backend"] == "torch" and repr(name) in tr.diagnostics["backend_fallback"]
     with pytest.raises(BackendError, match=repr(name)):
-        simulate(sc, 0.002, n_out=3, energy=False, backend="native")
+        simulate(sc, 0.002, saveat=SaveAt(n_out=3), checks=Checks(energy=False), backend="native")
 
 
 def test_the_effects_fill_the_whole_cpp_layout():

@@ -17,6 +17,7 @@ from metarobo.cli import main
 from metarobo.config import simulation_section
 from metarobo.errors import SimulationError
 from metarobo.geometry import convex_separation, rotating_squares
+from metarobo.options import Checks, SaveAt
 from metarobo.overlap import MAX_OVERLAP_MM, block_overlap
 from metarobo.render import deformed_corners
 from metarobo.scene import load_config, scene_from_config
@@ -79,22 +80,22 @@ def test_block_overlap_matches_all_pairs_brute_force_over_batch_and_frames():
 
 def test_crushing_drive_is_refused_naming_time_blocks_and_depth():
     with pytest.raises(SimulationError) as err:
-        simulate(small_scene(amp=torch.tensor([2.0, 12.0], dtype=torch.float64)), 2 / 30, n_out=60)
+        simulate(small_scene(amp=torch.tensor([2.0, 12.0], dtype=torch.float64)), 2 / 30, saveat=SaveAt(n_out=60))
     msg = str(err.value)
     assert "blocks 2 (col 2, row 0) and 6 (col 2, row 1) of batch element 1 are 3.18 mm inside each other" in msg
     assert "at t = 0.04972 s" in msg and "1.95 mm apart at rest" in msg and "max_overlap_mm=None" in msg
     assert "the drive amplitude is likely too large (blocks crushing each other): lower it" in msg
-    traj = simulate(small_scene(amp=12.0), 2 / 30, n_out=60, max_overlap_mm=None)  # only reported
+    traj = simulate(small_scene(amp=12.0), 2 / 30, saveat=SaveAt(n_out=60), checks=Checks(max_overlap_mm=None))  # only reported
     d = traj.diagnostics
     assert d["max_block_overlap_mm"] == pytest.approx(3.18, abs=0.01) and d["block_overlap_blocks"] == [2, 6]
     assert d["block_overlap_time_s"] == pytest.approx(0.0497, abs=1e-4)
     assert "block_overlap_batch_element" not in d and d["block_overlap_rest_gap_mm"] == pytest.approx(1.949, abs=1e-3)
     no_contact = small_scene(amp=12.0, effects=small_scene().effects[:2])
     with pytest.raises(SimulationError, match="add the 'contact' effect"):
-        simulate(no_contact, 2 / 30, n_out=60)
-    assert simulate(small_scene(amp=12.0), 2 / 30, n_out=60, max_overlap_mm=5.0).diagnostics["max_block_overlap_mm"] < 5.0
+        simulate(no_contact, 2 / 30, saveat=SaveAt(n_out=60))
+    assert simulate(small_scene(amp=12.0), 2 / 30, saveat=SaveAt(n_out=60), checks=Checks(max_overlap_mm=5.0)).diagnostics["max_block_overlap_mm"] < 5.0
     with pytest.raises(ValueError, match="max_overlap_mm must be >= 0"):
-        simulate(small_scene(), 0.01, n_out=5, max_overlap_mm=-1.0)
+        simulate(small_scene(), 0.01, saveat=SaveAt(n_out=5), checks=Checks(max_overlap_mm=-1.0))
 
 
 def test_issue_case_demo_small_at_30_mm_fails_and_shipped_settings_pass(tmp_path, capsys):
@@ -114,7 +115,7 @@ def test_issue_case_demo_small_at_30_mm_fails_and_shipped_settings_pass(tmp_path
     for name in ("demo_small", "figure8_small"):  # the shipped settings: hinged neighbours near, never inside
         c = load_config(EXPERIMENTS / f"{name}.yaml")
         scene = scene_from_config(c)
-        assert simulate(scene, **simulation_section(c).simulate_kwargs(scene)).diagnostics["max_block_overlap_mm"] == 0.0, name
+        assert simulate(scene, **simulation_section(c).simulate_args(scene)).diagnostics["max_block_overlap_mm"] == 0.0, name
 
 
 def test_failed_elements_flags_overlapping_elements():

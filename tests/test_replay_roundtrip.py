@@ -18,6 +18,7 @@ from metarobo.geometry import rotating_squares
 from metarobo.hardware import load_actuation
 from metarobo.hardware.emulator import EmulatedController, LoopbackEmulator
 from metarobo.hardware.replay import Schedule, run_replay
+from metarobo.options import Checks, SaveAt, Solver
 from metarobo.scene import Scene, load_config, scene_from_config
 from metarobo.signals import Sampled, Triangle
 from metarobo.simulate import simulate
@@ -64,7 +65,7 @@ def roundtrip(
         # a piecewise-linear signal's velocity jumps at every sample: the energy balance books no
         # work for those impulses, so it is reported, not enforced
         sc = scene.replace(struts=(dataclasses.replace(scene.struts[0], signal=signal),))
-        traj = simulate(sc, duration, t_out=t_out, cfl=cfl, max_energy_error=None)
+        traj = simulate(sc, duration, saveat=SaveAt(t_out=t_out), solver=Solver(cfl=cfl), checks=Checks(max_energy_error=None))
         energy_errors.append(traj.diagnostics["energy_balance_rel_error"])
         return traj.endeffector_path()[0].numpy()
 

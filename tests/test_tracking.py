@@ -10,6 +10,7 @@ from conftest import small_scene
 
 from metarobo.cli import main
 from metarobo.effects import GroundDamping, Hinges
+from metarobo.options import SaveAt, Solver
 from metarobo.simulate import simulate
 from metarobo.synthetic_video import render_trajectory, render_video
 from metarobo.tracking import read_tracks_csv, track_video
@@ -21,7 +22,7 @@ MM_PER_PX = 0.1
 def motion():
     """A 3 x 2 scene shaken at 30 Hz, 2 mm: 21 frames over 0.04 s (500 fps); markers on the four free blocks."""
     scene = small_scene(3, 2, effects=(Hinges(), GroundDamping()), f=30.0, amp=2.0)
-    traj = simulate(scene, t_end=0.04, n_out=21, cfl=1.0)
+    traj = simulate(scene, saveat=SaveAt(n_out=21), solver=Solver(cfl=1.0), t_end=0.04)
     return scene, traj, [1, 3, 4, 5]
 
 

@@ -48,6 +48,7 @@ from metarobo.config import simulation_section
 from metarobo.errors import ConfigError, SimulationError
 from metarobo.geometry import Design
 from metarobo.optimize import conditions_from_config
+from metarobo.options import Checks, SaveAt, Solver
 from metarobo.outputs import write_json
 from metarobo.paths import l2_cost, sample_times, signed_area, with_actuation
 from metarobo.scene import Scene
@@ -208,7 +209,8 @@ def simulate_batch(scene: Scene, corners: torch.Tensor, frequency_hz: float, amp
     batch_scene = with_actuation(scene.replace(design=Design(corners, d.n_cols, d.n_rows)), float(frequency_hz), amplitude_mm)
     times = sample_times(torch.tensor(float(frequency_hz), dtype=torch.float64), n_points, n_periods)[-2 * n_points:]
     t_out = times if float(times[0]) == 0.0 else torch.cat([times.new_zeros(1), times])  # the run starts at rest at t = 0
-    traj = simulate(batch_scene, float(times[-1]), t_out=t_out, solver=solver, dt=dt, energy=False, compile=compile, dtype=dtype)
+    traj = simulate(batch_scene, float(times[-1]), saveat=SaveAt(t_out=t_out), solver=Solver(solver, dt=dt), checks=Checks(energy=False),
+                    compile=compile, dtype=dtype)
     return traj.q[:, -2 * n_points :, scene.endeffector, :2].to(torch.float64).reshape(-1, 2, n_points, 2)
 
 

@@ -31,10 +31,12 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from metarobo.config import SIMULATION_DEFAULTS, load_checked, simulation_section, torch_dtype
+from metarobo.config import load_checked, simulation_section, torch_dtype
 from metarobo.errors import ConfigError, SimulationError
+from metarobo.options import DEFAULT_CFL, DEFAULT_SOLVER, Checks, Gradient, SaveAt, Solver
 from metarobo.scene import Scene, scene_from_config
-from metarobo.simulate import DEFAULT_CFL, DEFAULT_SOLVER, simulate
+from metarobo.simulate import simulate
+from metarobo.solvers import solver_spec
 
 __all__ = [
     "DEFAULT_CONFIG",
@@ -45,6 +47,7 @@ __all__ = [
     "differentiable_scene",
     "measure",
     "peak_rss_mb",
+    "reference_record",
     "plot_work_precision",
     "run_isolated",
     "work_precision",
@@ -55,9 +58,8 @@ __all__ = [
 DEFAULT_CONFIG = Path(__file__).resolve().parents[2] / "experiments" / "bench_13x7.yaml"
 #: atol = ATOL_PER_RTOL * rtol for the adaptive methods (the ratio of simulate()'s defaults)
 ATOL_PER_RTOL = 1e-2
-#: the continuous reference: float64 dopri8, continuous adjoint for the gradient
-REFERENCE = {"solver": "dopri8", "rtol": 1e-11, "atol": 1e-11 * ATOL_PER_RTOL, "adjoint": True}
-FIXED_STEP = ("verlet", "euler", "rk4")
+#: the continuous reference: float64 dopri8, continuous adjoint for the gradient (:func:`simulate`'s keywords)
+REFERENCE = {"solver": Solver("dopri8", rtol=1e-11, atol=1e-11 * ATOL_PER_RTOL), "gradient": Gradient("adjoint")}
 CSV_COLUMNS = [
     "solver", "setting", "dtype", "gradient_mode", "error_mm", "grad_rel_error", "wall_s",
     "wall_forward_s", "n_force_evals", "peak_mem_mb", "dt_s", "note",
@@ -79,21 +81,19 @@ class Case:
     dtype: str = "float64"
     gradient_mode: str = "autograd"
 
-    def simulate_kwargs(self, omega_max: float) -> dict[str, Any]:
-        """Keywords of :func:`simulate` for this case (``omega_max`` in rad/s sets rk4's step)."""
-        kw: dict[str, Any] = {"solver": self.solver, "dtype": torch_dtype(self.dtype)}
-        if self.solver in ("verlet", "euler"):
-            kw["cfl"] = self.setting
-        elif self.solver in FIXED_STEP:
-            kw["dt"] = self.setting / omega_max
+    def simulate_args(self, omega_max: float) -> dict[str, Any]:
+        """Keywords of :func:`simulate` for this case (``omega_max`` in rad/s sets the step of the
+        torchdiffeq fixed-step methods, rk4)."""
+        spec = solver_spec(self.solver)
+        if spec.symplectic:
+            solver = Solver(self.solver, cfl=self.setting)
+        elif spec.fixed_step:
+            solver = Solver(self.solver, dt=self.setting / omega_max)
         else:
-            kw.update(rtol=self.setting, atol=self.setting * ATOL_PER_RTOL)
-        kw["backend"] = "auto" if self.gradient_mode in ("native", "none") else "torch"
-        if self.gradient_mode == "checkpoint":
-            kw["checkpoint"] = True
-        if self.gradient_mode == "adjoint":
-            kw["adjoint"] = True
-        return kw
+            solver = Solver(self.solver, rtol=self.setting, atol=self.setting * ATOL_PER_RTOL)
+        mode = self.gradient_mode if self.gradient_mode in ("checkpoint", "adjoint") else "discrete"
+        return {"solver": solver, "gradient": Gradient(mode), "dtype": torch_dtype(self.dtype),
+                "backend": "auto" if self.gradient_mode in ("native", "none") else "torch"}
 
     @property
     def is_default(self) -> bool:
@@ -105,6 +105,13 @@ class Case:
 #: native adjoint the rows use), whose discrete gradient converges to the continuous one as O(dt^2);
 #: checkpointed on the full horizon to bound memory
 REFERENCE_CHECK = {"full": Case("verlet", 0.1, gradient_mode="checkpoint"), "quick": Case("verlet", 0.1)}
+
+
+def reference_record() -> dict[str, Any]:
+    """:data:`REFERENCE` as recorded (report, result.json, the reference cache's key): solver, rtol,
+    atol and whether the gradient is the continuous adjoint."""
+    solver, gradient = REFERENCE["solver"], REFERENCE.get("gradient", Gradient())
+    return {"solver": solver.name, "rtol": solver.rtol, "atol": solver.atol, "adjoint": gradient.adjoint}
 
 
 def work_precision_cases(quick: bool = False) -> list[Case]:
@@ -170,7 +177,7 @@ def _run(base: Scene, sim: dict[str, Any], gradient: bool, batch: int) -> tuple[
     scene, leaves = differentiable_scene(base, batch)
     t0 = time.perf_counter()
     with torch.set_grad_enabled(gradient):
-        traj = simulate(scene, energy=False, max_energy_error=None, **sim)
+        traj = simulate(scene, checks=Checks(energy=False, max_energy_error=None), **sim)
     forward = time.perf_counter() - t0
     grad = None
     if gradient:
@@ -180,7 +187,7 @@ def _run(base: Scene, sim: dict[str, Any], gradient: bool, batch: int) -> tuple[
 
 
 def measure(cfg: dict, sim: dict[str, Any], gradient: bool, batch: int = 1, threads: int = 1, repeats: int = 1) -> dict[str, Any]:
-    """Simulate ``cfg``'s scene with ``simulate(**sim)`` (``sim`` holds t_end s and n_out) and, if
+    """Simulate ``cfg``'s scene with ``simulate(**sim)`` (``sim`` holds t_end s and saveat) and, if
     ``gradient``, backpropagate the mean squared endeffector displacement (mm^2), ``repeats``
     times after one untimed warm-up over the first output interval (first-call costs: lazy
     imports, allocator growth). Returns median wall times (s), force evaluations, the endeffector
@@ -190,8 +197,8 @@ def measure(cfg: dict, sim: dict[str, Any], gradient: bool, batch: int = 1, thre
 
     torch.set_num_threads(threads)
     base = scene_from_config(cfg)
-    warm_t = float(sim["t_end"]) / (int(sim.get("n_out", SIMULATION_DEFAULTS["simulate"].n_out)) - 1)
-    _run(base, {**sim, "t_end": warm_t, "n_out": 2}, gradient, batch)
+    warm_t = float(sim["t_end"]) / (sim.get("saveat", SaveAt()).n_out - 1)
+    _run(base, {**sim, "t_end": warm_t, "saveat": SaveAt(n_out=2)}, gradient, batch)
     baseline = peak_rss_mb()
     runs = [_run(base, sim, gradient, batch) for _ in range(repeats)]
     traj, grad = runs[-1][:2]
@@ -234,8 +241,8 @@ def config_mapping(config: str | Path | dict) -> dict:
 def _config(config: str | Path | dict, t_end: float | None, n_out: int | None) -> tuple[dict, float, int]:
     """(config mapping, horizon s, outputs): the config's simulation horizon unless overridden."""
     cfg = config_mapping(config)
-    opts = simulation_section(cfg, "simulate").simulate_kwargs(scene_from_config(cfg))
-    return cfg, float(t_end or opts["t_end"]), int(n_out or opts["n_out"])
+    opts = simulation_section(cfg, "simulate").simulate_args(scene_from_config(cfg))
+    return cfg, float(t_end or opts["t_end"]), int(n_out or opts["saveat"].n_out)
 
 
 def _measure_case(isolate: bool, *args: Any, **kwargs: Any) -> dict[str, Any]:
@@ -278,11 +285,11 @@ def _reference(cfg: dict, t_end: float, n_out: int, check: Case, out_dir: Path, 
     from metarobo.system import System
 
     key = {"t_end": t_end, "n_out": n_out, "n_blocks": scene_from_config(cfg).design.n_blocks, "scene": _scene_key(cfg),
-           "reference": repr(REFERENCE), "check": repr(check)}
+           "reference": repr(reference_record()), "check": repr(check)}
     def omega() -> float:  # the Hessian only when a case runs
         return System(scene_from_config(cfg)).omega_max()
 
-    horizon = {"t_end": t_end, "n_out": n_out}
+    horizon = {"t_end": t_end, "saveat": SaveAt(n_out=n_out)}
     ref = None
     if cached is not None:
         ref = {**_load_reference(cached, key), "source": str(cached)}
@@ -292,7 +299,7 @@ def _reference(cfg: dict, t_end: float, n_out: int, check: Case, out_dir: Path, 
         except ConfigError:
             stored = None
         if stored is not None:
-            chk = _measure_case(isolate, cfg, {**check.simulate_kwargs(omega()), **horizon}, True, threads=threads)
+            chk = _measure_case(isolate, cfg, {**check.simulate_args(omega()), **horizon}, True, threads=threads)
             dp = float(np.max(np.abs(chk["path"] - stored["check_path"])))
             dg = float(np.linalg.norm(chk["grad"] - stored["check_grad"]) / np.linalg.norm(stored["check_grad"]))
             if dp <= SHIPPED_MATCH[0] and dg <= SHIPPED_MATCH[1]:
@@ -302,7 +309,7 @@ def _reference(cfg: dict, t_end: float, n_out: int, check: Case, out_dir: Path, 
     if ref is None:
         ref, chk = (
             _measure_case(isolate, cfg, {**sim, **horizon}, True, threads=threads)
-            for sim in tqdm((REFERENCE, check.simulate_kwargs(omega())), desc="reference and its check", leave=False)
+            for sim in tqdm((REFERENCE, check.simulate_args(omega())), desc="reference and its check", leave=False)
         )
         ref = {
             "path": ref["path"], "grad": ref["grad"], "wall_s": ref["wall_s"], "n_force_evals": ref["n_force_evals"],
@@ -360,7 +367,7 @@ def work_precision(
     check_err, check_gerr = _errors(ref["check_path"], ref["check_grad"], ref)
     omega = System(scene).omega_max()
     comment = f"""work-precision on {n} outputs over {t_horizon:.6g} s, scene {scene.design.n_cols} x {scene.design.n_rows}
-reference: float64 {REFERENCE['solver']} rtol {REFERENCE['rtol']:g} atol {REFERENCE['atol']:g}, gradient by continuous adjoint; {ref['source']}
+reference: float64 {reference_record()['solver']} rtol {reference_record()['rtol']:g} atol {reference_record()['atol']:g}, gradient by continuous adjoint; {ref['source']}
 reference check ({check.solver} cfl {check.setting} {check.gradient_mode}): error_mm {check_err:.3g}, grad_rel_error {check_gerr:.3g}
 setting: dt * omega_max (verlet, euler, rk4; omega_max = {omega:.6g} rad/s) or rtol (atol = {ATOL_PER_RTOL:g} rtol)
 error_mm: max over outputs of the endeffector deviation from the reference (mm)
@@ -371,7 +378,8 @@ peak_mem_mb: peak RSS (ru_maxrss) of the case's own subprocess minus its high-wa
     for case in tqdm(cases or work_precision_cases(quick), desc="work-precision", unit="case"):
         row: dict[str, Any] = dataclasses.asdict(case)
         try:
-            m = _measure_case(isolate, cfg, {**case.simulate_kwargs(omega), "t_end": t_horizon, "n_out": n}, case.gradient_mode != "none", threads=threads)
+            sim = {**case.simulate_args(omega), "t_end": t_horizon, "saveat": SaveAt(n_out=n)}
+            m = _measure_case(isolate, cfg, sim, case.gradient_mode != "none", threads=threads)
         except SimulationError as exc:
             row.update(error_mm=math.nan, grad_rel_error=math.nan, note=f"failed: {exc}")
         else:
@@ -383,7 +391,7 @@ peak_mem_mb: peak RSS (ru_maxrss) of the case's own subprocess minus its high-wa
     plot_work_precision(rows, out / "work_precision.png", title=f"work-precision, {scene.design.n_cols} x {scene.design.n_rows}, {t_horizon:.4g} s")
     summary = {
         "t_end_s": t_horizon, "n_out": n, "n_blocks": scene.design.n_blocks, "omega_max_rad_s": omega, "threads": threads,
-        "reference": {**REFERENCE, "wall_s": float(ref["wall_s"]), "n_force_evals": int(ref["n_force_evals"]), "source": ref["source"]},
+        "reference": {**reference_record(), "wall_s": float(ref["wall_s"]), "n_force_evals": int(ref["n_force_evals"]), "source": ref["source"]},
         "reference_check": {**dataclasses.asdict(check), "error_mm": check_err, "grad_rel_error": check_gerr, "wall_s": float(ref["check_wall_s"])},
         "default": next((r for r in rows if r.get("note") == "default"), None),
     }

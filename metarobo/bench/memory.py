@@ -1,6 +1,6 @@
 """Gradient memory and time behind ``metarobo bench memory``: Verlet's native discrete adjoint (the
 default, :mod:`metarobo.native.verlet`), autograd through Verlet's steps (``backend="torch"``), checkpointed
-autograd (``checkpoint=True``) and the continuous adjoint (dopri5, ``adjoint=True``) over growing
+autograd (``Gradient("checkpoint")``) and the continuous adjoint (dopri5, ``Gradient("adjoint")``) over growing
 horizons, each case in a fresh process (peak RSS above its baseline, see
 :mod:`metarobo.bench.accuracy`). Gradient of the mean squared endeffector displacement w.r.t.
 all corners, f and A.
@@ -29,8 +29,8 @@ from metarobo.bench.accuracy import (
     write_csv,
 )
 from metarobo.errors import ConfigError
+from metarobo.options import DEFAULT_CFL, Gradient, SaveAt, Solver
 from metarobo.scene import scene_from_config
-from metarobo.simulate import DEFAULT_CFL
 
 __all__ = ["ADJOINT_RTOL", "MODES", "PERIODS", "gradient_memory", "plot_memory", "recommendation"]
 
@@ -38,10 +38,10 @@ PERIODS = (5, 50, 500)
 #: adaptive tolerance of the adjoint mode (atol = ATOL_PER_RTOL * rtol)
 ADJOINT_RTOL = 1e-6
 MODES = {
-    "autograd": {"solver": "verlet", "cfl": DEFAULT_CFL, "backend": "torch"},
-    "native": {"solver": "verlet", "cfl": DEFAULT_CFL},
-    "checkpoint": {"solver": "verlet", "cfl": DEFAULT_CFL, "checkpoint": True, "backend": "torch"},
-    "adjoint": {"solver": "dopri5", "rtol": ADJOINT_RTOL, "atol": ADJOINT_RTOL * ATOL_PER_RTOL, "adjoint": True},
+    "autograd": {"solver": Solver("verlet", cfl=DEFAULT_CFL), "backend": "torch"},
+    "native": {"solver": Solver("verlet", cfl=DEFAULT_CFL)},
+    "checkpoint": {"solver": Solver("verlet", cfl=DEFAULT_CFL), "gradient": Gradient("checkpoint"), "backend": "torch"},
+    "adjoint": {"solver": Solver("dopri5", rtol=ADJOINT_RTOL, atol=ADJOINT_RTOL * ATOL_PER_RTOL), "gradient": Gradient("adjoint")},
 }
 COLUMNS = ["mode", "periods", "n_out", "wall_s", "wall_forward_s", "n_force_evals", "peak_mem_mb", "mb_per_period", "grad_rel_diff_vs_autograd",
            "projected_mem_mb", "projected_wall_s", "note"]
@@ -101,7 +101,7 @@ skipped rows: 'projected' values from the same mode's previous horizon, linear i
                 rows.append(row)
                 write_csv(out / "memory.csv", rows, COLUMNS, comment)
                 continue
-        m = run_isolated(measure, cfg, {**MODES[mode], "t_end": p * period, "n_out": n_out}, True, threads=threads)
+        m = run_isolated(measure, cfg, {**MODES[mode], "t_end": p * period, "saveat": SaveAt(n_out=n_out)}, True, threads=threads)
         grads[(mode, p)] = m["grad"]
         row.update({k: m[k] for k in ("wall_s", "wall_forward_s", "n_force_evals", "peak_mem_mb")}, mb_per_period=m["peak_mem_mb"] / p, note="")
         ref = grads.get(("autograd", p))

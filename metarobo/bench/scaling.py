@@ -35,8 +35,9 @@ from metarobo.bench.accuracy import (
     write_csv,
 )
 from metarobo.errors import ConfigError
+from metarobo.options import DEFAULT_CFL, Checks, SaveAt, Solver
 from metarobo.scene import scene_from_config
-from metarobo.simulate import DEFAULT_CFL, simulate
+from metarobo.simulate import simulate
 
 __all__ = ["BATCHES", "GRIDS", "REFERENCE_SIZE", "plot_scaling", "scaling"]
 
@@ -79,7 +80,8 @@ def _cost(cfg: dict, batch: int, periods: float, n_calls: int, repeats: int, thr
         t0 = time.perf_counter()
         System(scene).omega_max()
         setup = time.perf_counter() - t0
-        run = lambda t_end: simulate(scene, t_end=t_end, n_out=3, cfl=DEFAULT_CFL, energy=False, max_energy_error=None)
+        run = lambda t_end: simulate(scene, t_end=t_end, saveat=SaveAt(n_out=3), solver=Solver(cfl=DEFAULT_CFL),
+                                     checks=Checks(energy=False, max_energy_error=None))
         run(periods * period / 100)  # warm-up: the first call in a process pays lazy imports and first-use costs
         t0 = time.perf_counter()
         traj = run(periods * period)

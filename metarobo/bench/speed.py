@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import os
 import statistics
@@ -13,6 +14,7 @@ import torch
 from metarobo.bench.accuracy import differentiable_scene
 from metarobo.config import load, load_checked
 from metarobo.native import verlet as native_verlet
+from metarobo.options import Checks, Solver
 from metarobo.scene import scene_from_config
 from metarobo.simulate import simulate
 from metarobo.system import System
@@ -65,11 +67,11 @@ def reference_path(config: str, scene, opts: dict) -> torch.Tensor:
     from metarobo import __version__
 
     text = Path(config).read_text()
-    key = hashlib.sha256(f"{__version__}\n{text}\n{opts['t_end']}\n{opts['n_out']}".encode()).hexdigest()[:16]
+    key = hashlib.sha256(f"{__version__}\n{text}\n{opts['t_end']}\n{opts['saveat'].n_out}".encode()).hexdigest()[:16]
     cache = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "metarobo" / f"reference_{key}.pt"
     if cache.exists():
         return torch.load(cache)
-    ref_opts = {**opts, "solver": "dopri8", "rtol": 1e-11, "atol": 1e-11, "dtype": torch.float64, "compile": False}
+    ref_opts = {**opts, "solver": Solver("dopri8", rtol=1e-11, atol=1e-11), "dtype": torch.float64, "compile": False}
     path = simulate(scene, **ref_opts).endeffector_path().detach()
     cache.parent.mkdir(parents=True, exist_ok=True)
     tmp = cache.with_suffix(".tmp")
@@ -109,9 +111,10 @@ def speed(config: str, repeats: int = 5, compile: bool = True, batch: int = 64, 
     where the native Verlet run and adjoint would otherwise run (:func:`metarobo.simulate.simulate`)."""
     cfg = load(config, "experiment")
     scene = scene_from_config(cfg.data)
-    opts = {**cfg.simulation("simulate").simulate_kwargs(scene), "energy": False, "compile": compile, "max_energy_error": None, "backend": backend}
+    opts = {**cfg.simulation("simulate").simulate_args(scene), "checks": Checks(energy=False, max_energy_error=None), "compile": compile,
+            "backend": backend}
     if cfl is not None:
-        opts["cfl"] = cfl
+        opts["solver"] = dataclasses.replace(opts["solver"], cfl=cfl)
 
     def median_after_first(fn) -> tuple[float, float]:
         times = time_call(fn, repeats=repeats + 1, warmup=0)
@@ -133,7 +136,8 @@ def speed(config: str, repeats: int = 5, compile: bool = True, batch: int = 64, 
     if batch:
         many = _perturbed(scene, batch)
         system = System(many)
-        ratios["batch_kernels"] = ["native verlet run"] if backend != "torch" and native_verlet.applies(system, opts["solver"], False) else system.fused_terms()
+        native = backend != "torch" and native_verlet.applies(system, opts["solver"].name, False)
+        ratios["batch_kernels"] = ["native verlet run"] if native else system.fused_terms()
         for name, dtype in (("", torch.float64), ("_float32", torch.float32)):
             single, batched, ratio = interleaved(forward(scene, dtype), forward(many, dtype), repeats)
             ratios[f"batch{batch}_over_single{name}"] = ratio
@@ -142,7 +146,7 @@ def speed(config: str, repeats: int = 5, compile: bool = True, batch: int = 64, 
     d = traj.diagnostics
     return {
         "solver": d["solver"],
-        "cfl": opts["cfl"],
+        "cfl": opts["solver"].cfl,
         "dt_s": d["dt_s"],
         "omega_max_rad_s": d["omega_max_rad_s"],
         "n_force_evals": d["n_force_evals"],

@@ -35,6 +35,7 @@ def walker_speed(repeats: int = 5, torch_path: bool = True, floor_time_s: float 
     ``torch_path`` (the evaluation alone takes minutes there), with the agreement of the two."""
     from metarobo.config import load_checked
     from metarobo.optimize import problem_from_config
+    from metarobo.options import Checks, SaveAt, Solver
     from metarobo.scene import scene_from_config
     from metarobo.simulate import simulate
 
@@ -45,7 +46,7 @@ def walker_speed(repeats: int = 5, torch_path: bool = True, floor_time_s: float 
     x = problem.x0.copy()
     out["path_evaluation_native_s"], native_eval = _median_s(lambda: problem.evaluate(x, gradient=True), repeats)
     floor = scene_from_config(load_checked(_EXPERIMENTS / "walker_floor.yaml", "optimisation"))
-    kw = {"cfl": 1.0, "dtype": torch.float32, "energy": False, "max_energy_error": None, "n_out": 11}
+    kw = {"saveat": SaveAt(n_out=11), "solver": Solver(cfl=1.0), "checks": Checks(energy=False, max_energy_error=None), "dtype": torch.float32}
     run = lambda backend: simulate(floor, floor_time_s, backend=backend, **kw)
     out["floor_forward_native_s"], native_traj = _median_s(lambda: run("native"), repeats)
     out["floor_forward_steps"] = native_traj.diagnostics["n_steps"]

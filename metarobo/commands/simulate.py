@@ -33,7 +33,7 @@ def run(args: argparse.Namespace) -> int:
     overrides = {k: v for k, v in (("solver", args.solver), ("dtype", args.dtype)) if v}
     sim = dataclasses.replace(config.simulation("simulate"), **overrides)
     scene = scene_from_config(config.data)
-    opts = sim.simulate_kwargs(scene)
+    opts = sim.simulate_args(scene)
     out = prepare_out_dir(args.out, force=args.force)
     shutil.copy(args.config, out / ("config" + Path(args.config).suffix))
     print(start_line(scene, opts), file=sys.stderr, flush=True)

@@ -5,7 +5,7 @@ the autograd engine: on the bench scene about 0.6 s for value and gradient, most
 dispatch overhead per 12-step chunk (docs/performance.md). Here the whole run is one native
 operator, and so is its reverse sweep:
 
-* forward: the Verlet steps of :func:`metarobo.integrate._steps` (same update, same forces), keeping
+* forward: the Verlet steps of :func:`metarobo.solvers._verlet_steps` (same update, same forces), keeping
   only the states at the output times;
 * backward: per output interval, the steps are recomputed from the interval's start state and swept
   in reverse. The forces are Q = -dE/dq, so the cotangent of a force evaluation is a Hessian-vector
@@ -35,6 +35,7 @@ import torch
 
 from metarobo.native import build, layout
 from metarobo.signals import Sampled, StageStroke, _Periodic
+from metarobo.solvers import solver_spec
 
 __all__ = ["applies", "run", "unsupported"]
 
@@ -46,7 +47,7 @@ def unsupported(system, solver: str, powers: bool, needs_grad: bool = False) -> 
     """Why :func:`run` does not cover this system and run, in words naming the effect or option
     (None: it does; builds the library on first use). The energy books (``powers``) are kept only in
     runs that record no gradient (``needs_grad`` False): the adjoint has no cotangents for them."""
-    if solver != "verlet":
+    if not solver_spec(solver).native:
         return f"solver {solver!r} (the native backend runs velocity Verlet only)"
     if system.device.type != "cpu":
         return f"device {system.device.type!r} (the native backend is CPU only)"
