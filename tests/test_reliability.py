@@ -326,6 +326,7 @@ def test_shipped_surrogate_loads_with_lightning_itself(tmp_path):
 
 def test_float32_overflow_is_blamed_on_the_precision(tmp_path, capsys):
     from metarobo.integrate import _check_finite
+    from metarobo.options import SaveAt
     from metarobo.scene import scene_from_config
     from metarobo.simulate import simulate as run
     from metarobo.system import System
@@ -343,7 +344,7 @@ def test_float32_overflow_is_blamed_on_the_precision(tmp_path, capsys):
     q0 = torch.zeros(6, 3)
     q0[:, 0] = torch.linspace(0.0, 0.01, 6)
     with pytest.raises(SimulationError, match="energy books .* overflowed float32's range"):
-        run(scene, t_end=100 / system.omega_max(), n_out=5, dtype=torch.float32, q0=q0)
+        run(scene, t_end=100 / system.omega_max(), saveat=SaveAt(n_out=5), dtype=torch.float32, q0=q0)
     z = torch.zeros(3, 1, system.dofs.n_z, dtype=torch.float32)
     z[2, 0, 1] = math.inf
     with pytest.raises(SimulationError, match="the state at t = 0.002 s .* overflowed float32's range"):
