@@ -166,7 +166,8 @@ def test_the_operator_rejects_inconsistent_inputs():
     with pytest.raises(RuntimeError, match="prescribed values must be a contiguous CPU"):
         torch.ops.metarobo.verlet_run(z, z, z, steps, hs, presc[:1], *args)
     with pytest.raises(RuntimeError, match="masses must be"):
-        bad = [*params[:-1], params[-1][:-1]]
+        i = layout.names()["params"].index("m")
+        bad = [*params[:i], params[i][:-1], *params[i + 1:]]
         torch.ops.metarobo.verlet_run(z, z, z, steps, hs, presc, system.hinges, bad, *args[2:])
     with pytest.raises(RuntimeError, match="at least one step"):
         torch.ops.metarobo.verlet_run(z, z, z, torch.tensor([0]), hs, presc[:0], *args)

@@ -7,6 +7,11 @@
 #pragma once
 
 #include "dual.h"
+#include "effect.h"
+
+// slots: k ck, reference void angles void1, void2 (H, B); constants: cutoff, width = cutoff - minimum, x_min
+// (rad, rad, 1)
+#define METAROBO_CONTACT_SLOTS(P, W, R, C) P(ck) P(void1) P(void2) C(CUTOFF, cutoff) C(WIDTH, width) C(X_MIN, x_min)
 
 namespace metarobo_contact {
 
@@ -42,5 +47,77 @@ template <typename T>
 inline bool both_open(T dth, T void1, T void2, T c) {
   return void1 + dth - c >= T(0) && void2 - dth - c >= T(0);
 }
+
+// The effect (effect.h): one pair per hinge (the hinge index's blocks a, b); absent without ck.
+struct Effect : metarobo_effect::Base {
+  static constexpr const char* name = "contact";
+  template <typename T>
+  struct Data {
+    bool on = false;
+    T cutoff = T(0), width = T(1), x_min = T(0);
+  };
+
+  template <typename In, typename D>
+  static void bind(In& in, D& d) {
+    using T = decltype(d.cutoff);
+    const auto& M = in.M;
+    d.on = in.p.ck.numel() > 0;
+    if (!d.on) return;
+    for (const auto* t : {&in.p.ck, &in.p.void1, &in.p.void2}) in.check(*t, "contact parameters", {M.H, M.B});
+    d.cutoff = T(in.c.cutoff);
+    d.width = T(in.c.width);
+    d.x_min = T(in.c.x_min);
+  }
+
+  template <typename M, typename D, typename T>
+  static void forces(const M& m, const D& d, const T* q, const T*, const T*, T* Q) {
+    if (!d.on) return;
+    const int64_t B = m.B;
+    const T c = d.cutoff, width = d.width, inv_w = T(1) / width, xm = d.x_min;
+    for (int64_t h = 0; h < m.H; ++h) {
+      const int64_t a = m.hinges[h * 4], bb = m.hinges[h * 4 + 2];
+      const T* tha = q + (a * 3 + 2) * B;
+      const T* thb = q + (bb * 3 + 2) * B;
+      const T *k = m.prm.ck + h * B, *r1 = m.prm.void1 + h * B, *r2 = m.prm.void2 + h * B;
+      T* ta = Q + (a * 3 + 2) * B;
+      T* tb = Q + (bb * 3 + 2) * B;
+#pragma omp simd
+      for (int64_t b = 0; b < B; ++b) {
+        const T dd = contact_grad<T, T>(tha[b] - thb[b], r1[b], r2[b], k[b], c, width, inv_w, xm).dth;  // dE/dtheta_a
+        ta[b] -= dd;
+        tb[b] += dd;
+      }
+    }
+  }
+
+  // Q_a -= dE/dtheta_a, Q_b += it: the energy gradient on duals along d_theta's tangent w_a - w_b
+  template <typename M, typename D, typename T, typename G>
+  static void forces_vjp(const M& m, const D& d, const T* q, const T*, const T*, const T* w, const G& gr) {
+    if (!d.on) return;
+    using DT = metarobo_dual::Dual<T>;
+    const int64_t B = m.B;
+    const auto& P = m.prm;
+    const T c = d.cutoff, width = d.width, inv_w = T(1) / width, xm = d.x_min;
+    auto seed = [&](int64_t row, int64_t b) { return m.seeded[row] ? w[row * B + b] : T(0); };
+    for (int64_t h = 0; h < m.H; ++h) {
+      const int64_t a = m.hinges[h * 4], bb = m.hinges[h * 4 + 2];
+      const T* tha = q + (a * 3 + 2) * B;
+      const T* thb = q + (bb * 3 + 2) * B;
+      T* ga = gr.gq + (a * 3 + 2) * B;
+      T* gb = gr.gq + (bb * 3 + 2) * B;
+      const int64_t hB = h * B;
+      for (int64_t b = 0; b < B; ++b) {
+        if (both_open(tha[b] - thb[b], P.void1[hB + b], P.void2[hB + b], c)) continue;  // no cotangent
+        const DT dth{tha[b] - thb[b], seed(a * 3 + 2, b) - seed(bb * 3 + 2, b)};
+        const auto g = contact_grad<DT, T>(dth, P.void1[hB + b], P.void2[hB + b], P.ck[hB + b], c, width, inv_w, xm);
+        ga[b] -= g.dth.e;
+        gb[b] += g.dth.e;
+        gr.p.void1[hB + b] -= g.void1.e;
+        gr.p.void2[hB + b] -= g.void2.e;
+        gr.p.ck[hB + b] -= g.k.e;
+      }
+    }
+  }
+};
 
 }  // namespace metarobo_contact

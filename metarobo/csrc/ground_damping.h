@@ -3,7 +3,15 @@
 // The Verlet step applies it to the free rows with v = p_pred / m, the struts to their derived rows.
 #pragma once
 
+#include <algorithm>
+#include <vector>
+
 #include "dual.h"
+#include "effect.h"
+
+// slots: cz (nz, B), the damping of the integrated coordinates (0 on strut rows); strut_damping (S, 4, B),
+// that of the strut-derived rows xa, ya, xb, yb (applied by the struts' reduction, strut.h)
+#define METAROBO_GROUND_DAMPING_SLOTS(P, W, R, C) P(cz) W(strut_damping)
 
 namespace metarobo_damping {
 
@@ -22,5 +30,93 @@ METAROBO_INLINE Vjp<T> force_vjp(T c, T v, T w) {
   using D = metarobo_dual::Dual<T>;
   return {w * force(D{c, T(1)}, D{v, T(0)}).e, w * force(D{c, T(0)}, D{v, T(1)}).e};
 }
+
+// The effect (effect.h): F -= cz p_pred / m on the free rows (cz scattered to the full layout, 0 off
+// them); the strut-derived rows' damping is the struts' (it only binds it here).
+struct Effect : metarobo_effect::Base {
+  static constexpr const char* name = "ground_damping";
+  template <typename T>
+  struct Data {
+    bool on = false, struts = false;
+    std::vector<T> cz;              // (R, B)
+    mutable std::vector<T> g_full;  // the adjoint's cz cotangents in the full layout, gathered at its end
+  };
+
+  template <typename In, typename D>
+  static void bind(In& in, D& d) {
+    using T = typename decltype(d.cz)::value_type;
+    auto& M = in.M;
+    d.on = in.p.cz.numel() > 0;
+    d.cz.assign(M.R * M.B, T(0));
+    if (d.on) {
+      in.check(in.p.cz, "damping", {M.nz, M.B});
+      M.scatter(in.p.cz.template data_ptr<T>(), d.cz.data());
+    }
+    auto& W = M.world;
+    if (W.S && in.w.strut_damping.numel()) {
+      in.check(in.w.strut_damping, "strut damping", {W.S, 4, M.B});
+      W.sdamp = in.w.strut_damping.template data_ptr<T>();
+      d.struts = true;
+    }
+  }
+  template <typename D>
+  static bool velocities(const D& d) { return d.struts; }
+
+  template <typename M, typename D, typename T>
+  static void forces(const M& m, const D& d, const T*, const T*, const T* pp, T* Q) {
+    if (!d.on) return;
+    const int64_t B = m.B;
+    const T *inv_m = m.inv_m.data(), *cz = d.cz.data();
+    for (int64_t r = 0; r < m.R; ++r) {
+      if (!m.free_row[r]) continue;
+      const int64_t o = r * B;
+#pragma omp simd
+      for (int64_t b = 0; b < B; ++b) Q[o + b] += force(cz[o + b], pp[o + b] * inv_m[o + b]);
+    }
+  }
+
+  // dissipated power sum cz (p_pred / m)^2 over the free rows
+  template <typename M, typename D, typename T>
+  static void power(const M& m, const D& d, const T* pp, T* pd) {
+    if (!d.on) return;
+    const int64_t B = m.B;
+    const T *inv_m = m.inv_m.data(), *cz = d.cz.data();
+    for (int64_t r = 0; r < m.R; ++r)
+      if (m.free_row[r])
+        for (int64_t b = 0; b < B; ++b) {
+          const T v = pp[r * B + b] * inv_m[r * B + b];
+          pd[b] -= force(cz[r * B + b], v) * v;
+        }
+  }
+
+  template <typename M, typename D, typename G>
+  static void begin_adjoint(const M& m, const D& d, G& gr) {
+    if (!d.on) return;
+    d.g_full.assign(m.R * m.B, typename decltype(d.g_full)::value_type(0));
+    gr.p.cz = d.g_full.data();
+  }
+  template <typename M, typename D, typename G>
+  static void end_adjoint(const M& m, const D& d, const G& out) {
+    if (d.on) m.gather(d.g_full.data(), out.p.cz);
+  }
+
+  template <typename M, typename D, typename T, typename G>
+  static void forces_vjp(const M& m, const D& d, const T*, const T*, const T* pp, const T* w, const G& gr) {
+    if (!d.on) return;
+    const int64_t B = m.B;
+    const T *inv_m = m.inv_m.data(), *cz = d.cz.data();
+    for (int64_t r = 0; r < m.R; ++r) {
+      if (!m.free_row[r]) continue;
+      const int64_t o = r * B;
+      for (int64_t b = 0; b < B; ++b) {
+        const T v = pp[o + b] * inv_m[o + b];  // v = p_pred / m
+        const auto g = force_vjp(cz[o + b], v, w[o + b]);
+        gr.gpp[o + b] += g.v * inv_m[o + b];
+        gr.p.cz[o + b] += g.c;  // full-layout scratch, gathered at the end
+        gr.p.m[o + b] -= g.v * v * inv_m[o + b];
+      }
+    }
+  }
+};
 
 }  // namespace metarobo_damping

@@ -9,6 +9,10 @@
 #include <cstdint>
 
 #include "dual.h"
+#include "effect.h"
+
+// slots: v0 (H, 2, B), l0, ks, kg (= k_shear l0^2), kr (H, B)
+#define METAROBO_HINGE_SLOTS(P, W, R, C) P(v0) P(l0) P(ks) P(kg) P(kr)
 
 namespace metarobo_hinge {
 
@@ -88,5 +92,107 @@ METAROBO_INLINE void add_forces(int64_t b, int64_t B, const T* csa, const T* csb
   fb[B + b] += g.uy;
   fb[2 * B + b] -= g.tb;
 }
+
+// The effect (effect.h): every hinge of the model's (H, 4) index (a, p, b, q), forward and reverse.
+struct Effect : metarobo_effect::Base {
+  static constexpr const char* name = "hinges";
+
+  template <typename In, typename D>
+  static void bind(In& in, D&) {
+    const auto& M = in.M;
+    in.check(in.p.v0, "v0", {M.H, 2, M.B});
+    for (const auto* t : {&in.p.l0, &in.p.ks, &in.p.kg, &in.p.kr}) in.check(*t, "hinge parameters", {M.H, M.B});
+  }
+
+  // the batch rows hinge h reads: its two corners' reference arms, the blocks' centroids, states and
+  // half angles, and its own parameters
+  template <typename T>
+  struct Rows {
+    int64_t a, b, p, q;
+    const T *ra, *rb, *ca, *cb, *ua, *ub, *csa, *csb, *w0, *l0, *ks, *kg, *kr;
+  };
+  template <typename M, typename T>
+  static METAROBO_INLINE Rows<T> rows(const M& m, int64_t h, const T* q, const T* cs) {
+    const int64_t B = m.B;
+    const int64_t a = m.hinges[h * 4], p = m.hinges[h * 4 + 1], b = m.hinges[h * 4 + 2], qc = m.hinges[h * 4 + 3];
+    return {a, b, p, qc, m.prm.arms0 + (a * 4 + p) * 2 * B, m.prm.arms0 + (b * 4 + qc) * 2 * B, m.prm.centroids + a * 2 * B,
+            m.prm.centroids + b * 2 * B, q + a * 3 * B, q + b * 3 * B, cs + a * 2 * B, cs + b * 2 * B, m.prm.v0 + h * 2 * B,
+            m.prm.l0 + h * B, m.prm.ks + h * B, m.prm.kg + h * B, m.prm.kr + h * B};
+  }
+
+  template <typename M, typename D, typename T>
+  static void forces(const M& m, const D&, const T* q, const T* cs, const T*, T* Q) {
+    const int64_t B = m.B;
+    for (int64_t h = 0; h < m.H; ++h) {
+      const Rows<T> r = rows(m, h, q, cs);
+      const T *ra = r.ra, *rb = r.rb, *ca = r.ca, *cb = r.cb, *ua = r.ua, *ub = r.ub, *csa = r.csa, *csb = r.csb, *w0 = r.w0;
+      const T *l0 = r.l0, *ks = r.ks, *kg = r.kg, *kr = r.kr;
+      T* fa = Q + r.a * 3 * B;
+      T* fb = Q + r.b * 3 * B;
+#pragma omp simd
+      for (int64_t b = 0; b < B; ++b) {
+        add_forces(b, B, csa, csb, ua, ub, ca, cb, ra, rb, w0, l0, ks, kg, kr, fa, fb);
+      }
+    }
+  }
+
+  // gq -= eps(dE/dq), parameter cotangents -= eps(dE/dparam), q seeded with w (on the seeded rows)
+  template <typename M, typename D, typename T, typename G>
+  static void forces_vjp(const M& m, const D&, const T* q, const T* cs, const T*, const T* w, const G& gr) {
+    using metarobo_dual::Dual;
+    const int64_t B = m.B;
+    T* gq = gr.gq;
+    for (int64_t h = 0; h < m.H; ++h) {
+      const Rows<T> r = rows(m, h, q, cs);
+      const T *ra = r.ra, *rb = r.rb, *ca = r.ca, *cb = r.cb, *ua = r.ua, *ub = r.ub, *csa = r.csa, *csb = r.csb, *w0 = r.w0;
+      const T *l0 = r.l0, *ks = r.ks, *kg = r.kg, *kr = r.kr;
+      const int64_t a = r.a, bb = r.b, p = r.p, qc = r.q;
+      const bool fa[3] = {bool(m.seeded[a * 3]), bool(m.seeded[a * 3 + 1]), bool(m.seeded[a * 3 + 2])};
+      const bool fb[3] = {bool(m.seeded[bb * 3]), bool(m.seeded[bb * 3 + 1]), bool(m.seeded[bb * 3 + 2])};
+      const T* wa = w + a * 3 * B;
+      const T* wb = w + bb * 3 * B;
+      T* ga = gq + a * 3 * B;
+      T* gb = gq + bb * 3 * B;
+      T* gca = gr.p.centroids + a * 2 * B;
+      T* gcb = gr.p.centroids + bb * 2 * B;
+      T* gra = gr.p.arms0 + (a * 4 + p) * 2 * B;
+      T* grb = gr.p.arms0 + (bb * 4 + qc) * 2 * B;
+      T* gv0 = gr.p.v0 + h * 2 * B;
+      T *gl0 = gr.p.l0 + h * B, *gks = gr.p.ks + h * B, *gkg = gr.p.kg + h * B, *gkr = gr.p.kr + h * B;
+#pragma omp simd
+      for (int64_t b = 0; b < B; ++b) {
+        using DT = Dual<T>;
+        const T dax = fa[0] ? wa[b] : T(0), day = fa[1] ? wa[B + b] : T(0), dat = fa[2] ? wa[2 * B + b] : T(0);
+        const T dbx = fb[0] ? wb[b] : T(0), dby = fb[1] ? wb[B + b] : T(0), dbt = fb[2] ? wb[2 * B + b] : T(0);
+        const DT cha{csa[b], -csa[B + b] * T(0.5) * dat}, sha{csa[B + b], csa[b] * T(0.5) * dat};
+        const DT chb{csb[b], -csb[B + b] * T(0.5) * dbt}, shb{csb[B + b], csb[b] * T(0.5) * dbt};
+        const HingeGrad<DT> g = hinge_grad_half<DT, T>(
+            cha, sha, chb, shb, DT{ua[b], dax}, DT{ua[B + b], day}, DT{ub[b], dbx}, DT{ub[B + b], dby},
+            DT{ub[2 * B + b] - ua[2 * B + b], dbt - dat}, ca[b], ca[B + b], cb[b], cb[B + b], ra[b], ra[B + b], rb[b],
+            rb[B + b], w0[b], w0[B + b], l0[b], ks[b], kg[b], kr[b]);
+        ga[b] -= g.ux.e;
+        ga[B + b] -= g.uy.e;
+        ga[2 * B + b] -= g.ta.e;
+        gb[b] += g.ux.e;
+        gb[B + b] += g.uy.e;
+        gb[2 * B + b] -= g.tb.e;
+        gca[b] -= g.ux.e;
+        gca[B + b] -= g.uy.e;
+        gcb[b] += g.ux.e;
+        gcb[B + b] += g.uy.e;
+        gra[b] -= g.rax.e;
+        gra[B + b] -= g.ray.e;
+        grb[b] -= g.rbx.e;
+        grb[B + b] -= g.rby.e;
+        gv0[b] -= g.v0x.e;
+        gv0[B + b] -= g.v0y.e;
+        gl0[b] -= g.l0.e;
+        gks[b] -= g.ks.e;
+        gkg[b] -= g.kg.e;
+        gkr[b] -= g.kr.e;
+      }
+    }
+  }
+};
 
 }  // namespace metarobo_hinge

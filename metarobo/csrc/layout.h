@@ -1,30 +1,23 @@
-// The native operators' parameter layout, defined once: every list below names the slots in order, the
-// enums and pointer structs are generated from it, and metarobo::layout() exports the names, which
-// metarobo/native/layout.py reads at load time to assemble the tensors by name from what the effects
-// declare (Term.native_params). A new slot goes here and into its effect's native_params, nowhere else.
+// The native operators' parameter layout, generated from the effect registry (effects.h): each effect's
+// header lists its slots (METAROBO_<ID>_SLOTS), and the lists below concatenate them in registry order.
+// The enums and pointer structs are generated from them, and metarobo::layout() exports the names (and
+// which effect declares each), which metarobo/native/layout.py reads at load time to assemble the tensors
+// by name from what the effects declare (Term.native_params). Nothing here names a slot.
 #pragma once
 
 #include <initializer_list>
 #include <string>
 
-// batch-last parameter tensors of verlet_run / verlet_adjoint (empty: the effect is absent):
-// centroids (n,2,B), arms0 (n,4,2,B) and the masses m (nz,B) from the system; hinge v0 (H,2,B), l0, ks,
-// kg (= k_shear l0^2), kr (H,B); contact ck, void1, void2 (H,B); ground damping cz (nz,B)
-#define METAROBO_PARAMS(X) X(centroids) X(arms0) X(v0) X(l0) X(ks) X(kg) X(kr) X(ck) X(void1) X(void2) X(cz) X(m)
-// the world (struts, gravity, floor): strut index (S,4) int64 (block a, block b, pinned, first state row),
-// strut parameters (S,kStrutParams,B), strut-row damping (S,4,B), strut signals (steps,S,3,B), gravity
-// weight (n,2,B), floor (kFloorParams,B); [] without any of them
-#define METAROBO_WORLD(X) X(strut_index) X(strut) X(strut_damping) X(strut_signals) X(gravity) X(floor)
-// rows of the stacked "strut" slot: weights wa, wb, rest length l0 (mm), direction e0 (2), reference
-// centroids xa, xb (2 each, mm), reduced mass mr and total mass mt (Mg)
-#define METAROBO_STRUT(X) X(WA, wa) X(WB, wb) X(L0, l0) X(E0X, e0x) X(E0Y, e0y) X(XAX, xax) X(XAY, xay) X(XBX, xbx) \
-  X(XBY, xby) X(MR, mr) X(MT, mt)
-// rows of the stacked "floor" slot: stiffness (N/mm per corner), height (mm), mu, normal damping (N s/mm)
-#define METAROBO_FLOOR(X) X(FK, k) X(FH, height) X(FMU, mu) X(FCN, c_n)
-// float64 constants (kConsts,): contact cutoff, width = cutoff - minimum, x_min (rad, rad, 1); floor
-// delta (mm); friction slip velocity squared (mm^2/s^2) and whether friction is on (0/1)
-#define METAROBO_CONSTS(X) X(CUTOFF, cutoff) X(WIDTH, width) X(X_MIN, x_min) X(DELTA, floor_delta) X(VS2, slip_vs2) \
-  X(FRICTION, friction)
+#include "effects.h"
+
+// the slot lists over the registry: params (batch-last parameter tensors of verlet_run / verlet_adjoint;
+// empty: absent), world (struts, gravity, floor: [] without any), consts (float64 constants)
+#define METAROBO_EFFECT_PARAMS(id, E, X) METAROBO_##id##_SLOTS(X, METAROBO_NONE, METAROBO_NONE, METAROBO_NONE)
+#define METAROBO_EFFECT_WORLD(id, E, X) METAROBO_##id##_SLOTS(METAROBO_NONE, X, METAROBO_NONE, METAROBO_NONE)
+#define METAROBO_EFFECT_CONSTS(id, E, X) METAROBO_##id##_SLOTS(METAROBO_NONE, METAROBO_NONE, METAROBO_NONE, X)
+#define METAROBO_PARAMS(X) METAROBO_EFFECTS(METAROBO_EFFECT_PARAMS, X)
+#define METAROBO_WORLD(X) METAROBO_EFFECTS(METAROBO_EFFECT_WORLD, X)
+#define METAROBO_CONSTS(X) METAROBO_EFFECTS(METAROBO_EFFECT_CONSTS, X)
 
 namespace metarobo_layout {
 
@@ -35,16 +28,18 @@ enum Param { METAROBO_PARAMS(METAROBO_ENUM) kParams };
 enum WorldSlot { METAROBO_WORLD(METAROBO_ENUM) kWorld };
 #undef METAROBO_ENUM
 #define METAROBO_ENUM(id, name) id,
-enum StrutParam { METAROBO_STRUT(METAROBO_ENUM) kStrutParams };
-enum FloorParam { METAROBO_FLOOR(METAROBO_ENUM) kFloorParams };
 enum Const { METAROBO_CONSTS(METAROBO_ENUM) kConsts };
 #undef METAROBO_ENUM
 
-// the parameter tensors' data, by name: const T (the parameters) or T (their cotangents)
+// the parameter (world) tensors' data, by name: const T (the parameters) or T (their cotangents)
 template <typename P>
 struct ParamPtrs {
 #define METAROBO_FIELD(name) P* name;
   METAROBO_PARAMS(METAROBO_FIELD)
+};
+template <typename P>
+struct WorldPtrs {
+  METAROBO_WORLD(METAROBO_FIELD)
 #undef METAROBO_FIELD
 };
 
@@ -54,10 +49,30 @@ ParamPtrs<P> param_ptrs(Get&& get) {
   return {METAROBO_PARAMS(METAROBO_GET)};
 #undef METAROBO_GET
 }
+template <typename P, typename Get>
+WorldPtrs<P> world_ptrs(Get&& get) {
+#define METAROBO_GET(name) get(W_##name),
+  return {METAROBO_WORLD(METAROBO_GET)};
+#undef METAROBO_GET
+}
 
-// "params:centroids,arms0,...;world:...;strut:wa,...;floor:...;consts:..." (metarobo::layout())
+// the constants by name
+struct Consts {
+#define METAROBO_FIELD(id, name) double name;
+  METAROBO_CONSTS(METAROBO_FIELD)
+#undef METAROBO_FIELD
+};
+inline Consts consts_of(const double* c) {
+#define METAROBO_GET(id, name) c[id],
+  return {METAROBO_CONSTS(METAROBO_GET)};
+#undef METAROBO_GET
+}
+
+// "params:centroids,arms0,...;world:...;strut:wa,...;floor:...;consts:...;effects:system=centroids|arms0|m,..."
+// (metarobo::layout()): the groups, a row list per stacked world slot (named after its effect), and
+// every registered effect with the slots it declares (rows as slot.row)
 inline std::string layout_string() {
-  std::string s;
+  std::string s, effects;
   auto list = [&](const char* key, std::initializer_list<const char*> names) {
     s += s.empty() ? "" : ";";
     s += key;
@@ -69,15 +84,41 @@ inline std::string layout_string() {
       first = false;
     }
   };
+  auto effect = [&](const char* key, std::initializer_list<const char*> names, std::initializer_list<const char*> rows) {
+    effects += effects.empty() ? "" : ",";
+    effects += key;
+    effects += "=";
+    bool first = true;
+    for (const char* n : names) {
+      effects += first ? "" : "|";
+      effects += n;
+      first = false;
+    }
+    for (const char* n : rows) {
+      effects += first ? "" : "|";
+      effects += std::string(key) + "." + n;
+      first = false;
+    }
+  };
 #define METAROBO_NAME(name) #name,
 #define METAROBO_NAME2(id, name) #name,
+#define METAROBO_STACKED(id, E, X)                                                                            \
+  if (std::initializer_list<const char*>{METAROBO_##id##_SLOTS(METAROBO_NONE, METAROBO_NONE, METAROBO_NAME2, \
+                                                               METAROBO_NONE) nullptr}.size() > 1)           \
+    list(E::name, {METAROBO_##id##_SLOTS(METAROBO_NONE, METAROBO_NONE, METAROBO_NAME2, METAROBO_NONE)});
+#define METAROBO_DECLARED(id, E, X) \
+  effect(E::name, {METAROBO_##id##_SLOTS(METAROBO_NAME, METAROBO_NAME, METAROBO_NONE, METAROBO_NAME2)},        \
+         {METAROBO_##id##_SLOTS(METAROBO_NONE, METAROBO_NONE, METAROBO_NAME2, METAROBO_NONE)});
   list("params", {METAROBO_PARAMS(METAROBO_NAME)});
   list("world", {METAROBO_WORLD(METAROBO_NAME)});
-  list("strut", {METAROBO_STRUT(METAROBO_NAME2)});
-  list("floor", {METAROBO_FLOOR(METAROBO_NAME2)});
+  METAROBO_EFFECTS(METAROBO_STACKED, )
   list("consts", {METAROBO_CONSTS(METAROBO_NAME2)});
+  METAROBO_EFFECTS(METAROBO_DECLARED, )
+  s += ";effects:" + effects;
 #undef METAROBO_NAME
 #undef METAROBO_NAME2
+#undef METAROBO_STACKED
+#undef METAROBO_DECLARED
   return s;
 }
 

@@ -13,7 +13,20 @@
 #pragma once
 
 #include "dual.h"
+#include "effect.h"
 #include "ground_damping.h"
+
+// slots (world tensors): the index strut_index (S, 4) int64 (block a, block b, pinned, first state row),
+// the stacked strut (S, kRows, B) with rows weights wa, wb, rest length l0 (mm), direction e0 (2),
+// reference centroids xa, xb (2 each, mm), reduced mass mr and total mass mt (Mg), and the signals
+// strut_signals (steps, S, 3, B), filled at run time (metarobo/native/verlet.py)
+#define METAROBO_STRUT_SLOTS(P, W, R, C) W(strut_index) W(strut) W(strut_signals) R(WA, wa) R(WB, wb) R(L0, l0) R(E0X, e0x) \
+  R(E0Y, e0y) R(XAX, xax) R(XAY, xay) R(XBX, xbx) R(XBY, xby) R(MR, mr) R(MT, mt)
+
+namespace metarobo_strut {
+METAROBO_ROWS(METAROBO_STRUT_SLOTS)
+}  // namespace metarobo_strut
+
 #include "world.h"
 
 namespace metarobo_strut {
@@ -115,7 +128,7 @@ METAROBO_INLINE void place_inputs(const World<T>& W, int64_t k, const T* q, cons
   x[P_PCX] = r.pinned || !pp ? T(0) : pp[r.row * B + b];
   x[P_PCY] = r.pinned || !pp ? T(0) : pp[(r.row + 1) * B + b];
   const int ids[] = {WA, WB, L0, E0X, E0Y, XAX, XAY, XBX, XBY, MR, MT};
-  for (int i = 0; i < kStrutParams; ++i) x[P_WA + i] = W.prm(k, ids[i])[b];
+  for (int i = 0; i < kRows; ++i) x[P_WA + i] = W.prm(k, ids[i])[b];
   x[P_S] = sig[(k * 3 + S_END) * B + b];
   x[P_SD] = sig[(k * 3 + SD_END) * B + b];
 }
@@ -252,7 +265,7 @@ inline void World<T>::reduce_vjp(const T* q, const T* sig, const T* F, const T* 
       }
       g_e[k * B + b] = x[R_COS] * g[R_SIN] - x[R_SIN] * g[R_COS];  // d(cos, sin)/dpsi = (-sin, cos)
       const int ids[] = {WA, WB, L0, E0X, E0Y};
-      for (int i = 0; i < 5; ++i) gprm[(k * kStrutParams + ids[i]) * B + b] += g[R_WA + i];
+      for (int i = 0; i < 5; ++i) gprm[(k * kRows + ids[i]) * B + b] += g[R_WA + i];
       gsig[(k * 3 + S_END) * B + b] += g[R_S];
     }
   }
@@ -297,7 +310,7 @@ inline void World<T>::place_vjp(const T* q, const T* pp, const T* sig, T* gq, T*
         }
       }
       const int ids[] = {WA, WB, L0, E0X, E0Y, XAX, XAY, XBX, XBY, MR, MT};
-      for (int i = 0; i < kStrutParams; ++i) gprm[(k * kStrutParams + ids[i]) * B + b] += g[P_WA + i];
+      for (int i = 0; i < kRows; ++i) gprm[(k * kRows + ids[i]) * B + b] += g[P_WA + i];
       gsig[(k * 3 + S_END) * B + b] += g[P_S];
       gsig[(k * 3 + SD_END) * B + b] += g[P_SD];
     }
@@ -321,11 +334,64 @@ inline void World<T>::drift_vjp(const T* ph, const T* sig, T h, const T* gz, T* 
       gp[r + b] += g[D_PH];
       gf[r + b] += T(0.5) * h * g[D_PH];
       if (gh) gh[b] += g[D_H];
-      gprm[(k * kStrutParams + MR) * B + b] += g[D_MR];
-      gprm[(k * kStrutParams + L0) * B + b] += g[D_L0];
+      gprm[(k * kRows + MR) * B + b] += g[D_MR];
+      gprm[(k * kRows + L0) * B + b] += g[D_L0];
       gsig[(k * 3 + S_MID) * B + b] += g[D_SM];
     }
   }
 }
 
 }  // namespace metarobo_world
+
+namespace metarobo_strut {
+
+// The effect (effect.h): the slots, their checks and the strut state rows. Struts are special: they
+// integrate their own rows (World::drift, place, and the reduction strut_forces of the other effects'
+// forces), which the Verlet step calls explicitly around the registered force loop (verlet_adjoint.cpp).
+struct Effect : metarobo_effect::Base {
+  static constexpr const char* name = "strut";
+
+  // the strut rows after the 3n block rows: 1 (psi) for a pinned strut, else 3 (c, psi)
+  template <typename In>
+  static int64_t extra_rows(const In& in) {
+    if (!in.has_world) return 0;
+    const auto& sidx = in.w.strut_index;
+    in.require(in.is_index(sidx, 4), "metarobo::verlet_run: strut index must be a contiguous (S, 4) int64 tensor");
+    const int64_t* ix = sidx.template data_ptr<int64_t>();
+    int64_t rows = 0;
+    for (int64_t k = 0; k < sidx.size(0); ++k) rows += ix[4 * k + 2] ? 1 : 3;
+    return rows;
+  }
+
+  template <typename In, typename D>
+  static void bind(In& in, D&) {
+    if (!in.has_world) return;
+    auto& M = in.M;
+    auto& W = M.world;
+    using T = typename decltype(W.V)::value_type;
+    const int64_t S = in.w.strut_index.size(0), B = M.B;
+    W.S = S;
+    if (!S) return;
+    W.sidx = in.w.strut_index.template data_ptr<int64_t>();
+    in.check(in.w.strut, "strut parameters", {S, int64_t(kRows), B});
+    in.check(in.w.strut_signals, "strut signals", {in.total_steps, S, 3, B});
+    W.sprm = in.w.strut.template data_ptr<T>();
+    W.sig = in.w.strut_signals.template data_ptr<T>();
+    int64_t row = 3 * M.n;
+    for (int64_t k = 0; k < S; ++k) {
+      const int64_t* ix = W.sidx + 4 * k;
+      in.require(ix[0] >= 0 && ix[0] < M.n && ix[1] >= 0 && ix[1] < M.n && ix[0] != ix[1] && ix[3] == row,
+                 "metarobo::verlet_run: strut ", k, " has bad blocks or state row");
+      for (int64_t r : {ix[0] * 3, ix[0] * 3 + 1, ix[1] * 3, ix[1] * 3 + 1})
+        in.require(!M.free_row[r], "metarobo::verlet_run: strut ", k, " drives a free DOF (row ", r, ")");
+      const int64_t psi = row + (ix[2] ? 0 : 2);
+      in.require(bool(M.free_row[psi]), "metarobo::verlet_run: strut ", k, " state rows are not in free_idx");
+      std::fill(M.inv_m.begin() + psi * B, M.inv_m.begin() + (psi + 1) * B, T(0));  // drift() divides by mr L^2
+      for (int64_t r : {ix[0] * 3, ix[0] * 3 + 1, ix[1] * 3, ix[1] * 3 + 1}) M.seeded[r] = 1;
+      row += ix[2] ? 1 : 3;
+    }
+    in.require(row == M.R, "metarobo::verlet_run: the strut rows do not fill the state");
+  }
+};
+
+}  // namespace metarobo_strut

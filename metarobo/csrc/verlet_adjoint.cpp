@@ -1,8 +1,10 @@
 // Velocity-Verlet runs and their discrete adjoint (exact gradients of the discrete solution) with
 // clamped and driven blocks and struts (see metarobo/native/verlet.py), registered as the torch
-// operators metarobo::verlet_run and metarobo::verlet_adjoint. The physics is one header per effect
-// (hinge.h, contact_barrier.h, ground_damping.h, gravity.h, floor.h, strut.h; the torch reference in
-// metarobo/effects/), the parameter layout that of layout.h, and the step that of metarobo/integrate.py:
+// operators metarobo::verlet_run and metarobo::verlet_adjoint. The physics is one header per effect,
+// registered in effects.h (the torch reference in metarobo/effects/); this file binds, runs and reverses
+// every registered effect through the registry (METAROBO_EFFECTS) and names none of them, except the
+// struts, which integrate their own state rows (drift, placement, reduction: strut.h). The parameter
+// layout is that of layout.h, and the step that of metarobo/integrate.py:
 //   p_half = p + h/2 f;  z += h p_half / m;  p_pred = p_half + h/2 f (velocity-dependent forces) or p_half;
 //   f = F(z, p_pred; s(t + h));  p = p_half + h/2 f.
 // The conservative forces are Q = -dE/dq, so the reverse sweep needs H w (H the Hessian of E over the
@@ -23,16 +25,10 @@
 #include <limits>
 #include <vector>
 
-#include "contact_barrier.h"
 #include "dual.h"
-#include "floor.h"
-#include "gravity.h"
-#include "ground_damping.h"
-#include "hinge.h"
+#include "effects.h"
 #include "layout.h"
-#include "strut.h"
 #include "vector_math.h"
-#include "world.h"
 
 namespace {
 
@@ -52,13 +48,16 @@ struct Model {
   int64_t B, n, R, H, nz, np;
   const int64_t* hinges;  // (H, 4): a, p, b, q
   ParamPtrs<const T> prm;
-  bool contact, damping, predict;
-  T cutoff, width, x_min;
+  bool predict;
   const int64_t *free_idx, *p_idx;  // (nz), (np): rows of the free and driven DOFs
   std::vector<uint8_t> free_row;    // (R): 1 on the free rows
   std::vector<uint8_t> seeded;      // (R): rows whose forces carry a cotangent: the free and strut-derived rows
-  std::vector<T> inv_m, cz;         // (R, B): 1/m and ground damping, 0 off the free rows (and on strut angle rows)
-  metarobo_world::World<T> world;   // struts, gravity, floor, friction (forward run only)
+  std::vector<T> inv_m;             // (R, B): 1/m, 0 off the free rows (and on strut angle rows)
+  metarobo_world::World<T> world;   // the struts' state, the block velocities
+  // every registered effect's data (d_HINGE, ...)
+#define METAROBO_DATA(id, E, X) typename E::template Data<T> d_##id;
+  METAROBO_EFFECTS(METAROBO_DATA, )
+#undef METAROBO_DATA
 
   // reduced (nz, B) -> full rows (others untouched)
   void scatter(const T* src, T* dst) const {
@@ -79,50 +78,22 @@ struct Model {
   // cos and sin of theta/2 of every block: cs (n, 2, B)
   void half_angles(const T* q, T* cs) const { metarobo_vm::half_angles(q, n, B, cs); }
 
-  // the batch rows hinge h reads: its two corners' reference arms, the blocks' centroids, states
-  // and half angles, and its own parameters
-  struct HingeRows {
-    int64_t a, b;
-    const T *ra, *rb, *ca, *cb, *ua, *ub, *csa, *csb, *w0, *l0, *ks, *kg, *kr;
-  };
-  HingeRows rows(int64_t h, const T* q, const T* cs) const {
-    const int64_t a = hinges[h * 4], p = hinges[h * 4 + 1], b = hinges[h * 4 + 2], qc = hinges[h * 4 + 3];
-    return {a, b, prm.arms0 + (a * 4 + p) * 2 * B, prm.arms0 + (b * 4 + qc) * 2 * B, prm.centroids + a * 2 * B,
-            prm.centroids + b * 2 * B, q + a * 3 * B, q + b * 3 * B, cs + a * 2 * B, cs + b * 2 * B, prm.v0 + h * 2 * B,
-            prm.l0 + h * B, prm.ks + h * B, prm.kg + h * B, prm.kr + h * B};
-  }
-
-  // generalised forces Q (R, B) of hinges and contact at q (cs: half_angles(q))
-  void conservative_forces(const T* q, const T* cs, T* Q) const {
+  // generalised forces Q (R, B) of every registered effect at q (cs: half_angles(q), pp: p_pred), in
+  // registry order; the struts' reduction follows in step()
+  void forces(const T* q, const T* cs, const T* pp, T* Q) const {
     std::fill(Q, Q + R * B, T(0));
-    for (int64_t h = 0; h < H; ++h) {
-      const HingeRows r = rows(h, q, cs);
-      const T *ra = r.ra, *rb = r.rb, *ca = r.ca, *cb = r.cb, *ua = r.ua, *ub = r.ub, *csa = r.csa, *csb = r.csb, *w0 = r.w0;
-      const T *l0 = r.l0, *ks = r.ks, *kg = r.kg, *kr = r.kr;
-      T* fa = Q + r.a * 3 * B;
-      T* fb = Q + r.b * 3 * B;
-#pragma omp simd
-      for (int64_t b = 0; b < B; ++b) {
-        metarobo_hinge::add_forces(b, B, csa, csb, ua, ub, ca, cb, ra, rb, w0, l0, ks, kg, kr, fa, fb);
-      }
-    }
-    if (!contact) return;
-    const T c = cutoff, inv_w = T(1) / width, xm = x_min;
-    for (int64_t h = 0; h < H; ++h) {
-      const int64_t a = hinges[h * 4], bb = hinges[h * 4 + 2];
-      const T* tha = q + (a * 3 + 2) * B;
-      const T* thb = q + (bb * 3 + 2) * B;
-      const T *k = prm.ck + h * B, *r1 = prm.void1 + h * B, *r2 = prm.void2 + h * B;
-      T* ta = Q + (a * 3 + 2) * B;
-      T* tb = Q + (bb * 3 + 2) * B;
-#pragma omp simd
-      for (int64_t b = 0; b < B; ++b) {
-        const T d = metarobo_contact::contact_grad<T, T>(tha[b] - thb[b], r1[b], r2[b], k[b], c, width, inv_w, xm).dth;  // dE/dtheta_a
-        ta[b] -= d;
-        tb[b] += d;
-      }
-    }
+#define METAROBO_FORCES(id, E, X) E::forces(*this, d_##id, q, cs, pp, Q);
+    METAROBO_EFFECTS(METAROBO_FORCES, )
+#undef METAROBO_FORCES
   }
+};
+
+// The reverse sweep's cotangents: state rows gq, p_pred rows gpp (R, B), the parameters' and world's.
+template <typename T>
+struct Grads {
+  ParamPtrs<T> p;
+  L::WorldPtrs<T> w;
+  T *gq, *gpp;
 };
 
 // Work space: half angles and forces (and the reverse sweep's seeds and results), all (R, B) or (n, 2, B).
@@ -155,16 +126,15 @@ void step(const Model<T>& M, Scratch<T>& S, T h, const T* presc, const T* sig, T
   if (W.velocities) W.free_velocities(pp, inv_m, M.free_idx, M.nz);
   if (W.S) W.place(sig, pp, q);
   M.half_angles(q, S.cs.data());
-  M.conservative_forces(q, S.cs.data(), S.Q.data());
-  if (W.any()) W.forces(q, S.cs.data(), M.prm.arms0, M.prm.centroids, sig, S.Q.data());
-  const T* cz = M.cz.data();
+  M.forces(q, S.cs.data(), pp, S.Q.data());
+  if (W.S) W.strut_forces(q, sig, S.Q.data());
   for (int64_t r = 0; r < M.R; ++r) {
     const int64_t o = r * B;
     const T* Qr = S.Q.data() + o;
     if (M.free_row[r]) {
 #pragma omp simd
       for (int64_t b = 0; b < B; ++b) {
-        const T fr = Qr[b] + metarobo_damping::force(cz[o + b], pp[o + b] * inv_m[o + b]);
+        const T fr = Qr[b];
         f[o + b] = fr;
         p[o + b] = ph[o + b] + hh * fr;
       }
@@ -172,22 +142,18 @@ void step(const Model<T>& M, Scratch<T>& S, T h, const T* presc, const T* sig, T
   }
 }
 
-// The energy books' powers after a step (S holds its p_pred and conservative forces), per design:
-// dissipated power sum cz (p_pred / m)^2 over the free rows, and actuator power
-// sum_j (m_j a_j - Q_j) v_j over the driven rows (v, a: their prescribed velocity and acceleration).
+// The energy books' powers after a step (S holds its p_pred and forces), per design: the dissipated
+// power of the registered effects (their power()), and actuator power sum_j (m_j a_j - Q_j) v_j over the
+// driven rows (v, a: their prescribed velocity and acceleration).
 template <typename T>
 void powers(const Model<T>& M, const Scratch<T>& S, const T* vel, const T* acc, const T* m_p, T* pd, T* pw) {
   const int64_t B = M.B;
   std::fill(pd, pd + B, T(0));
   std::fill(pw, pw + B, T(0));
-  const T *inv_m = M.inv_m.data(), *cz = M.cz.data(), *pp = S.pp.data(), *Q = S.Q.data();
-  if (M.damping)
-    for (int64_t r = 0; r < M.R; ++r)
-      if (M.free_row[r])
-        for (int64_t b = 0; b < B; ++b) {
-          const T v = pp[r * B + b] * inv_m[r * B + b];
-          pd[b] -= metarobo_damping::force(cz[r * B + b], v) * v;
-        }
+  const T *pp = S.pp.data(), *Q = S.Q.data();
+#define METAROBO_POWER(id, E, X) E::power(M, M.d_##id, pp, pd);
+  METAROBO_EFFECTS(METAROBO_POWER, )
+#undef METAROBO_POWER
   for (int64_t j = 0; j < M.np; ++j)
     for (int64_t b = 0; b < B; ++b)
       pw[b] += (m_p[j * B + b] * acc[j * B + b] - Q[M.p_idx[j] * B + b]) * vel[j * B + b];
@@ -195,108 +161,18 @@ void powers(const Model<T>& M, const Scratch<T>& S, const T* vel, const T* acc, 
 
 // Reverse of the force evaluation f = F(q, p_pred) at a recorded state: given the cotangent w of f
 // (R, B; used on the free and strut-derived rows), set S.gq = (dF/dq)^T w on every row (driven rows included),
-// S.gpp = (dF/dp_pred)^T w, and add the parameter cotangents to G.
+// S.gpp = (dF/dp_pred)^T w, and add the parameter cotangents to G (every registered effect's forces_vjp).
 template <typename T>
-void force_vjp(const Model<T>& M, Scratch<T>& S, const T* q, const T* pp, const T* w, const ParamPtrs<T>& G) {
-  const int64_t B = M.B, H = M.H;
-  const ParamPtrs<const T>& P = M.prm;
+void force_vjp(const Model<T>& M, Scratch<T>& S, const T* q, const T* pp, const T* w, Grads<T>& G) {
   M.half_angles(q, S.cs.data());
-  T* gq = S.gq.data();
   std::fill(S.gq.begin(), S.gq.end(), T(0));
+  std::fill(S.gpp.begin(), S.gpp.end(), T(0));
+  G.gq = S.gq.data();
+  G.gpp = S.gpp.data();
   const T* cs = S.cs.data();
-  // seed: w on the free rows, 0 elsewhere (forces on clamped and driven rows are not integrated)
-  auto seed = [&](int64_t row, int64_t b) { return M.seeded[row] ? w[row * B + b] : T(0); };
-  // hinges: gq -= eps(dE/dq), parameter cotangents -= eps(dE/dparam), q seeded with w
-  for (int64_t h = 0; h < H; ++h) {
-    const typename Model<T>::HingeRows r = M.rows(h, q, cs);
-    const T *ra = r.ra, *rb = r.rb, *ca = r.ca, *cb = r.cb, *ua = r.ua, *ub = r.ub, *csa = r.csa, *csb = r.csb, *w0 = r.w0;
-    const T *l0 = r.l0, *ks = r.ks, *kg = r.kg, *kr = r.kr;
-    const int64_t a = r.a, bb = r.b, p = M.hinges[h * 4 + 1], qc = M.hinges[h * 4 + 3];
-    const bool fa[3] = {bool(M.seeded[a * 3]), bool(M.seeded[a * 3 + 1]), bool(M.seeded[a * 3 + 2])};
-    const bool fb[3] = {bool(M.seeded[bb * 3]), bool(M.seeded[bb * 3 + 1]), bool(M.seeded[bb * 3 + 2])};
-    const T* wa = w + a * 3 * B;
-    const T* wb = w + bb * 3 * B;
-    T* ga = gq + a * 3 * B;
-    T* gb = gq + bb * 3 * B;
-    T* gca = G.centroids + a * 2 * B;
-    T* gcb = G.centroids + bb * 2 * B;
-    T* gra = G.arms0 + (a * 4 + p) * 2 * B;
-    T* grb = G.arms0 + (bb * 4 + qc) * 2 * B;
-    T* gv0 = G.v0 + h * 2 * B;
-    const int64_t hB = h * B;
-#pragma omp simd
-    for (int64_t b = 0; b < B; ++b) {
-      using D = Dual<T>;
-      const T dax = fa[0] ? wa[b] : T(0), day = fa[1] ? wa[B + b] : T(0), dat = fa[2] ? wa[2 * B + b] : T(0);
-      const T dbx = fb[0] ? wb[b] : T(0), dby = fb[1] ? wb[B + b] : T(0), dbt = fb[2] ? wb[2 * B + b] : T(0);
-      const D cha{csa[b], -csa[B + b] * T(0.5) * dat}, sha{csa[B + b], csa[b] * T(0.5) * dat};
-      const D chb{csb[b], -csb[B + b] * T(0.5) * dbt}, shb{csb[B + b], csb[b] * T(0.5) * dbt};
-      const metarobo_hinge::HingeGrad<D> g = metarobo_hinge::hinge_grad_half<D, T>(
-          cha, sha, chb, shb, D{ua[b], dax}, D{ua[B + b], day}, D{ub[b], dbx}, D{ub[B + b], dby},
-          D{ub[2 * B + b] - ua[2 * B + b], dbt - dat}, ca[b], ca[B + b], cb[b], cb[B + b], ra[b], ra[B + b], rb[b],
-          rb[B + b], w0[b], w0[B + b], l0[b], ks[b], kg[b], kr[b]);
-      ga[b] -= g.ux.e;
-      ga[B + b] -= g.uy.e;
-      ga[2 * B + b] -= g.ta.e;
-      gb[b] += g.ux.e;
-      gb[B + b] += g.uy.e;
-      gb[2 * B + b] -= g.tb.e;
-      gca[b] -= g.ux.e;
-      gca[B + b] -= g.uy.e;
-      gcb[b] += g.ux.e;
-      gcb[B + b] += g.uy.e;
-      gra[b] -= g.rax.e;
-      gra[B + b] -= g.ray.e;
-      grb[b] -= g.rbx.e;
-      grb[B + b] -= g.rby.e;
-      gv0[b] -= g.v0x.e;
-      gv0[B + b] -= g.v0y.e;
-      G.l0[hB + b] -= g.l0.e;
-      G.ks[hB + b] -= g.ks.e;
-      G.kg[hB + b] -= g.kg.e;
-      G.kr[hB + b] -= g.kr.e;
-    }
-  }
-  if (M.contact) {
-    const T c = M.cutoff, width = M.width, inv_w = T(1) / width, xm = M.x_min;
-    for (int64_t h = 0; h < H; ++h) {
-      const int64_t a = M.hinges[h * 4], bb = M.hinges[h * 4 + 2];
-      const T* tha = q + (a * 3 + 2) * B;
-      const T* thb = q + (bb * 3 + 2) * B;
-      T* ga = gq + (a * 3 + 2) * B;
-      T* gb = gq + (bb * 3 + 2) * B;
-      const int64_t hB = h * B;
-      for (int64_t b = 0; b < B; ++b) {
-        // Q_a -= dE/dtheta_a, Q_b += it: the energy gradient on duals along d_theta's tangent w_a - w_b
-        using D = Dual<T>;
-        if (metarobo_contact::both_open(tha[b] - thb[b], P.void1[hB + b], P.void2[hB + b], c)) continue;  // no cotangent
-        const D dth{tha[b] - thb[b], seed(a * 3 + 2, b) - seed(bb * 3 + 2, b)};
-        const auto g = metarobo_contact::contact_grad<D, T>(dth, P.void1[hB + b], P.void2[hB + b], P.ck[hB + b], c, width, inv_w, xm);
-        ga[b] -= g.dth.e;
-        gb[b] += g.dth.e;
-        G.void1[hB + b] -= g.void1.e;
-        G.void2[hB + b] -= g.void2.e;
-        G.ck[hB + b] -= g.k.e;
-      }
-    }
-  }
-  // ground damping F -= cz p_pred / m on the free rows
-  const T *inv_m = M.inv_m.data(), *cz = M.cz.data();
-  T* gpp = S.gpp.data();
-  for (int64_t r = 0; r < M.R; ++r) {
-    const int64_t o = r * B;
-    if (!M.free_row[r] || !M.damping) {
-      std::fill(gpp + o, gpp + o + B, T(0));
-      continue;
-    }
-    for (int64_t b = 0; b < B; ++b) {
-      const T v = pp[o + b] * inv_m[o + b];  // v = p_pred / m
-      const auto g = metarobo_damping::force_vjp(cz[o + b], v, w[o + b]);
-      gpp[o + b] = g.v * inv_m[o + b];
-      G.cz[o + b] += g.c;  // full-layout scratch, gathered at the end
-      G.m[o + b] -= g.v * v * inv_m[o + b];
-    }
-  }
+#define METAROBO_VJP(id, E, X) E::forces_vjp(M, M.d_##id, q, cs, pp, w, G);
+  METAROBO_EFFECTS(METAROBO_VJP, )
+#undef METAROBO_VJP
 }
 
 // ------------------------------------------------------------------ operators
@@ -337,14 +213,66 @@ void by_dtype(at::ScalarType dt, F&& fn) {
     fn(float{});
 }
 
+// The tensors by slot name, as the effects' bind() reads them (in.p.<slot>, in.w.<slot>)
+struct ParamTensors {
+#define METAROBO_FIELD(name) const at::Tensor& name;
+  METAROBO_PARAMS(METAROBO_FIELD)
+};
+struct WorldTensors {
+  METAROBO_WORLD(METAROBO_FIELD)
+#undef METAROBO_FIELD
+};
+
+// What an effect's bind() gets (effect.h): the model under construction, its tensors and constants by
+// name, and the checks
 template <typename T>
-Model<T> make_model(const at::Tensor& hinges, at::TensorList params, const at::Tensor& free_idx, const at::Tensor& p_idx,
-                    const at::Tensor& consts, bool predict, int64_t B, int64_t extra_rows = 0) {
+struct Binder {
+  Model<T>& M;
+  const ParamTensors& p;
+  const WorldTensors& w;
+  L::Consts c;
+  bool has_world;
+  int64_t total_steps;
+  at::ScalarType dt;
+  void check(const at::Tensor& t, const char* name, at::IntArrayRef sizes) const { ::check(t, name, dt, sizes); }
+  template <typename... A>
+  void require(bool ok, const A&... what) const {
+    TORCH_CHECK(ok, what...);
+  }
+  static bool is_index(const at::Tensor& t, int64_t cols) {
+    return t.scalar_type() == at::kLong && t.dim() == 2 && t.size(1) == cols && t.is_contiguous();
+  }
+};
+
+// The model of a run: the DOF layout, then every registered effect's bind() in registry order (the
+// system's masses first, the struts' rows next). world: [] or the kWorld world tensors.
+using L::kWorld;
+
+template <typename T>
+Model<T> make_model(const at::Tensor& hinges, at::TensorList params, at::TensorList world, const at::Tensor& free_idx,
+                    const at::Tensor& p_idx, const at::Tensor& consts, bool predict, int64_t B, int64_t total_steps) {
   TORCH_CHECK(params.size() == kParams, "metarobo verlet kernels: expected ", kParams, " parameter tensors, got ", params.size());
-  const auto dt = params[0].scalar_type();
+  TORCH_CHECK(world.empty() || world.size() == kWorld, "metarobo::verlet_run: the world is ", kWorld, " tensors or none");
+  check(consts, "constants", at::kDouble, {L::kConsts});
+  const at::Tensor none = at::zeros({0});
+  const ParamTensors pt{
+#define METAROBO_GET(name) params[L::P_##name],
+      METAROBO_PARAMS(METAROBO_GET)
+#undef METAROBO_GET
+  };
+  const WorldTensors wt{
+#define METAROBO_GET(name) world.empty() ? none : world[L::W_##name],
+      METAROBO_WORLD(METAROBO_GET)
+#undef METAROBO_GET
+  };
   Model<T> M;
+  Binder<T> in{M, pt, wt, L::consts_of(consts.data_ptr<double>()), !world.empty(), total_steps, params[L::P_centroids].scalar_type()};
+  int64_t extra_rows = 0;
+#define METAROBO_ROWS_OF(id, E, X) extra_rows += E::extra_rows(in);
+  METAROBO_EFFECTS(METAROBO_ROWS_OF, )
+#undef METAROBO_ROWS_OF
   M.B = B;
-  M.n = params[0].size(0);
+  M.n = params[L::P_centroids].size(0);
   M.R = 3 * M.n + extra_rows;
   M.H = hinges.size(0);
   M.nz = free_idx.size(0);
@@ -352,18 +280,6 @@ Model<T> make_model(const at::Tensor& hinges, at::TensorList params, const at::T
   check(hinges, "hinges", at::kLong, {M.H, 4});
   check(free_idx, "free_idx", at::kLong, {M.nz});
   check(p_idx, "p_idx", at::kLong, {M.np});
-  check(params[L::P_centroids], "centroids", dt, {M.n, 2, B});
-  check(params[L::P_arms0], "arms0", dt, {M.n, 4, 2, B});
-  check(params[L::P_v0], "v0", dt, {M.H, 2, B});
-  for (int i : {L::P_l0, L::P_ks, L::P_kg, L::P_kr}) check(params[i], "hinge parameters", dt, {M.H, B});
-  M.contact = params[L::P_ck].numel() > 0;
-  if (M.contact)
-    for (int i : {L::P_ck, L::P_void1, L::P_void2}) check(params[i], "contact parameters", dt, {M.H, B});
-  M.damping = params[L::P_cz].numel() > 0;
-  if (M.damping) check(params[L::P_cz], "damping", dt, {M.nz, B});
-  check(params[L::P_m], "masses", dt, {M.nz, B});
-  check(consts, "constants", at::kDouble, {L::kConsts});
-  const double* cst = consts.data_ptr<double>();
   const int64_t* hp = hinges.data_ptr<int64_t>();
   for (int64_t h = 0; h < M.H; ++h)
     TORCH_CHECK(hp[4 * h] >= 0 && hp[4 * h] < M.n && hp[4 * h + 2] >= 0 && hp[4 * h + 2] < M.n && hp[4 * h + 1] >= 0 &&
@@ -381,89 +297,30 @@ Model<T> make_model(const at::Tensor& hinges, at::TensorList params, const at::T
   for (auto& r : M.free_row) r = r == 1;
   M.seeded = M.free_row;
   M.hinges = hp;
-  M.prm = param_ptrs<const T>([&](int i) { return params[i].numel() ? params[i].template data_ptr<T>() : nullptr; });
   M.free_idx = free_idx.data_ptr<int64_t>();
   M.p_idx = p_idx.data_ptr<int64_t>();
-  M.cutoff = T(cst[L::CUTOFF]);
-  M.width = T(cst[L::WIDTH]);
-  M.x_min = T(cst[L::X_MIN]);
   M.predict = predict;
-  M.inv_m.assign(M.R * B, T(0));
-  M.cz.assign(M.R * B, T(0));
-  std::vector<T> inv(M.nz * B);
-  for (int64_t k = 0; k < M.nz * B; ++k) inv[k] = T(1) / M.prm.m[k];
-  M.scatter(inv.data(), M.inv_m.data());
-  if (M.damping) M.scatter(M.prm.cz, M.cz.data());
-  return M;
-}
-
-// The world (see world.h and layout.h's METAROBO_WORLD): [] or its kWorld tensors; its constants (floor
-// delta, slip velocity, friction) are in the operators' constants.
-using L::kWorld;
-
-int64_t world_rows(at::TensorList world) {
-  if (world.empty()) return 0;
-  TORCH_CHECK(world.size() == kWorld, "metarobo::verlet_run: the world is ", kWorld, " tensors or none");
-  const at::Tensor& sidx = world[L::W_strut_index];
-  TORCH_CHECK(sidx.scalar_type() == at::kLong && sidx.dim() == 2 && sidx.size(1) == 4 && sidx.is_contiguous(),
-              "metarobo::verlet_run: strut index must be a contiguous (S, 4) int64 tensor");
-  int64_t rows = 0;
-  for (int64_t k = 0; k < sidx.size(0); ++k) rows += sidx[k][2].item<int64_t>() ? 1 : 3;
-  return rows;
-}
-
-template <typename T>
-void attach_world(Model<T>& M, at::TensorList world, const at::Tensor& consts, int64_t total_steps) {
-  if (world.empty()) return;
   auto& W = M.world;
-  const auto dt = world[L::W_strut].scalar_type();
-  const int64_t S = world[L::W_strut_index].size(0), B = M.B;
+  W.on = !world.empty();
   W.n = M.n;
   W.B = B;
-  W.S = S;
-  if (S) {
-    W.sidx = world[L::W_strut_index].data_ptr<int64_t>();
-    check(world[L::W_strut], "strut parameters", dt, {S, L::kStrutParams, B});
-    check(world[L::W_strut_signals], "strut signals", dt, {total_steps, S, 3, B});
-    W.sprm = world[L::W_strut].data_ptr<T>();
-    if (world[L::W_strut_damping].numel()) {
-      check(world[L::W_strut_damping], "strut damping", dt, {S, 4, B});
-      W.sdamp = world[L::W_strut_damping].data_ptr<T>();
-    }
-    int64_t row = 3 * M.n;
-    for (int64_t k = 0; k < S; ++k) {
-      const int64_t* ix = W.sidx + 4 * k;
-      TORCH_CHECK(ix[0] >= 0 && ix[0] < M.n && ix[1] >= 0 && ix[1] < M.n && ix[0] != ix[1] && ix[3] == row,
-                  "metarobo::verlet_run: strut ", k, " has bad blocks or state row");
-      for (int64_t r : {ix[0] * 3, ix[0] * 3 + 1, ix[1] * 3, ix[1] * 3 + 1})
-        TORCH_CHECK(!M.free_row[r], "metarobo::verlet_run: strut ", k, " drives a free DOF (row ", r, ")");
-      const int64_t psi = row + (ix[2] ? 0 : 2);
-      TORCH_CHECK(M.free_row[psi], "metarobo::verlet_run: strut ", k, " state rows are not in free_idx");
-      std::fill(M.inv_m.begin() + psi * B, M.inv_m.begin() + (psi + 1) * B, T(0));  // drift() divides by mr L^2
-      for (int64_t r : {ix[0] * 3, ix[0] * 3 + 1, ix[1] * 3, ix[1] * 3 + 1}) M.seeded[r] = 1;
-      row += ix[2] ? 1 : 3;
-    }
-    TORCH_CHECK(row == M.R, "metarobo::verlet_run: the strut rows do not fill the state");
-  }
-  if (world[L::W_gravity].numel()) {
-    check(world[L::W_gravity], "gravity weight", dt, {M.n, 2, B});
-    W.weight = world[L::W_gravity].data_ptr<T>();
-  }
-  const double* c = consts.data_ptr<double>();
-  if (world[L::W_floor].numel()) {
-    check(world[L::W_floor], "floor parameters", dt, {L::kFloorParams, B});
-    W.floor = world[L::W_floor].data_ptr<T>();
-    W.delta = T(c[L::DELTA]);
-    W.vs2 = T(c[L::VS2]);
-    W.friction = c[L::FRICTION] != 0;
-  }
-  W.velocities = W.friction || (S && W.sdamp);
+#define METAROBO_BIND(id, E, X) E::bind(in, M.d_##id);
+  METAROBO_EFFECTS(METAROBO_BIND, )
+#undef METAROBO_BIND
+  M.prm = param_ptrs<const T>([&](int i) { return params[i].numel() ? params[i].template data_ptr<T>() : nullptr; });
+  bool velocities = false;
+#define METAROBO_VELOCITIES(id, E, X) velocities = velocities || E::velocities(M.d_##id);
+  METAROBO_EFFECTS(METAROBO_VELOCITIES, )
+#undef METAROBO_VELOCITIES
+  W.velocities = velocities;
   TORCH_CHECK(!W.velocities || M.np == 0, "metarobo::verlet_run: floor friction or damped struts with driven DOFs are not supported");
+  const int64_t S = W.S;
   W.V.assign(3 * M.n * B, T(0));
   W.last_F.assign(4 * S * B, T(0));
   W.Vk.assign(4 * S * B, T(0));
   W.g_e.assign(S * B, T(0));
   W.g_V.assign(3 * M.n * B, T(0));
+  return M;
 }
 
 void check_schedule(const at::Tensor& steps, const at::Tensor& hs, const at::Tensor& presc, int64_t np, int64_t B,
@@ -517,13 +374,12 @@ RunResult run_designs(const at::Tensor& z0, const at::Tensor& p0, const at::Tens
   int64_t bad = -1;
   by_dtype(dt, [&](auto zero) {
     using T = decltype(zero);
-    Model<T> M = make_model<T>(hinges, params, free_idx, p_idx, consts, predict, B, world_rows(world));
-    TORCH_CHECK(M.nz == nz, "metarobo::verlet_run: z0 has ", nz, " coordinates, free_idx ", M.nz);
     int64_t total_steps = 0;
     for (int64_t k = 0; k < K; ++k) total_steps += steps.data_ptr<int64_t>()[k];
-    attach_world(M, world, consts, total_steps);
+    Model<T> M = make_model<T>(hinges, params, world, free_idx, p_idx, consts, predict, B, total_steps);
+    TORCH_CHECK(M.nz == nz, "metarobo::verlet_run: z0 has ", nz, " coordinates, free_idx ", M.nz);
     TORCH_CHECK(!books_on || !M.world.any(), "metarobo::verlet_run: no energy books with struts, gravity or floor");
-    const T* sg = M.world.S ? world[L::W_strut_signals].data_ptr<T>() : nullptr;
+    const T* sg = M.world.S ? M.world.sig : nullptr;
     const int64_t sg_step = 3 * M.world.S * B;
     Scratch<T> S(M);
     const int64_t N = nz * B;
@@ -612,26 +468,32 @@ std::vector<at::Tensor> adjoint_designs(const at::Tensor& zs, const at::Tensor& 
   grads.push_back(at::zeros({step_grads ? K : 0, B}, zs.options()));  // step sizes hs, per design (summed by the caller)
   by_dtype(dt, [&](auto zero) {
     using T = decltype(zero);
-    Model<T> M = make_model<T>(hinges, params, free_idx, p_idx, consts, predict, B, world_rows(world));
-    TORCH_CHECK(M.nz == nz, "metarobo::verlet_adjoint: states have ", nz, " coordinates, free_idx ", M.nz);
     int64_t n_steps = 0;
     for (int64_t k = 0; k < K; ++k) n_steps += steps.data_ptr<int64_t>()[k];
-    attach_world(M, world, consts, n_steps);
+    Model<T> M = make_model<T>(hinges, params, world, free_idx, p_idx, consts, predict, B, n_steps);
+    TORCH_CHECK(M.nz == nz, "metarobo::verlet_adjoint: states have ", nz, " coordinates, free_idx ", M.nz);
     const auto& W = M.world;
     const int64_t SB = 4 * W.S * B, sg_step = 3 * W.S * B;
-    const T* sg = W.S ? world[L::W_strut_signals].data_ptr<T>() : nullptr;
-    auto world_grad = [&](size_t i, bool on) { return on ? grads[g_world + i].template data_ptr<T>() : nullptr; };
-    T* gsprm = world_grad(L::W_strut - 1, W.S);
-    T* gsdamp = world_grad(L::W_strut_damping - 1, W.S && W.sdamp);
-    T* gssig = world_grad(L::W_strut_signals - 1, W.S);
-    T* gweight = world_grad(L::W_gravity - 1, W.weight != nullptr);
-    T* gfloor = world_grad(L::W_floor - 1, W.floor != nullptr);
+    const T* sg = W.S ? W.sig : nullptr;
     const int64_t RB = M.R * B, N = nz * B, np = M.np;
-    // damping and mass cotangents accumulate in the full layout, gathered at the end
-    std::vector<T> gcz_full(RB, T(0)), gm_full(RB, T(0));
-    ParamPtrs<T> G = param_ptrs<T>([&](int i) { return grads[4 + i].numel() ? grads[4 + i].template data_ptr<T>() : nullptr; });
-    G.cz = gcz_full.data();
-    G.m = gm_full.data();
+    // the cotangents: the outputs' pointers (out), redirected by the effects to their scratch (G); the
+    // world's (none for the strut index) only where the world has the tensor
+    Grads<T> out{param_ptrs<T>([&](int i) { return grads[4 + i].numel() ? grads[4 + i].template data_ptr<T>() : nullptr; }),
+                 L::world_ptrs<T>([&](int i) {
+                   return i != L::W_strut_index && !world.empty() && grads[g_world + i - 1].numel()
+                              ? grads[g_world + i - 1].template data_ptr<T>() : nullptr;
+                 }),
+                 nullptr, nullptr};
+    // the mass cotangents accumulate in the full layout, gathered at the end
+    std::vector<T> gm_full(RB, T(0));
+    Grads<T> G = out;
+    G.p.m = gm_full.data();
+#define METAROBO_BEGIN(id, E, X) E::begin_adjoint(M, M.d_##id, G);
+    METAROBO_EFFECTS(METAROBO_BEGIN, )
+#undef METAROBO_BEGIN
+    // the struts' reverse (strut.h) takes their cotangents directly
+    T *gsprm = W.S ? G.w.strut : nullptr, *gsdamp = W.S && W.sdamp ? G.w.strut_damping : nullptr;
+    T* gssig = W.S ? G.w.strut_signals : nullptr;
     Scratch<T> S(M);
     const int64_t* sp = steps.data_ptr<int64_t>();
     const double* hp = hs.data_ptr<double>();
@@ -698,11 +560,7 @@ std::vector<at::Tensor> adjoint_designs(const at::Tensor& zs, const at::Tensor& 
           seeds = ws.data();
         }
         force_vjp(M, S, qi, ppi, seeds, G);  // leaves the half angles of q_i in S.cs
-        if (W.any()) {
-          W.forces_vjp(qi, S.cs.data(), M.prm.arms0, seeds, M.seeded.data(), S.gq.data(), G.arms0, G.centroids, gweight, gfloor,
-                       M.prm.centroids);
-          if (W.velocities) W.velocity_vjp(ppi, inv_m, M.free_idx, M.nz, S.gpp.data(), gm_full.data());
-        }
+        if (W.any() && W.velocities) W.velocity_vjp(ppi, inv_m, M.free_idx, M.nz, S.gpp.data(), gm_full.data());
         if (W.S) W.place_vjp(qi, ppi, sgi, S.gq.data(), S.gpp.data(), gsprm, gsgi);
         for (int64_t r = 0; r < M.R; ++r)
           if (M.free_row[r])
@@ -732,8 +590,10 @@ std::vector<at::Tensor> adjoint_designs(const at::Tensor& zs, const at::Tensor& 
     M.gather(gz.data(), grads[0].data_ptr<T>());
     M.gather(gp.data(), grads[1].data_ptr<T>());
     M.gather(gf.data(), grads[2].data_ptr<T>());
-    if (M.damping) M.gather(gcz_full.data(), grads[4 + L::P_cz].data_ptr<T>());
-    M.gather(gm_full.data(), grads[4 + L::P_m].data_ptr<T>());
+#define METAROBO_END(id, E, X) E::end_adjoint(M, M.d_##id, out);
+    METAROBO_EFFECTS(METAROBO_END, )
+#undef METAROBO_END
+    M.gather(gm_full.data(), out.p.m);
   });
   return grads;
 }

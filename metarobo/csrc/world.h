@@ -1,7 +1,7 @@
-// The forward run's and the adjoint's world: struts (strut.h), in-plane gravity (gravity.h), the
-// penalty floor and its friction (floor.h), batch-last (..., B) like verlet_adjoint.cpp. This header
-// holds the shared state (block velocities, the reverse sweep's velocity cotangents) and the dispatch;
-// each effect's physics is in its own header, which defines its World members.
+// The forward run's and the adjoint's world: the state the struts (strut.h) keep and the block
+// velocities the velocity-dependent forces read (floor friction, damped strut rows), batch-last
+// (..., B) like verlet_adjoint.cpp: the block velocities, the reverse sweep's velocity cotangents, and
+// the struts' members (defined in strut.h, which includes this header after its row enum).
 #pragma once
 
 #include <algorithm>
@@ -9,12 +9,9 @@
 #include <cstdint>
 #include <vector>
 
-#include "layout.h"
 #include "vector_math.h"
 
 namespace metarobo_world {
-
-using namespace metarobo_layout;  // StrutParam (WA, ...), FloorParam (FK, ...)
 
 // per-step strut signal values (steps, S, 3, B): s(t + h), sd(t + h) (mm, mm/s), s(t + h/2) (mm)
 enum StrutSignal { S_END, SD_END, S_MID };
@@ -23,20 +20,18 @@ template <typename T>
 struct World {
   int64_t n = 0, B = 0, S = 0;
   const int64_t* sidx = nullptr;  // (S, 4): block a, block b, pinned (0/1), first state row
-  const T* sprm = nullptr;        // (S, kStrutParams, B)
   const T* sdamp = nullptr;       // (S, 4, B): ground damping of the derived rows xa, ya, xb, yb
-  const T* weight = nullptr;      // (n, 2, B) gravity force (N) or null
-  const T* floor = nullptr;       // (kFloorParams, B) or null
-  bool friction = false, velocities = false;
-  T delta = T(1), vs2 = T(1);
+  const T* sprm = nullptr;        // (S, kRows, B)
+  const T* sig = nullptr;         // (steps, S, 3, B) strut signals
+  bool on = false, velocities = false;  // on: a world was passed (struts, gravity or floor)
   mutable std::vector<T> V;           // block velocities (3n, B)
   mutable std::vector<T> last_F, Vk;  // the derived rows' forces (before their damping) and velocities of the last evaluation (S, 4, B)
   // the reverse sweep's per-step cotangents of psi from the reduction (S, B) and of the block velocities
   // the world's forces read (3n, B)
   mutable std::vector<T> g_e, g_V;
 
-  bool any() const { return S > 0 || weight || floor; }
-  const T* prm(int64_t k, int i) const { return sprm + (k * kStrutParams + i) * B; }
+  bool any() const { return on; }
+  const T* prm(int64_t k, int i) const { return sprm + (k * metarobo_strut::kRows + i) * B; }
 
   // ---------------------------------------------------------------- struts (strut.h)
   void drift(const T* ph, const T* sig, T h, T* q) const;
@@ -46,13 +41,6 @@ struct World {
   void reduce_vjp(const T* q, const T* sig, const T* F, const T* Vd, const T* w, T* ws, T* gprm, T* gdamp, T* gsig) const;
   void place_vjp(const T* q, const T* pp, const T* sig, T* gq, T* gpp, T* gprm, T* gsig) const;
   void drift_vjp(const T* ph, const T* sig, T h, const T* gz, T* gp, T* gf, T* gprm, T* gsig, T* gh) const;
-  // ---------------------------------------------------------------- gravity (gravity.h)
-  void gravity_forces(T* Q) const;
-  void gravity_vjp(const T* ws, const uint8_t* seeded, T* g_weight) const;
-  // ---------------------------------------------------------------- floor (floor.h)
-  void floor_forces(const T* q, const T* cs, const T* arms0, const T* centroids, T* Q) const;
-  void floor_vjp(const T* q, const T* cs, const T* arms0, const T* ws, const uint8_t* seeded, T* gq, T* g_arms0,
-                 T* g_centroids, T* g_floor, const T* centroids) const;
 
   // the free rows' velocities p_pred / m into V (before place(), which writes the strut rows)
   void free_velocities(const T* pp, const T* inv_m, const int64_t* free_idx, int64_t nz) const {
@@ -64,14 +52,6 @@ struct World {
 #pragma omp simd
       for (int64_t b = 0; b < B; ++b) dst[b] = src[b] * im[b];
     }
-  }
-
-  // gravity, floor and friction on the block rows of Q (cs: half angles, arms0 (n,4,2,B), centroids (n,2,B)),
-  // then the struts' generalised forces into their state rows
-  void forces(const T* q, const T* cs, const T* arms0, const T* centroids, const T* sig, T* Q) const {
-    if (weight) gravity_forces(Q);
-    if (floor) floor_forces(q, cs, arms0, centroids, Q);
-    if (S) strut_forces(q, sig, Q);
   }
 
   // Start of a step's reverse: zero the velocity cotangents and rebuild the step's block velocities V
@@ -88,15 +68,6 @@ struct World {
         std::copy(Vd + (k * 4 + 2 + d) * B, Vd + (k * 4 + 3 + d) * B, V.begin() + (bb * 3 + d) * B);
       }
     }
-  }
-
-  // Reverse of gravity and the floor: ws are the seeds of the block rows' forces (used where seeded),
-  // the state cotangents go into gq (uy and theta rows), the velocity cotangents into g_V, the
-  // parameter cotangents into g_arms0 (n,4,2,B), g_centroids (n,2,B), g_weight (n,2,B), g_floor (4,B).
-  void forces_vjp(const T* q, const T* cs, const T* arms0, const T* ws, const uint8_t* seeded, T* gq, T* g_arms0,
-                  T* g_centroids, T* g_weight, T* g_floor, const T* centroids) const {
-    if (weight && g_weight) gravity_vjp(ws, seeded, g_weight);
-    if (floor) floor_vjp(q, cs, arms0, ws, seeded, gq, g_arms0, g_centroids, g_floor, centroids);
   }
 
   // The free rows' velocity cotangents g_V (v = p_pred / m) into gpp and the mass cotangents gm (full layout).

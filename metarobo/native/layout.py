@@ -1,9 +1,12 @@
 """The native operators' parameter layout, read from C++ and filled by name from what the effects declare.
 
-The layout is defined once, in ``csrc/layout.h``: ordered slot names for the batch-last parameter
-tensors (``params``), the world (``world``: struts, gravity, floor), the rows of the stacked slots
-(``strut``, ``floor``) and the float64 constants (``consts``). ``metarobo::layout()`` exports them and
-:func:`names` reads them once the library is loaded; nothing on the Python side repeats the list.
+The layout is defined once, in C++: each native effect's header lists its slots and ``csrc/effects.h``
+registers the effects; ``csrc/layout.h`` concatenates their lists into ordered slot names for the
+batch-last parameter tensors (``params``), the world (``world``: struts, gravity, floor), the rows of
+each stacked world slot (one group per stacked slot, named after it: ``strut``, ``floor``) and the
+float64 constants (``consts``), plus which registered effect declares which slots (``effects``).
+``metarobo::layout()`` exports them and :func:`names` / :func:`effects` read them once the library is
+loaded; nothing on the Python side repeats the list.
 
 Every provider declares its native parameters through one method, ``native_params(system)``, which
 returns a dict from slot name to a batch-first tensor ``(1 or B, *shape)`` (or a float for a constant;
@@ -20,52 +23,81 @@ from dataclasses import dataclass
 
 import torch
 
-__all__ = ["Assembled", "LayoutMismatch", "assemble", "batch_last", "check", "declarations", "has_native_params", "names"]
+__all__ = ["Assembled", "LayoutMismatch", "assemble", "batch_last", "check", "declarations", "effects", "has_native_params", "names",
+           "stacked"]
 
 _names: dict[str, list[str]] | None = None
+_effects: dict[str, list[str]] | None = None
 #: slots the Python side fills itself (run-time inputs), which the C++ layout must have
 _RUN_TIME = {"world": ["strut_index", "strut_signals"]}
-#: the stacked world slots: each is a stack of named rows
-_STACKED = ("strut", "floor")
+#: the groups of metarobo::layout() that are not the rows of a stacked world slot
+_GROUPS = ("params", "world", "consts", "effects")
 
 
 class LayoutMismatch(Exception):
     """The C++ layout and the Python declarations disagree (a programming error, never a fallback)."""
 
 
-def names() -> dict[str, list[str]]:
-    """The C++ layout: ``{"params": [...], "world": [...], "strut": [...], "floor": [...], "consts": [...]}``
-    (loads the library on first use)."""
+def _load() -> None:
     if _names is None:
         from metarobo.native import build
 
         if not build.available():
             raise RuntimeError(f"the native library is unavailable: {build.failure()}")
+
+
+def names() -> dict[str, list[str]]:
+    """The C++ layout: ``{"params": [...], "world": [...], "consts": [...], <stacked slot>: [rows]...}``
+    (loads the library on first use)."""
+    _load()
+    assert _names is not None
     return _names
 
 
+def stacked() -> list[str]:
+    """The stacked world slots (``strut``, ``floor``): each a stack of named rows."""
+    return [g for g in names() if g not in _GROUPS]
+
+
+def effects() -> dict[str, list[str]]:
+    """The registered C++ effects (``csrc/effects.h``), in order, each with the slots its header declares
+    (rows of a stacked slot as ``slot.row``)."""
+    _load()
+    assert _effects is not None
+    return _effects
+
+
 def check() -> None:
-    """Read the loaded library's layout and assert it has what the Python side relies on: the five
-    groups, the run-time slots, and a row list for every stacked world slot."""
-    global _names
+    """Read the loaded library's layout and assert it has what the Python side relies on: the groups,
+    the run-time slots, a world slot for every row group, and effects declaring exactly the slots."""
+    global _names, _effects
     text = torch.ops.metarobo.layout()
     parsed = {}
     for part in text.split(";"):
         key, _, rest = part.partition(":")
         parsed[key] = rest.split(",") if rest else []
-    expected = {"params", "world", *_STACKED, "consts"}
-    if set(parsed) != expected:
-        raise LayoutMismatch(f"metarobo::layout() has groups {sorted(parsed)}, the Python side expects {sorted(expected)}")
+    missing = [g for g in _GROUPS if g not in parsed]
+    if missing:
+        raise LayoutMismatch(f"metarobo::layout() has groups {sorted(parsed)}, the Python side expects {list(_GROUPS)} among them")
+    registry = {}
+    for entry in parsed.pop("effects"):
+        name, _, slots = entry.partition("=")
+        registry[name] = slots.split("|") if slots else []
+    rows = [g for g in parsed if g not in _GROUPS]
+    every = [*parsed["params"], *parsed["world"], *parsed["consts"], *(f"{g}.{r}" for g in rows for r in parsed[g])]
+    declared = [s for slots in registry.values() for s in slots]
+    if sorted(declared) != sorted(every):
+        raise LayoutMismatch(f"the C++ effects declare {sorted(declared)}, the layout has {sorted(every)}")
     for group, slots in _RUN_TIME.items():
         missing = [s for s in slots if s not in parsed[group]]
         if missing:
             raise LayoutMismatch(f"the C++ {group} layout lacks {missing}, which metarobo.native.verlet fills")
     if parsed["world"][:1] != ["strut_index"]:
         raise LayoutMismatch("the C++ world layout must start with strut_index (the only slot not cut by design)")
-    for stacked in _STACKED:
-        if stacked not in parsed["world"] or not parsed[stacked]:
-            raise LayoutMismatch(f"the C++ world layout has no stacked slot {stacked!r} with rows")
-    _names = parsed
+    for group in rows:
+        if group not in parsed["world"] or not parsed[group]:
+            raise LayoutMismatch(f"the C++ world layout has no stacked slot {group!r} with rows")
+    _names, _effects = parsed, registry
 
 
 def batch_last(x: torch.Tensor, batch: int) -> torch.Tensor:
@@ -118,15 +150,15 @@ def assemble(system, batch: int) -> Assembled:
     layout = names()
     decl = declarations(system)
     known = set(layout["params"]) | set(layout["world"]) | set(layout["consts"])
-    known |= {f"{s}.{row}" for s in _STACKED for row in layout[s]}
+    known |= {f"{s}.{row}" for s in stacked() for row in layout[s]}
     unknown = sorted(n for n in decl if n not in known)
     if unknown:
         raise LayoutMismatch(f"native parameters {unknown} (declared by {sorted({decl[n][0] for n in unknown})}) are not in the "
-                             "C++ layout (csrc/layout.h)")
+                             "C++ layout (csrc/effects.h and the effects' headers)")
     empty = system.corners.new_zeros(0)
     params = [batch_last(decl[n][1], batch) if n in decl else empty for n in layout["params"]]
     world: list = []
-    stacks = {s: [f"{s}.{row}" for row in layout[s]] for s in _STACKED}
+    stacks = {s: [f"{s}.{row}" for row in layout[s]] for s in stacked()}
     has_world = any(n in decl for rows in stacks.values() for n in rows) or any(
         n in decl for n in layout["world"] if n not in ("strut_index", "strut_damping"))
     if has_world:
