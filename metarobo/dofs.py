@@ -149,7 +149,7 @@ class DofMap:
         self.strut_idx = torch.stack([self.s_a * 3, self.s_a * 3 + 1, self.s_b * 3, self.s_b * 3 + 1], -1).reshape(-1)
 
     def native_params(self) -> dict:
-        """The native backend's strut slots (csrc/layout.h): ``strut_index`` (S, 4) int64 (block a,
+        """The native backend's strut slots (csrc/strut.h): ``strut_index`` (S, 4) int64 (block a,
         block b, pinned, first state row after the 3n block rows) and the rows of the stacked ``strut``
         slot, each (1 or B, S): weights wa, wb, rest length l0 (mm), direction e0 (2), reference
         centroids xa, xb (2 each, mm), reduced mass mr (Mg) and total mass mt (Mg); {} without struts."""

@@ -191,6 +191,33 @@ def test_the_effects_fill_the_whole_cpp_layout():
     assert declared == expected, (sorted(declared - expected), sorted(expected - declared))
 
 
+def test_every_cpp_effect_has_its_torch_declarations():
+    """The C++ registry (csrc/effects.h, exported by metarobo::layout()) and the torch effects agree effect
+    by effect: every slot a registered C++ effect declares is declared on the Python side by the torch
+    effect of the same name (or by one of the effects it needs, COMPANIONS) - the system's and the
+    struts' by the system - and every native torch effect declares slots of exactly one C++ effect, its
+    own name's or its companion's."""
+    cpp = layout.effects()
+    assert set(cpp) <= set(NATIVE) | {"system"}, sorted(set(cpp) - set(NATIVE) - {"system"})
+    by_provider: dict[str, set] = {}
+    for name in NATIVE:
+        for slot, (who, _) in layout.declarations(System(_scene(name))).items():
+            by_provider.setdefault("system" if who == "system" else who.split("'")[1], set()).add(slot)
+    run_time = {"strut_signals", *layout.stacked()}  # filled at run time; declared through their rows
+    for effect, slots in cpp.items():
+        providers = {"system"} if effect in ("system", STRUT) else {effect}
+        providers |= {n for n, needs in COMPANIONS.items() if effect in needs}
+        declared = set().union(*(by_provider.get(p, set()) for p in providers))
+        assert set(slots) - run_time <= declared, (effect, sorted(set(slots) - run_time - declared))
+    for provider, slots in by_provider.items():
+        if provider == "system":
+            continue
+        owners = [e for e, s in cpp.items() if slots & set(s)]
+        assert len(owners) == 1 and slots <= set(cpp[owners[0]]), (provider, owners)
+        assert owners[0] in (provider, *COMPANIONS.get(provider, ())), (provider, owners)
+    assert set(NATIVE) - {n for n in COMPANIONS} <= set(cpp), sorted(set(NATIVE) - set(COMPANIONS) - set(cpp))
+
+
 def test_every_registered_effect_is_checked():
     assert set(NATIVE) | set(TORCH_ONLY) == set(EFFECTS) | {STRUT}
     assert {"hinges", "contact", "ground_damping", "gravity", "floor", "floor_friction"} <= set(NATIVE)

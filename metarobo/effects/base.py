@@ -47,7 +47,7 @@ class Term:
 
     def native_params(self, system: System) -> dict[str, torch.Tensor | float]:
         """The term's parameters for the native backend (:mod:`metarobo.native`), by slot name of the
-        C++ layout (``csrc/layout.h``): batch-first tensors (1 or B, *shape), ``"slot.row"`` for a row
+        C++ layout (the slots its ``csrc`` header declares, registered in ``csrc/effects.h``): batch-first tensors (1 or B, *shape), ``"slot.row"`` for a row
         of a stacked slot, floats for constants. Implementing it is what makes a term native: a term
         without it runs on the torch backend (``backend="auto"`` falls back and says so). Its physics
         lives in its own header ``csrc/<name>.h``; docs/architecture.md, "Adding an effect"."""

@@ -11,6 +11,8 @@ no compiler or no libmvec (glibc's vector math library), the torch backend runs 
 why, once; :func:`failure` gives the reason.
 
 ``METAROBO_FUSED=0`` in the environment (or :func:`set_enabled`) turns the native backend off.
+``METAROBO_CSRC=<dir>`` builds from another copy of ``csrc`` (cached under its own hash), as the toy-effect
+test does (tests/test_toy_effect.py) to check that a new effect needs only its header and a registry line.
 """
 
 from __future__ import annotations
@@ -33,7 +35,7 @@ __all__ = ["MIN_BATCH", "available", "eligible", "enabled", "enabled_and_availab
 #: torch path that their gradients use
 MIN_BATCH = 2
 
-_CSRC = Path(__file__).resolve().parents[1] / "csrc"
+_CSRC = Path(os.environ.get("METAROBO_CSRC") or Path(__file__).resolve().parents[1] / "csrc")
 #: the native library: the pair kernels and the Verlet runs with their adjoint; every header in csrc/
 #: (one per effect, the layout, dual numbers) enters the cache key
 _SOURCES = [_CSRC / name for name in ("pair_forces.cpp", "verlet_adjoint.cpp")]

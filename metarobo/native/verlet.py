@@ -151,7 +151,7 @@ class _NativeVerlet(torch.autograd.Function):
 
 def _world_list(fixed, moving: list[torch.Tensor]) -> list[torch.Tensor]:
     """The operators' world list from its fixed part (the strut index) and its differentiable part
-    (the other world slots, csrc/layout.h); [] without a world."""
+    (the other world slots, in the order of the C++ layout); [] without a world."""
     return [] if fixed is None else [fixed, *moving]
 
 
