@@ -35,7 +35,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from metarobo.config import DEFAULT_DESIGN_TYPE, RotatingSquaresSection, design_type
+from metarobo.config import DEFAULT_DESIGN_TYPE, ConfigFile, RotatingSquaresSection, design_type
 from metarobo.errors import ConfigError, SimulationError
 from metarobo.geometry import DesignError, rotating_squares
 from metarobo.optimize import (
@@ -56,9 +56,19 @@ FAMILY_KEYS = ("angle_deg", "hinge_ratio", "spacing_mm")
 _STATE = "state.json"
 
 
-def _check_periods(key: str, n: int | None) -> None:
+class _BadValue(ConfigError):
+    """A bad value of the ``search:`` section: ``key`` (under ``section``: ``search`` or ``search.stages``)
+    and the ``problem``. :func:`search_from_config` names the file and line of ``search.<key>`` (or
+    ``search.stages[i].<key>``) where it has them."""
+
+    def __init__(self, section: str, key: str, problem: str) -> None:
+        super().__init__(f"{section}: {key} {problem}" if section == "search.stages" else f"{section}.{key} {problem}")
+        self.key, self.problem = key, problem
+
+
+def _check_periods(section: str, key: str, n: int | None) -> None:
     if n is not None and not (isinstance(n, int) and n >= 2):
-        raise ConfigError(f"{key} must be an integer of at least 2 (periodicity compares the last two) or null, got {n!r}")
+        raise _BadValue(section, key, f"must be an integer of at least 2 (periodicity compares the last two) or null, got {n!r}")
 
 
 @dataclass(frozen=True)
@@ -79,15 +89,16 @@ class Stage:
     check_overlap: bool = True
 
     def __post_init__(self) -> None:
+        at = "search.stages"
         if self.cost not in COSTS:
-            raise ConfigError(f"search.stages: cost must be one of {sorted(COSTS)}, got {self.cost!r}")
+            raise _BadValue(at, "cost", f"must be one of {sorted(COSTS)}, got {self.cost!r}")
         if not self.share > 0:
-            raise ConfigError(f"search.stages: share must be positive, got {self.share}")
+            raise _BadValue(at, "share", f"must be positive, got {self.share}")
         if not self.target_scale > 0:
-            raise ConfigError(f"search.stages: target_scale must be positive, got {self.target_scale}")
-        _check_periods("search.stages: n_periods", self.n_periods)
+            raise _BadValue(at, "target_scale", f"must be positive, got {self.target_scale}")
+        _check_periods(at, "n_periods", self.n_periods)
         if not isinstance(self.check_overlap, bool):
-            raise ConfigError(f"search.stages: check_overlap must be true or false, got {self.check_overlap!r}")
+            raise _BadValue(at, "check_overlap", f"must be true or false, got {self.check_overlap!r}")
 
 
 @dataclass(frozen=True)
@@ -125,31 +136,33 @@ class SearchSettings:
     scan_check_overlap: bool = True
 
     def __post_init__(self) -> None:
+        at = "search"
         unknown = set(self.families) - set(FAMILY_KEYS)
         if unknown:
-            raise ConfigError(f"search.families: unknown keys {sorted(unknown)}; known: {list(FAMILY_KEYS)}")
+            raise _BadValue(at, "families", f"has unknown keys {sorted(unknown)}; known: {list(FAMILY_KEYS)}")
         for key, values in self.families.items():
             if not isinstance(values, (list, tuple)) or not values:
-                raise ConfigError(f"search.families.{key} must be a non-empty list, got {values!r}")
-        if self.n_frequencies < 1 or self.n_amplitudes < 1:
-            raise ConfigError(f"search.n_frequencies and n_amplitudes must be at least 1, got {self.n_frequencies}, {self.n_amplitudes}")
-        if self.starts < 1:
-            raise ConfigError(f"search.starts must be at least 1, got {self.starts}")
+                raise _BadValue(at, f"families.{key}", f"must be a non-empty list, got {values!r}")
+        for key in ("n_frequencies", "n_amplitudes", "starts"):
+            if getattr(self, key) < 1:
+                raise _BadValue(at, key, f"must be at least 1, got {getattr(self, key)}")
         if self.margin_cells < 0:
-            raise ConfigError(f"search.margin_cells must be 0 or more, got {self.margin_cells}")
-        if self.start_maxeval < len(self.stages):
-            raise ConfigError(f"search.start_maxeval ({self.start_maxeval}) must give each of the {len(self.stages)} stages an evaluation")
+            raise _BadValue(at, "margin_cells", f"must be 0 or more, got {self.margin_cells}")
         if not self.stages:
-            raise ConfigError("search.stages must list at least one stage")
+            raise _BadValue(at, "stages", "must list at least one stage")
+        if self.start_maxeval < len(self.stages):
+            raise _BadValue(at, "start_maxeval", f"must give each of the {len(self.stages)} stages an evaluation, got {self.start_maxeval}")
+        if self.screen_starts < 0:
+            raise _BadValue(at, "screen_starts", f"must be 0 or more, got {self.screen_starts}")
         if self.screen_starts and self.screen_starts <= self.starts:
-            raise ConfigError(f"search.screen_starts ({self.screen_starts}) must exceed starts ({self.starts}) to screen, or be 0")
-        _check_periods("search.scan_periods", self.scan_periods)
+            raise _BadValue(at, "screen_starts", f"must exceed starts ({self.starts}) to screen, or be 0, got {self.screen_starts}")
+        if self.screen_maxeval < 1:
+            raise _BadValue(at, "screen_maxeval", f"must be at least 1, got {self.screen_maxeval}")
+        _check_periods(at, "scan_periods", self.scan_periods)
         if not isinstance(self.scan_check_overlap, bool):
-            raise ConfigError(f"search.scan_check_overlap must be true or false, got {self.scan_check_overlap!r}")
+            raise _BadValue(at, "scan_check_overlap", f"must be true or false, got {self.scan_check_overlap!r}")
         if not isinstance(self.screen_amplitude_bands, int) or self.screen_amplitude_bands < 1:
-            raise ConfigError(f"search.screen_amplitude_bands must be an integer of at least 1, got {self.screen_amplitude_bands!r}")
-        if self.screen_starts < 0 or self.screen_maxeval < 1:
-            raise ConfigError(f"search.screen_starts must be 0 or more and screen_maxeval at least 1, got {self.screen_starts}, {self.screen_maxeval}")
+            raise _BadValue(at, "screen_amplitude_bands", f"must be an integer of at least 1, got {self.screen_amplitude_bands!r}")
 
     @property
     def n_candidates(self) -> int:
@@ -175,8 +188,10 @@ class SearchSettings:
         return out
 
 
-def search_from_config(spec: dict | None) -> SearchSettings | None:
-    """The ``search:`` section (None when absent); every key is checked."""
+def search_from_config(spec: dict | None, source: ConfigFile | None = None) -> SearchSettings | None:
+    """The ``search:`` section (None when absent); every key is checked. With the config file it came
+    from (``source``, :func:`metarobo.config.load`), a bad value names its file and line like every other
+    key: ``path:line: search.stages[1].check_overlap: must be true or false, got 0``."""
     if spec is None:
         return None
     if not isinstance(spec, dict):
@@ -191,11 +206,20 @@ def search_from_config(spec: dict | None) -> SearchSettings | None:
     for i, st in enumerate(spec.pop("stages", None) or [{"cost": "l2"}]):
         if not isinstance(st, dict) or set(st) - set(Stage.__dataclass_fields__):
             raise ConfigError(f"search.stages[{i}]: expected a mapping with keys {sorted(Stage.__dataclass_fields__)}, got {st!r}")
-        stages.append(Stage(**st))
+        try:
+            stages.append(Stage(**st))
+        except _BadValue as exc:
+            if source is None:
+                raise
+            raise source.error(f"search.stages[{i}].{exc.key}", exc.problem) from None
     try:
         return SearchSettings(**spec, stages=tuple(stages))
     except TypeError as exc:
         raise ConfigError(f"search: {exc}") from exc
+    except _BadValue as exc:
+        if source is None:
+            raise
+        raise source.error(f"search.{exc.key}", exc.problem) from None
 
 
 # ---------------------------------------------------------------------------- targets

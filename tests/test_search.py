@@ -12,6 +12,7 @@ import torch
 import yaml
 
 from metarobo.commands import optimize as cmd
+from metarobo.config import load
 from metarobo.errors import ConfigError
 from metarobo.optimize import problem_from_config
 from metarobo.paths import ellipse, l2_cost
@@ -45,13 +46,13 @@ def test_settings_budgets_and_families():
 
 @pytest.mark.parametrize("spec, message", [
     ({"familes": {}}, "unknown keys"),
-    ({"families": {"angle": [10]}}, "search.families: unknown keys"),
+    ({"families": {"angle": [10]}}, "search.families has unknown keys"),
     ({"families": {"angle_deg": []}}, "non-empty list"),
     ({"stages": [{"cost": "l3"}]}, "cost must be one of"),
     ({"stages": [{"cost": "l2", "weight": 1}]}, "search.stages[0]"),
     ({"starts": 0}, "starts must be at least 1"),
     ({"starts": 3, "screen_starts": 3}, "must exceed starts"),
-    ({"screen_starts": 4, "screen_maxeval": 0}, "screen_maxeval at least 1"),
+    ({"screen_starts": 4, "screen_maxeval": 0}, "screen_maxeval must be at least 1"),
     ({"stages": [{"cost": "l2", "n_periods": 1}]}, "n_periods must be an integer of at least 2"),
     ({"scan_periods": 2.5}, "scan_periods must be an integer"),
     ({"screen_amplitude_bands": 0}, "screen_amplitude_bands must be an integer of at least 1"),
@@ -224,3 +225,19 @@ def test_no_valid_start_is_refused_naming_why(tmp_path, monkeypatch):
     monkeypatch.setattr(_Search, "run_start", overlapping)
     with pytest.raises(ConfigError, match=r"of the 2 starts, 2 ended on a design that fails the final check \(e\.g\. [^)]*\) \(see"):
         run_search(problem_from_config(cfg), search_from_config(cfg["search"]), tmp_path / "n", design_spec=cfg["design"], progress=False)
+
+
+@pytest.mark.parametrize("text, where, message", [
+    ("search:\n  starts: 2\n  stages:\n    - {cost: l2}\n    - cost: l2\n      check_overlap: 0\n", 6,
+     "search.stages[1].check_overlap: must be true or false, got 0"),
+    ("search:\n  families: {angle_deg: [10]}\n  starts: 0\n", 3, "search.starts: must be at least 1, got 0"),
+    ("search:\n  stages:\n    - {cost: l3}\n", 3, "search.stages[0].cost: must be one of"),
+])
+def test_bad_search_values_name_file_and_line(tmp_path, text, where, message):
+    """Like every other key (metarobo.config): ``file:line: key: problem``."""
+    path = tmp_path / "opt.yaml"
+    path.write_text(text)
+    with pytest.raises(ConfigError) as err:
+        source = load(path, "optimisation")
+        search_from_config(source.data["search"], source)
+    assert str(err.value).startswith(f"{path}:{where}: {message}"), str(err.value)

@@ -8,7 +8,7 @@ import time
 from pathlib import Path
 
 from metarobo import plot
-from metarobo.config import load_checked
+from metarobo.config import load
 from metarobo.errors import ConfigError
 from metarobo.optimize import append_history, load_history, optimize, problem_from_config
 from metarobo.optimize_outputs import (  # noqa: F401  (OPTIMIZED: the output folder's names, read as cmd.OPTIMIZED too)
@@ -67,9 +67,10 @@ def _out_dir(args: argparse.Namespace, progress_file: str) -> Path:
 
 
 def run_optimize(args: argparse.Namespace) -> int:
-    cfg = load_checked(args.config, "optimisation")
+    source = load(args.config, "optimisation")
+    cfg = source.data
     problem = problem_from_config(cfg, maxeval=args.maxeval)
-    settings = search_from_config(cfg.get("search"))
+    settings = search_from_config(cfg.get("search"), source)
     if settings is not None and settings.free_phase and cfg.get("target", {}).get("type") not in ("figure8", "ellipse"):
         raise ConfigError("search.free_phase needs a figure8 or ellipse target (its drive phase is the target's phase0)")
     out = _out_dir(args, SEARCH if settings else HISTORY)
