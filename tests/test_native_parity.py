@@ -218,6 +218,33 @@ def test_every_cpp_effect_has_its_torch_declarations():
     assert set(NATIVE) - {n for n in COMPANIONS} <= set(cpp), sorted(set(NATIVE) - set(COMPANIONS) - set(cpp))
 
 
+def test_the_cpp_effects_live_in_their_headers():
+    """Each registered C++ effect's slots are declared once, by one header's METAROBO_<ID>_SLOTS, and the
+    operators' source names none of them but the system's and the struts' (which it integrates itself);
+    tests/test_toy_effect.py (slow) builds a new effect from its header and registry entry alone."""
+    import re
+    from pathlib import Path
+
+    csrc = Path(build.__file__).resolve().parents[1] / "csrc"
+    registry = (csrc / "effects.h").read_text()
+    ids = re.findall(r"^\s*E\((\w+), ", registry, re.M)
+    assert len(ids) == len(layout.effects())
+    headers = {h.name: h.read_text() for h in csrc.glob("*.h")}
+    for effect_id in ids:
+        owners = [n for n, text in headers.items() if re.search(rf"#define METAROBO_{effect_id}_SLOTS\(", text)]
+        assert len(owners) == 1, (effect_id, owners)
+    operators = (csrc / "verlet_adjoint.cpp").read_text()
+    special = {"system", STRUT}
+    # ground damping's strut_damping is applied by the struts' reduction, whose reverse the operators call
+    coupled = {"strut_damping"}
+    for effect, slots in layout.effects().items():
+        if effect in special:
+            continue
+        for slot in set(slots) - coupled:
+            name = slot.split(".")[-1]
+            assert not re.search(rf"(\.|\bP_|\bW_){name}\b", operators), (effect, slot)
+
+
 def test_every_registered_effect_is_checked():
     assert set(NATIVE) | set(TORCH_ONLY) == set(EFFECTS) | {STRUT}
     assert {"hinges", "contact", "ground_damping", "gravity", "floor", "floor_friction"} <= set(NATIVE)

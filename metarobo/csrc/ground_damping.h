@@ -31,6 +31,13 @@ METAROBO_INLINE Vjp<T> force_vjp(T c, T v, T w) {
   return {w * force(D{c, T(1)}, D{v, T(0)}).e, w * force(D{c, T(0)}, D{v, T(1)}).e};
 }
 
+// body(o) for the offset o = r * B of every free row r of the model
+template <typename M, typename F>
+METAROBO_INLINE void free_rows(const M& m, F&& body) {
+  for (int64_t r = 0; r < m.R; ++r)
+    if (m.free_row[r]) body(r * m.B);
+}
+
 // The effect (effect.h): F -= cz p_pred / m on the free rows (cz scattered to the full layout, 0 off
 // them); the strut-derived rows' damping is the struts' (it only binds it here).
 struct Effect : metarobo_effect::Base {
@@ -67,12 +74,10 @@ struct Effect : metarobo_effect::Base {
     if (!d.on) return;
     const int64_t B = m.B;
     const T *inv_m = m.inv_m.data(), *cz = d.cz.data();
-    for (int64_t r = 0; r < m.R; ++r) {
-      if (!m.free_row[r]) continue;
-      const int64_t o = r * B;
+    free_rows(m, [&](int64_t o) {
 #pragma omp simd
       for (int64_t b = 0; b < B; ++b) Q[o + b] += force(cz[o + b], pp[o + b] * inv_m[o + b]);
-    }
+    });
   }
 
   // dissipated power sum cz (p_pred / m)^2 over the free rows
@@ -81,12 +86,12 @@ struct Effect : metarobo_effect::Base {
     if (!d.on) return;
     const int64_t B = m.B;
     const T *inv_m = m.inv_m.data(), *cz = d.cz.data();
-    for (int64_t r = 0; r < m.R; ++r)
-      if (m.free_row[r])
-        for (int64_t b = 0; b < B; ++b) {
-          const T v = pp[r * B + b] * inv_m[r * B + b];
-          pd[b] -= force(cz[r * B + b], v) * v;
-        }
+    free_rows(m, [&](int64_t o) {
+      for (int64_t b = 0; b < B; ++b) {
+        const T v = pp[o + b] * inv_m[o + b];
+        pd[b] -= force(cz[o + b], v) * v;
+      }
+    });
   }
 
   template <typename M, typename D, typename G>
@@ -105,9 +110,7 @@ struct Effect : metarobo_effect::Base {
     if (!d.on) return;
     const int64_t B = m.B;
     const T *inv_m = m.inv_m.data(), *cz = d.cz.data();
-    for (int64_t r = 0; r < m.R; ++r) {
-      if (!m.free_row[r]) continue;
-      const int64_t o = r * B;
+    free_rows(m, [&](int64_t o) {
       for (int64_t b = 0; b < B; ++b) {
         const T v = pp[o + b] * inv_m[o + b];  // v = p_pred / m
         const auto g = force_vjp(cz[o + b], v, w[o + b]);
@@ -115,7 +118,7 @@ struct Effect : metarobo_effect::Base {
         gr.p.cz[o + b] += g.c;  // full-layout scratch, gathered at the end
         gr.p.m[o + b] -= g.v * v * inv_m[o + b];
       }
-    }
+    });
   }
 };
 

@@ -73,32 +73,18 @@ inline Consts consts_of(const double* c) {
 // every registered effect with the slots it declares (rows as slot.row)
 inline std::string layout_string() {
   std::string s, effects;
+  // the names joined by sep, each after prefix
+  auto joined = [](std::initializer_list<const char*> names, const char* sep, const std::string& prefix) {
+    std::string out;
+    for (const char* n : names) out += (out.empty() ? "" : sep) + prefix + n;
+    return out;
+  };
   auto list = [&](const char* key, std::initializer_list<const char*> names) {
-    s += s.empty() ? "" : ";";
-    s += key;
-    s += ":";
-    bool first = true;
-    for (const char* n : names) {
-      s += first ? "" : ",";
-      s += n;
-      first = false;
-    }
+    s += (s.empty() ? "" : ";") + std::string(key) + ":" + joined(names, ",", "");
   };
   auto effect = [&](const char* key, std::initializer_list<const char*> names, std::initializer_list<const char*> rows) {
-    effects += effects.empty() ? "" : ",";
-    effects += key;
-    effects += "=";
-    bool first = true;
-    for (const char* n : names) {
-      effects += first ? "" : "|";
-      effects += n;
-      first = false;
-    }
-    for (const char* n : rows) {
-      effects += first ? "" : "|";
-      effects += std::string(key) + "." + n;
-      first = false;
-    }
+    const std::string slots = joined(names, "|", ""), stacked = joined(rows, "|", std::string(key) + ".");
+    effects += (effects.empty() ? "" : ",") + std::string(key) + "=" + slots + (slots.empty() || stacked.empty() ? "" : "|") + stacked;
   };
 #define METAROBO_NAME(name) #name,
 #define METAROBO_NAME2(id, name) #name,
