@@ -223,9 +223,8 @@ def test_the_cpp_effects_live_in_their_headers():
     operators' source names none of them but the system's and the struts' (which it integrates itself);
     tests/test_toy_effect.py (slow) builds a new effect from its header and registry entry alone."""
     import re
-    from pathlib import Path
 
-    csrc = Path(build.__file__).resolve().parents[1] / "csrc"
+    csrc = build._CSRC  # the sources the library was built from (METAROBO_CSRC: the toy-effect test's copy)
     registry = (csrc / "effects.h").read_text()
     ids = re.findall(r"^\s*E\((\w+), ", registry, re.M)
     assert len(ids) == len(layout.effects())

@@ -152,5 +152,5 @@ def test_a_toy_effect_is_its_header_plus_one_registry_entry(tmp_path):
     for test in ("test_forces_and_energy_gradient[toy_spring]", "test_batched_pair_kernels_where_there_are_some[toy_spring]",
                  "test_hessian_vector_products_trajectories_and_gradients[toy_spring-1]",
                  "test_hessian_vector_products_trajectories_and_gradients[toy_spring-40]", "test_the_effects_fill_the_whole_cpp_layout",
-                 "test_every_cpp_effect_has_its_torch_declarations"):
+                 "test_every_cpp_effect_has_its_torch_declarations", "test_the_cpp_effects_live_in_their_headers"):
         assert f"{test} PASSED" in out, (test, out[-3000:])
