@@ -3,9 +3,14 @@ blocks, hinges, contact, ground damping, gravity, penalty floor, regularised fri
 all of them advanced over each control period in one batched native Verlet run
 (metarobo.native.verlet, ``csrc/strut.h``, ``csrc/floor.h``; the torch path where the native library is unavailable).
 
-The actuator follows the stage's own motion (:class:`metarobo.signals.StageStroke`): at each control
-period the commanded (f, A) take effect from the stroke's current position and direction, so the
-strut length stays continuous when a policy changes the actuation mid-stroke. A walker starts each
+The commanded stroke follows the stage's own motion (:class:`metarobo.signals.StageStroke`): at each
+control period the commanded (f, A) take effect from the stroke's current position and direction, so
+the strut length stays continuous when a policy changes the actuation mid-stroke. With
+``actuator="ideal"`` (default) the strut makes that stroke exactly, turning in zero time; with
+``actuator="stage"`` it makes what the Xeryon makes of it when ``metarobo replay-policy`` streams it
+(:class:`metarobo.hardware.stage.StreamedStage`, the emulator's motion law: setpoints one 5 ms tick
+ahead, acceleration-limited for the moving mass, braking into every setpoint), sampled every 0.1 ms
+(:class:`metarobo.signals.Sampled`, one row per walker). A walker starts each
 episode from the design settled on the floor with the actuator idle at mid-stroke, given a small
 horizontal push as it is put down; its seed draws the first direction of travel and the push.
 
@@ -19,15 +24,17 @@ from __future__ import annotations
 import dataclasses
 import math
 
+from envs.task import Measurement, WalkerSettings, WalkerTask
+import numpy as np
 import torch
 
-from envs.task import Measurement, WalkerSettings, WalkerTask
 from metarobo.config import SIMULATION_DEFAULTS
 from metarobo.errors import ConfigError
+from metarobo.hardware.stage import StageDynamics, StreamedStage
 from metarobo.integrate import DIVERGENCE_BOUND, integrate
 from metarobo.native import verlet as native
 from metarobo.scene import Scene
-from metarobo.signals import StageStroke
+from metarobo.signals import Sampled, StageStroke
 from metarobo.system import System
 from metarobo.walker import (
     STAND_TILT_LIMIT_RAD,
@@ -65,10 +72,21 @@ class FullWalkerBatch(WalkerTask):
         if len(fs.struts) != 1:
             raise ConfigError(f"the walker needs exactly one strut (the body-mounted actuator), got {len(fs.struts)}")
         zeros = torch.zeros(n, dtype=dtype)
-        self.stroke = StageStroke(zeros.clone(), zeros + 1, zeros + 10.0, zeros + settings.amplitude_min_mm)
-        self.scene = fs.replace(struts=(dataclasses.replace(fs.struts[0], signal=self.stroke),))
-        self.system = System(self.scene, dtype=dtype)
         T = settings.control_period_s
+        #: the commanded stroke of the current control period
+        self.stroke = StageStroke(zeros.clone(), zeros + 1, zeros + 10.0, zeros + settings.amplitude_min_mm)
+        #: the stage's response to it (actuator "stage"), else None
+        self.stage = StreamedStage(n, StageDynamics(moving_mass_g=settings.moving_mass_g)) if settings.actuator == "stage" else None
+        if self.stage is None:
+            signal: StageStroke | Sampled = self.stroke
+        else:
+            self.stage.ticks(T)  # refuses a control period that is not a whole number of stream ticks
+            grid = self.stage.grid(T)
+            signal = Sampled(grid, np.zeros((n, grid.size)))
+        self.scene = fs.replace(struts=(dataclasses.replace(fs.struts[0], signal=signal),))
+        self.system = System(self.scene, dtype=dtype)
+        #: the stroke the strut makes (the system's own copy of the signal, updated in place)
+        self.applied = self.system.dofs.signals[self.system.dofs.s_sig[0]]
         self.dt = cfl / self.system.omega_max()
         self.n_sub = max(1, math.ceil(T / self.dt))
         self.t_out = torch.tensor([0.0, T], dtype=dtype)
@@ -79,8 +97,9 @@ class FullWalkerBatch(WalkerTask):
         self.z_rest, self.p_rest = self._settle(dtype)
         self.z = self.z_rest.expand(n, -1).clone()
         self.p = self.p_rest.expand(n, -1).clone()
-        x_rest, _, foot_rest = self._body(self.z, self.p)
-        self.x_rest, self.foot_rest = x_rest[0], foot_rest[0]
+        body_rest, _, foot_rest = self._body(self.z, self.p)
+        self.body_rest, self.foot_rest = body_rest[0], foot_rest[0]
+        self.y = torch.zeros(n)  # body height from its settled rest (mm)
         self.v = torch.zeros(n)
         self.tilt = torch.zeros(n)
         self.foot = torch.zeros(n, 2)
@@ -98,11 +117,11 @@ class FullWalkerBatch(WalkerTask):
         return res.z[-1], res.p[-1]
 
     def _body(self, z: torch.Tensor, p: torch.Tensor):
-        """Body x (mm), tilt (rad) and foot displacement relative to the body (B, 2) mm."""
+        """Body position (B, 2) mm, tilt (rad) and foot displacement relative to the body (B, 2) mm."""
         t = self.t_out[-1]
         ex = self.system.state_at(t, z, p)
         pos, tilt = body_state(self.scene, ex.q)
-        return pos[:, 0], tilt, ex.q[:, self.foot_block, :2] - pos
+        return pos, tilt, ex.q[:, self.foot_block, :2] - pos
 
     def _run(self) -> tuple[torch.Tensor, torch.Tensor]:
         """One control period from (z, p) under the stroke's current segment: the end state, with
@@ -134,13 +153,30 @@ class FullWalkerBatch(WalkerTask):
         self.p[idx, dofs.s_off[0]] += dofs.s_M[:, 0].to(self.p) * push  # the free strut's centre, x
         self.s_pos[idx] = 0.0
         self.s_dir[idx] = torch.where(torch.remainder(phase, 2 * math.pi) < math.pi, 1.0, -1.0).to(self.s_dir)
-        self.v[idx], self.tilt[idx] = 0.0, 0.0
+        self.v[idx], self.tilt[idx], self.y[idx] = 0.0, 0.0, 0.0
         self.foot[idx] = 0.0
+        if self.stage is not None:
+            self.stage.reset(idx.numpy())
 
     def measure(self) -> Measurement:
-        """Velocity: the mean over the last control period; tilt and foot at its end; phase and
-        stroke of the stage's stroke."""
-        return Measurement(self.v, self.tilt, self.phase(), self.s_pos.float(), self.foot)
+        """Velocity: the mean over the last control period; tilt and foot at its end; phase of the
+        commanded stroke; the stroke the strut makes (actuator "stage": the stage's position)."""
+        stroke = self.s_pos.float() if self.stage is None else torch.from_numpy(self.stage.x_mm).float()
+        return Measurement(self.v, self.tilt, self.phase(), stroke, self.foot)
+
+    def strokes(self, t_s: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The commanded stroke and the stroke the strut made (mm, each (B, M)) during the last
+        control period, at the times ``t_s`` (M,) s from its start (the same with actuator "ideal")."""
+        t = t_s.to(self.t_out).unsqueeze(-1)
+        return self.stroke.evaluate(t)[0].T, self.applied.evaluate(t)[0].T
+
+    def _follow_stage(self) -> None:
+        """Actuator "stage": move the stages over the coming control period under the commanded
+        stroke streamed one tick ahead, into the strut's sampled signal."""
+        T = self.s.control_period_s
+        ahead = torch.as_tensor(self.stage.ticks(T) + 1.0 / self.stage.rate_hz, dtype=self.t_out.dtype).unsqueeze(-1)
+        setpoints = self.stroke.evaluate(ahead)[0].T.double().numpy()
+        self.applied.positions_mm.copy_(torch.from_numpy(self.stage.follow(setpoints, T)))
 
     def _advance(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Simulate one control period for all walkers; fallen: tilted past STAND_TILT_LIMIT_RAD."""
@@ -149,11 +185,13 @@ class FullWalkerBatch(WalkerTask):
         st.direction.copy_(self.s_dir)
         st.frequency_hz.copy_(self.f_hz)
         st.amplitude_mm.copy_(self.amp_mm)
+        if self.stage is not None:
+            self._follow_stage()
         x_start = self.x.clone()
         self.z, self.p = self._run()
         self.s_pos, self.s_dir = (v.clone() for v in st.end_state(self.t_out[-1]))
-        x, tilt, foot = self._body(self.z, self.p)
-        self.x = (x - self.x_rest).float()
+        body, tilt, foot = self._body(self.z, self.p)
+        self.x, self.y = ((body - self.body_rest).float()).unbind(-1)
         self.v = (self.x - x_start) / self.s.control_period_s
         self.tilt = tilt.float()
         self.foot = (foot - self.foot_rest).float()

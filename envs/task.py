@@ -26,17 +26,22 @@ import torch
 from metarobo.errors import ConfigError
 from metarobo.walker import amplitude_limit_mm
 
-__all__ = ["OBS_BOUND", "OBS_DIM", "Measurement", "WalkerSettings", "WalkerTask", "clip_actions", "make_spaces"]
+__all__ = ["ACTUATORS", "OBS_BOUND", "OBS_DIM", "Measurement", "WalkerSettings", "WalkerTask", "clip_actions", "make_spaces"]
 
 OBS_DIM = 9
 #: observations are clipped to +-OBS_BOUND (a walker 1000 units out has long been terminated)
 OBS_BOUND = 1000.0
+#: the actuator between the commanded stroke and the walker: "ideal" applies the commanded stroke
+#: itself (turns in zero time); "stage" applies what the Xeryon makes of it when it is streamed
+#: (metarobo.hardware.stage.StreamedStage: the emulator's motion law, its lag and rounded corners)
+ACTUATORS = ("ideal", "stage")
 
 
 @dataclass(frozen=True)
 class WalkerSettings:
     """Env parameters: control period (s), episode length (s), forward direction (-1 left, +1
-    right), reward weights (mm/s), action ranges (Hz, mm) and the stage's moving mass (g)."""
+    right), reward weights (mm/s), action ranges (Hz, mm), the stage's moving mass (g) and the
+    actuator (one of :data:`ACTUATORS`)."""
 
     control_period_s: float = 0.02
     episode_time_s: float = 5.0
@@ -47,8 +52,11 @@ class WalkerSettings:
     amplitude_min_mm: float = 0.2
     amplitude_cap_mm: float = 3.0
     moving_mass_g: float = 40.0
+    actuator: str = "ideal"
 
     def __post_init__(self) -> None:
+        if self.actuator not in ACTUATORS:
+            raise ConfigError(f"actuator must be one of {ACTUATORS}, got {self.actuator!r}")
         if not self.control_period_s > 0:
             raise ConfigError(f"control_period_s must be positive, got {self.control_period_s}")
         if not self.episode_time_s >= self.control_period_s:

@@ -108,6 +108,8 @@ def make_batch(model: str, n: int, config: str | Path | None = None, floor: dict
                cache_dir: str | Path | None = None):
     """(batch of ``n`` walkers, scene, hash of the design and floor) for ``model`` "full" or "map"."""
     if model == "map":
+        if settings.actuator != "ideal":
+            raise ConfigError(f"actuator {settings.actuator!r} needs model 'full' (the gait map is tabulated for the ideal stroke)")
         gmap, scene = load_gait_map(config, floor, settings, cache_dir)
         return WalkerBatch(gmap, settings, n), scene, gmap.meta.get("design_hash")
     if model != "full":
@@ -138,6 +140,10 @@ class WalkerEnv(gym.Env):
         cache_dir: where built gait maps are cached (default ~/.cache/metarobo).
         model: "full" (default: the floor model simulated every control period) or "map" (the
             gait-map reduced model).
+        actuator (a setting): "ideal" (default: the strut makes the commanded stroke, turning in
+            zero time) or "stage" (full model only: the stroke the Xeryon makes of it when
+            streamed, :class:`metarobo.hardware.stage.StreamedStage`; the observed stroke is the
+            stage's position).
         **settings: fields of :class:`WalkerSettings` (control_period_s, episode_time_s, ...).
 
     It truncates an episode itself after ``episode_time_s``; ``gymnasium.make`` adds a TimeLimit of

@@ -293,7 +293,7 @@ SURROGATE = {
 WALKER_ENV = {
     "config": TEXT, "cache_dir": TEXT, "model": _choice("full", "map"), "control_period_s": POS, "episode_time_s": POS, "forward": NUM,
     "smoothness_penalty": NONNEG, "fall_penalty": NONNEG, "frequency_range_hz": PAIR, "amplitude_min_mm": NONNEG, "amplitude_cap_mm": POS,
-    "moving_mass_g": POS,
+    "moving_mass_g": POS, "actuator": _choice("ideal", "stage"),
     "floor": {**FLOOR, **FRICTION},
 }
 POLICY = {

@@ -162,7 +162,10 @@ class StageStroke(Signal):
 @dataclass
 class Sampled(Signal):
     """Piecewise-linear interpolation of sampled positions (mm) at times (s), e.g. from a stage log
-    or tracked video. Held constant outside the sampled range."""
+    or tracked video. Held constant outside the sampled range. ``positions_mm`` is (N,) for one
+    signal or (B, N) for a batch of B (each walker of a batched env its own stroke); a batch
+    broadcasts like the (B,) parameters of the other signals: ``t`` of shape () or (M, 1) gives
+    (B,) or (M, B)."""
 
     times_s: torch.Tensor
     positions_mm: torch.Tensor
@@ -174,12 +177,16 @@ class Sampled(Signal):
         self.positions_mm = torch.as_tensor(np.asarray(pos) if not isinstance(pos, torch.Tensor) else pos, dtype=self.times_s.dtype)
         if self.times_s.dim() != 1 or self.times_s.numel() < 2:
             raise ValueError("Sampled signal needs at least two sample times")
-        if self.positions_mm.shape[-1] != self.times_s.numel():
-            raise ValueError(f"Sampled signal: {self.times_s.numel()} times but {self.positions_mm.shape[-1]} positions")
+        if self.positions_mm.dim() not in (1, 2) or self.positions_mm.shape[-1] != self.times_s.numel():
+            raise ValueError(f"Sampled signal: {self.times_s.numel()} times but positions of shape {tuple(self.positions_mm.shape)}")
         if not bool((torch.diff(self.times_s) > 0).all()):
             raise ValueError("Sampled signal: times must be strictly increasing")
         if not bool(torch.isfinite(self.positions_mm).all()):
             raise ValueError("Sampled signal: positions contain NaN or inf")
+
+    @property
+    def batch_shape(self) -> tuple[int, ...]:
+        return tuple(self.positions_mm.shape[:-1])
 
     def parameters(self) -> dict[str, torch.Tensor]:
         return {}
@@ -190,12 +197,17 @@ class Sampled(Signal):
     def evaluate(self, t):
         ts, xs = self.times_s.to(t), self.positions_mm.to(t)
         tc = t.clamp(ts[0], ts[-1])
-        i = torch.searchsorted(ts, tc.detach().reshape(-1), right=True).clamp(1, ts.numel() - 1).reshape(tc.shape)
+        flat = tc.reshape(-1)
+        i = torch.searchsorted(ts, flat.detach().contiguous(), right=True).clamp(1, ts.numel() - 1)
         t0, t1 = ts[i - 1], ts[i]
-        x0, x1 = xs[..., i - 1], xs[..., i]
+        x0, x1 = xs[..., i - 1], xs[..., i]  # (K,) or (B, K)
         slope = (x1 - x0) / (t1 - t0)
-        inside = ((t >= ts[0]) & (t <= ts[-1])).to(t.dtype)
-        return x0 + slope * (tc - t0), slope * inside, torch.zeros_like(slope)
+        inside = ((t >= ts[0]) & (t <= ts[-1])).to(t.dtype).reshape(-1)
+        s, sd = x0 + slope * (flat - t0), slope * inside
+        if xs.dim() == 1:
+            return s.reshape(tc.shape), sd.reshape(tc.shape), torch.zeros_like(tc)
+        shape = (*tc.shape[:-1], xs.shape[0])
+        return s.T.reshape(shape), sd.T.reshape(shape), t.new_zeros(shape)
 
 
 SIGNALS: dict[str, type[Signal]] = {"raised_cosine": RaisedCosine, "sine": Sine, "triangle": Triangle, "sampled": Sampled}

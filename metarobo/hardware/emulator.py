@@ -1,9 +1,11 @@
 """An emulated Xeryon controller with an XLA stage behind it, for tests and ``--dry-run``.
 
 :class:`EmulatedController` speaks the protocol of :mod:`metarobo.hardware.protocol` over a
-simple physical model of the stage (:class:`StageModel`): acceleration-limited motion towards
-DPOS that decelerates to arrive (a trapezoidal profile), SCAN at SSPD, an encoder index search,
-end stops, 1/800 mm encoder quantisation, and the acceleration limit min(840 m/s^2, 5 N / mass).
+simple physical model of the stage (:class:`StageModel`): the motion law of
+:class:`metarobo.hardware.stage.StageDynamics` (acceleration-limited motion towards DPOS that
+decelerates to arrive, a trapezoidal profile, with the acceleration limit min(840 m/s^2, 5 N /
+mass); the walker env's ``actuator="stage"`` moves with the same law), SCAN at SSPD, an encoder
+index search, end stops and 1/800 mm encoder quantisation.
 A background thread serves it, with a one-way latency on both directions, through either
 
 * :class:`PtyEmulator`: a pseudo-terminal; give :attr:`PtyEmulator.port` (``/dev/pts/N``) as
@@ -40,21 +42,23 @@ from metarobo.hardware.protocol import (
     speed_to_sspd,
     sspd_to_speed,
 )
+from metarobo.hardware.stage import PHYSICS_STEP_S, StageDynamics
 
 __all__ = ["EmulatedController", "LoopbackEmulator", "LoopbackSerial", "PtyEmulator", "StageModel"]
 
-PHYSICS_STEP_S = 1e-4  # s, integration step of the model
 SERVE_TICK_S = 5e-4  # s, longest wait for input between model updates
 STREAM_RESYNC_S = 1.0  # s: a stream this far behind restarts from now instead of catching up
 
 
 class StageModel:
-    """Point-mass model of the stage. Positions in mm from the encoder index (the centre of
-    travel), speeds in mm/s, accelerations in mm/s^2."""
+    """Point-mass model of the stage, moved by :attr:`dynamics` (the shared motion law) in the
+    controller's modes. Positions in mm from the encoder index (the centre of travel), speeds in
+    mm/s, accelerations in mm/s^2."""
 
     def __init__(self, limits: StageLimits, moving_mass_g: float, start_mm: float, index_speed_mm_s: float) -> None:
         self.limits = limits
-        self.capability_mm_s2 = limits.accel_limit_mm_s2(moving_mass_g)
+        self.dynamics = StageDynamics(limits, moving_mass_g)
+        self.capability_mm_s2 = self.dynamics.capability_mm_s2
         self.x_mm = start_mm
         self.v_mm_s = 0.0
         self.offset_mm = start_mm  # encoder zero: power-on position until the index is found
@@ -73,23 +77,18 @@ class StageModel:
         if self.faults or self.force_zero:
             self.v_mm_s = 0.0
             return
-        v_des = 0.0
+        x_old, dyn = self.x_mm, self.dynamics
         if self.mode == "position":
-            error = self.target_mm - self.x_mm
-            v_des = math.copysign(min(self.speed_mm_s, math.sqrt(2 * self.decel_mm_s2 * abs(error))), error)
-        elif self.mode == "scan":
-            v_des = self.scan_direction * self.speed_mm_s
-        elif self.mode == "index":
-            v_des = -math.copysign(self.index_speed_mm_s, self.x_mm)
-        speeding_up = abs(v_des) > abs(self.v_mm_s) and v_des * self.v_mm_s >= 0
-        accel = min(self.accel_mm_s2 if speeding_up else self.decel_mm_s2, self.capability_mm_s2)
-        self.v_mm_s += max(-accel * dt_s, min(accel * dt_s, v_des - self.v_mm_s))
-        x_old, self.x_mm = self.x_mm, self.x_mm + self.v_mm_s * dt_s
-        if self.mode == "position" and (
-            (self.target_mm - x_old) * (self.target_mm - self.x_mm) <= 0
-            or abs(self.target_mm - self.x_mm) < 0.5 / self.limits.counts_per_mm
-        ):
-            self.x_mm, self.v_mm_s = self.target_mm, 0.0
+            self.x_mm, self.v_mm_s = dyn.move_towards(
+                self.x_mm, self.v_mm_s, self.target_mm, self.speed_mm_s, self.accel_mm_s2, self.decel_mm_s2, dt_s
+            )
+        else:
+            v_des = 0.0
+            if self.mode == "scan":
+                v_des = self.scan_direction * self.speed_mm_s
+            elif self.mode == "index":
+                v_des = -math.copysign(self.index_speed_mm_s, self.x_mm)
+            self.x_mm, self.v_mm_s = dyn.accelerate(self.x_mm, self.v_mm_s, v_des, self.accel_mm_s2, self.decel_mm_s2, dt_s)
         if self.mode == "index" and x_old * self.x_mm <= 0:
             self.encoder_valid, self.offset_mm = True, 0.0
             self.mode, self.target_mm = "position", 0.0

@@ -39,7 +39,7 @@ from metarobo.signals import Sampled, StageStroke, _Periodic
 __all__ = ["applies", "run", "unsupported"]
 
 def _signal_ok(sig) -> bool:
-    return isinstance(sig, (_Periodic, StageStroke)) or (isinstance(sig, Sampled) and sig.positions_mm.dim() == 1)
+    return isinstance(sig, (_Periodic, StageStroke)) or isinstance(sig, Sampled)
 
 
 def unsupported(system, solver: str, powers: bool, needs_grad: bool = False) -> str | None:
@@ -66,7 +66,7 @@ def unsupported(system, solver: str, powers: bool, needs_grad: bool = False) -> 
     dofs = system.dofs
     bad = [type(sig).__name__ for sig in dofs.signals if not _signal_ok(sig)]
     if bad:
-        return f"drive signal {bad[0]} (the native backend evaluates periodic, stage-stroke and 1-D sampled signals)"
+        return f"drive signal {bad[0]} (the native backend evaluates periodic, stage-stroke and sampled signals)"
     if not build.enabled():
         return "the native backend is switched off (METAROBO_FUSED=0 or metarobo.native.build.set_enabled(False))"
     if not build.available():
@@ -98,7 +98,7 @@ def _native_rows(system) -> torch.Tensor:
 
 def _signal_values(sig, t: torch.Tensor, B: int) -> list[torch.Tensor]:
     """A drive's value, rate and acceleration at the times ``t`` (M,), each (M, B)."""
-    values = [x.unsqueeze(-1) for x in sig.evaluate(t)] if isinstance(sig, Sampled) else sig.evaluate(t.unsqueeze(-1))
+    values = sig.evaluate(t.unsqueeze(-1))
     return [x.expand(t.shape[0], B) for x in values]
 
 
