@@ -87,6 +87,7 @@ class FullWalkerBatch(WalkerTask):
         self.system = System(self.scene, dtype=dtype)
         #: the stroke the strut makes (the system's own copy of the signal, updated in place)
         self.applied = self.system.dofs.signals[self.system.dofs.s_sig[0]]
+        self.prescribed: tuple[np.ndarray, np.ndarray] | None = None  # see prescribe()
         self.dt = cfl / self.system.omega_max()
         self.n_sub = max(1, math.ceil(T / self.dt))
         self.t_out = torch.tensor([0.0, T], dtype=dtype)
@@ -170,13 +171,28 @@ class FullWalkerBatch(WalkerTask):
         t = t_s.to(self.t_out).unsqueeze(-1)
         return self.stroke.evaluate(t)[0].T, self.applied.evaluate(t)[0].T
 
+    def prescribe(self, t_s: np.ndarray, stroke_mm: np.ndarray) -> None:
+        """Drive every strut with the stroke ``stroke_mm`` (mm) sampled at ``t_s`` (s from the
+        episode's start; held at its ends) instead of the stage model, e.g. a run log's measured
+        stroke (``metarobo log compare``); the actions still set the commanded stroke and the
+        observation. Actuator "stage" only (its strut is sampled)."""
+        if self.stage is None:
+            raise ConfigError("a prescribed stroke needs actuator 'stage' (the sampled strut)")
+        self.prescribed = (np.asarray(t_s, float), np.asarray(stroke_mm, float))
+
     def _follow_stage(self) -> None:
-        """Actuator "stage": move the stages over the coming control period under the commanded
-        stroke streamed one tick ahead, into the strut's sampled signal."""
+        """Actuator "stage": the stroke of the coming control period into the strut's sampled
+        signal: the stages under the commanded stroke streamed one tick ahead, or the prescribed
+        stroke."""
         T = self.s.control_period_s
-        ahead = torch.as_tensor(self.stage.ticks(T) + 1.0 / self.stage.rate_hz, dtype=self.t_out.dtype).unsqueeze(-1)
-        setpoints = self.stroke.evaluate(ahead)[0].T.double().numpy()
-        self.applied.positions_mm.copy_(torch.from_numpy(self.stage.follow(setpoints, T)))
+        if self.prescribed is not None:
+            t = self.steps.double().numpy()[:, None] * T + self.stage.grid(T)
+            positions = np.interp(t.ravel(), *self.prescribed).reshape(t.shape)
+            self.stage.x_mm = positions[:, -1].copy()
+        else:
+            ahead = torch.as_tensor(self.stage.ticks(T) + 1.0 / self.stage.rate_hz, dtype=self.t_out.dtype).unsqueeze(-1)
+            positions = self.stage.follow(self.stroke.evaluate(ahead)[0].T.double().numpy(), T)
+        self.applied.positions_mm.copy_(torch.from_numpy(positions))
 
     def _advance(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Simulate one control period for all walkers; fallen: tilted past STAND_TILT_LIMIT_RAD."""

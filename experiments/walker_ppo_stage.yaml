@@ -2,11 +2,13 @@
 # `actuator: stage`, so the walker sees the stroke the Xeryon makes of the commanded one when
 # `metarobo replay-policy` streams it (metarobo/hardware/stage.py: setpoints one 5 ms tick ahead,
 # the emulator's acceleration-limited motion law for the 40 g moving mass), not a stroke that turns
-# in zero time. `metarobo train-policy experiments/walker_ppo_stage.yaml --out out/walker_ppo_stage`
-# (docs/walker.md has what it took and what it reached).
+# in zero time. Training starts from the shipped ideal-actuator policy's weights (init_policy) and
+# fine-tunes them on the stage's stroke. `metarobo train-policy experiments/walker_ppo_stage.yaml
+# --out out/walker_ppo_stage` (docs/walker.md has what it took and what it reached).
 algorithm: ppo
 seed: 0
-total_timesteps: 1200000
+init_policy: ../checkpoints/walker_ppo
+total_timesteps: 400000
 n_envs: 64
 env:
   model: full
@@ -15,13 +17,13 @@ env:
   episode_time_s: 5.0
   forward: 1.0               # walk to the right (+x)
   smoothness_penalty: 0.1    # mm/s per unit action change squared
-hyperparameters:             # as experiments/walker_ppo.yaml
+hyperparameters:             # as experiments/walker_ppo.yaml but the learning rate
   ppo:
     n_steps: 64
     batch_size: 512
     n_epochs: 10
-    learning_rate: 3.0e-4
-    learning_rate_final: 3.0e-5
+    learning_rate: 1.0e-4        # a third of walker_ppo.yaml's: fine-tuning, not learning from scratch
+    learning_rate_final: 1.0e-5
     gamma: 0.9
     gae_lambda: 0.95
     ent_coef: 0.0

@@ -301,7 +301,7 @@ POLICY = {
     "eval_every_steps": COUNT, "n_eval_episodes": COUNT, "baseline_grid": Leaf("integer", low=2),
     "env": WALKER_ENV,
     "hyperparameters": ANY_KEYS,  # SB3 keyword arguments (optionally per algorithm: ppo, sac)
-    "policy_kwargs": ANY_KEYS,
+    "policy_kwargs": ANY_KEYS, "init_policy": TEXT,
 }
 SCHEDULE = {
     "moving_mass_g": POS,

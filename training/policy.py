@@ -5,12 +5,15 @@ Config (experiments/walker_ppo.yaml): ``algorithm`` (ppo | sac), ``seed``, ``tot
 ``n_envs``, ``env`` (WalkerEnv options), ``hyperparameters`` (passed to the SB3 class; a mapping
 keyed by algorithm, ``{ppo: {...}, sac: {...}}``, or one flat mapping),
 ``policy_kwargs``, ``checkpoint_every_steps``, ``eval_every_steps``, ``n_eval_episodes``,
-``baseline_grid`` (points per action axis of the constant-schedule sweep).
+``baseline_grid`` (points per action axis of the constant-schedule sweep), ``init_policy`` (optional:
+a policy folder or .zip, relative to the config file, whose network weights training starts from,
+e.g. the ideal-actuator policy fine-tuned on ``actuator: stage``).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import pickle
 import shutil
@@ -26,7 +29,8 @@ from tqdm import tqdm
 from metarobo.errors import ConfigError
 from metarobo.outputs import write_json
 
-__all__ = ["ALGORITHMS", "ENV_ID", "PolicyConfig", "compare_with_baseline", "constant_sweep", "episode_steps", "evaluate_policy_velocity", "train_policy"]
+__all__ = ["ALGORITHMS", "ENV_ID", "LoadedPolicy", "PolicyConfig", "Rollout", "compare_replay", "compare_with_baseline", "constant_sweep", "episode_steps",
+           "evaluate_policy_velocity", "format_replay_comparison", "load_policy", "rollout", "train_policy"]
 
 ENV_ID = "metarobo/Walker-v0"
 ALGORITHMS = ("ppo", "sac")
@@ -47,6 +51,7 @@ class PolicyConfig:
     eval_every_steps: int = 25_000
     n_eval_episodes: int = 16
     baseline_grid: int = 21
+    init_policy: str | None = None
 
     def __post_init__(self) -> None:
         if self.algorithm not in ALGORITHMS:
@@ -145,6 +150,12 @@ def train_policy(cfg: PolicyConfig, out: Path, progress: bool = True) -> dict:
     algo = _algo_class(cfg.algorithm)
     model = algo("MlpPolicy", train_env, seed=cfg.seed, verbose=0, device="cpu", policy_kwargs=dict(cfg.policy_kwargs) or None,
                  **sb3_kwargs(cfg.algorithm_hyperparameters))
+    if cfg.init_policy is not None:
+        init = load_policy(cfg.init_policy)
+        try:
+            model.set_parameters(str(init.path), exact_match=True, device="cpu")
+        except (ValueError, KeyError, RuntimeError) as exc:
+            raise ConfigError(f"init_policy {init.path} does not fit this config's network ({type(exc).__name__}: {exc})") from exc
     model.set_logger(configure(str(out), ["csv", "tensorboard"]))
     every = lambda steps: max(1, int(steps) // cfg.n_envs)
     callbacks = CallbackList([
@@ -161,7 +172,7 @@ def train_policy(cfg: PolicyConfig, out: Path, progress: bool = True) -> dict:
     info = {"algorithm": cfg.algorithm, "env_id": ENV_ID, "seed": cfg.seed, "total_timesteps": int(model.num_timesteps), "n_envs": cfg.n_envs,
             "train_wall_s": wall, "env": {**cfg.env, "model": core.model}, "design_hash": core.model_hash,
             "hyperparameters": cfg.algorithm_hyperparameters,
-            "policy_kwargs": cfg.policy_kwargs}
+            "policy_kwargs": cfg.policy_kwargs, **({"init_policy": cfg.init_policy} if cfg.init_policy is not None else {})}
     write_json(out / "train.json", info)
     return info
 
@@ -230,12 +241,25 @@ def constant_sweep(grid: int, env_opts: dict, seed: int, n_seeds: int = SWEEP_SE
             "velocity_mm_s": v.reshape(-1, n_seeds).mean(1), "fell": fell.reshape(-1, n_seeds).any(1)}
 
 
-def compare_with_baseline(checkpoint: Path, out: Path, n_episodes: int, grid: int, seed: int, progress: bool = True) -> dict:
-    """Evaluate a saved policy and the best constant schedule on the same ``n_episodes`` seeds;
-    write result.json, comparison.csv, sweep.npz and position.png into ``out``. ``progress``: a
-    tqdm bar (stderr) over the env steps of the policy, the constant sweep and the best constant."""
-    from metarobo import plot  # noqa: F401  (house matplotlib style)
+@dataclass
+class LoadedPolicy:
+    """A saved policy: the SB3 model, its train.json (``{}`` if absent), the env options it was
+    trained with and the path of its model.zip."""
 
+    model: object
+    train: dict
+    env_opts: dict
+    path: Path
+
+    @property
+    def sha256(self) -> str:
+        """SHA-256 of model.zip (hex): names the exact policy in logs."""
+        return hashlib.sha256(self.path.read_bytes()).hexdigest()
+
+
+def load_policy(checkpoint: str | Path) -> LoadedPolicy:
+    """Load a policy folder with model.zip (and train.json) or a .zip itself; a missing or
+    unreadable file is a :class:`ConfigError` naming it."""
     checkpoint = Path(checkpoint)
     model_path = checkpoint / "model.zip" if checkpoint.is_dir() else checkpoint
     if not model_path.exists():
@@ -254,6 +278,144 @@ def compare_with_baseline(checkpoint: Path, out: Path, n_episodes: int, grid: in
     # SB3 checks a loaded file's parts with assert statements (AssertionError: "No data found in the saved file")
     except (AssertionError, ValueError, KeyError, RuntimeError, EOFError, OSError, zipfile.BadZipFile, pickle.UnpicklingError) as exc:
         raise ConfigError(f"{model_path} is not a readable {algo.__name__} policy ({type(exc).__name__}: {exc})") from exc
+    return LoadedPolicy(model, train, env_opts, model_path)
+
+
+@dataclass
+class Rollout:
+    """One deterministic episode of a policy on the full model. Per control period k (start
+    ``t_s[k]`` s): the action, the commanded frequency (Hz) and amplitude (mm); at every period's
+    end ``t_s[k + 1]``: the body's forward position ``x_mm``, height ``y_mm`` (mm, from its settled
+    rest) and tilt (rad). The strokes (mm) every 0.1 ms at ``stroke_t_s`` (s): the commanded one and
+    the one the strut made (the same with the ideal actuator)."""
+
+    t_s: np.ndarray
+    actions: np.ndarray
+    frequency_hz: np.ndarray
+    amplitude_mm: np.ndarray
+    x_mm: np.ndarray
+    y_mm: np.ndarray
+    tilt_rad: np.ndarray
+    stroke_t_s: np.ndarray
+    commanded_mm: np.ndarray
+    applied_mm: np.ndarray
+
+    @property
+    def velocity_mm_s(self) -> float:
+        """Mean forward velocity over the rollout (mm/s), as eval-policy counts it."""
+        return float(self.x_mm[-1] / self.t_s[-1])
+
+
+def rollout(act, env_opts: dict, seed: int, duration_s: float, prescribed: tuple[np.ndarray, np.ndarray] | None = None) -> Rollout:
+    """Run ``act(obs) -> action`` (deterministic) for ``duration_s`` s (a whole number of control
+    periods) on one full-model walker with ``env_opts``, started as the env starts seed ``seed``.
+    ``prescribed`` (t_s in s, stroke in mm): drive the strut with that stroke instead (a log's
+    measured stroke; the actuator becomes "stage" for its sampled strut). A walker that falls is a
+    :class:`ConfigError` naming the time."""
+    from envs.full_model import FullWalkerBatch
+    from envs.task import clip_actions
+    from envs.vector import WalkerCore
+    from metarobo.hardware.stage import StreamedStage
+
+    opts = {**env_opts, "episode_time_s": duration_s, **({"actuator": "stage"} if prescribed is not None else {})}
+    if opts.get("model", "full") != "full":
+        raise ConfigError(f"a rollout needs the full model (env option model: full), got model {opts['model']!r}")
+    core = WalkerCore(1, **opts)
+    batch = core.batch
+    assert isinstance(batch, FullWalkerBatch)
+    if prescribed is not None:
+        batch.prescribe(*prescribed)
+    T, steps = core.settings.control_period_s, core.settings.max_steps
+    if abs(steps * T - duration_s) > 1e-9:
+        raise ConfigError(f"duration {duration_s} s is not a whole number of {T} s control periods")
+    core.reset(np.arange(1), [seed])
+    grid = torch.as_tensor(StreamedStage.grid(T))
+    rows: dict[str, list] = {k: [] for k in ("actions", "f", "A", "x", "y", "tilt", "commanded", "applied")}
+    obs = batch.observe().numpy()
+    for k in range(steps):
+        a, _ = clip_actions(np.asarray(act(obs), dtype=np.float32).reshape(1, 2))
+        _, _, fell, _ = batch.step(torch.from_numpy(a))
+        if bool(fell[0]):
+            raise ConfigError(f"the walker fell (or its state diverged) at t = {(k + 1) * T:.2f} s of the rollout (seed {seed})")
+        commanded, applied = batch.strokes(grid[:-1] if k < steps - 1 else grid)
+        for key, value in (("actions", a[0]), ("f", batch.f_hz[0]), ("A", batch.amp_mm[0]), ("x", core.settings.forward * batch.x[0]),
+                           ("y", batch.y[0]), ("tilt", batch.tilt[0]), ("commanded", commanded[0]), ("applied", applied[0])):
+            rows[key].append(np.asarray(value, dtype=float))
+        obs = batch.observe().numpy()
+    cat = lambda key: np.concatenate(rows[key])
+    zero = lambda key: np.concatenate([[0.0], np.stack(rows[key])])
+    return Rollout(np.arange(steps + 1) * T, np.stack(rows["actions"]), np.stack(rows["f"]), np.stack(rows["A"]), zero("x"), zero("y"),
+                   zero("tilt"), np.arange(cat("commanded").size) * float(grid[1]), cat("commanded"), cat("applied"))
+
+
+def compare_replay(log_path: str | Path, grid: int, progress: bool = False) -> dict:
+    """The sim-to-real check of a ``metarobo replay-policy`` log: the walker re-simulated (full
+    floor model, the rollout's seed and logged actions) with the log's measured stroke
+    (:func:`metarobo.hardware.mcaplog.load_actuation`) and with the stage model's predicted one,
+    beside the policy's simulated velocity and the best constant (f, A) on a ``grid x grid``
+    lattice of actions evaluated the same way (the stage model's stroke, same seed and duration)
+    and on the ideal actuator. Velocities in mm/s."""
+    from metarobo.hardware.mcaplog import POLICY_ACTION, POLICY_METADATA, SIM_STAGE, load_actuation, read_log
+
+    contents = read_log(log_path)
+    if not contents.messages.get(POLICY_METADATA):
+        raise ConfigError(f"{log_path} has no {POLICY_METADATA}: log compare needs a `metarobo replay-policy` log")
+    meta = contents.messages[POLICY_METADATA][0]
+    t0 = meta["t_s"]
+    env_opts, seed, duration = dict(meta["env"]), int(meta["seed"]), float(meta["duration_s"])
+    actions = np.array([row["action"] for row in contents.messages.get(POLICY_ACTION, [])], dtype=np.float32)
+    if len(actions) < episode_steps({**env_opts, "episode_time_s": duration}):
+        raise ConfigError(f"{log_path} holds {len(actions)} policy actions, fewer than its {duration:g} s rollout needs (a log cut short?)")
+    t_meas, x_meas = load_actuation(log_path)
+    t_pred, x_pred = contents.series(SIM_STAGE, "position_mm")
+    logged = iter(actions)
+    resim = lambda stroke: rollout(lambda obs: next(logged), env_opts, seed, duration, prescribed=stroke).velocity_mm_s
+    v_measured = resim((t_meas, x_meas))
+    logged = iter(actions)
+    v_predicted = resim((t_pred - t0, x_pred))
+    stage_opts = {**env_opts, "actuator": "stage", "episode_time_s": duration}
+    with tqdm(total=grid * grid * episode_steps(stage_opts), desc="log compare", unit="env-step", disable=not progress) as bar:
+        sweep = constant_sweep(grid, stage_opts, seed, n_seeds=1, bar=bar)
+    best = int(np.argmax(np.where(sweep["fell"], -np.inf, sweep["velocity_mm_s"])))
+    a_best = sweep["actions"][best]
+    ideal_opts = {**stage_opts, "actuator": "ideal"}
+    v_ideal, _, _, _ = _episode_velocities(lambda obs: a_best[None], 1, ideal_opts, seed)
+    return {
+        "log": str(log_path), "checkpoint": meta["checkpoint"], "sha256": meta["sha256"], "seed": seed, "duration_s": duration,
+        "actuator": env_opts.get("actuator", "ideal"), "policy_simulated_mm_s": float(meta["velocity_mm_s"]),
+        "policy_measured_stroke_mm_s": v_measured, "policy_predicted_stroke_mm_s": v_predicted,
+        "retained_fraction": v_measured / float(meta["velocity_mm_s"]),
+        "constant_frequency_hz": float(sweep["frequency_hz"][best]), "constant_amplitude_mm": float(sweep["amplitude_mm"][best]),
+        "constant_stage_stroke_mm_s": float(sweep["velocity_mm_s"][best]), "constant_ideal_mm_s": float(v_ideal[0]),
+        "grid": grid, "measured_samples": int(t_meas.size),
+    }
+
+
+def format_replay_comparison(r: dict) -> str:
+    """The table of :func:`compare_replay`'s result."""
+    const = f"best constant ({r['constant_frequency_hz']:.2f} Hz, {r['constant_amplitude_mm']:.3f} mm)"
+    rows = [
+        (f"policy (trained on the {r['actuator']} actuator)", f"simulated, {r['actuator']} actuator", r["policy_simulated_mm_s"]),
+        ("policy", f"logged measured stroke ({r['measured_samples']} samples)", r["policy_measured_stroke_mm_s"]),
+        ("policy", "stage model's predicted stroke", r["policy_predicted_stroke_mm_s"]),
+        (const, "stage model's stroke", r["constant_stage_stroke_mm_s"]),
+        (const, "ideal actuator", r["constant_ideal_mm_s"]),
+    ]
+    lines = [f"{'schedule':<44}{'stroke':<40}{'velocity (mm/s)':>16}"]
+    lines += [f"{a:<44}{b:<40}{v:>16.3f}" for a, b, v in rows]
+    lines.append(f"{r['log']}: seed {r['seed']}, {r['duration_s']:g} s; the measured stroke keeps {100 * r['retained_fraction']:.1f} % of the"
+                 f" simulated velocity; best constant over a {r['grid']} x {r['grid']} action grid (same seed)")
+    return "\n".join(lines)
+
+
+def compare_with_baseline(checkpoint: Path, out: Path, n_episodes: int, grid: int, seed: int, progress: bool = True) -> dict:
+    """Evaluate a saved policy and the best constant schedule on the same ``n_episodes`` seeds;
+    write result.json, comparison.csv, sweep.npz and position.png into ``out``. ``progress``: a
+    tqdm bar (stderr) over the env steps of the policy, the constant sweep and the best constant."""
+    from metarobo import plot  # noqa: F401  (house matplotlib style)
+
+    policy = load_policy(checkpoint)
+    model, train, env_opts, model_path = policy.model, policy.train, policy.env_opts, policy.path
     total = episode_steps(env_opts) * (2 * n_episodes + grid * grid * SWEEP_SEEDS)
     with tqdm(total=total, desc="eval-policy", unit="env-step", unit_scale=True, disable=not progress, dynamic_ncols=True) as bar:
         v_pol, t, x_pol, pol_fell = evaluate_policy_velocity(model, n_episodes, env_opts, seed, bar)
@@ -309,7 +471,8 @@ def write_model_card(out: Path, info: dict, result: dict | None, command: str) -
         f" options {info['env']}",
         f"- algorithm: stable-baselines3 {info['algorithm'].upper()}, MlpPolicy, policy_kwargs {info.get('policy_kwargs')},"
         f" hyperparameters {info['hyperparameters']}",
-        f"- seed {info['seed']}, {info['total_timesteps']} env steps over {info['n_envs']} parallel envs, {info['train_wall_s']:.0f} s training wall time",
+        f"- seed {info['seed']}, {info['total_timesteps']} env steps over {info['n_envs']} parallel envs, {info['train_wall_s']:.0f} s training wall time"
+        + (f", starting from the weights of `{info['init_policy']}`" if info.get("init_policy") else ""),
         f"- reproduce: `{command}`", "",
     ]
     if result is not None:

@@ -52,6 +52,8 @@ def run_train(args: argparse.Namespace) -> int:
     for key in ("algorithm", "total_timesteps", "seed"):
         if getattr(args, key) is not None:
             raw[key] = getattr(args, key)
+    if raw.get("init_policy") is not None:  # relative to the config file, as the other paths of a config
+        raw["init_policy"] = str(Path(args.config).parent / raw["init_policy"])
     cfg = PolicyConfig.from_dict(raw)
     out = prepare_out_dir(args.out, force=args.force)
     shutil.copy(args.config, out / "config.yaml")

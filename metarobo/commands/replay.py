@@ -5,11 +5,12 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
+from typing import Any
 
 from metarobo.errors import ConfigError
 from metarobo.hardware.emulator import EmulatedController, LoopbackEmulator
 from metarobo.hardware.mcaplog import format_summary
-from metarobo.hardware.replay import load_schedule, run_replay
+from metarobo.hardware.replay import Schedule, load_schedule, run_replay
 from metarobo.hardware.xeryon import StageError
 
 
@@ -42,20 +43,26 @@ def run(args: argparse.Namespace) -> int:
     if not args.rate > 0:
         raise ConfigError(f"--rate must be > 0 Hz, got {args.rate}")
     options = {"schedule": config, "rate_hz": args.rate, "stream": args.stream, "dry_run": args.dry_run}
+    summary = replay_reporting(args, schedule, options, rate_hz=args.rate, stream=args.stream)
+    if summary is None:
+        return 1
+    print(format_summary(summary))
+    return 0
+
+
+def replay_reporting(args: argparse.Namespace, schedule: Schedule, options: dict[str, Any], **replay: Any) -> dict[str, Any] | None:
+    """:func:`run_replay` of ``schedule`` on ``args.port`` or, with ``args.dry_run``, on the
+    in-process emulator (``args.latency_ms`` one-way); ``replay`` are run_replay's further keyword
+    arguments. Returns the log's summary, or None after printing the stage error in one line."""
     try:
         if args.dry_run:
             controller = EmulatedController(moving_mass_g=schedule.moving_mass_g)
             with LoopbackEmulator(controller, latency_s=args.latency_ms * 1e-3) as emulator:
-                summary = run_replay(
-                    schedule, emulator.serial, args.log, args.force, args.rate, args.stream, args.settings, options
-                )
-        else:
-            options["port"] = args.port
-            summary = run_replay(schedule, args.port, args.log, args.force, args.rate, args.stream, args.settings, options)
+                return run_replay(schedule, emulator.serial, args.log, args.force, settings=args.settings, config=options, **replay)
+        options["port"] = args.port
+        return run_replay(schedule, args.port, args.log, args.force, settings=args.settings, config=options, **replay)
     except StageError as exc:
         notes = "".join(f"; {note}" for note in getattr(exc, "__notes__", []))
         where = f" (log: {args.log})" if Path(args.log).exists() else ""
-        print(f"metarobo replay: stage error: {exc}{notes}{where}", file=sys.stderr)
-        return 1
-    print(format_summary(summary))
-    return 0
+        print(f"metarobo {args.command}: stage error: {exc}{notes}{where}", file=sys.stderr)
+        return None

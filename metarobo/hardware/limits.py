@@ -123,6 +123,20 @@ class StageLimits:
             )
         return SegmentDemand(peak_speed_mm_s=speed, peak_accel_mm_s2=accel)
 
+    def check_strokes(
+        self, t_start_s: np.ndarray, frequency_hz: np.ndarray, amplitude_mm: np.ndarray, moving_mass_g: float
+    ) -> list[SegmentDemand]:
+        """Check a sequence of triangle strokes (a policy's commanded (f, A) per control period,
+        starting at ``t_start_s`` s) as :meth:`check_segment` does; the error names the first
+        segment that fails, its time and its (f, A)."""
+        demands = []
+        for k, (t, f, a) in enumerate(zip(t_start_s, frequency_hz, amplitude_mm), start=1):
+            try:
+                demands.append(self.check_segment(float(f), float(a), "triangle", moving_mass_g))
+            except LimitError as exc:
+                raise LimitError(f"segment {k} (t = {t:.3f} s, {f:.2f} Hz, {a:.3f} mm, triangle): {exc}") from None
+        return demands
+
     def check_signal(self, t_s: np.ndarray, position_mm: np.ndarray, moving_mass_g: float) -> SegmentDemand:
         """Check a sampled position signal (s, mm) by its peak |x|, |dx/dt| and |d2x/dt2|
         (finite differences); return its demand."""

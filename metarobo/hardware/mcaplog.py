@@ -12,6 +12,17 @@ topic                  content
 /run/metadata          design, configuration, software and controller versions
 =====================  ==========================================================
 
+A policy replay (``metarobo replay-policy``) adds :data:`POLICY_TOPICS`, its rollout on the
+simulated walker, on the same clock (``t_s`` = the schedule's start + the rollout's time):
+
+=====================  ==========================================================
+/policy/metadata       checkpoint (path, SHA-256), env id and version, options, seed
+/policy/action         per control period: action, frequency (Hz), amplitude (mm)
+/sim/stroke            the stroke the simulated walker's strut made (mm)
+/sim/stage_predicted   the stage model's response to the commanded stroke (mm)
+/sim/body              the simulated body's x, y (mm) and tilt (rad)
+=====================  ==========================================================
+
 :class:`RunLog` finishes a chunk and flushes (and fsyncs) the file at least every
 ``flush_interval_s`` (0.25 s), so a crash or an unplugged cable loses at most that much and the
 file stays readable: :func:`read_log` reads a file that was never finished up to its last complete
@@ -40,6 +51,7 @@ from metarobo.outputs import OutputExistsError, to_jsonable
 
 __all__ = [
     "MCAP_MAGIC",
+    "POLICY_TOPICS",
     "TOPICS",
     "LogContents",
     "RunLog",
@@ -58,6 +70,13 @@ COMMANDED, MEASURED, STATUS, ACTION, METADATA = (
     "/stage/status",
     "/replay/action",
     "/run/metadata",
+)
+POLICY_METADATA, POLICY_ACTION, SIM_STROKE, SIM_STAGE, SIM_BODY = (
+    "/policy/metadata",
+    "/policy/action",
+    "/sim/stroke",
+    "/sim/stage_predicted",
+    "/sim/body",
 )
 
 
@@ -92,6 +111,46 @@ TOPICS: dict[str, dict[str, Any]] = {
     METADATA: _schema(
         "metarobo.RunMetadata",
         {"design": {"type": ["string", "null"]}, "config": {"type": "object"}, "versions": {"type": "object"}},
+    ),
+}
+
+
+def _quantity(description: str, unit: str) -> dict[str, Any]:
+    """A number with its unit, in the description (as the other topics) and as ``unit``."""
+    return {**_NUMBER, "description": f"{description} ({unit})", "unit": unit}
+
+
+#: topic -> JSON schema of the messages a policy replay adds
+POLICY_TOPICS: dict[str, dict[str, Any]] = {
+    POLICY_METADATA: _schema(
+        "metarobo.PolicyMetadata",
+        {
+            "checkpoint": {"type": "string", "description": "path of the policy's model.zip"},
+            "sha256": {"type": "string", "description": "SHA-256 of model.zip (hex)"},
+            "env_id": {"type": "string"}, "env_version": {"type": "integer"},
+            "env": {"type": "object", "description": "env options of the rollout"},
+            "seed": {"type": "integer"}, "design_hash": {"type": ["string", "null"]},
+            "duration_s": _quantity("rollout duration", "s"),
+            "velocity_mm_s": _quantity("simulated mean forward velocity", "mm/s"),
+        },
+    ),
+    POLICY_ACTION: _schema(
+        "metarobo.PolicyAction",
+        {
+            "action": {"type": "array", "items": _NUMBER, "description": "policy output in [-1, 1]^2"},
+            "frequency_hz": _quantity("commanded stroke frequency", "Hz"),
+            "amplitude_mm": _quantity("commanded stroke amplitude", "mm"),
+        },
+    ),
+    SIM_STROKE: _schema("metarobo.SimStroke", {"position_mm": _quantity("stroke the simulated strut made", "mm")}),
+    SIM_STAGE: _schema("metarobo.SimStage", {"position_mm": _quantity("stage model's position under the commanded stroke", "mm")}),
+    SIM_BODY: _schema(
+        "metarobo.SimBody",
+        {
+            "x_mm": _quantity("simulated body forward position", "mm"),
+            "y_mm": _quantity("simulated body height from rest", "mm"),
+            "tilt_rad": _quantity("simulated body tilt", "rad"),
+        },
     ),
 }
 
@@ -132,10 +191,12 @@ def refuse_existing(path: str | Path, force: bool) -> None:
 
 
 class RunLog:
-    """Writer of one run's MCAP log (thread-safe). An existing file is refused unless ``force``."""
+    """Writer of one run's MCAP log (thread-safe). An existing file is refused unless ``force``.
+    ``topics`` adds channels to :data:`TOPICS` (topic -> JSON schema), e.g. :data:`POLICY_TOPICS`."""
 
     def __init__(
-        self, path: str | Path, force: bool = False, flush_interval_s: float = 0.25, chunk_size: int = 16384
+        self, path: str | Path, force: bool = False, flush_interval_s: float = 0.25, chunk_size: int = 16384,
+        topics: dict[str, dict[str, Any]] | None = None,
     ) -> None:
         refuse_existing(path, force)
         self.path = Path(path)
@@ -144,7 +205,7 @@ class RunLog:
         self._writer = Writer(self._file, chunk_size=chunk_size, compression=CompressionType.NONE)
         self._writer.start(profile="", library="metarobo")
         self._channels = {}
-        for topic, schema in TOPICS.items():
+        for topic, schema in {**TOPICS, **(topics or {})}.items():
             schema_id = self._writer.register_schema(schema["title"], "jsonschema", json.dumps(schema).encode())
             self._channels[topic] = self._writer.register_channel(topic, "json", schema_id)
         self._lock = threading.Lock()
@@ -152,6 +213,8 @@ class RunLog:
         self._last_flush = time.monotonic()
         self._closed = False
         self._sequence = 0
+        #: ``t_s`` of the schedule's start event (None until it is logged)
+        self.start_s: float | None = None
 
     def __enter__(self) -> RunLog:
         return self
@@ -193,7 +256,9 @@ class RunLog:
         self.write(STATUS, t_s, stat=stat, flags=flags)
 
     def action(self, t_s: float, action: str, **detail: Any) -> None:
-        """Log a schedule event."""
+        """Log a schedule event (a ``start`` also sets :attr:`start_s`)."""
+        if action == "start":
+            self.start_s = t_s
         self.write(ACTION, t_s, action=action, detail=detail)
 
     def close(self) -> None:

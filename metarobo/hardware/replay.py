@@ -28,6 +28,7 @@ from __future__ import annotations
 import math
 import platform
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from importlib import metadata as importlib_metadata
 from pathlib import Path
@@ -66,13 +67,15 @@ class Segment:
 @dataclass(frozen=True, eq=False)
 class Schedule:
     """What to replay: ``segments`` or a sampled signal (``signal_t_s`` in s, ``signal_mm`` in
-    mm), for a stage carrying ``moving_mass_g`` (g)."""
+    mm), for a stage carrying ``moving_mass_g`` (g). ``stream_speed_mm_s``: the SSPD (mm/s) a
+    signal streams at (None: :data:`STREAM_SPEED_MARGIN` x its peak speed, capped at the stage's)."""
 
     moving_mass_g: float
     segments: tuple[Segment, ...] = ()
     signal_t_s: np.ndarray | None = None
     signal_mm: np.ndarray | None = None
     design: str | None = None
+    stream_speed_mm_s: float | None = None
     _starts: np.ndarray = field(init=False, repr=False)
     _phases: np.ndarray = field(init=False, repr=False)
 
@@ -95,12 +98,14 @@ class Schedule:
 
     @classmethod
     def from_signal(
-        cls, t_s: np.ndarray, position_mm: np.ndarray, moving_mass_g: float, design: str | None = None
+        cls, t_s: np.ndarray, position_mm: np.ndarray, moving_mass_g: float, design: str | None = None,
+        stream_speed_mm_s: float | None = None,
     ) -> Schedule:
-        """A sampled position signal (s, mm), e.g. a policy rollout's actuator positions; time is
-        shifted to start at 0."""
+        """A sampled position signal (s, mm), e.g. a policy rollout's commanded stroke; time is
+        shifted to start at 0. ``stream_speed_mm_s``: the SSPD to stream it at (mm/s)."""
         t_s = np.asarray(t_s, float)
-        return cls(moving_mass_g, signal_t_s=t_s - t_s[0], signal_mm=np.asarray(position_mm, float), design=design)
+        return cls(moving_mass_g, signal_t_s=t_s - t_s[0], signal_mm=np.asarray(position_mm, float), design=design,
+                   stream_speed_mm_s=stream_speed_mm_s)
 
     @property
     def duration_s(self) -> float:
@@ -216,6 +221,8 @@ def _speed_for(schedule: Schedule, k: int, demand: SegmentDemand, stream: bool, 
     if not stream:
         seg = schedule.segments[k]
         return 4 * seg.amplitude_mm * seg.frequency_hz
+    if schedule.stream_speed_mm_s is not None:
+        return schedule.stream_speed_mm_s
     return min(limits.max_speed_mm_s, STREAM_SPEED_MARGIN * demand.peak_speed_mm_s)
 
 
@@ -293,17 +300,22 @@ def run_replay(
     config: dict[str, Any] | None = None,
     limits: StageLimits = XLA_5_55_1250,
     poll_ms: int = 5,
+    topics: dict[str, dict[str, Any]] | None = None,
+    on_stopped: Callable[[RunLog, float], None] | None = None,
 ) -> dict[str, Any]:
     """Validate ``schedule``, then replay it on the stage at ``port`` (path, URL or serial-like
     object) with a log at ``log_path``; return the log's summary. Nothing reaches the port when
     the schedule is infeasible; the stage is sent STOP on every exit path. ``poll_ms``: period of
-    the controller's EPOS/STAT stream (ms), i.e. the encoder log's resolution in time."""
+    the controller's EPOS/STAT stream (ms), i.e. the encoder log's resolution in time.
+    ``topics`` (topic -> JSON schema) adds channels to the log, which ``on_stopped(log, t0)``
+    may write once the stage is stopped (on every exit path), ``t0`` being the schedule's start
+    (s, the log's clock; not called if the schedule never started)."""
     schedule.validate(limits)
     refuse_existing(log_path, force)
     stage = XeryonStage(port, schedule.moving_mass_g, limits, settings=settings, poll_ms=poll_ms)
     stage.connect()  # a port that cannot be opened leaves no log behind
     try:
-        log = RunLog(log_path, force=force)
+        log = RunLog(log_path, force=force, topics=topics)
     except BaseException:
         stage.close()
         raise
@@ -331,4 +343,7 @@ def run_replay(
             if not driving:  # stopped while the stage was being set up (Ctrl-C, a lost link)
                 log.action(stage.now_s(), "end", reason=_end_reason(exc))
             raise
+        finally:
+            if on_stopped is not None and log.start_s is not None:
+                on_stopped(log, log.start_s)
     return summarize(log_path)
