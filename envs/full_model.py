@@ -24,10 +24,10 @@ from __future__ import annotations
 import dataclasses
 import math
 
-from envs.task import Measurement, WalkerSettings, WalkerTask
 import numpy as np
 import torch
 
+from envs.task import Measurement, WalkerSettings, WalkerTask
 from metarobo.config import SIMULATION_DEFAULTS
 from metarobo.errors import ConfigError
 from metarobo.hardware.stage import StageDynamics, StreamedStage
