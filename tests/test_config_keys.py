@@ -29,7 +29,7 @@ EXPERIMENTS = ROOT / "experiments"
 KIND = {
     "bench_13x7": "experiment", "demo_small": "experiment", "calibrate_dynamic": "calibration_dynamic",
     "calibrate_static": "calibration_static", "multigait": "multigait", "schedule_example": "schedule",
-    "surrogate_multigait": "surrogate", "walker_ppo": "policy",
+    "surrogate_multigait": "surrogate", "walker_ppo": "policy", "walker_ppo_stage": "policy",
 }
 SCENE_BASED = ("scene", "optimisation", "multigait", "calibration_dynamic", "experiment")
 
