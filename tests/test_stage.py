@@ -278,9 +278,8 @@ def test_log_compare_refuses_a_log_without_a_policy(tmp_path, capsys):
     assert "needs a `metarobo replay-policy` log" in capsys.readouterr().err
 
 
-@pytest.mark.slow
 def test_log_compare_of_a_dry_run_end_to_end(tmp_path, cached_rollout, capsys):
-    """The whole loop, re-simulations included, on the 0.2 s dry run (tens of seconds)."""
+    """The whole loop, re-simulations and a 2 x 2 sweep included, on the 0.2 s dry run (7 s)."""
     log = tmp_path / "e2e.mcap"
     assert cli.main(["replay-policy", str(CHECKPOINT), "--dry-run", "--log", str(log), "--duration", "0.2"]) == 0
     capsys.readouterr()
