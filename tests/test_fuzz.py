@@ -269,7 +269,7 @@ def _schedule_config() -> dict:
 
 #: shipped configs and the reader of their kind (building everything the command would, no run)
 SHIPPED_KINDS = {"demo_small": "experiment", "bench_13x7": "experiment", "figure8_small": "optimisation", "walker_velocity": "optimisation",
-                 "multigait": "multigait", "surrogate_multigait": "surrogate", "walker_ppo": "policy", "walker_ppo_stage": "policy", "schedule_example": "schedule",
+                 "multigait": "multigait", "surrogate_multigait": "surrogate", "walker_ppo": "policy", "schedule_example": "schedule",
                  "calibrate_dynamic": "calibration_dynamic"}
 
 

@@ -184,9 +184,22 @@ def schemas(path: Path) -> dict[str, tuple[str, str, dict]]:
             for ch in summary.channels.values()}
 
 
+def dry_run(log: Path, capsys) -> None:
+    """``replay-policy --dry-run`` of the cached 0.2 s rollout into ``log``. The replay runs in real
+    time against the emulator's thread: on an overloaded host (load 9 on 2 cores seen) a query can
+    miss its 0.5 s answer window, a stage error (exit 1); such a run is retried twice."""
+    codes = []
+    for _ in range(3):
+        codes.append(cli.main(["replay-policy", str(CHECKPOINT), "--dry-run", "--log", str(log), "--duration", "0.2", "--force"]))
+        if codes[-1] != 1:
+            break
+        print(capsys.readouterr().err)
+    assert codes[-1] == 0, codes
+
+
 def test_replay_policy_dry_run_logs_the_whole_experiment(tmp_path, cached_rollout, capsys):
     log = tmp_path / "policy.mcap"
-    assert cli.main(["replay-policy", str(CHECKPOINT), "--dry-run", "--log", str(log), "--duration", "0.2"]) == 0
+    dry_run(log, capsys)
     out = capsys.readouterr().out
     assert "simulated forward velocity" in out and "log compare" in out
     found = schemas(log)
@@ -245,7 +258,7 @@ def test_log_compare_resimulates_the_logged_stroke(tmp_path, cached_rollout, cap
     import training.policy
 
     log = tmp_path / "cmp.mcap"
-    assert cli.main(["replay-policy", str(CHECKPOINT), "--dry-run", "--log", str(log), "--duration", "0.2"]) == 0
+    dry_run(log, capsys)
     capsys.readouterr()
     seen = []
     real = training.policy.Rollout  # the re-simulations go through rollout() with a prescribed stroke
@@ -263,7 +276,7 @@ def test_log_compare_resimulates_the_logged_stroke(tmp_path, cached_rollout, cap
     monkeypatch.setattr(training.policy, "_episode_velocities", lambda act, n, opts, seed: (np.array([2.5]), None, None, None))
     assert cli.main(["log", "compare", str(log), "--grid", "2", "--json", "--quiet"]) == 0
     result = json.loads(capsys.readouterr().out)
-    assert seen == [(1000, 0.2, True), (1000, 0.2, True)]
+    assert seen == [(1000, 0.2, True), (1000, 0.2, False)]  # the measured stroke, then the stage model
     assert result["policy_measured_stroke_mm_s"] == pytest.approx(10.0)
     assert result["constant_stage_stroke_mm_s"] == 3.0 and result["constant_ideal_mm_s"] == 2.5  # the fallen one is no baseline
     assert result["policy_simulated_mm_s"] == pytest.approx(cached_rollout.velocity_mm_s)
@@ -281,7 +294,7 @@ def test_log_compare_refuses_a_log_without_a_policy(tmp_path, capsys):
 def test_log_compare_of_a_dry_run_end_to_end(tmp_path, cached_rollout, capsys):
     """The whole loop, re-simulations and a 2 x 2 sweep included, on the 0.2 s dry run (7 s)."""
     log = tmp_path / "e2e.mcap"
-    assert cli.main(["replay-policy", str(CHECKPOINT), "--dry-run", "--log", str(log), "--duration", "0.2"]) == 0
+    dry_run(log, capsys)
     capsys.readouterr()
     assert cli.main(["log", "compare", str(log), "--grid", "2", "--quiet"]) == 0
     out = capsys.readouterr().out

@@ -351,29 +351,27 @@ def rollout(act, env_opts: dict, seed: int, duration_s: float, prescribed: tuple
 def compare_replay(log_path: str | Path, grid: int, progress: bool = False) -> dict:
     """The sim-to-real check of a ``metarobo replay-policy`` log: the walker re-simulated (full
     floor model, the rollout's seed and logged actions) with the log's measured stroke
-    (:func:`metarobo.hardware.mcaplog.load_actuation`) and with the stage model's predicted one,
-    beside the policy's simulated velocity and the best constant (f, A) on a ``grid x grid``
-    lattice of actions evaluated the same way (the stage model's stroke, same seed and duration)
-    and on the ideal actuator. Velocities in mm/s."""
-    from metarobo.hardware.mcaplog import POLICY_ACTION, POLICY_METADATA, SIM_STAGE, load_actuation, read_log
+    (:func:`metarobo.hardware.mcaplog.load_actuation`) and on the stage model
+    (``actuator="stage"``: the stroke it predicts for the logged commands, every 0.1 ms), beside
+    the policy's simulated velocity and the best constant (f, A) on a ``grid x grid`` lattice of
+    actions evaluated the same way (the stage model's stroke, same seed and duration) and on the
+    ideal actuator. Velocities in mm/s."""
+    from metarobo.hardware.mcaplog import POLICY_ACTION, POLICY_METADATA, load_actuation, read_log
 
     contents = read_log(log_path)
     if not contents.messages.get(POLICY_METADATA):
         raise ConfigError(f"{log_path} has no {POLICY_METADATA}: log compare needs a `metarobo replay-policy` log")
     meta = contents.messages[POLICY_METADATA][0]
-    t0 = meta["t_s"]
     env_opts, seed, duration = dict(meta["env"]), int(meta["seed"]), float(meta["duration_s"])
     actions = np.array([row["action"] for row in contents.messages.get(POLICY_ACTION, [])], dtype=np.float32)
     if len(actions) < episode_steps({**env_opts, "episode_time_s": duration}):
         raise ConfigError(f"{log_path} holds {len(actions)} policy actions, fewer than its {duration:g} s rollout needs (a log cut short?)")
     t_meas, x_meas = load_actuation(log_path)
-    t_pred, x_pred = contents.series(SIM_STAGE, "position_mm")
-    logged = iter(actions)
-    resim = lambda stroke: rollout(lambda obs: next(logged), env_opts, seed, duration, prescribed=stroke).velocity_mm_s
-    v_measured = resim((t_meas, x_meas))
-    logged = iter(actions)
-    v_predicted = resim((t_pred - t0, x_pred))
     stage_opts = {**env_opts, "actuator": "stage", "episode_time_s": duration}
+    logged = iter(actions)
+    v_measured = rollout(lambda obs: next(logged), env_opts, seed, duration, prescribed=(t_meas, x_meas)).velocity_mm_s
+    logged = iter(actions)
+    v_predicted = rollout(lambda obs: next(logged), stage_opts, seed, duration).velocity_mm_s
     with tqdm(total=grid * grid * episode_steps(stage_opts), desc="log compare", unit="env-step", disable=not progress) as bar:
         sweep = constant_sweep(grid, stage_opts, seed, n_seeds=1, bar=bar)
     best = int(np.argmax(np.where(sweep["fell"], -np.inf, sweep["velocity_mm_s"])))
@@ -397,7 +395,7 @@ def format_replay_comparison(r: dict) -> str:
     rows = [
         (f"policy (trained on the {r['actuator']} actuator)", f"simulated, {r['actuator']} actuator", r["policy_simulated_mm_s"]),
         ("policy", f"logged measured stroke ({r['measured_samples']} samples)", r["policy_measured_stroke_mm_s"]),
-        ("policy", "stage model's predicted stroke", r["policy_predicted_stroke_mm_s"]),
+        ("policy (logged actions)", "stage model's stroke", r["policy_predicted_stroke_mm_s"]),
         (const, "stage model's stroke", r["constant_stage_stroke_mm_s"]),
         (const, "ideal actuator", r["constant_ideal_mm_s"]),
     ]
