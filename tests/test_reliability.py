@@ -111,8 +111,9 @@ def test_every_force_option_moves_aside():
     helps = dict(_force_helps(build_parser()))
     assert {("simulate",), ("optimize",), ("export",), ("eval-policy",), ("surrogate", "generate"), ("track",), ("replay",)} <= set(helps)
     for verb, text in helps.items():
-        if verb[0] not in ("replay", "optimize", "sweep", "robustness"):  # the last three: commands/optimize.py's own wording
+        if verb[0] not in ("replay", "replay-policy", "optimize", "sweep", "robustness"):  # the last three: commands/optimize.py's own wording
             assert text == FORCE_HELP, verb
+    assert helps[("replay-policy",)] == helps[("replay",)]  # both replace only an old MCAP log
     assert not [p.name for p in (ROOT / "metarobo" / "commands").glob("*.py") if "rmtree" in p.read_text()]
 
 

@@ -13,6 +13,9 @@ from metarobo.hardware.mcaplog import format_summary
 from metarobo.hardware.replay import Schedule, load_schedule, run_replay
 from metarobo.hardware.xeryon import StageError
 
+#: what --force means for a verb that writes an MCAP log (it replaces only an old MCAP log)
+LOG_FORCE_HELP = "overwrite an existing --log file (only an MCAP log)"
+
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``replay`` verb."""
@@ -27,7 +30,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--port", help="serial device of the controller (e.g. /dev/ttyACM0, COM3, or a pty)")
     p.add_argument("--dry-run", action="store_true", help="replay on the in-process emulated controller")
     p.add_argument("--log", required=True, help="MCAP log to write (refused if it exists, unless --force)")
-    p.add_argument("--force", action="store_true", help="overwrite an existing --log file")
+    p.add_argument("--force", action="store_true", help=LOG_FORCE_HELP)
     p.add_argument("--stream", action="store_true", help="stream DPOS setpoints for triangle waves too")
     p.add_argument("--rate", type=float, default=200.0, help="control/streaming rate in Hz (default 200)")
     p.add_argument("--settings", help="Xeryon settings file to send after enabling the stage")
