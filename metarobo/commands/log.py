@@ -24,7 +24,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     compare = sub.add_parser(
         "compare", help="re-simulate a replay-policy log with its measured stroke",
         description="Re-simulate the walker (full floor model, the rollout's seed and actions) with the log's measured stroke and "
-        "the stage model's predicted one; print the velocities beside the policy's simulated one and the best constant (f, A) "
+        "on the stage model (actuator stage); print the velocities beside the policy's simulated one and the best constant (f, A) "
         "schedule's, evaluated the same way (the stage model's stroke) and on the ideal actuator.",
     )
     compare.add_argument("file", help="MCAP log written by metarobo replay-policy")
