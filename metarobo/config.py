@@ -293,7 +293,7 @@ SURROGATE = {
 WALKER_ENV = {
     "config": TEXT, "cache_dir": TEXT, "model": _choice("full", "map"), "control_period_s": POS, "episode_time_s": POS, "forward": NUM,
     "smoothness_penalty": NONNEG, "fall_penalty": NONNEG, "frequency_range_hz": PAIR, "amplitude_min_mm": NONNEG, "amplitude_cap_mm": POS,
-    "moving_mass_g": POS,
+    "moving_mass_g": POS, "actuator": _choice("ideal", "stage"),
     "floor": {**FLOOR, **FRICTION},
 }
 POLICY = {
@@ -301,7 +301,7 @@ POLICY = {
     "eval_every_steps": COUNT, "n_eval_episodes": COUNT, "baseline_grid": Leaf("integer", low=2),
     "env": WALKER_ENV,
     "hyperparameters": ANY_KEYS,  # SB3 keyword arguments (optionally per algorithm: ppo, sac)
-    "policy_kwargs": ANY_KEYS,
+    "policy_kwargs": ANY_KEYS, "init_policy": TEXT,
 }
 SCHEDULE = {
     "moving_mass_g": POS,
