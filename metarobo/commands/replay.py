@@ -17,6 +17,14 @@ from metarobo.hardware.xeryon import StageError
 LOG_FORCE_HELP = "overwrite an existing --log file (only an MCAP log)"
 
 
+def add_stage_arguments(p: argparse.ArgumentParser) -> None:
+    """The options every verb that drives the stage shares: ``--port``, ``--dry-run``, ``--log``, ``--force``."""
+    p.add_argument("--port", help="serial device of the controller (e.g. /dev/ttyACM0, COM3, or a pty)")
+    p.add_argument("--dry-run", action="store_true", help="replay on the in-process emulated controller")
+    p.add_argument("--log", required=True, help="MCAP log to write (refused if it exists, unless --force)")
+    p.add_argument("--force", action="store_true", help=LOG_FORCE_HELP)
+
+
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``replay`` verb."""
     p = subparsers.add_parser(
@@ -27,10 +35,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "port is opened; the stage is sent STOP on every exit.",
     )
     p.add_argument("schedule", help="schedule YAML file")
-    p.add_argument("--port", help="serial device of the controller (e.g. /dev/ttyACM0, COM3, or a pty)")
-    p.add_argument("--dry-run", action="store_true", help="replay on the in-process emulated controller")
-    p.add_argument("--log", required=True, help="MCAP log to write (refused if it exists, unless --force)")
-    p.add_argument("--force", action="store_true", help=LOG_FORCE_HELP)
+    add_stage_arguments(p)
     p.add_argument("--stream", action="store_true", help="stream DPOS setpoints for triangle waves too")
     p.add_argument("--rate", type=float, default=200.0, help="control/streaming rate in Hz (default 200)")
     p.add_argument("--settings", help="Xeryon settings file to send after enabling the stage")

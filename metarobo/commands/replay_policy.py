@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from metarobo.commands.replay import LOG_FORCE_HELP, replay_reporting
+from metarobo.commands.replay import add_stage_arguments, replay_reporting
 from metarobo.errors import ConfigError
 from metarobo.hardware.limits import XLA_5_55_1250
 from metarobo.hardware.mcaplog import (
@@ -52,10 +52,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "The stage is sent STOP on every exit.",
     )
     p.add_argument("checkpoint", help="policy folder with model.zip and train.json (e.g. checkpoints/walker_ppo) or a .zip")
-    p.add_argument("--port", help="serial device of the controller (e.g. /dev/ttyACM0, COM3, or a pty)")
-    p.add_argument("--dry-run", action="store_true", help="replay on the in-process emulated controller")
-    p.add_argument("--log", required=True, help="MCAP log to write (refused if it exists, unless --force)")
-    p.add_argument("--force", action="store_true", help=LOG_FORCE_HELP)
+    add_stage_arguments(p)
     p.add_argument("--seed", type=int, default=DEFAULT_SEED, help="env seed of the rollout (default %(default)s: eval-policy's first)")
     p.add_argument("--duration", type=float, help="seconds to roll out and replay (default the env's episode_time_s)")
     p.add_argument("--moving-mass-g", type=float, help="the stage's moving mass in g (default the env's moving_mass_g)")
