@@ -131,6 +131,8 @@ def _design_from_config(cfg: dict) -> Design:
         rs = RotatingSquaresSection.of(init)
         return rotating_squares(n_cols, n_rows, angle_deg=rs.angle_deg, spacing=rs.spacing_mm, hinge_ratio=rs.hinge_ratio)
     if kind == "file":
+        if not init.get("path"):
+            raise ConfigError("design: type file needs a path (a design .npy or .json, relative to the config)")
         p = Path(init["path"])
         if not p.is_absolute():
             p = Path(cfg.get("_base_dir", ".")) / p

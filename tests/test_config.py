@@ -189,3 +189,11 @@ def test_one_dtype_map():
     assert not hasattr(metarobo.optimize, "_DTYPES")
     with pytest.raises(ConfigError, match=re.escape("simulation.dtype: must be one of 'float64', 'float32'")):
         simulation_section({"simulation": {"dtype": "float16"}})
+
+
+def test_a_file_design_without_a_path_is_one_clear_error():
+    """Found by the slow fuzz run (a shipped config with ``design.path`` dropped): a KeyError before."""
+    from metarobo.scene import scene_from_config
+
+    with pytest.raises(ConfigError, match="design: type file needs a path"):
+        scene_from_config({"grid": {"n_cols": 3, "n_rows": 2}, "design": {"type": "file"}, "clamps": ["top_left"]})

@@ -131,17 +131,25 @@ def assert_clean(rc: int, err: str, verb: str) -> None:
         assert lines[0].startswith(head) and len(lines[0]) > len(head) + 10, lines[0]
 
 
+#: result.json keys documented as null when there is nothing to report (docs/optimization.md): the
+#: verification of a run that never settles on a limit cycle
+NULLABLE = {"limit_cycle_period", "cost_limit_cycle_mm", "limit_cycle_period_half_step", "cost_limit_cycle_half_step_mm"}
+
+
 def assert_finite_result(out: Path) -> None:
-    """Every number in ``out/result.json`` is finite (non-finite floats are written as null)."""
-    def walk(v):
+    """Every number in ``out/result.json`` is finite (non-finite floats are written as null); only
+    the :data:`NULLABLE` keys may be null."""
+    def walk(v, key=None):
         if isinstance(v, dict):
-            for x in v.values():
-                walk(x)
+            for k, x in v.items():
+                walk(x, k)
         elif isinstance(v, list):
             for x in v:
-                walk(x)
+                walk(x, key)
+        elif v is None:
+            assert key in NULLABLE, f"null {key!r} in {out / 'result.json'}"
         else:
-            assert v is not None and (not isinstance(v, float) or math.isfinite(v)), f"non-finite value in {out / 'result.json'}"
+            assert not isinstance(v, float) or math.isfinite(v), f"non-finite {key!r} in {out / 'result.json'}"
     walk(json.loads((out / "result.json").read_text()))
 
 
