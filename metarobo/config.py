@@ -587,14 +587,26 @@ class SimulationSection:
         (:mod:`metarobo.options`), ``dtype``, ``device``, ``compile`` and ``backend``. A value the
         option objects refuse is one ConfigError line."""
         try:
-            solver = Solver(self.solver, dt=self.dt_s, cfl=float(self.cfl), rtol=float(self.rtol), atol=float(self.atol))
-            saveat, checks = SaveAt(n_out=int(self.n_out)), Checks(max_overlap_mm=self.max_overlap_mm)
+            saveat = SaveAt(n_out=int(self.n_out))
         except ValueError as exc:
             raise ConfigError(f"simulation: {exc}") from None
-        return {
-            "t_end": self.t_end(scene.drive_period), "saveat": saveat, "solver": solver, "gradient": self.gradient(), "checks": checks,
-            "dtype": self.torch_dtype, "device": self.device, "compile": bool(self.compile), "backend": self.backend,
-        }
+        return {"t_end": self.t_end(scene.drive_period), "saveat": saveat, **self.step_args(self.dt_s), "device": self.device, "backend": self.backend}
+
+    def step_args(self, dt: float | None, **checks: Any) -> dict[str, Any]:
+        """The stepping part of :meth:`simulate_args` at step ``dt`` (s; None: from ``cfl``): ``solver``,
+        ``gradient``, ``checks`` (its fields overridden by ``checks``), ``dtype`` and ``compile``; what the
+        optimisers pass to every evaluation, which set their own horizon and output times."""
+        try:
+            solver = Solver(self.solver, dt=dt, cfl=float(self.cfl), rtol=float(self.rtol), atol=float(self.atol))
+            checked = dataclasses.replace(Checks(max_overlap_mm=self.max_overlap_mm), **checks)
+        except ValueError as exc:
+            raise ConfigError(f"simulation: {exc}") from None
+        return {"solver": solver, "gradient": self.gradient(), "checks": checked, "dtype": self.torch_dtype, "compile": bool(self.compile)}
+
+    def evaluation_args(self, dt: float | None, **checks: Any) -> dict[str, Any]:
+        """:meth:`step_args` without the energy books: an optimiser's evaluation (faster; cost and
+        gradient do not need them)."""
+        return self.step_args(dt, **{"energy": False, **checks})
 
 
 #: the ``simulation:`` defaults per use of a config. A plain simulation (``simulate``, benchmarks,

@@ -150,7 +150,7 @@ def verify(problem: PathProblem, xs: np.ndarray) -> tuple[np.ndarray, np.ndarray
     n = problem.conditions[0].target.n_points
     with torch.no_grad():
         ph = simulate_phases(problem.scene.replace(design=design), torch.cat(fs), torch.cat(amps), n, problem.sim.n_periods,
-                             **problem.sim.kwargs(problem.step()))
+                             **problem.sim.evaluation_args(problem.step()))
     last = ph.last.to(torch.float64).reshape(K, C, n, 2)
     costs = torch.stack([_costs(problem, last[k]) for k in range(K)])
     areas = torch.stack([signed_area(last[k]) for k in range(K)])

@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from metarobo.config import DTYPES, SIMULATION_DEFAULTS, simulation_section
+from metarobo.config import DTYPES, SIMULATION_DEFAULTS, SimulationSection, simulation_section
 from metarobo.effects.contact import void_angles_ref
 from metarobo.errors import ConfigError, SimulationError
 from metarobo.geometry import (
@@ -40,7 +40,6 @@ from metarobo.geometry import (
     convex_separation,
 )
 from metarobo.hardware.limits import XLA_5_55_1250
-from metarobo.options import Checks, Gradient, Solver
 from metarobo.overlap import overlap_penalty
 from metarobo.paths import (
     COSTS,
@@ -61,9 +60,9 @@ __all__ = [
     "Evaluation",
     "OptimizationResult",
     "OptimizerSettings",
+    "OptimizerSimulation",
     "PathProblem",
-    "SimSettings",
-    "actuator_peaks",
+        "actuator_peaks",
     "load_history",
     "optimize",
     "problem_from_config",
@@ -71,9 +70,11 @@ __all__ = [
 
 PARAMETRISATIONS: dict[str, type[FreeCorners] | type[BondShifts]] = {"free_corners": FreeCorners, "bond_shifts": BondShifts}
 #: the optimiser's simulation defaults (metarobo.config: n_periods 10, the rest as a plain simulation)
-_SIM = SIMULATION_DEFAULTS["optimise"]
 #: simulation keys of the ``simulate`` command that the optimiser does not use (it sets its own output times)
 _SIMULATE_ONLY = {"n_out"}
+#: the ``simulation:`` keys an optimisation honours: the horizon in drive periods, a fixed-step solver and
+#: its step, precision, gradient checkpointing, compilation and the overlap depth (mm) that fails a trial
+OPTIMIZER_SIMULATION_KEYS = frozenset({"n_periods", "solver", "cfl", "dt_s", "dtype", "checkpoint", "compile", "max_overlap_mm"})
 #: a failed trial simulation reports this factor times the largest recorded cost
 _FAILED_COST_FACTOR = 10.0
 #: constraint scale for angles whose limit may be 0 (degrees)
@@ -92,39 +93,6 @@ class Condition:
     amplitude_mm: float
     target: Target
     weight: float = 1.0
-
-
-@dataclass(frozen=True)
-class SimSettings:
-    """How each evaluation simulates: ``n_periods`` drive periods from rest with a fixed-step
-    solver; the step is ``cfl / omega_max`` of the start design unless ``dt_s`` (s) is given, and
-    stays fixed during the optimisation (the simulator refuses a step beyond its stability limit)."""
-
-    n_periods: int = int(_SIM.n_periods)
-    solver: str = _SIM.solver
-    cfl: float = _SIM.cfl
-    dt_s: float | None = _SIM.dt_s
-    dtype: str = _SIM.dtype
-    checkpoint: bool = _SIM.checkpoint
-    compile: bool = _SIM.compile
-    #: penetration depth (mm) between two blocks beyond which an evaluation fails (a failed trial
-    #: for MMA); None only reports it (:mod:`metarobo.overlap`)
-    max_overlap_mm: float | None = _SIM.max_overlap_mm
-
-    def __post_init__(self) -> None:
-        if self.max_overlap_mm is not None and not (isinstance(self.max_overlap_mm, (int, float)) and self.max_overlap_mm >= 0):
-            raise ConfigError(f"simulation.max_overlap_mm must be a depth >= 0 (mm) or null, got {self.max_overlap_mm!r}")
-        if self.n_periods < 2:
-            raise ConfigError(f"simulation.n_periods must be at least 2 (periodicity compares the last two), got {self.n_periods}")
-        if self.dtype not in DTYPES:
-            raise ConfigError(f"simulation.dtype must be one of {sorted(DTYPES)}, got {self.dtype!r}")
-
-    def kwargs(self, dt: float | None, **checks: Any) -> dict:
-        """:func:`~metarobo.simulate.simulate`'s keywords (but the output times) at step ``dt`` (s; None: from
-        ``cfl``), without the energy books; ``checks`` overrides :class:`~metarobo.options.Checks` fields."""
-        return {"solver": Solver(self.solver, dt=dt, cfl=self.cfl), "gradient": Gradient("checkpoint" if self.checkpoint else "discrete"),
-                "checks": dataclasses.replace(Checks(energy=False, max_overlap_mm=self.max_overlap_mm), **checks), "dtype": DTYPES[self.dtype],
-                "compile": self.compile}
 
 
 @dataclass(frozen=True)
@@ -265,7 +233,7 @@ class Evaluation:
 class PathProblem:
     """A scene, its conditions and the settings, with the scaled design vector and its bounds."""
 
-    def __init__(self, scene: Scene, conditions: list[Condition], opt: OptimizerSettings, sim: SimSettings) -> None:
+    def __init__(self, scene: Scene, conditions: list[Condition], opt: OptimizerSettings, sim: OptimizerSimulation) -> None:
         if not conditions:
             raise ConfigError("no optimisation condition (f, A, target) given")
         if len({c.target.n_points for c in conditions}) != 1:
@@ -358,7 +326,7 @@ class PathProblem:
         """Phase samples of ``x`` (its design checked by :meth:`checked_unpack`)."""
         design, f, a = self.checked_unpack(x)
         n = self.conditions[0].target.n_points
-        return simulate_phases(self.scene.replace(design=design), f, a, n, self.sim.n_periods, **self.sim.kwargs(self.step()))
+        return simulate_phases(self.scene.replace(design=design), f, a, n, self.sim.n_periods, **self.sim.evaluation_args(self.step()))
 
     #: the last periods the cost reads (a frequency scan outputs only those)
     periods_scored: int = 1
@@ -406,7 +374,7 @@ class PathProblem:
             design, _, a = self.checked_unpack(torch.tensor(self.x0))
             f = self.f0[0] * torch.tensor(xf)
             ph = simulate_phases(self.scene.replace(design=design), f, a[0], self.conditions[0].target.n_points, self.sim.n_periods,
-                                 n_keep=self.periods_scored, **self.sim.kwargs(self.step()))
+                                 n_keep=self.periods_scored, **self.sim.evaluation_args(self.step()))
             costs = self.costs(ph)
         wall = (time.perf_counter() - start) / n
         out = [{"eval": 0, "cost_mm": first.cost_mm, "costs_mm": first.costs_mm, "violation": self.violation(self.x0),
@@ -458,7 +426,7 @@ class PathProblem:
         """One verification simulation of ``periods`` periods at step ``dt`` (s); see :meth:`verify`."""
         scored = self.sim.n_periods
         try:
-            ph = simulate_phases(scene, f, a, self.conditions[0].target.n_points, periods, **self.sim.kwargs(dt, max_overlap_mm=None))
+            ph = simulate_phases(scene, f, a, self.conditions[0].target.n_points, periods, **self.sim.evaluation_args(dt, max_overlap_mm=None))
         except SimulationError as exc:
             return {f"cost{key}_mm": None, f"failed{key}": str(exc)}
         samples = ph.samples.to(torch.float64)  # (C, periods, n, 2)
@@ -868,14 +836,24 @@ def problem_from_config(cfg: dict, maxeval: int | None = None) -> PathProblem:
     return PathProblem(scene, conditions_from_config(cfg), _optimizer_from_config(cfg.get("optimizer", {}), maxeval), sim_settings(cfg))
 
 
-def sim_settings(cfg: dict) -> SimSettings:
-    """The optimiser's :class:`SimSettings` from a config's ``simulation:`` section (its defaults:
-    ``metarobo.config.SIMULATION_DEFAULTS["optimise"]``); keys of a plain simulation the optimiser
+@dataclass(frozen=True)
+class OptimizerSimulation(SimulationSection):
+    """The ``simulation:`` section of an optimisation: a whole number of drive periods (at least 2, the
+    periodicity compares the last two), of which the cost reads the last; the rest as :class:`SimulationSection`."""
+
+    n_periods: int = int(SIMULATION_DEFAULTS["optimise"].n_periods)
+
+
+def sim_settings(cfg: dict) -> OptimizerSimulation:
+    """The optimiser's ``simulation:`` section of a config (its defaults:
+    ``metarobo.config.SIMULATION_DEFAULTS["optimise"]``), validated; keys of a plain simulation the optimiser
     cannot honour (``t_end_s``, ``adjoint``, ...) are refused, ``n_out`` is ignored (it sets its own
     output times)."""
     given = set(cfg.get("simulation") or {}) - _SIMULATE_ONLY
-    known = set(SimSettings.__dataclass_fields__)
-    if given - known:
-        raise ConfigError(f"simulation: unknown keys {sorted(given - known)}; known: {sorted(known)}")
+    if given - OPTIMIZER_SIMULATION_KEYS:
+        raise ConfigError(f"simulation: unknown keys {sorted(given - OPTIMIZER_SIMULATION_KEYS)}; known: {sorted(OPTIMIZER_SIMULATION_KEYS)}")
     section = simulation_section(cfg, "optimise")
-    return SimSettings(**{k: getattr(section, k) for k in known})
+    if section.n_periods < 2 or section.n_periods != int(section.n_periods):
+        raise ConfigError(f"simulation.n_periods must be a whole number >= 2 (periodicity compares the last two), got {section.n_periods}")
+    section.evaluation_args(section.dt_s)  # a bad solver, step, dtype or overlap depth is refused now, not at the first evaluation
+    return OptimizerSimulation(**{**dataclasses.asdict(section), "n_periods": int(section.n_periods)})

@@ -162,7 +162,7 @@ def write_figures(out: Path, problem: PathProblem, design, res, final, initial) 
 def study_kwargs(problem: PathProblem) -> dict:
     """Simulation settings of a study: the optimisation's, without torch.compile (a study is one
     batched call, far shorter than the compile of its batch size)."""
-    return {**problem.sim.kwargs(None), "compile": False}
+    return {**problem.sim.evaluation_args(None), "compile": False}
 
 
 def optimized_problem(folder: str | Path) -> PathProblem:

@@ -338,7 +338,7 @@ class _Search:
         start = time.perf_counter()
         sim = self.problem.sim
         scene = self.problem.scene.replace(design=design)
-        kwargs = sim.kwargs(probe.step(), max_energy_error=None, max_overlap_mm=None)  # judged per element below
+        kwargs = sim.evaluation_args(probe.step(), max_energy_error=None, max_overlap_mm=None)  # judged per element below
         failed = np.ones(len(F), dtype=bool)
         shifts = torch.full((len(F), self.target.n_points), math.nan, dtype=torch.float64)
         drift = torch.full((len(F),), math.nan, dtype=torch.float64)

@@ -414,8 +414,13 @@ def run_velocity_optimisation(cfg: dict, out: Path, maxeval: int | None = None, 
     res = optimize(problem, out / "history.jsonl", progress=progress)
     design, f, a = problem.unpack(torch.as_tensor(res.x_best))
     design.save(out / "design.npy")
-    result = {"velocity_start_mm_s": -res.cost_initial_mm, "velocity_final_mm_s": -res.cost_best_mm, "n_evaluations": res.n_evaluations,
+    first, best = res.history[0], next(r for r in reversed(res.history) if r["cost_mm"] == res.cost_best_mm)
+    # the velocity is the cost without optimizer.overlap_penalty's term (a penalised cost is not a velocity); None: the start failed
+    result = {"velocity_start_mm_s": None if first["cost_mm"] is None else -first["costs_mm"][0], "velocity_final_mm_s": -best["costs_mm"][0],
+              "n_evaluations": res.n_evaluations,
               "frequency_hz": float(f[0]), "amplitude_mm": float(a[0]), "wall_s": res.wall_s, "stop_reason": res.stop_reason,
               "forward": problem.forward, "n_cycles": problem.n_cycles}
+    if problem.opt.overlap_penalty:
+        result |= {"overlap_penalty_start_mm": first.get("overlap_penalty_mm", 0.0), "overlap_penalty_final_mm": best.get("overlap_penalty_mm", 0.0)}
     write_json(out / "result.json", result)
     return result

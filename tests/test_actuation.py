@@ -33,9 +33,11 @@ def test_strut_length_follows_signal(pinned):
 
 
 def test_free_strut_conserves_momentum_without_damping():
+    """Internal forces only: linear momentum stays zero to rounding. Verlet (like any Runge-Kutta
+    method) keeps linear invariants exactly at any step, as each step's forces sum to zero."""
     d = rotating_squares(3, 3)
     sc = Scene(d, (Hinges(),), struts=(Strut(1, 7, Sine(40.0, 0.5)),))
-    tr = simulate(sc, 0.02, saveat=SaveAt(n_out=6), solver=Solver("dopri5", rtol=1e-10, atol=1e-12))
+    tr = simulate(sc, 0.02, saveat=SaveAt(n_out=6), solver=Solver("verlet"))
     sys_ = System(sc)
     m = sys_.mass_full[0, :, 0]
     lin = (m[:, None] * tr.qdot[0, :, :, :2]).sum(1)

@@ -153,11 +153,11 @@ def test_the_readers_take_their_defaults_from_the_config_module():
     from metarobo.geometry import rotating_squares
     from metarobo.hardware.limits import XLA_5_55_1250
     from metarobo.hardware.protocol import ACCE_FULL_SCALE_MM_S2
-    from metarobo.optimize import ConstraintSettings, SimSettings, sim_settings
+    from metarobo.optimize import ConstraintSettings, sim_settings
     from metarobo.walker import drive_settings, overlap_tolerance
 
     opt = SIMULATION_DEFAULTS["optimise"]
-    assert SimSettings() == sim_settings({}) == SimSettings(**{f.name: getattr(opt, f.name) for f in dataclasses.fields(SimSettings)})
+    assert sim_settings({}) == opt
     c = ConstraintSettings()
     assert (c.max_speed_mm_s, c.max_accel_mm_s2) == (XLA_5_55_1250.max_speed_mm_s, 1e3 * XLA_5_55_1250.max_accel_m_s2) == (400.0, 840e3)
     assert ACCE_FULL_SCALE_MM_S2 == c.max_accel_mm_s2

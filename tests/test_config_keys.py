@@ -19,7 +19,7 @@ from metarobo.effects import EFFECTS
 from metarobo.errors import ConfigError
 from metarobo.hardware.replay import Segment
 from metarobo.multigait import SurrogateSearchSettings
-from metarobo.optimize import ConstraintSettings, OptimizerSettings, SimSettings
+from metarobo.optimize import OPTIMIZER_SIMULATION_KEYS, ConstraintSettings, OptimizerSettings
 from metarobo.scene import load_config
 from metarobo.signals import SIGNALS
 
@@ -155,7 +155,7 @@ def test_schema_follows_the_settings_classes_of_the_readers():
     assert set(scene["drives"][0]) == _fields(PrescribedMotion)
     assert set(scene["struts"][0]) == _fields(Strut)
     assert set(scene["clamps"][0].mapping) == _fields(Clamp)
-    assert _fields(SimSettings) <= set(scene["simulation"])
+    assert OPTIMIZER_SIMULATION_KEYS <= set(scene["simulation"])
     assert set(opt["optimizer"]) == (_fields(OptimizerSettings) - {"frequency_bounds_hz", "amplitude_bounds_mm"}) | {"bounds"}
     assert set(opt["optimizer"]["constraints"]) == _fields(ConstraintSettings)
     assert set(KINDS["multigait"]["search"]["surrogate_assisted"]) == _fields(SurrogateSearchSettings)

@@ -1,5 +1,6 @@
 """Gradients (autograd through Verlet, continuous adjoint) against central finite differences."""
 
+import pytest
 import torch
 from conftest import Contact, GroundDamping, Hinges, small_scene
 
@@ -66,20 +67,39 @@ def test_batch_equals_single_runs():
         assert torch.allclose(tb.q[i], ts.q[0], atol=1e-12)
 
 
-def test_adjoint_matches_autograd_and_finite_differences():
-    """The continuous adjoint against autograd through the same adaptive solver (every entry) and
-    against central differences (tight tolerances, so the differences see the ODE's sensitivity,
-    not the step-size controller), over half the horizon of the Verlet test."""
-    fun = lambda *p, adjoint=False: _cost(*p, solver="dopri5", adjoint=adjoint, t_end=T_END / 2)
+def _adjoint_fun(*p, adjoint=False, t_end=T_END / 2):
+    return _cost(*p, solver="dopri5", adjoint=adjoint, t_end=t_end)
+
+
+def _adjoint_and_autograd(t_end):
     grads = {}
     for adjoint in (False, True):
         params = [p.requires_grad_(True) for p in _params()]
-        fun(*params, adjoint=adjoint).backward()
+        _adjoint_fun(*params, adjoint=adjoint, t_end=t_end).backward()
         grads[adjoint] = [p.grad.clone() for p in params]
     flat = {k: torch.cat([g.reshape(-1) for g in v]) for k, v in grads.items()}
     assert torch.allclose(flat[True], flat[False], rtol=1e-4, atol=1e-5 * flat[False].abs().max())
+    return grads[True]
+
+
+def _check_adjoint_fd(grads, entries, t_end):
     params = [p.detach() for p in _params()]
-    for which, idx, h in [(0, 3 * 8 + 1, 1e-3), (1, 0, 1e-2), (2, 0, 1e-3), (3, 0, 1e-3)]:
-        fd = _fd(fun, params, which, idx, h)
-        g = grads[True][which].view(-1)[idx]
+    for which, idx, h in entries:
+        fd = _fd(lambda *p: _adjoint_fun(*p, t_end=t_end), params, which, idx, h)
+        g = grads[which].view(-1)[idx]
         assert torch.allclose(g, fd, rtol=1e-4, atol=1e-7), (which, idx, float(g), float(fd))
+
+
+def test_adjoint_matches_autograd_and_finite_differences():
+    """The continuous adjoint against autograd through the same adaptive solver (every entry) and
+    against central differences for a corner (tight tolerances, so the differences see the ODE's
+    sensitivity, not the step-size controller), over an eighth of the Verlet test's horizon (the
+    adjoint's backward solve costs about 50 s over half of it: the slow test below)."""
+    t_end = T_END / 8
+    _check_adjoint_fd(_adjoint_and_autograd(t_end), [(0, 3 * 8 + 1, 1e-3)], t_end)
+
+
+@pytest.mark.slow
+def test_adjoint_matches_autograd_and_finite_differences_over_half_the_horizon():
+    t_end = T_END / 2
+    _check_adjoint_fd(_adjoint_and_autograd(t_end), [(0, 3 * 8 + 1, 1e-3), (1, 0, 1e-2), (2, 0, 1e-3), (3, 0, 1e-3)], t_end)

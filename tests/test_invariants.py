@@ -141,10 +141,17 @@ def test_driven_block_follows_signal():
     assert tr.q[0, :, 0].abs().max() == 0  # clamped
 
 
-@pytest.mark.parametrize("solver", ["verlet", "euler", "rk4", "dopri5"])
-def test_solvers_agree(solver):
+@pytest.fixture(scope="module")
+def tight_reference():
+    """The 3 x 2 scene over 20 ms with dopri5 at rtol 1e-10 (1.0e-9 mm from the same at rtol 1e-11,
+    measured), far below the tolerances the solvers are held to; computed once for all of them."""
     sc = small_scene(n_cols=3, n_rows=2)
-    ref = simulate(sc, 0.02, saveat=SaveAt(n_out=11), solver=Solver("dopri5", rtol=1e-11, atol=1e-13))
+    return sc, simulate(sc, 0.02, saveat=SaveAt(n_out=11), solver=Solver("dopri5", rtol=1e-10, atol=1e-12))
+
+
+@pytest.mark.parametrize("solver", ["verlet", "euler", "rk4", "dopri5"])
+def test_solvers_agree(solver, tight_reference):
+    sc, ref = tight_reference
     tr = simulate(sc, 0.02, saveat=SaveAt(n_out=11), solver=Solver(solver, dt=None if solver != "rk4" else 2e-5, cfl=0.2 if solver == "euler" else 0.5))
     tol = 5e-2 if solver == "euler" else 2e-3
     assert (tr.q - ref.q).abs().max() < tol

@@ -46,7 +46,7 @@ def _costs(problem, corners=None, f=None, a=None) -> np.ndarray:
     """Cost (mm) of a batch of corners and/or amplitudes at the problem's fixed step."""
     design, f0, a0 = problem.unpack(torch.as_tensor(problem.x0))
     scene = problem.scene.replace(design=design if corners is None else design.with_corners(corners))
-    ph = simulate_phases(scene, f0 if f is None else f, a0 if a is None else a, 11, problem.sim.n_periods, **problem.sim.kwargs(problem.step()))
+    ph = simulate_phases(scene, f0 if f is None else f, a0 if a is None else a, 11, problem.sim.n_periods, **problem.sim.evaluation_args(problem.step()))
     return l2_cost(ph.last, problem.targets[0]).numpy()
 
 
@@ -311,7 +311,7 @@ def test_infeasible_constraints_reported_before_start(tmp_path, constraints, mes
 def test_batched_sweep_equals_single_runs(problem):
     sc = problem.scene
     tgt = problem.conditions[0].target
-    kw = problem.sim.kwargs(None)
+    kw = problem.sim.evaluation_args(None)
     sw = fa_sweep(sc, tgt, 80.0, 2.0, n=11, step=0.1, n_periods=2, **kw)
     assert sw.costs_mm.shape == (11, 11) and sw.paths_mm.shape == (11, 11, 11, 2)
     assert np.allclose(sw.frequencies_hz[[0, 5, 10]], [40.0, 80.0, 120.0])
@@ -334,7 +334,7 @@ def test_failed_elements_flags_crushed_and_non_finite_runs(problem):
 def test_robustness_counts_invalid_designs(problem):
     sc = problem.scene
     tgt = problem.conditions[0].target
-    res = robustness(sc, tgt, 80.0, 2.0, error_factors=[0.0, 3.0], n_seeds=2, mode="thesis", n_periods=2, **problem.sim.kwargs(None))
+    res = robustness(sc, tgt, 80.0, 2.0, error_factors=[0.0, 3.0], n_seeds=2, mode="thesis", n_periods=2, **problem.sim.evaluation_args(None))
     stats = res.stats()
     assert stats[0]["n_valid"] == 2 and stats[0]["std_cost_mm"] == pytest.approx(0.0, abs=1e-9)
     assert stats[1]["n_invalid"] == 2 and stats[1]["mean_cost_mm"] is None

@@ -51,6 +51,8 @@ def run_velocity(args: argparse.Namespace) -> int:
     out = prepare_out_dir(args.out, force=args.force)
     shutil.copy(args.config, out / "config.yaml")
     result = run_velocity_optimisation(cfg, out, args.maxeval, progress=not args.quiet)
-    print(f"forward velocity {result['velocity_start_mm_s']:.3f} -> {result['velocity_final_mm_s']:.3f} mm/s after {result['n_evaluations']} evaluations"
-          f" ({result['stop_reason']}); f = {result['frequency_hz']:.3f} Hz; outputs in {out}")
+    start = "a failed start" if result["velocity_start_mm_s"] is None else f"{result['velocity_start_mm_s']:.3f}"
+    penalty = f"; overlap penalty {result['overlap_penalty_final_mm']:.3g} mm" if "overlap_penalty_final_mm" in result else ""
+    print(f"forward velocity {start} -> {result['velocity_final_mm_s']:.3f} mm/s after {result['n_evaluations']} evaluations"
+          f" ({result['stop_reason']}); f = {result['frequency_hz']:.3f} Hz{penalty}; outputs in {out}")
     return 0
