@@ -97,13 +97,13 @@ def full_model_velocity(pairs: list[tuple[float, float]], t_end_s: float = 1.0, 
     actuations ``pairs`` [(f Hz, A mm), ...], simulated as the gait map was (float32, cfl 1, from
     rest to ``t_end_s``, mean over the last whole periods in ``window_s``), all in one batch."""
     from envs.task import WalkerSettings
-    from envs.walker import load_gait_map
+    from envs.walker import design_forward, load_gait_map
     from metarobo.options import Checks, SaveAt, Solver
     from metarobo.paths import with_actuation
     from metarobo.simulate import simulate
     from metarobo.walker import floor_scene, forward_velocity
 
-    settings = WalkerSettings(**env_opts)
+    settings = design_forward(WalkerSettings(**env_opts))
     gmap, scene = load_gait_map(settings=settings)
     fs = floor_scene(scene, gmap.meta["floor"])
     f = torch.tensor([p[0] for p in pairs], dtype=torch.float32)

@@ -40,12 +40,13 @@ ACTUATORS = ("ideal", "stage")
 @dataclass(frozen=True)
 class WalkerSettings:
     """Env parameters: control period (s), episode length (s), forward direction (-1 left, +1
-    right), reward weights (mm/s), action ranges (Hz, mm), the stage's moving mass (g) and the
-    actuator (one of :data:`ACTUATORS`)."""
+    right; None: the design's own, its config's ``velocity.forward``, filled in by
+    :func:`envs.walker.make_batch`), reward weights (mm/s), action ranges (Hz, mm), the stage's
+    moving mass (g) and the actuator (one of :data:`ACTUATORS`)."""
 
     control_period_s: float = 0.02
     episode_time_s: float = 5.0
-    forward: float = 1.0
+    forward: float | None = None
     smoothness_penalty: float = 1.0
     fall_penalty: float = 100.0
     frequency_range_hz: tuple[float, float] = (6.0, 30.0)
@@ -61,7 +62,7 @@ class WalkerSettings:
             raise ConfigError(f"control_period_s must be positive, got {self.control_period_s}")
         if not self.episode_time_s >= self.control_period_s:
             raise ConfigError(f"episode_time_s ({self.episode_time_s}) must cover at least one control period ({self.control_period_s})")
-        if self.forward not in (-1.0, 1.0):
+        if self.forward not in (-1.0, 1.0, None):
             raise ConfigError(f"forward must be -1 (walk left) or +1 (walk right), got {self.forward}")
         lo, hi = self.frequency_range_hz
         if not 0 < lo < hi:
@@ -100,7 +101,10 @@ class WalkerTask:
     :meth:`_advance` and :meth:`measure`."""
 
     def __init__(self, settings: WalkerSettings, n: int) -> None:
+        if settings.forward is None:
+            raise ConfigError("WalkerSettings.forward is None: give -1 or +1, or build the batch with envs.walker.make_batch (the design's direction)")
         self.s, self.n = settings, n
+        self.forward: float = settings.forward
         self.x = torch.zeros(n)
         self.a_prev = torch.zeros(n, 2)
         self.steps = torch.zeros(n, dtype=torch.int64)
@@ -139,7 +143,7 @@ class WalkerTask:
         m = self.measure()
         ph = m.phase_rad
         obs = torch.stack([
-            self.s.forward * m.velocity_mm_s / 10.0, m.tilt_rad / 0.01, torch.sin(ph), torch.cos(ph), m.stroke_mm / self.s.amplitude_cap_mm,
+            self.forward * m.velocity_mm_s / 10.0, m.tilt_rad / 0.01, torch.sin(ph), torch.cos(ph), m.stroke_mm / self.s.amplitude_cap_mm,
             self.a_prev[:, 0], self.a_prev[:, 1], m.foot_mm[:, 0], m.foot_mm[:, 1],
         ], -1)
         return torch.nan_to_num(obs, nan=0.0).clamp(-OBS_BOUND, OBS_BOUND)
@@ -151,7 +155,7 @@ class WalkerTask:
         self._actuation(a)
         v_mean, fallen, ok = self._advance()
         self.steps += 1
-        fwd = self.s.forward * v_mean
+        fwd = self.forward * v_mean
         fwd = torch.where(ok, fwd, torch.zeros_like(fwd))
         terminated = fallen | ~ok
         reward = fwd - self.s.smoothness_penalty * ((a - self.a_prev) ** 2).sum(-1) - self.s.fall_penalty * terminated.float()

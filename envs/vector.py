@@ -42,9 +42,9 @@ class WalkerCore:
         if num_envs < 1:
             raise ValueError(f"num_envs must be at least 1, got {num_envs}")
         self.n = int(num_envs)
-        self.settings = WalkerSettings(**settings)
         self.model = model
-        self.batch, self.scene, self.model_hash = make_batch(model, self.n, config, floor, self.settings, cache_dir)
+        self.batch, self.scene, self.model_hash = make_batch(model, self.n, config, floor, WalkerSettings(**settings), cache_dir)
+        self.settings = self.batch.s
         self.rngs = [np.random.default_rng() for _ in range(self.n)]
         self.n_clipped = np.zeros(self.n, dtype=np.int64)
 

@@ -36,6 +36,7 @@ Truncation: after ``episode_time_s``.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import warnings
 from pathlib import Path
@@ -47,7 +48,7 @@ import torch
 
 from envs.map_model import WalkerBatch
 from envs.task import OBS_BOUND, OBS_DIM, WalkerSettings, clip_actions, make_spaces  # noqa: F401  (re-exported)
-from metarobo.config import load_checked
+from metarobo.config import VelocitySection, load_checked
 from metarobo.errors import ConfigError
 from metarobo.scene import Scene, scene_from_config
 from metarobo.walker import GaitMap, build_gait_map, design_hash, floor_params
@@ -56,8 +57,8 @@ __all__ = ["DEFAULT_CONFIG", "DEFAULT_MAP", "MODELS", "OBS_DIM", "WalkerBatch", 
            "make_spaces", "render_frame", "walker_scene"]
 
 _ROOT = Path(__file__).resolve().parents[1]
-#: the walker design the env uses by default (the path-optimised design on the floor)
-DEFAULT_CONFIG = _ROOT / "experiments" / "walker_floor.yaml"
+#: the walker design the env uses by default: the velocity-optimised design (walks to -x)
+DEFAULT_CONFIG = _ROOT / "experiments" / "walker_velocity_found.yaml"
 #: the shipped gait map of DEFAULT_CONFIG with the default floor
 DEFAULT_MAP = Path(__file__).resolve().parent / "data" / "walker_gait_map.npz"
 #: grid of the gait map built for a new design or floor: frequencies (Hz) and amplitude fractions
@@ -104,9 +105,19 @@ def load_gait_map(config: str | Path | None = None, floor: dict | None = None, s
 MODELS = ("full", "map")
 
 
+def design_forward(settings: WalkerSettings, config: str | Path | None = None) -> WalkerSettings:
+    """``settings`` with the forward direction filled in where it is None: the design's own, its
+    config's ``velocity.forward`` (-1: it walks to -x; default +1)."""
+    if settings.forward is not None:
+        return settings
+    return dataclasses.replace(settings, forward=VelocitySection.of(load_checked(config or DEFAULT_CONFIG, "experiment")).forward)
+
+
 def make_batch(model: str, n: int, config: str | Path | None = None, floor: dict | None = None, settings: WalkerSettings = WalkerSettings(),
                cache_dir: str | Path | None = None):
-    """(batch of ``n`` walkers, scene, hash of the design and floor) for ``model`` "full" or "map"."""
+    """(batch of ``n`` walkers, scene, hash of the design and floor) for ``model`` "full" or "map";
+    the batch's settings (``batch.s``) have the forward direction filled in (:func:`design_forward`)."""
+    settings = design_forward(settings, config)
     if model == "map":
         if settings.actuator != "ideal":
             raise ConfigError(f"actuator {settings.actuator!r} needs model 'full' (the gait map is tabulated for the ideal stroke)")
@@ -157,9 +168,9 @@ class WalkerEnv(gym.Env):
                  cache_dir: str | Path | None = None, model: str = "full", **settings) -> None:
         if render_mode not in (None, "rgb_array"):
             raise ConfigError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
-        self.settings = WalkerSettings(**settings)
         self.model = model
-        self.batch, self.scene, self.model_hash = make_batch(model, 1, config, floor, self.settings, cache_dir)
+        self.batch, self.scene, self.model_hash = make_batch(model, 1, config, floor, WalkerSettings(**settings), cache_dir)
+        self.settings = self.batch.s
         self.render_mode = render_mode
         self.observation_space, self.action_space = make_spaces()
         self.n_clipped = 0

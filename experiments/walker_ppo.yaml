@@ -1,18 +1,18 @@
 # PPO walker policy (issue 5): stable-baselines3 PPO on metarobo/Walker-v0 with the full floor model
-# (envs/full_model.py: the path-optimised walker on the floor, 415 native Verlet steps per 20 ms
-# control period, all 64 envs in one batched run), 5 s episodes. `metarobo train-policy
+# (envs/full_model.py: the env's default walker, the velocity-optimised design of
+# experiments/walker_velocity_found.yaml, on the floor; all 64 envs in one batched native run), 5 s episodes. `metarobo train-policy
 # experiments/walker_ppo.yaml --out out/walker_ppo` (docs/walker.md has the measured time on 2 CPU
 # cores); `--algorithm sac` selects SAC with the `sac` hyperparameters. `env: {model: map}` trains
 # on the gait-map reduced model instead (minutes less, no schedule can beat a constant one there).
 algorithm: ppo
 seed: 0
-total_timesteps: 1200000
+total_timesteps: 600000
 n_envs: 64
 env:
   model: full
   control_period_s: 0.02
   episode_time_s: 5.0
-  forward: 1.0               # walk to the right (+x): the direction the path-optimised design walks on the floor
+  forward: -1.0              # walk to -x: the direction the env's default design (walker_velocity_found.yaml) walks
   smoothness_penalty: 0.1    # mm/s per unit action change squared
 hyperparameters:             # per algorithm, passed to the SB3 class
   ppo:

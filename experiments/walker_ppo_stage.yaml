@@ -15,7 +15,7 @@ env:
   actuator: stage            # ideal (default) | stage
   control_period_s: 0.02     # a whole number of 5 ms stream ticks
   episode_time_s: 5.0
-  forward: 1.0               # walk to the right (+x)
+  forward: -1.0              # walk to -x: the direction the env default design walks
   smoothness_penalty: 0.1    # mm/s per unit action change squared
 hyperparameters:             # as experiments/walker_ppo.yaml but the learning rate
   ppo:

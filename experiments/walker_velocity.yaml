@@ -2,7 +2,12 @@
 # (envs/data/walker_path_design.npy, from `metarobo optimize experiments/walker.yaml`) on the floor
 # (gravity, penalty contact, friction; strut midpoint free) and let MMA move the corners (and f)
 # to maximise the mean forward (-x, the direction it walks) body velocity over the last 4 of 12 drive periods.
-# `metarobo optimize-velocity experiments/walker_velocity.yaml --out out/walker_velocity`.
+# `metarobo optimize-velocity experiments/walker_velocity.yaml --out out/walker_velocity` (about 2 min).
+# The start's blocks 5/6 touch at rest (-0.16 mm apart) and trial designs press blocks into each other, so
+# the overlap check would fail most trials (it did: 15.8 -> 16.0 mm/s, 84 evaluations); instead it only
+# reports, the rest separation is a constraint (min_separation_mm 0, the default) and the penetration of
+# every frame is a penalty (optimizer.overlap_penalty, mm/s per mm): the optimum (29.9 mm/s, 19.25 Hz)
+# has none left (envs/data/walker_velocity_design.npy, experiments/walker_velocity_found.yaml).
 # The history's cost_mm column is then minus the velocity in mm/s. No frequency_scan here: on the floor the
 # mean velocity over a few periods is sensitive at the level of the time discretisation (docs/walker.md), so a
 # batched scan's values are not comparable with single runs.
@@ -25,9 +30,10 @@ struts:
 endeffector: lower_right
 target: {type: ellipse, ra_mm: 6.0, rb_mm: 3.0, direction: ccw, n_points: 24}   # only sets 24 samples per period
 velocity: {n_cycles: 4, forward: -1}        # -x: the direction this design walks on the floor (walker-floor_path)
-simulation: {n_periods: 12, solver: verlet, cfl: 1.0, dtype: float64, max_overlap_mm: 0.5}   # the walker.yaml design's blocks 5/6 and 31/32 penetrate 0.23-0.32 mm (docs/walker.md, known issue)
+simulation: {n_periods: 12, solver: verlet, cfl: 1.0, dtype: float64, max_overlap_mm: null}   # overlap only reported: the penalty below removes it
 optimizer:
   maxeval: 150
+  overlap_penalty: 20.0          # mm/s of cost per mm of summed penetration (metarobo.overlap.overlap_penalty)
   ftol_rel: 1.0e-6
   xtol_rel: 1.0e-6
   parametrisation: free_corners

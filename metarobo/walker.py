@@ -30,7 +30,7 @@ from metarobo.errors import ConfigError
 from metarobo.hardware.limits import XLA_5_55_1250, StageLimits
 from metarobo.optimize import PathProblem, problem_from_config
 from metarobo.options import Checks, SaveAt, Solver
-from metarobo.overlap import MAX_OVERLAP_MM
+from metarobo.overlap import MAX_OVERLAP_MM, block_overlap
 from metarobo.paths import (
     PhaseSamples,
     Target,
@@ -269,7 +269,9 @@ def build_gait_map(
 ) -> GaitMap:
     """Simulate the full floor model (float32, Verlet at cfl 1) for every (f, u) of the grid in one
     batched call, from rest to ``t_end_s``, and tabulate the steady gait over the last ``window_s``
-    (whole drive periods). Amplitudes: A = A_min + u (A_lim(f) - A_min), A_lim the envelope."""
+    (whole drive periods). Amplitudes: A = A_min + u (A_lim(f) - A_min), A_lim the envelope. The
+    model has no block-to-block contact: how deep blocks press into each other at each grid point
+    is reported (``meta["max_block_overlap_mm"]``, mm), not refused, as the env's steps do not check it."""
     check_stands(scene, floor)
     fs = floor_scene(scene, floor)
     f_grid, u_grid = np.asarray(frequencies_hz, float), np.asarray(amp_fractions, float)
@@ -278,8 +280,9 @@ def build_gait_map(
     F, A = np.broadcast_to(f_grid[:, None], amp.shape).reshape(-1), amp.reshape(-1)
     f_t = torch.tensor(F, dtype=torch.float32)
     traj = simulate(with_actuation(fs, f_t, torch.tensor(A, dtype=torch.float32)), t_end_s, saveat=SaveAt(n_out=n_out), solver=Solver(cfl=1.0),
-                    checks=Checks(energy=False, max_energy_error=None), dtype=torch.float32)
+                    checks=Checks(energy=False, max_energy_error=None, max_overlap_mm=None), dtype=torch.float32)
     with torch.no_grad():
+        overlap = block_overlap(fs.design.corners, traj.q).depth_mm  # (B,) mm: reported per grid point in the map's meta
         t = traj.t.double()
         pos, tilt = body_state(fs, traj.q.double())
         n_cyc = torch.clamp(torch.round(window_s * f_t.double()), min=1)
@@ -305,7 +308,8 @@ def build_gait_map(
         foot=torch.stack(coef).numpy().reshape(*shape, 2, -1), fallen=fallen.numpy().reshape(shape), tau_s=tau,
         meta={"design_hash": design_hash(scene, floor), "floor": {**DEFAULT_FLOOR, **(floor or {})}, "moving_mass_g": moving_mass_g,
               "amplitude_min_mm": amplitude_min_mm, "amplitude_cap_mm": amplitude_cap_mm, "t_end_s": t_end_s, "window_s": window_s,
-              "dt_s": traj.diagnostics["dt_s"], "wall_s": traj.diagnostics["wall_s"], "model": "full floor model, float32 Verlet, cfl 1"},
+              "dt_s": traj.diagnostics["dt_s"], "wall_s": traj.diagnostics["wall_s"], "model": "full floor model, float32 Verlet, cfl 1",
+              "max_block_overlap_mm": overlap.double().numpy().reshape(shape).tolist()},
     )
 
 

@@ -122,7 +122,7 @@ def test_vector_envs_match_single_env_and_reset_in_the_same_step():
 def test_fall_terminates_with_penalty():
     gmap, _ = load_gait_map()
     fallen = dataclasses.replace(gmap, fallen=np.ones_like(gmap.fallen))
-    batch = WalkerBatch(fallen, WalkerSettings(), 2)
+    batch = WalkerBatch(fallen, WalkerSettings(forward=-1.0), 2)
     batch.reset(torch.arange(2), torch.zeros(2), torch.zeros(2, 2))
     reward, _, term, _ = batch.step(torch.zeros(2, 2))
     assert term.all() and float(reward.max()) < -50
@@ -155,3 +155,27 @@ def test_linear_learning_rate_schedule_from_the_config():
     assert sb3_kwargs({"learning_rate": 3e-4}) == {"learning_rate": 3e-4}  # constant unless asked
     with pytest.raises(ConfigError, match="learning_rate_final"):
         sb3_kwargs({"learning_rate": 3e-4, "learning_rate_final": -1.0})
+
+
+def test_forward_is_the_default_designs_direction_unless_given(tmp_path):
+    """The default walker walks to -x (its config's velocity.forward), so the env rewards -x unless
+    told otherwise; a config without a velocity section walks +x; a batch without a direction is refused."""
+    from envs.walker import DEFAULT_CONFIG, design_forward
+    from metarobo.errors import ConfigError
+
+    assert WalkerEnv(model="map").settings.forward == -1.0
+    assert WalkerEnv(model="map", forward=1.0).settings.forward == 1.0
+    assert design_forward(WalkerSettings()).forward == -1.0
+    plain = tmp_path / "walker.yaml"
+    text = DEFAULT_CONFIG.read_text().replace("velocity: {n_cycles: 12, forward: -1}", "")
+    plain.write_text(text.replace("../envs/data/", str(DEFAULT_CONFIG.parents[1] / "envs" / "data") + "/"))
+    assert "velocity:" not in plain.read_text() and design_forward(WalkerSettings(), plain).forward == 1.0
+    gmap, _ = load_gait_map()
+    with pytest.raises(ConfigError, match="forward is None"):
+        WalkerBatch(gmap, WalkerSettings(), 1)
+
+
+def test_the_shipped_gait_map_reports_block_overlap_per_grid_point():
+    gmap, _ = load_gait_map()
+    overlap = np.asarray(gmap.meta["max_block_overlap_mm"])
+    assert overlap.shape == gmap.velocity_mm_s.shape and (overlap >= 0).all() and np.isfinite(overlap).all()
