@@ -157,7 +157,7 @@ def test_the_readers_take_their_defaults_from_the_config_module():
     from metarobo.walker import drive_settings, overlap_tolerance
 
     opt = SIMULATION_DEFAULTS["optimise"]
-    assert sim_settings({}) == opt
+    assert dataclasses.asdict(sim_settings({})) == dataclasses.asdict(opt)
     c = ConstraintSettings()
     assert (c.max_speed_mm_s, c.max_accel_mm_s2) == (XLA_5_55_1250.max_speed_mm_s, 1e3 * XLA_5_55_1250.max_accel_m_s2) == (400.0, 840e3)
     assert ACCE_FULL_SCALE_MM_S2 == c.max_accel_mm_s2
