@@ -5,7 +5,7 @@ from __future__ import annotations
 from metarobo.geometry import DesignError
 from metarobo.outputs import OutputExistsError
 
-__all__ = ["BackendError", "ConfigError", "SimulationError", "UserError", "overflow_error"]
+__all__ = ["BackendError", "ClusterError", "ConfigError", "SimulationError", "UserError", "overflow_error"]
 
 
 class ConfigError(ValueError):
@@ -20,6 +20,10 @@ class BackendError(ValueError):
     """``backend="native"`` asked for a scene or option the native backend lacks; the message names it."""
 
 
+class ClusterError(RuntimeError):
+    """``--cluster`` that cannot be used: Ray missing, a cluster that cannot be reached, a task lost on it."""
+
+
 def overflow_error(what: str, dtype: str) -> SimulationError:
     """The error for ``what`` having left the range of ``dtype`` ("float32" or "float64"): float32
     ends near 3.4e38, which a large stiffness reaches (stiffness / mass in (rad/s)^2, force times
@@ -31,4 +35,4 @@ def overflow_error(what: str, dtype: str) -> SimulationError:
 
 
 #: exceptions shown to CLI users as one line
-UserError = (DesignError, ConfigError, SimulationError, BackendError, OutputExistsError, FileNotFoundError)
+UserError = (DesignError, ConfigError, SimulationError, BackendError, ClusterError, OutputExistsError, FileNotFoundError)

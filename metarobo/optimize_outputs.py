@@ -14,6 +14,7 @@ import torch
 import yaml
 
 from metarobo import plot
+from metarobo.cluster import ClusterSpec
 from metarobo.config import load_checked
 from metarobo.errors import ConfigError
 from metarobo.optimize import PathProblem, problem_from_config
@@ -172,15 +173,15 @@ def optimized_problem(folder: str | Path) -> PathProblem:
     return problem_from_config(load_checked(path, "optimisation"))
 
 
-def sweep_study(folder: str | Path, n: int, step: float, force: bool = False) -> dict:
+def sweep_study(folder: str | Path, n: int, step: float, force: bool = False, cluster: ClusterSpec | None = None) -> dict:
     """The f-A cost map around the optimised design of a ``metarobo optimize`` folder (one batched
-    simulation) into ``FOLDER/sweep``: ``sweep.npz``, ``sweep.json`` and ``sweep.png``. Returns the
+    simulation, or one task per amplitude on a ``cluster``) into ``FOLDER/sweep``: ``sweep.npz``, ``sweep.json`` and ``sweep.png``. Returns the
     summary (``sweep.json``'s content, with ``out`` the folder)."""
     problem = optimized_problem(folder)
     out = prepare_out_dir(Path(folder) / "sweep", force=force)
     cond = problem.conditions[0]
     sw = fa_sweep(problem.scene, cond.target, cond.frequency_hz, cond.amplitude_mm, n=n, step=step,
-                  n_periods=problem.sim.n_periods, cost=problem.opt.cost, cost_options=problem.opt.cost_options, **study_kwargs(problem))
+                  n_periods=problem.sim.n_periods, cost=problem.opt.cost, cost_options=problem.opt.cost_options, cluster=cluster, **study_kwargs(problem))
     np.savez(out / "sweep.npz", frequencies_hz=sw.frequencies_hz, amplitudes_mm=sw.amplitudes_mm, costs_mm=sw.costs_mm,
              paths_mm=sw.paths_mm, periodicity=sw.periodicity, target_mm=cond.target.points.numpy())
     i, j = np.unravel_index(np.nanargmin(sw.costs_mm), sw.costs_mm.shape)
@@ -196,9 +197,9 @@ def sweep_study(folder: str | Path, n: int, step: float, force: bool = False) ->
 
 
 def robustness_study(folder: str | Path, max_error: float, n_errors: int, seeds: int, mode: str, seed: int,
-                     force: bool = False) -> tuple[list[dict], float, Path]:
+                     force: bool = False, cluster: ClusterSpec | None = None) -> tuple[list[dict], float, Path]:
     """Cost under random manufacturing errors (thesis Eq. 4) of the optimised design of a
-    ``metarobo optimize`` folder into ``FOLDER/robustness``: ``robustness.json``, ``.npz`` and
+    ``metarobo optimize`` folder (one task per error factor on a ``cluster``) into ``FOLDER/robustness``: ``robustness.json``, ``.npz`` and
     ``.png``. Returns (the statistics per error factor, the wall time (s), the folder)."""
     problem = optimized_problem(folder)
     out = prepare_out_dir(Path(folder) / "robustness", force=force)
@@ -206,7 +207,7 @@ def robustness_study(folder: str | Path, max_error: float, n_errors: int, seeds:
     errors = np.round(np.linspace(0.0, max_error, n_errors), 6)
     rb = robustness(problem.scene, cond.target, cond.frequency_hz, cond.amplitude_mm, errors, n_seeds=seeds, mode=mode,
                     seed=seed, n_periods=problem.sim.n_periods, cost=problem.opt.cost, cost_options=problem.opt.cost_options,
-                    **study_kwargs(problem))
+                    cluster=cluster, **study_kwargs(problem))
     stats = rb.stats()
     write_json(out / "robustness.json", {"mode": mode, "seeds": seeds, "seed": seed, "wall_s": rb.wall_s, "per_error_factor": stats})
     np.savez(out / "robustness.npz", error_factors=rb.error_factors, n_invalid=np.array(rb.n_invalid),

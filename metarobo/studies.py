@@ -11,6 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from metarobo.cluster import ClusterSpec, gather
 from metarobo.effects.contact import void_angles, void_angles_ref
 from metarobo.errors import ConfigError
 from metarobo.geometry import Design, DesignError
@@ -95,6 +96,27 @@ def _simulate_costs(scene: Scene, target: Target, f, a, n_periods: int, cost: st
     return ph, costs, per
 
 
+@dataclass(frozen=True)
+class _Study:
+    """What every task of a study shares: the scene, the target and the simulation settings."""
+
+    scene: Scene
+    target: Target
+    n_periods: int
+    cost: str
+    cost_options: dict | None
+    simulate_kwargs: dict
+
+
+def _sweep_points(study: _Study, points: tuple[np.ndarray, np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One task of :func:`fa_sweep`: the points ``(F, A)`` (Hz, mm) in one batched simulation ->
+    costs (m,) mm, last-period paths (m, n, 2) mm, periodicity (m,)."""
+    f, a = points
+    ph, costs, per = _simulate_costs(study.scene, study.target, torch.as_tensor(f), torch.as_tensor(a), study.n_periods, study.cost,
+                                     study.cost_options, study.simulate_kwargs)
+    return costs.numpy(), ph.last.to(torch.float64).numpy(), per.numpy()
+
+
 def fa_sweep(
     scene: Scene,
     target: Target,
@@ -105,20 +127,27 @@ def fa_sweep(
     n_periods: int = 10,
     cost: str = "l2",
     cost_options: dict | None = None,
+    cluster: ClusterSpec | None = None,
     **simulate_kwargs,
 ) -> SweepResult:
     """Cost of ``scene`` on an ``n x n`` grid of ``(f, A) = (f_opt, A_opt) x sweep_factors(n, step)``,
     all points in ONE batched simulation of ``n_periods`` periods of each point's own frequency
     (so all run as long as the lowest frequency needs). Points whose simulation fails
-    (:func:`failed_elements`) get a NaN cost and periodicity."""
+    (:func:`failed_elements`) get a NaN cost and periodicity.
+
+    On a ``cluster`` (:mod:`metarobo.cluster`) each amplitude's row of ``n`` frequencies is one
+    task: every task holds the same frequencies, so the output times and steps, and with them the
+    numbers, are those of the single batch."""
     start = time.perf_counter()
     fs = frequency_hz * sweep_factors(n, step)
     amps = amplitude_mm * sweep_factors(n, step)
     A, F = np.meshgrid(amps, fs, indexing="ij")  # (na, nf)
-    ph, costs, per = _simulate_costs(scene, target, torch.as_tensor(F.ravel()), torch.as_tensor(A.ravel()), n_periods, cost, cost_options, simulate_kwargs)
+    study = _Study(scene, target, n_periods, cost, cost_options, simulate_kwargs)
+    rows = [(F.ravel(), A.ravel())] if cluster is None else list(zip(F, A))
+    parts = gather(cluster, _sweep_points, study, rows)
+    costs, last, per = (np.concatenate([p[k] for p in parts]) for k in range(3))
     shape = (n, n)
-    last = ph.last.to(torch.float64)
-    return SweepResult(fs, amps, costs.numpy().reshape(shape), last.numpy().reshape(*shape, -1, 2), per.numpy().reshape(shape), time.perf_counter() - start)
+    return SweepResult(fs, amps, costs.reshape(shape), last.reshape(*shape, -1, 2), per.reshape(shape), time.perf_counter() - start)
 
 
 def perturb(corners: torch.Tensor, error_factor: float, n_samples: int, seed: int = 0, mode: str = "thesis") -> torch.Tensor:
@@ -182,6 +211,27 @@ def _valid(design: Design, corners: torch.Tensor) -> list[int]:
     return keep
 
 
+def _robustness_factor(study: _Study, job: tuple[float, int, int, str, float, float]) -> tuple[np.ndarray, int, np.ndarray | None, np.ndarray | None]:
+    """One task of :func:`robustness`: error factor ``e`` with ``n_seeds`` samples drawn from
+    ``seed``, at (f Hz, A mm) -> (costs of the valid samples mm, invalid count, first valid design,
+    its last-period path)."""
+    e, n_seeds, seed, mode, frequency_hz, amplitude_mm = job
+    design = study.scene.design
+    corners = perturb(design.corners, e, n_seeds, seed, mode)
+    keep = _valid(design, corners)
+    c, first = np.zeros(0), None
+    if keep:
+        ph, ct, _ = _simulate_costs(study.scene.replace(design=design.with_corners(corners[keep])), study.target, frequency_hz, amplitude_mm,
+                                    study.n_periods, study.cost, study.cost_options, study.simulate_kwargs)
+        c = ct.numpy()
+        ok = np.flatnonzero(np.isfinite(c))
+        first = int(ok[0]) if ok.size else None
+    finite = np.isfinite(c)
+    if first is None:
+        return c[finite], n_seeds - int(finite.sum()), None, None
+    return c[finite], n_seeds - int(finite.sum()), corners[keep[first]].numpy(), ph.last[first].to(torch.float64).numpy()
+
+
 def robustness(
     scene: Scene,
     target: Target,
@@ -194,32 +244,21 @@ def robustness(
     n_periods: int = 10,
     cost: str = "l2",
     cost_options: dict | None = None,
+    cluster: ClusterSpec | None = None,
     **simulate_kwargs,
 ) -> RobustnessResult:
     """Cost under random manufacturing errors (:func:`perturb`) for each error factor, ``n_seeds``
     samples each; invalid designs (failing validation, or whose simulation fails:
     :func:`failed_elements`) are counted and skipped; the valid ones of one factor are simulated as
-    one batch."""
+    one batch, which is one task on a ``cluster`` (:mod:`metarobo.cluster`; the same seeds, so the
+    same numbers)."""
     start = time.perf_counter()
-    design = scene.design
     if n_seeds < 1:
         raise ConfigError(f"robustness needs at least one seed, got {n_seeds}")
-    costs, bad, ex_c, ex_p = [], [], [], []
-    for k, e in enumerate(error_factors):
-        corners = perturb(design.corners, float(e), n_seeds, seed + 1000 * k, mode)
-        keep = _valid(design, corners)
-        c, first = np.zeros(0), None
-        if keep:
-            ph, ct, _ = _simulate_costs(scene.replace(design=design.with_corners(corners[keep])), target, frequency_hz, amplitude_mm,
-                                        n_periods, cost, cost_options, simulate_kwargs)
-            c = ct.numpy()
-            ok = np.flatnonzero(np.isfinite(c))
-            first = int(ok[0]) if ok.size else None
-        finite = np.isfinite(c)
-        costs.append(c[finite])
-        bad.append(n_seeds - int(finite.sum()))
-        ex_c.append(corners[keep[first]].numpy() if first is not None else None)
-        ex_p.append(ph.last[first].to(torch.float64).numpy() if first is not None else None)
+    study = _Study(scene, target, n_periods, cost, cost_options, simulate_kwargs)
+    jobs = [(float(e), n_seeds, seed + 1000 * k, mode, frequency_hz, amplitude_mm) for k, e in enumerate(error_factors)]
+    parts = gather(cluster, _robustness_factor, study, jobs)
+    costs, bad, ex_c, ex_p = (list(v) for v in zip(*parts)) if parts else ([], [], [], [])
     return RobustnessResult(np.asarray(error_factors, dtype=float), mode, costs, bad, ex_c, ex_p, time.perf_counter() - start)
 
 

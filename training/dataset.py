@@ -44,6 +44,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from metarobo.cluster import ClusterSpec, session
 from metarobo.config import simulation_section
 from metarobo.errors import ConfigError, SimulationError
 from metarobo.geometry import Design
@@ -80,6 +81,7 @@ __all__ = [
     "parse_shard",
     "sample_batch",
     "simulate_batch",
+    "simulate_dataset_batch",
     "simulator_version",
 ]
 
@@ -307,8 +309,13 @@ def _check_manifest(found: dict, expected: dict, root: Path) -> None:
             )
 
 
-def generate(exp: Experiment, root: str | Path, shard: tuple[int, int] = (0, 1), progress: bool = True, log=print, compile: bool = False) -> dict:
+def generate(exp: Experiment, root: str | Path, shard: tuple[int, int] = (0, 1), progress: bool = True, log=print, compile: bool = False,
+             cluster: ClusterSpec | None = None) -> dict:
     """Simulate every batch of shard ``shard = (i, N)`` that is not yet on disk (resumable).
+
+    On a ``cluster`` (:mod:`metarobo.cluster`) each batch is one task, and this process writes each
+    batch file as its task returns: a stopped run keeps the batches written, a task whose worker
+    died is rerun by Ray, and the samples do not depend on where or in which order batches ran.
 
     ``compile`` evaluates forces through ``torch.compile`` (same physics, faster per step after a
     one-off compile; it does not enter the config hash).
@@ -338,17 +345,35 @@ def generate(exp: Experiment, root: str | Path, shard: tuple[int, int] = (0, 1),
     history = history_designs(d.history, exp.scene_cfg) if d.history else None
     start = time.perf_counter()
     bar = tqdm(total=len(mine), initial=len(mine) - len(todo), desc=f"shard {i}/{n}", unit="batch", disable=not progress, dynamic_ncols=True)
-    for k in todo:
-        t0 = time.perf_counter()
-        sb = sample_batch(exp, k, history)
-        last_two, valid = _simulate_robust(exp.scene, sb, exp, dt, compile)
-        arrays = {"corners": sb.corners.astype(np.float32), "frequency_hz": np.full(len(valid), sb.frequency_hz), "amplitude_mm": sb.amplitude_mm,
-                  "angle_deg": sb.angle_deg, "scale_mm": sb.scale_mm, "source": sb.source, "valid": valid, **summarise(last_two, targets)}
-        _write_batch(out / _batch_name(k), arrays, expected["config_hash"], k)
-        bar.update(1)
-        log(f"batch {k}: {len(valid)} samples at {sb.frequency_hz:.3f} Hz, {int(valid.sum())} valid, {time.perf_counter() - t0:.1f} s")
+    with session(cluster) as runner:  # on a cluster, each batch is a task; its file is written here as it arrives
+        for _, (k, arrays, wall_s) in runner.map(simulate_dataset_batch, _BatchJob(exp, dt, targets, history, compile), todo):
+            _write_batch(out / _batch_name(k), arrays, expected["config_hash"], k)
+            bar.update(1)
+            log(f"batch {k}: {len(arrays['valid'])} samples at {arrays['frequency_hz'][0]:.3f} Hz, {int(arrays['valid'].sum())} valid, {wall_s:.1f} s")
     bar.close()
     return {"simulated": len(todo), "skipped": len(mine) - len(todo), "samples": sum(d.batch_samples(k) for k in mine), "wall_s": time.perf_counter() - start}
+
+
+@dataclass(frozen=True)
+class _BatchJob:
+    """What every batch of a dataset shares: the experiment, the step (s), the targets ``(C, n, 2)``
+    mm, the history designs (or None) and whether to compile."""
+
+    exp: Experiment
+    dt: float
+    targets: torch.Tensor
+    history: np.ndarray | None
+    compile: bool
+
+
+def simulate_dataset_batch(job: _BatchJob, k: int) -> tuple[int, dict[str, np.ndarray], float]:
+    """Draw and simulate batch ``k`` (one task of :func:`generate`): ``(k, its arrays, wall time s)``."""
+    t0 = time.perf_counter()
+    sb = sample_batch(job.exp, k, job.history)
+    last_two, valid = _simulate_robust(job.exp.scene, sb, job.exp, job.dt, job.compile)
+    arrays = {"corners": sb.corners.astype(np.float32), "frequency_hz": np.full(len(valid), sb.frequency_hz), "amplitude_mm": sb.amplitude_mm,
+              "angle_deg": sb.angle_deg, "scale_mm": sb.scale_mm, "source": sb.source, "valid": valid, **summarise(last_two, job.targets)}
+    return k, arrays, time.perf_counter() - t0
 
 
 def _write_batch(path: Path, arrays: dict, chash: str, k: int) -> None:

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from metarobo.cluster import CLUSTER_HELP, ClusterSpec, parse_cluster
+from metarobo.errors import ClusterError, ConfigError
 from metarobo.outputs import FORCE_HELP
 
 
@@ -14,3 +16,16 @@ def verb_with_out(sub: argparse._SubParsersAction, name: str, summary: str, desc
     p.add_argument("--out", required=True, help="output folder (refused if not empty, unless --force)")
     p.add_argument("--force", action="store_true", help=FORCE_HELP)
     return p
+
+
+def _cluster(spec: str) -> ClusterSpec:
+    try:
+        return parse_cluster(spec)
+    except (ConfigError, ClusterError) as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def add_cluster_argument(p: argparse.ArgumentParser) -> None:
+    """``--cluster local:N | auto | ray://HOST:PORT`` (:mod:`metarobo.cluster`), checked as the
+    arguments are parsed: a bad value or a missing Ray is one line before any work."""
+    p.add_argument("--cluster", type=_cluster, default=None, metavar="local:N|auto|ray://HOST:PORT", help=CLUSTER_HELP)

@@ -8,6 +8,7 @@ import time
 from pathlib import Path
 
 from metarobo import plot
+from metarobo.commands._args import add_cluster_argument
 from metarobo.config import load
 from metarobo.errors import ConfigError
 from metarobo.optimize import append_history, load_history, optimize, problem_from_config
@@ -45,6 +46,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     s.add_argument("--n", type=int, default=11, help="points per axis (default %(default)s)")
     s.add_argument("--step", type=float, default=0.1, help="step as a fraction of f_opt and A_opt (default %(default)s)")
     s.add_argument("--force", action="store_true", help="replace DIR/sweep")
+    add_cluster_argument(s)
     s.set_defaults(func=run_sweep)
 
     r = subparsers.add_parser("robustness", help="cost under random manufacturing errors (thesis Eq. 4)")
@@ -55,6 +57,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     r.add_argument("--mode", choices=PERTURBATION_MODES, default="thesis", help="thesis: (x, y)(1 + e_f R); block: + e_f R sqrt(block area)")
     r.add_argument("--seed", type=int, default=0, help="random seed (default %(default)s)")
     r.add_argument("--force", action="store_true", help="replace DIR/robustness")
+    add_cluster_argument(r)
     r.set_defaults(func=run_robustness)
 
 
@@ -104,15 +107,17 @@ def run_optimize(args: argparse.Namespace) -> int:
 
 # ---------------------------------------------------------------------------- studies
 def run_sweep(args: argparse.Namespace) -> int:
-    s = sweep_study(args.dir, args.n, args.step, force=args.force)
-    print(f"swept {s['n_simulations']} (f, A) points in one batch in {s['wall_s']:.1f} s: cost at the optimum"
+    s = sweep_study(args.dir, args.n, args.step, force=args.force, cluster=args.cluster)
+    how = "one batch" if args.cluster is None else f"{args.n} tasks on --cluster {args.cluster}"
+    print(f"swept {s['n_simulations']} (f, A) points in {how} in {s['wall_s']:.1f} s: cost at the optimum"
           f" {s['cost_at_optimum_mm']:.4g} mm, min {s['cost_min_mm']:.4g} mm at"
           f" ({s['frequency_at_min_hz']:.3g} Hz, {s['amplitude_at_min_mm']:.3g} mm); outputs in {s['out']}")
     return 0
 
 
 def run_robustness(args: argparse.Namespace) -> int:
-    stats, wall_s, out = robustness_study(args.dir, args.max_error, args.n_errors, args.seeds, args.mode, args.seed, force=args.force)
+    stats, wall_s, out = robustness_study(args.dir, args.max_error, args.n_errors, args.seeds, args.mode, args.seed, force=args.force,
+                                        cluster=args.cluster)
     for s in stats:
         mean = "n/a" if s["mean_cost_mm"] is None else f"{s['mean_cost_mm']:.4g} +- {s['std_cost_mm']:.2g} mm"
         print(f"e_f = {s['error_factor']:.3g}: cost {mean} ({s['n_valid']} valid, {s['n_invalid']} invalid)")

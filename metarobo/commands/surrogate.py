@@ -6,6 +6,7 @@ import argparse
 import json
 from pathlib import Path
 
+from metarobo.commands._args import add_cluster_argument
 from metarobo.outputs import FORCE_HELP
 
 
@@ -22,6 +23,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                                                           " and can compile anew (minutes), so with one frequency per batch the eager default is faster")
     g.add_argument("--force", action="store_true", help=FORCE_HELP)
     g.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_cluster_argument(g)
     g.set_defaults(func=run_generate)
 
     t = ssub.add_parser("train", help="train the surrogate (PyTorch Lightning) on a dataset folder")
@@ -59,7 +61,7 @@ def run_generate(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if args.force or not (out / MANIFEST).exists():  # a dataset folder without --force is resumed
         prepare_out_dir(out, force=args.force)
-    res = generate(exp, out, shard, progress=not args.quiet, log=lambda m: None, compile=args.compile)
+    res = generate(exp, out, shard, progress=not args.quiet, log=lambda m: None, compile=args.compile, cluster=args.cluster)
     print(f"shard {shard[0]}/{shard[1]}: simulated {res['simulated']} batches, {res['skipped']} already present;"
           f" {res['samples']} samples in this shard; {res['wall_s']:.1f} s; data in {out}")
     return 0

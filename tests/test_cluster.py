@@ -1,0 +1,216 @@
+"""``--cluster``: the studies and the surrogate dataset on a local Ray cluster of 2 workers that
+these tests start (``local:2``, through :func:`metarobo.cluster.session`) and stop, against the
+single-process runs; a worker killed in the middle of ``surrogate generate``; a stopped driver
+resumed; bad ``--cluster`` values."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from test_surrogate import write_configs
+
+from metarobo import cli
+from metarobo.cluster import ClusterSpec, parse_cluster, session
+from metarobo.errors import ClusterError, ConfigError
+from metarobo.optimize import problem_from_config
+from metarobo.studies import fa_sweep, robustness
+from tests.test_optimize import tiny_config
+from training.dataset import generate, load_dataset, load_experiment
+
+ROOT = Path(__file__).resolve().parents[1]
+LOCAL2 = ClusterSpec("local", num_cpus=2)
+#: 8 batches of 2 samples: enough tasks that some are in flight when one worker is killed
+DATA = {"n_samples": 16, "batch_size": 2, "seed": 5, "frequency_hz": [190.0, 250.0], "amplitude_mm": [0.15, 0.25], "angles_deg": [14.0, 15.0],
+        "max_perturbation_mm": 0.1, "n_periods": 2, "n_points": 8, "dtype": "float64"}
+
+
+# ---------------------------------------------------------------------------- without Ray
+@pytest.mark.parametrize("spec, parsed", [("local:2", ClusterSpec("local", num_cpus=2)), ("auto", ClusterSpec("auto", address="auto")),
+                                          ("ray://10.0.0.5:10001", ClusterSpec("client", address="ray://10.0.0.5:10001"))])
+def test_parse_cluster(spec, parsed, monkeypatch):
+    monkeypatch.setattr("importlib.util.find_spec", lambda name: object())  # as if Ray were installed
+    assert parse_cluster(spec) == parsed
+    assert str(parsed) == spec
+
+
+@pytest.mark.parametrize("spec", ["local:0", "local", "local:x", "ray://host", "ray://host:0", "http://h:1", "", "4"])
+def test_bad_cluster_values_are_one_line(spec, capsys):
+    with pytest.raises(ConfigError, match="is not a cluster: use local:N"):
+        parse_cluster(spec)
+    with pytest.raises(SystemExit) as exit_:
+        cli.main(["sweep", "some_run", "--cluster", spec])
+    err = capsys.readouterr().err.strip()
+    assert exit_.value.code == 2 and "Traceback" not in err
+    assert err.splitlines()[-1] == (f"metarobo sweep: error: argument --cluster: {spec!r} is not a cluster:"
+                                    " use local:N (N >= 1 workers), auto or ray://HOST:PORT")
+
+
+def test_without_ray_the_option_names_the_extra(monkeypatch, capsys):
+    monkeypatch.setattr("importlib.util.find_spec", lambda name: None)
+    with pytest.raises(ClusterError, match=r'pip install -e "\.\[cluster\]"'):
+        parse_cluster("local:2")
+    with pytest.raises(SystemExit):
+        cli.main(["surrogate", "generate", "cfg.yaml", "--out", "x", "--cluster", "local:2"])
+    assert capsys.readouterr().err.splitlines()[-1] == ('metarobo surrogate generate: error: argument --cluster:'
+                                                        ' local:2 needs Ray, which is not installed: pip install -e ".[cluster]"')
+
+
+def test_the_library_and_the_verbs_do_not_import_ray():
+    code = "import sys, metarobo.cluster, metarobo.studies, metarobo.cli, training.dataset; metarobo.cli.build_parser(); assert 'ray' not in sys.modules"
+    subprocess.run([sys.executable, "-c", code], check=True, cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)})
+
+
+# ---------------------------------------------------------------------------- on a local cluster
+@pytest.fixture(scope="module")
+def ray_cluster():
+    """A local Ray cluster of 2 CPUs, started by ``session(local:2)`` and stopped at the end; the
+    library's sessions inside reuse this connection."""
+    ray = pytest.importorskip("ray", reason='Ray is not installed (pip install -e ".[cluster]"; .ci/run installs it)')
+    with session(LOCAL2):
+        assert ray.is_initialized() and ray.cluster_resources()["CPU"] == 2
+        yield ray
+    assert not ray.is_initialized()
+
+
+@pytest.fixture(scope="module")
+def problem():
+    return problem_from_config(tiny_config())
+
+
+def test_sweep_on_the_cluster_equals_one_batch(ray_cluster, problem):
+    kw = {**problem.sim.kwargs(None), "n_periods": 2}
+    tgt = problem.conditions[0].target
+    one = fa_sweep(problem.scene, tgt, 80.0, 2.0, n=5, step=0.3, **kw)
+    rows = fa_sweep(problem.scene, tgt, 80.0, 2.0, n=5, step=0.3, cluster=LOCAL2, **kw)
+    assert np.isfinite(one.costs_mm).sum() >= 20
+    for name in ("costs_mm", "paths_mm", "periodicity"):
+        np.testing.assert_allclose(getattr(rows, name), getattr(one, name), rtol=1e-9, atol=1e-12, equal_nan=True, err_msg=name)
+
+
+def test_robustness_on_the_cluster_equals_one_process(ray_cluster, problem):
+    kw = {**problem.sim.kwargs(None), "n_periods": 2}
+    args = (problem.scene, problem.conditions[0].target, 80.0, 2.0, [0.0, 0.02, 0.05, 3.0])
+    one = robustness(*args, n_seeds=3, seed=7, **kw)
+    many = robustness(*args, n_seeds=3, seed=7, cluster=LOCAL2, **kw)
+    assert one.n_invalid == many.n_invalid and one.n_invalid[-1] == 3
+    assert one.stats()[2]["std_cost_mm"] > 0  # the seeds differ within a factor
+    for a, b in zip(one.costs_mm, many.costs_mm):
+        np.testing.assert_allclose(b, a, rtol=1e-9, atol=1e-12)
+    for a, b in zip(one.example_corners, many.example_corners):
+        assert (a is None and b is None) or np.array_equal(a, b)
+
+
+def test_cli_sweep_and_robustness_write_the_same_files(ray_cluster, tmp_path):
+    import yaml
+
+    cfg = tmp_path / "tiny.yaml"
+    cfg.write_text(yaml.safe_dump(tiny_config()))
+    assert cli.main(["optimize", str(cfg), "--out", str(tmp_path / "one"), "--maxeval", "1", "--quiet"]) == 0
+    shutil.copytree(tmp_path / "one", tmp_path / "cluster")
+    runs = {}
+    for name in ("one", "cluster"):
+        out = tmp_path / name
+        extra = ["--cluster", "local:2"] if name == "cluster" else []
+        assert cli.main(["sweep", str(out), "--n", "3", *extra]) == 0
+        assert cli.main(["robustness", str(out), "--seeds", "2", "--n-errors", "3", "--max-error", "0.05", *extra]) == 0
+        runs[name] = out
+    for rel in ("sweep/sweep.npz", "robustness/robustness.npz"):
+        with np.load(runs["one"] / rel) as a, np.load(runs["cluster"] / rel) as b:
+            assert a.files == b.files
+            for key in a.files:
+                np.testing.assert_allclose(b[key], a[key], rtol=1e-9, atol=1e-12, equal_nan=True, err_msg=f"{rel}: {key}")
+    assert sorted(p.name for p in (runs["one"] / "sweep").iterdir()) == sorted(p.name for p in (runs["cluster"] / "sweep").iterdir())
+
+
+@pytest.fixture(scope="module")
+def experiment(tmp_path_factory):
+    root = tmp_path_factory.mktemp("cluster_data")
+    exp = load_experiment(write_configs(root / "cfg", data=DATA))
+    reference = root / "single"
+    generate(exp, reference, progress=False, log=lambda m: None)
+    return exp, load_dataset(reference, require_complete=True)[1], root
+
+
+def _same_dataset(folder: Path, reference: dict) -> None:
+    files = sorted(p.name for p in folder.rglob("batch-*"))
+    assert files == [f"batch-{k:06d}.npz" for k in range(8)]  # every batch once, no temporary file left
+    _, arrays = load_dataset(folder, require_complete=True)
+    for key, ref in reference.items():
+        if ref.dtype.kind == "f":
+            np.testing.assert_allclose(arrays[key], ref, rtol=1e-9, atol=1e-12, equal_nan=True, err_msg=key)
+        else:
+            assert np.array_equal(arrays[key], ref), key
+
+
+def _task_workers() -> list[int]:
+    """Process ids of the Ray workers running a dataset batch now (Ray titles a busy worker ``ray::<task>``)."""
+    out = []
+    for proc in Path("/proc").iterdir():
+        try:
+            if proc.name.isdigit() and (proc / "cmdline").read_bytes().startswith(b"ray::simulate_dataset_batch"):
+                out.append(int(proc.name))
+        except OSError:
+            pass
+    return out
+
+
+@pytest.mark.skipif(not Path("/proc").is_dir(), reason="finds the worker to kill in /proc (Linux)")
+def test_a_killed_worker_loses_and_duplicates_no_batch(ray_cluster, experiment):
+    exp, reference, root = experiment
+    out = root / "killed"
+    killed: list[int] = []
+
+    def kill_one_worker() -> None:  # once the first batch is written, kill a worker in the middle of its task
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and not killed:
+            if any(out.rglob("batch-*.npz")) and (busy := _task_workers()):
+                os.kill(busy[0], signal.SIGKILL)
+                killed.append(busy[0])
+            time.sleep(0.01)
+
+    killer = threading.Thread(target=kill_one_worker)
+    killer.start()
+    try:
+        res = generate(exp, out, progress=False, log=lambda m: None, cluster=LOCAL2)
+    finally:
+        killed.append(0)  # stops the killer if it found nothing
+        killer.join()
+    assert killed[0] != 0, "no worker was busy with a batch after the first one was written"
+    assert res["simulated"] == 8
+    _same_dataset(out, reference)
+
+
+def test_a_stopped_driver_resumes_the_rest(ray_cluster, experiment):
+    exp, reference, root = experiment
+    out = root / "stopped"
+
+    class Stop(Exception):
+        pass
+
+    def stop_after_two(msg: str, seen: list = []) -> None:  # noqa: B006  (counts the calls)
+        seen.append(msg)
+        if len(seen) == 2:
+            raise Stop
+
+    with pytest.raises(Stop):
+        generate(exp, out, progress=False, log=stop_after_two, cluster=LOCAL2)
+    assert len(list(out.rglob("batch-*.npz"))) == 2
+    res = generate(exp, out, progress=False, log=lambda m: None, cluster=LOCAL2)
+    assert (res["simulated"], res["skipped"]) == (6, 2)
+    _same_dataset(out, reference)
+
+
+def test_a_task_error_is_the_error_itself(ray_cluster, problem):
+    """A task that raises on a worker raises the same error, with its own one-line message, here."""
+    args = (problem.scene, problem.conditions[0].target, 80.0, 2.0, [0.0])
+    with pytest.raises(ConfigError, match=r"^perturbation mode must be one of \('thesis', 'block'\), got 'bogus'$"):
+        robustness(*args, n_seeds=1, mode="bogus", cluster=LOCAL2, n_periods=2, **problem.sim.kwargs(None))
