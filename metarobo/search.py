@@ -35,6 +35,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from metarobo.cluster import ClusterSpec, session
 from metarobo.config import DEFAULT_DESIGN_TYPE, ConfigFile, RotatingSquaresSection, design_type
 from metarobo.errors import ConfigError, SimulationError
 from metarobo.geometry import DesignError, rotating_squares
@@ -257,7 +258,8 @@ class SearchResult:
 class _Search:
     """One search run in ``folder`` (``DIR/search``); see :func:`run_search`."""
 
-    def __init__(self, problem: PathProblem, settings: SearchSettings, folder: Path, progress: bool, design_spec: dict) -> None:
+    def __init__(self, problem: PathProblem, settings: SearchSettings, folder: Path, progress: bool, design_spec: dict,
+                 cluster: ClusterSpec | None = None) -> None:
         if len(problem.conditions) != 1:
             raise ConfigError("search works with one condition (the multi-gait search has its own)")
         if settings.families and design_type(design_spec) != "rotating_squares":
@@ -266,6 +268,7 @@ class _Search:
         if (o.optimize_frequency and o.frequency_bounds_hz is None) or (o.optimize_amplitude and o.amplitude_bounds_mm is None):
             raise ConfigError("search: set optimizer.bounds for every optimised drive parameter (frequency_hz, amplitude_mm): the scan covers them")
         self.problem, self.settings, self.folder, self.progress, self.design_spec = problem, settings, folder, progress, design_spec
+        self.cluster = cluster
         self.target = problem.conditions[0].target
         folder.mkdir(parents=True, exist_ok=True)
         path = folder / _STATE
@@ -305,12 +308,16 @@ class _Search:
         done = {json.dumps(r["family"], sort_keys=True) for r in records}
         families = self.settings.family_list()
         todo = [fam for fam in families if json.dumps(fam, sort_keys=True) not in done]
-        for fam in tqdm(todo, desc="search: scan", unit="family", disable=not self.progress or not todo, dynamic_ncols=True):
-            new = self.scan_family(fam)
-            with path.open("a") as fh:
-                fh.writelines(json.dumps(r) + "\n" for r in new)
-            records += new
-        return records
+        bar = tqdm(total=len(todo), desc="search: scan", unit="family", disable=not self.progress or not todo, dynamic_ncols=True)
+        with session(self.cluster) as runner:  # on a cluster, each family is a task, its records appended as it arrives
+            for _, new in runner.map(_scan_family, self, todo):
+                with path.open("a") as fh:
+                    fh.writelines(json.dumps(r) + "\n" for r in new)
+                records += new
+                bar.update(1)
+        bar.close()
+        order = {json.dumps(fam, sort_keys=True): i for i, fam in enumerate(families)}
+        return sorted(records, key=lambda r: order.get(json.dumps(r["family"], sort_keys=True), len(order)))  # family order, however they arrived
 
     def _grid(self) -> tuple[np.ndarray, np.ndarray]:
         p, s = self.problem, self.settings
@@ -496,13 +503,19 @@ class _Search:
         return {"start": j, "x": x.tolist(), "shift": shift, "cost_mm": ev.cost_mm, "violation": problem.violation(x)}
 
 
+def _scan_family(search: _Search, family: dict) -> list[dict]:
+    """One task of the scan: :meth:`_Search.scan_family`."""
+    return search.scan_family(family)
+
+
 def run_search(problem: PathProblem, settings: SearchSettings, folder: str | Path, design_spec: dict | None = None,
-               progress: bool = True) -> SearchResult:
+               progress: bool = True, cluster: ClusterSpec | None = None) -> SearchResult:
     """Scan, multi-start MMA and refinement of ``problem`` (its ``optimizer.maxeval`` is the total
     of MMA evaluations; scan simulations are counted apart); writes and resumes ``folder``.
-    ``design_spec`` is the config's ``design:`` section (the families vary its parameters)."""
+    ``design_spec`` is the config's ``design:`` section (the families vary its parameters). On a
+    ``cluster`` (:mod:`metarobo.cluster`) each start family's scan is one task; the MMA starts run here."""
     t0 = time.perf_counter()
-    s = _Search(problem, settings, Path(folder), progress, design_spec or {"type": DEFAULT_DESIGN_TYPE})
+    s = _Search(problem, settings, Path(folder), progress, design_spec or {"type": DEFAULT_DESIGN_TYPE}, cluster)
     if settings.mma_budget >= problem.opt.maxeval:
         screening = f"{settings.screen_starts} screened x screen_maxeval {settings.screen_maxeval} and " if settings.screen_starts else ""
         raise ConfigError(f"search: {screening}{settings.starts} starts x start_maxeval {settings.start_maxeval} leave nothing of"

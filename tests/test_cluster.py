@@ -214,3 +214,18 @@ def test_a_task_error_is_the_error_itself(ray_cluster, problem):
     args = (problem.scene, problem.conditions[0].target, 80.0, 2.0, [0.0])
     with pytest.raises(ConfigError, match=r"^perturbation mode must be one of \('thesis', 'block'\), got 'bogus'$"):
         robustness(*args, n_seeds=1, mode="bogus", cluster=LOCAL2, n_periods=2, **problem.sim.kwargs(None))
+
+
+def test_the_search_scan_on_the_cluster_equals_one_process(ray_cluster, tmp_path):
+    from metarobo.search import _Search, search_from_config
+    from tests.test_search import search_config
+
+    cfg = search_config(families={"angle_deg": [10.0, 15.0, 20.0]})
+    problem, settings = problem_from_config(cfg), search_from_config(cfg["search"])
+    scans = [_Search(problem, settings, tmp_path / name, False, cfg["design"], cluster).scan() for name, cluster in (("one", None), ("many", LOCAL2))]
+    assert len(scans[0]) == 18 and sum(r["cost_mm"] is not None for r in scans[0]) >= 12
+    for a, b in zip(*scans):
+        assert a["family"] == b["family"] and a.keys() == b.keys()
+        for key in a.keys() - {"wall_s"}:
+            assert b[key] == (a[key] if isinstance(a[key], (str, dict)) else pytest.approx(a[key], rel=1e-9, abs=1e-12)), key
+    assert len((tmp_path / "many" / "scan.jsonl").read_text().splitlines()) == 18

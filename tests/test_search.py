@@ -80,7 +80,7 @@ def test_search_runs_resumes_and_writes_outputs(tmp_path):
     path = tmp_path / "search.yaml"
     path.write_text(yaml.safe_dump(cfg))
     out = tmp_path / "out"
-    args = argparse.Namespace(config=str(path), out=str(out), force=False, resume=False, maxeval=None, quiet=True)
+    args = argparse.Namespace(config=str(path), out=str(out), force=False, resume=False, maxeval=None, quiet=True, cluster=None)
     assert cmd.run_optimize(args) == 0
     result = json.loads((out / "result.json").read_text())
     search = result["search"]
@@ -127,7 +127,7 @@ def test_resume_refuses_a_changed_problem_and_allows_more_evaluations(tmp_path):
     path = tmp_path / "run.yaml"
     path.write_text(yaml.safe_dump(cfg))
     out = tmp_path / "out"
-    args = argparse.Namespace(config=str(path), out=str(out), force=False, resume=False, maxeval=None, quiet=True)
+    args = argparse.Namespace(config=str(path), out=str(out), force=False, resume=False, maxeval=None, quiet=True, cluster=None)
     assert cmd.run_optimize(args) == 0
     changed = {**cfg, "target": {**cfg["target"], "ra_mm": 0.7}}
     path.write_text(yaml.safe_dump(changed))

@@ -39,6 +39,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--resume", action="store_true", help="continue an interrupted run from its history (evaluations keep counting)")
     p.add_argument("--maxeval", type=int, default=None, help="total evaluations (overrides optimizer.maxeval)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_cluster_argument(p)
     p.set_defaults(func=run_optimize)
 
     s = subparsers.add_parser("sweep", help="f-A cost map around an optimised design (one batched simulation)")
@@ -88,7 +89,7 @@ def run_optimize(args: argparse.Namespace) -> int:
         search = None
     else:
         try:
-            found = run_search(problem, settings, out / SEARCH, design_spec=cfg.get("design"), progress=not args.quiet)
+            found = run_search(problem, settings, out / SEARCH, design_spec=cfg.get("design"), progress=not args.quiet, cluster=args.cluster)
         except KeyboardInterrupt:
             print(f"metarobo optimize: interrupted (Ctrl-C); the search's stages so far are kept in {out / SEARCH}: --resume continues")
             return 130
