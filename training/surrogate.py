@@ -46,6 +46,7 @@ __all__ = [
     "TrainSettings",
     "expected_layout",
     "export_weights",
+    "is_launching_process",
     "load_surrogate",
     "split_indices",
     "train",
@@ -198,8 +199,11 @@ def train(exp: Experiment, data_dirs: list[str | Path], out: str | Path, setting
     """Fit a surrogate on the dataset folders ``data_dirs``; logs (CSV, TensorBoard) and checkpoints under ``out``.
 
     ``resume`` continues from ``out/checkpoints/last.ckpt`` (epoch, optimiser and scheduler state),
-    with the same deterministic split. Multi-GPU/multi-node: pass e.g. ``accelerator="gpu",
-    devices=4, strategy="ddp", num_nodes=2``.
+    with the same deterministic split. Several processes: ``strategy="ddp"`` with ``devices`` processes
+    per node on ``num_nodes`` nodes, CPU (gloo) or ``accelerator="gpu"`` (nccl) from the same code.
+    ``settings.batch_size`` is the global batch: each of the ``world_size`` processes takes
+    ``batch_size / world_size`` samples per step (it must divide), so the optimisation, and the
+    validation loss after an epoch, do not depend on the process count beyond the sampler's order.
     """
     from pytorch_lightning.callbacks import ModelCheckpoint
     from pytorch_lightning.loggers import CSVLogger, TensorBoardLogger
@@ -226,8 +230,20 @@ def train(exp: Experiment, data_dirs: list[str | Path], out: str | Path, setting
         deterministic=True, default_root_dir=out, callbacks=[ckpt], enable_progress_bar=progress, log_every_n_steps=10,
         logger=[CSVLogger(out, name="logs"), TensorBoardLogger(out, name="tensorboard")],
     )
+    if settings.batch_size % trainer.world_size:
+        raise ConfigError(f"training.batch_size {settings.batch_size} is the global batch; it must be a multiple of the {trainer.world_size} processes")
+    dm.batch_size = settings.batch_size // trainer.world_size
     trainer.fit(module, datamodule=dm, ckpt_path=str(last) if resume and last.exists() else None)
     return module, trainer
+
+
+def is_launching_process() -> bool:
+    """True in the process a user started on the first node, False in the processes that DDP's
+    launcher starts (``LOCAL_RANK`` > 0) and on the other nodes (``NODE_RANK`` > 0): only the first
+    prepares the output folder (the others rerun the same command line and must not move it aside)."""
+    import os
+
+    return os.environ.get("LOCAL_RANK", "0") == "0" and os.environ.get("NODE_RANK", "0") == "0"
 
 
 def export_weights(module: SurrogatePredictor, path: str | Path) -> None:

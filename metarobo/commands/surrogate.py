@@ -34,9 +34,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     t.add_argument("--force", action="store_true", help=FORCE_HELP)
     t.add_argument("--max-epochs", type=int, default=None, help="override training.max_epochs")
     t.add_argument("--accelerator", default="cpu", help="Lightning accelerator: cpu, gpu, auto (default %(default)s)")
-    t.add_argument("--devices", default="1", help="Lightning devices: a count or 'auto' (default %(default)s)")
+    t.add_argument("--devices", default="1", help="Lightning devices: processes per node with --strategy ddp (CPU: gloo, GPU: nccl), a count"
+                                                  " or 'auto' (default %(default)s); training.batch_size stays the global batch")
     t.add_argument("--strategy", default="auto", help="Lightning strategy, e.g. ddp (default %(default)s)")
-    t.add_argument("--num-nodes", type=int, default=1, help="nodes for multi-node DDP (default %(default)s)")
+    t.add_argument("--num-nodes", type=int, default=1, help="nodes for multi-node DDP: run the same command on each with MASTER_ADDR,"
+                                                            " MASTER_PORT and NODE_RANK set (default %(default)s)")
     t.add_argument("--quiet", action="store_true", help="no progress bar")
     t.set_defaults(func=run_train)
 
@@ -70,13 +72,13 @@ def run_generate(args: argparse.Namespace) -> int:
 def run_train(args: argparse.Namespace) -> int:
     from metarobo.outputs import prepare_out_dir, write_json
     from metarobo.surrogate import load_experiment
-    from training.surrogate import TrainSettings, export_weights, train
+    from training.surrogate import TrainSettings, export_weights, is_launching_process, train
 
     exp = load_experiment(args.config)
     settings = TrainSettings.from_dict(exp.training, max_epochs=args.max_epochs)
     out = Path(args.out)
     resume = args.resume and (out / "checkpoints" / "last.ckpt").exists()
-    if not resume:
+    if not resume and is_launching_process():  # DDP's other processes rerun this command line: the folder is the first one's
         prepare_out_dir(out, force=args.force)
     devices = int(args.devices) if args.devices.isdigit() else args.devices
     module, trainer = train(exp, args.data, out, settings, resume=resume, progress=not args.quiet, accelerator=args.accelerator,
