@@ -30,7 +30,7 @@ T = TypeVar("T")
 R = TypeVar("R")
 
 CLUSTER_HELP = ("run the tasks on Ray: local:N (a local cluster of N workers, started and stopped here), auto (the running cluster)"
-                " or ray://HOST:PORT (Ray client); default: this process alone")
+                " or ray://HOST:PORT (Ray client)")
 INSTALL_HINT = 'pip install -e ".[cluster]"'
 #: retries of a task whose worker process died (a task that raises is not retried: it would raise again)
 MAX_RETRIES = 3

@@ -303,6 +303,12 @@ POLICY = {
     "hyperparameters": ANY_KEYS,  # SB3 keyword arguments (optionally per algorithm: ppo, sac)
     "policy_kwargs": ANY_KEYS, "init_policy": TEXT,
 }
+RLLIB = {  # training.rllib.RLlibConfig
+    "seed": INDEX, "iterations": COUNT, "checkpoint_every": COUNT, "env": WALKER_ENV,
+    "env_runners": {"num_env_runners": INDEX, "num_envs_per_env_runner": COUNT, "rollout_fragment_length": COUNT},
+    "ppo": ANY_KEYS,  # RLlib PPOConfig.training keyword arguments
+    "model": ANY_KEYS,  # RLlib DefaultModelConfig fields
+}
 SCHEDULE = {
     "moving_mass_g": POS,
     "segments": [{"frequency_hz": POS, "amplitude_mm": NONNEG, "duration_s": POS, "waveform": _choice("triangle", "sine")}],
@@ -333,6 +339,7 @@ KINDS: dict[str, dict] = {
     "calibration_static": CALIBRATION_STATIC,
     "surrogate": SURROGATE,
     "policy": POLICY,
+    "rllib": RLLIB,
     "schedule": SCHEDULE,
 }
 

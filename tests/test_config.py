@@ -36,7 +36,7 @@ SHIPPED = sorted([*EXPERIMENTS.glob("*.yaml"), *(EXPERIMENTS / "rules").glob("*.
 KIND = {
     "bench_13x7": "experiment", "demo_small": "experiment", "calibrate_dynamic": "calibration_dynamic",
     "calibrate_static": "calibration_static", "multigait": "multigait", "schedule_example": "schedule",
-    "surrogate_multigait": "surrogate", "walker_ppo": "policy", "walker_ppo_stage": "policy",
+    "surrogate_multigait": "surrogate", "walker_ppo": "policy", "walker_ppo_stage": "policy", "walker_rllib": "rllib",
 }
 
 

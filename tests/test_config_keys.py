@@ -29,7 +29,7 @@ EXPERIMENTS = ROOT / "experiments"
 KIND = {
     "bench_13x7": "experiment", "demo_small": "experiment", "calibrate_dynamic": "calibration_dynamic",
     "calibrate_static": "calibration_static", "multigait": "multigait", "schedule_example": "schedule",
-    "surrogate_multigait": "surrogate", "walker_ppo": "policy", "walker_ppo_stage": "policy",
+    "surrogate_multigait": "surrogate", "walker_ppo": "policy", "walker_ppo_stage": "policy", "walker_rllib": "rllib",
 }
 SCENE_BASED = ("scene", "optimisation", "multigait", "calibration_dynamic", "experiment")
 
@@ -168,11 +168,13 @@ def test_schema_follows_the_settings_classes_of_the_readers():
     from envs.walker import WalkerSettings
     from training.dataset import DatasetConfig
     from training.policy import PolicyConfig
+    from training.rllib import RLlibConfig
     from training.surrogate import TrainSettings
 
     assert set(KINDS["surrogate"]["dataset"]) == _fields(DatasetConfig)
     assert set(KINDS["surrogate"]["training"]) == _fields(TrainSettings)
     assert set(KINDS["policy"]) == _fields(PolicyConfig)
+    assert set(KINDS["rllib"]) == _fields(RLlibConfig)
     assert set(WALKER_ENV) - {"config", "floor", "cache_dir", "model"} == _fields(WalkerSettings)
 
 

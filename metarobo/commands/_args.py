@@ -25,7 +25,8 @@ def _cluster(spec: str) -> ClusterSpec:
         raise argparse.ArgumentTypeError(str(exc)) from None
 
 
-def add_cluster_argument(p: argparse.ArgumentParser) -> None:
+def add_cluster_argument(p: argparse.ArgumentParser, default: str = "this process alone") -> None:
     """``--cluster local:N | auto | ray://HOST:PORT`` (:mod:`metarobo.cluster`), checked as the
-    arguments are parsed: a bad value or a missing Ray is one line before any work."""
-    p.add_argument("--cluster", type=_cluster, default=None, metavar="local:N|auto|ray://HOST:PORT", help=CLUSTER_HELP)
+    arguments are parsed: a bad value or a missing Ray is one line before any work; ``default``
+    says what runs without it."""
+    p.add_argument("--cluster", type=_cluster, default=None, metavar="local:N|auto|ray://HOST:PORT", help=f"{CLUSTER_HELP}; default: {default}")

@@ -1,7 +1,8 @@
 """The walker policy verbs (docs/walker.md): ``metarobo train-policy CONFIG --out DIR`` and
 ``metarobo eval-policy CHECKPOINT --out DIR``: stable-baselines3 PPO/SAC policies on
 metarobo/Walker-v0 (``training/policy.py``) and their comparison with the best constant (f, A)
-schedule.
+schedule; ``metarobo train-rllib CONFIG --out DIR``: PPO with RLlib (``training/rllib.py``,
+docs/cluster.md).
 """
 
 from __future__ import annotations
@@ -11,7 +12,7 @@ import shlex
 import shutil
 from pathlib import Path
 
-from metarobo.commands._args import verb_with_out
+from metarobo.commands._args import add_cluster_argument, verb_with_out
 
 #: first seed of the evaluation episodes (training uses the config's seed and seed + 10000)
 EVAL_SEED = 1000
@@ -35,6 +36,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     e.add_argument("--seed", type=int, default=EVAL_SEED, help="first evaluation seed (default %(default)s)")
     e.add_argument("--quiet", action="store_true", help="no progress bar")
     e.set_defaults(func=run_eval)
+    r = verb_with_out(sub, "train-rllib", "train a walker policy with RLlib's PPO (its env runners on this machine or a Ray cluster)",
+                      "PPO on metarobo/Walker-v0 with RLlib; needs the rl extra (pip install -e \".[rl]\").",
+                      "config", "rllib config (YAML), e.g. experiments/walker_rllib.yaml")
+    r.add_argument("--iterations", type=int, help="override iterations")
+    add_cluster_argument(r, default="a local Ray instance of this machine's CPUs")
+    r.set_defaults(func=run_train_rllib)
 
 
 def run_train(args: argparse.Namespace) -> int:
@@ -87,4 +94,19 @@ def run_eval(args: argparse.Namespace) -> int:
     label = f"best constant ({r['baseline_frequency_hz']:.2f} Hz, {r['baseline_amplitude_mm']:.3f} mm)"
     print(f"{label:<34}{r['baseline_velocity_mm_s']:>16.3f} +- {r['baseline_velocity_std_mm_s']:.3f}")
     print(f"{r['n_episodes']} episodes; outputs in {out} (result.json, comparison.csv, position.png)")
+    return 0
+
+
+def run_train_rllib(args: argparse.Namespace) -> int:
+    from metarobo.config import load_checked
+    from metarobo.outputs import prepare_out_dir
+    from training.rllib import RLlibConfig, ppo_config, train_rllib
+
+    cfg = RLlibConfig.from_dict(load_checked(args.config, "rllib"), iterations=args.iterations)
+    ppo_config(cfg)  # RLlib installed, the config's keywords known: before the output folder is made
+    out = prepare_out_dir(args.out, force=args.force)
+    shutil.copy(args.config, out / "config.yaml")
+    s = train_rllib(cfg, out, args.cluster)
+    print(f"{s['iteration']} PPO iterations, {s['env_steps']} env steps in {s['time_s']:.0f} s; mean return {s['episode_return_mean']};"
+          f" checkpoint {s['checkpoint']}")
     return 0
