@@ -87,7 +87,7 @@ def problem():
 
 
 def test_sweep_on_the_cluster_equals_one_batch(ray_cluster, problem):
-    kw = {**problem.sim.kwargs(None), "n_periods": 2}
+    kw = {**problem.sim.evaluation_args(None), "n_periods": 2}
     tgt = problem.conditions[0].target
     one = fa_sweep(problem.scene, tgt, 80.0, 2.0, n=5, step=0.3, **kw)
     rows = fa_sweep(problem.scene, tgt, 80.0, 2.0, n=5, step=0.3, cluster=LOCAL2, **kw)
@@ -97,7 +97,7 @@ def test_sweep_on_the_cluster_equals_one_batch(ray_cluster, problem):
 
 
 def test_robustness_on_the_cluster_equals_one_process(ray_cluster, problem):
-    kw = {**problem.sim.kwargs(None), "n_periods": 2}
+    kw = {**problem.sim.evaluation_args(None), "n_periods": 2}
     args = (problem.scene, problem.conditions[0].target, 80.0, 2.0, [0.0, 0.02, 0.05, 3.0])
     one = robustness(*args, n_seeds=3, seed=7, **kw)
     many = robustness(*args, n_seeds=3, seed=7, cluster=LOCAL2, **kw)
@@ -213,7 +213,7 @@ def test_a_task_error_is_the_error_itself(ray_cluster, problem):
     """A task that raises on a worker raises the same error, with its own one-line message, here."""
     args = (problem.scene, problem.conditions[0].target, 80.0, 2.0, [0.0])
     with pytest.raises(ConfigError, match=r"^perturbation mode must be one of \('thesis', 'block'\), got 'bogus'$"):
-        robustness(*args, n_seeds=1, mode="bogus", cluster=LOCAL2, n_periods=2, **problem.sim.kwargs(None))
+        robustness(*args, n_seeds=1, mode="bogus", cluster=LOCAL2, n_periods=2, **problem.sim.evaluation_args(None))
 
 
 def test_the_search_scan_on_the_cluster_equals_one_process(ray_cluster, tmp_path):
