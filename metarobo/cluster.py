@@ -145,11 +145,9 @@ def session(spec: ClusterSpec | None) -> Iterator[TaskRunner]:
     if ray.is_initialized():
         yield RayRunner(ray)
         return
-    kwargs: dict[str, Any] = {"include_dashboard": False, "logging_level": "warning"}
-    if spec.kind == "local":
-        kwargs.update(num_cpus=spec.num_cpus, address="local")
-    else:
-        kwargs.update(address=spec.address)
+    kwargs: dict[str, Any] = {"address": spec.address, "logging_level": "warning"}
+    if spec.kind == "local":  # a new cluster of this process: its size, and no dashboard (a running cluster keeps its own settings)
+        kwargs.update(address="local", num_cpus=spec.num_cpus, include_dashboard=False)
     try:
         ray.init(**kwargs)
     except (ConnectionError, RuntimeError, ValueError) as exc:
