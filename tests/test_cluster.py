@@ -189,7 +189,7 @@ def test_a_killed_worker_loses_and_duplicates_no_batch(ray_cluster, experiment):
     _same_dataset(out, reference)
 
 
-def test_a_stopped_driver_resumes_the_rest(ray_cluster, experiment):
+def test_a_stopped_driver_resumes_the_rest(ray_cluster, experiment, capsys):
     exp, reference, root = experiment
     out = root / "stopped"
 
@@ -204,8 +204,8 @@ def test_a_stopped_driver_resumes_the_rest(ray_cluster, experiment):
     with pytest.raises(Stop):
         generate(exp, out, progress=False, log=stop_after_two, cluster=LOCAL2)
     assert len(list(out.rglob("batch-*.npz"))) == 2
-    res = generate(exp, out, progress=False, log=lambda m: None, cluster=LOCAL2)
-    assert (res["simulated"], res["skipped"]) == (6, 2)
+    assert cli.main(["surrogate", "generate", str(root / "cfg" / "surrogate.yaml"), "--out", str(out), "--quiet", "--cluster", "local:2"]) == 0
+    assert "simulated 6 batches, 2 already present" in capsys.readouterr().out
     _same_dataset(out, reference)
 
 
