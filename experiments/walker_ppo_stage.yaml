@@ -4,11 +4,11 @@
 # the emulator's acceleration-limited motion law for the 40 g moving mass), not a stroke that turns
 # in zero time. Training starts from the shipped ideal-actuator policy's weights (init_policy) and
 # fine-tunes them on the stage's stroke. `metarobo train-policy experiments/walker_ppo_stage.yaml
-# --out out/walker_ppo_stage` (docs/walker.md has what it took and what it reached).
+# --out out/walker_ppo_stage` (200k steps, 844 s with one thread on the shared VM; docs/walker.md has what it reached).
 algorithm: ppo
 seed: 0
 init_policy: ../checkpoints/walker_ppo
-total_timesteps: 400000
+total_timesteps: 200000
 n_envs: 64
 env:
   model: full
