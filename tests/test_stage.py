@@ -251,7 +251,11 @@ def test_replay_policy_refuses_a_stroke_beyond_the_limits_before_the_port_opens(
     assert err.count("\n") == 1 and err.startswith("metarobo replay-policy: error: segment ")
     assert "exceeds the stage's" in err and "5 N / 400 g" in err
     assert not (tmp_path / "heavy.mcap").exists()
-    assert cli.main(["replay-policy", str(CHECKPOINT), "--log", str(tmp_path / "x.mcap")]) == 2  # neither --port nor --dry-run
+    capsys.readouterr()
+    assert cli.main(["replay-policy", str(CHECKPOINT), "--log", str(tmp_path / "x.mcap")]) == 2
+    assert "error: neither --port nor --dry-run was given" in capsys.readouterr().err
+    assert cli.main(["replay-policy", str(CHECKPOINT), "--log", str(tmp_path / "x.mcap"), "--dry-run", "--port", "/dev/null"]) == 2
+    assert "error: both --port and --dry-run were given" in capsys.readouterr().err
 
 
 def test_log_compare_resimulates_the_logged_stroke(tmp_path, cached_rollout, capsys, monkeypatch):

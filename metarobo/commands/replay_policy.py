@@ -71,7 +71,8 @@ def run(args: argparse.Namespace) -> int:
     from training.policy import ENV_ID, load_policy, rollout
 
     if args.dry_run == bool(args.port):
-        raise ConfigError("give --port PORT (the controller's serial device) or --dry-run for the emulator, not both")
+        which = "both --port and --dry-run were given" if args.dry_run else "neither --port nor --dry-run was given"
+        raise ConfigError(f"{which}: give --port PORT (the controller's serial device) or --dry-run (the emulator)")
     if args.poll_ms < 1:
         raise ConfigError(f"--poll-ms must be at least 1 ms, got {args.poll_ms}")
     refuse_existing(args.log, args.force)  # before the rollout's seconds, not after
