@@ -144,7 +144,7 @@ class WalkerEnv(gym.Env):
         render_mode: None or "rgb_array" (frames of the design moved with the body, the foot marker
             and the floor).
         config: walker experiment config (YAML/TOML) with the design and strut; default
-            experiments/walker_floor.yaml.
+            experiments/walker_velocity_found.yaml (DEFAULT_CONFIG).
         floor: floor parameters overriding the config's (stiffness_n_mm, delta_mm, mu,
             slip_velocity_mm_s, damping_n_s_mm); with ``model="map"`` a new design or floor builds
             its gait map with the full model once (minutes) and caches it.
