@@ -61,6 +61,7 @@ __all__ = [
     "OptimizationResult",
     "OptimizerSettings",
     "OptimizerSimulation",
+    "best_record",
     "PathProblem",
         "actuator_peaks",
     "load_history",
@@ -569,7 +570,7 @@ def load_history(path: str | Path) -> list[dict]:
     return records
 
 
-def _best(records: list[dict], tol: float) -> dict:
+def best_record(records: list[dict], tol: float) -> dict:
     """Feasible record of lowest cost, else the least infeasible one; failed simulations never count."""
     records = [r for r in records if r["cost_mm"] is not None]
     feasible = [r for r in records if r["violation"] <= tol]
@@ -620,7 +621,7 @@ def optimize(
         history_path.write_text("")
     tol = problem.opt.constraints.tol
     fresh = problem.x0.copy() if x0 is None else np.asarray(x0, dtype=float).copy()
-    x_start = np.asarray(_best(records, tol)["x"], dtype=float) if records else fresh
+    x_start = np.asarray(best_record(records, tol)["x"], dtype=float) if records else fresh
     if x_start.size != problem.size:
         raise ConfigError(f"{history_path}: recorded design vectors have {x_start.size} entries but this problem has {problem.size}")
     starts = [x_start]
@@ -628,7 +629,7 @@ def optimize(
         records = problem.frequency_scan(problem.opt.frequency_scan)
         append_history(history_path, records)
         ranked = sorted((r for r in records[1:] if r["violation"] <= tol), key=lambda r: r["cost_mm"])
-        starts = [np.asarray(r["x"], dtype=float) for r in ranked[: problem.opt.scan_starts]] or [np.asarray(_best(records, tol)["x"])]
+        starts = [np.asarray(r["x"], dtype=float) for r in ranked[: problem.opt.scan_starts]] or [np.asarray(best_record(records, tol)["x"])]
     starts = [np.clip(x, problem.lower, problem.upper) for x in starts]
     remaining = problem.opt.maxeval - len(records)
     state: dict = {"error": None, "wall": sum(r["wall_s"] for r in records)}
@@ -752,7 +753,7 @@ _REASONS = {1: "success", 2: "stopval reached", 3: "ftol_rel reached", 4: "xtol_
 
 
 def _result(records: list[dict], wall: float, reason: str, problem: PathProblem) -> OptimizationResult:
-    best = _best(records, problem.opt.constraints.tol)
+    best = best_record(records, problem.opt.constraints.tol)
     return OptimizationResult(np.asarray(best["x"]), records[0]["cost_mm"], best["cost_mm"], len(records), wall, reason, records)
 
 

@@ -411,14 +411,14 @@ def run_velocity_optimisation(cfg: dict, out: Path, maxeval: int | None = None, 
     """MMA on a velocity config (:func:`velocity_problem_from_config`) into ``out``:
     ``history.jsonl``, ``design.npy`` and ``result.json`` (start and final velocity mm/s, f, A,
     evaluations, wall time, stop reason). Returns the result."""
-    from metarobo.optimize import optimize
+    from metarobo.optimize import best_record, optimize
     from metarobo.outputs import write_json
 
     problem = velocity_problem_from_config(cfg, maxeval)
     res = optimize(problem, out / "history.jsonl", progress=progress)
     design, f, a = problem.unpack(torch.as_tensor(res.x_best))
     design.save(out / "design.npy")
-    first, best = res.history[0], next(r for r in reversed(res.history) if r["cost_mm"] == res.cost_best_mm)
+    first, best = res.history[0], best_record(res.history, problem.opt.constraints.tol)  # the record res.cost_best_mm came from
     # the velocity is the cost without optimizer.overlap_penalty's term (a penalised cost is not a velocity); None: the start failed
     result = {"velocity_start_mm_s": None if first["cost_mm"] is None else -first["costs_mm"][0], "velocity_final_mm_s": -best["costs_mm"][0],
               "n_evaluations": res.n_evaluations,
