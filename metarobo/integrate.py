@@ -26,7 +26,7 @@ from torch.utils.checkpoint import checkpoint as torch_checkpoint
 from metarobo.errors import BackendError, SimulationError, overflow_error
 from metarobo.native import verlet as native_verlet
 from metarobo.options import Gradient, Solver
-from metarobo.solvers import SolverSpec
+from metarobo.solvers import SolverSpec, carried_force, linear_rate
 
 __all__ = ["IntegrationResult", "integrate"]
 
@@ -157,18 +157,19 @@ def _fixed_step(system, z0, p0, t_out, dt_target, spec: SolverSpec, powers, chec
         return _fixed_step_loop(system, z0, p0, t_out, dt_target, spec, powers, checkpoint, compile)
 
 
-def _native_verlet(system, z0, p0, t_out, dt_target, powers):
-    """Verlet as one native operator (:func:`metarobo.native.verlet.run`), with the same steps per output
-    interval as :func:`_fixed_step`."""
+def _native_verlet(system, z0, p0, t_out, dt_target, powers, spec: SolverSpec):
+    """Verlet or one of its compositions (``spec.stages``) as one native operator
+    (:func:`metarobo.native.verlet.run`), with the same steps per output interval as :func:`_fixed_step`."""
     t_host = t_out.detach().cpu().tolist()
     plans, hs = _schedule(t_host, t_out, dt_target)
     steps = [n * size for n, size in plans]
-    zs, ps, bad, books = native_verlet.run(system, z0, p0, t_out, steps, hs, DIVERGENCE_BOUND, powers)
+    zs, ps, bad, books = native_verlet.run(system, z0, p0, t_out, steps, hs, DIVERGENCE_BOUND, powers, spec.stages)
     if bad >= 0:
         _check_finite(system, zs, ps, t_host, bad)
     D, W = books if books is not None else (zs.new_zeros(zs.shape[:2]),) * 2
     n_steps = sum(steps)
-    return IntegrationResult(zs, ps, D, W, n_steps, n_steps + 1, extra={"dt_taken_s": float(hs.detach().max()), "backend": "native"})
+    return IntegrationResult(zs, ps, D, W, n_steps, n_steps * len(spec.stages) + 1,
+                             extra={"dt_taken_s": float(hs.detach().max()), "backend": "native"})
 
 
 def _fixed_step_loop(system, z0, p0, t_out, dt_target, spec: SolverSpec, powers, checkpoint, compile):
@@ -184,6 +185,7 @@ def _fixed_step_loop(system, z0, p0, t_out, dt_target, spec: SolverSpec, powers,
     checked = 0
     if spec.start_force:
         _, f, _, pw = system.rhs(t_out[0], z, p, powers)
+        f = carried_force(system, spec, f, p)
         evals += 1
     # the plan, step sizes and chunk start times of every interval, made in a few tensor ops
     plans, hs = _schedule(t_host, t_out, dt_target)
@@ -201,7 +203,7 @@ def _fixed_step_loop(system, z0, p0, t_out, dt_target, spec: SolverSpec, powers,
                 z, p, D, W, f, pw = step_fn(*args)
         m_steps = n_chunks * size
         n_steps += m_steps
-        evals += m_steps
+        evals += m_steps * max(1, len(spec.stages))
         zs.append(z)
         ps.append(p)
         Ds.append(D)
@@ -332,12 +334,14 @@ def integrate(system, z0, p0, t_out, solver: Solver = Solver(), gradient: Gradie
             raise ValueError(f"solver {spec.name!r} differentiates by autograd through the steps; Gradient('adjoint') needs a torchdiffeq method")
         if dt is None:
             raise ValueError(f"solver {spec.name!r} needs a step dt")
+        if len(spec.stages) > 1:
+            linear_rate(system)  # a composition refuses, naming it, an effect its symmetric substep cannot take
     reason = None
     if backend != "torch":
         needs_grad = torch.is_grad_enabled() and (z0.requires_grad or p0.requires_grad or t_out.requires_grad or bool(system.grad_slots()))
         reason = native_unsupported(system, spec.name, powers, needs_grad, gradient)
         if reason is None:
-            return _native_verlet(system, z0, p0, t_out, float(dt), powers)
+            return _native_verlet(system, z0, p0, t_out, float(dt), powers, spec)
         if backend == "native":
             raise BackendError(f"backend='native' cannot run this simulation: {reason}; use backend='auto' or 'torch'")
     if spec.symplectic:

@@ -123,12 +123,13 @@ def simulate(
     dt = solver.dt
     if spec.symplectic or dt is not None:
         omega = system.omega_max()
+        limit = spec.stable_cfl or 2.0
         if dt is None:
             dt = solver.cfl / omega
-        elif dt * omega >= 2.0 and not solver.allow_unstable:
+        elif dt * omega >= limit and not solver.allow_unstable:
             raise SimulationError(
-                f"step dt = {dt:.3g} s is beyond the stability limit: dt * omega_max = {dt * omega:.3g} >= 2"
-                f" (omega_max = {omega:.4g} rad/s); use dt <= {2 / omega:.3g} s or an adaptive solver"
+                f"step dt = {dt:.3g} s is beyond {spec.name}'s stability limit: dt * omega_max = {dt * omega:.3g} >= {limit:g}"
+                f" (omega_max = {omega:.4g} rad/s); use dt <= {limit / omega:.3g} s or an adaptive solver"
             )
         span = float((t_out[-1] - t_out[0]).detach())  # output times may carry a gradient (phase samples of a differentiable f)
         if not span / dt <= MAX_STEPS:

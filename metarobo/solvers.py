@@ -6,6 +6,14 @@ it (as torchdiffeq's ``SOLVERS`` maps method names to solver classes).
   conservative part; velocity-dependent forces see the predicted end-of-step velocity, so the
   scheme stays second order with damping. Stable for dt * omega_max < 2. The native backend runs it
   (:mod:`metarobo.native.verlet`).
+* ``verlet4``: Suzuki's fourth-order composition of five Verlet substeps of p h, p h, (1 - 4p) h, p h,
+  p h (p = 1 / (4 - 4^(1/3)); the middle substep runs backwards in time), five force evaluations per
+  step. Its substep is time-symmetric, as a composition needs to reach its order: the forces linear in
+  the momenta (ground damping, F = -D p) are taken at p_half, which the first half kick solves for
+  (:func:`linear_rate`); scenes with other velocity-dependent effects (relative damping, the floor,
+  damped struts) are refused by name. Stable for dt * omega_max < 2.72 (0.54 per force evaluation
+  against Verlet's 2): it pays where accuracy, not stability, sets the step (docs/performance.md). The
+  native backend runs it with its exact discrete adjoint (the same operator as ``verlet``).
 * ``euler``: semi-implicit (symplectic) Euler, one force evaluation per step, first order.
 * every torchdiffeq method under its own name (``dopri5``, ``dopri8``, ``bosh3``, ``rk4``, ...;
   torchdiffeq's explicit ``euler`` as ``euler_explicit``), fixed step where torchdiffeq's solver
@@ -21,7 +29,9 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-__all__ = ["SOLVERS", "SolverSpec", "solver_spec"]
+import torch
+
+__all__ = ["SOLVERS", "SUZUKI4", "SolverSpec", "carried_force", "linear_rate", "solver_spec"]
 
 
 def _euler_steps(system, m_const, z, p, D, W, f, pw, t0, h, n_steps: int, powers: bool):
@@ -39,27 +49,69 @@ def _euler_steps(system, m_const, z, p, D, W, f, pw, t0, h, n_steps: int, powers
     return z, p, D, W, f, pw
 
 
-def _verlet_steps(system, m_const, z, p, D, W, f, pw, t0, h, n_steps: int, powers: bool):
-    """``n_steps`` velocity-Verlet steps of size ``h`` from ``t0`` (0-d tensors, s), starting from the
-    force ``f`` and powers ``pw`` at the start state; returns the new (z, p, D, W) and the force and
-    powers at the end state."""
+def _verlet_steps(system, m_const, z, p, D, W, f, pw, t0, h, n_steps: int, powers: bool, stages: tuple[float, ...] = (1.0,)):
+    """``n_steps`` steps of size ``h`` from ``t0`` (0-d tensors, s), starting from the force ``f`` and
+    powers ``pw`` at the start state; returns the new (z, p, D, W) and the force and powers at the end
+    state. Each step is one velocity-Verlet substep of ``c h`` for every ``c`` in ``stages`` (a
+    composition; plain Verlet: one substep of h)."""
     predict = system.velocity_dependent
     struts = bool(system.dofs.struts)
-    for j in range(n_steps):
-        t = t0 + j * h
-        p_half = p + 0.5 * h * f
+    rate = linear_rate(system) if len(stages) > 1 else None
+    offsets = [sum(stages[:i]) for i in range(len(stages))]
+    substeps = [(t0 + (j + o) * h, c * h) for j in range(n_steps) for o, c in zip(offsets, stages)]
+    for t, h in substeps:
+        if rate is None:
+            p_half = p + 0.5 * h * f
+        else:  # time-symmetric: F = fc - rate p taken at p_half, solved for; f carries fc (carried_force)
+            p_half = (p + 0.5 * h * f) / (1 + 0.5 * h * rate)
         m_mid = system.dofs.mass_z(system.dofs.signal_values(t + 0.5 * h, z.shape[0])) if struts else m_const
         z = z + h * p_half / m_mid
         # velocity-dependent forces (damping, friction) see the predicted end-of-step momentum
         # p_half + h/2 f (error O(h^2)), which keeps the scheme second order
-        p_pred = p_half + 0.5 * h * f if predict else p_half
+        p_pred = p_half + 0.5 * h * f if predict and rate is None else p_half
         _, f_new, _, pw_new = system._rhs(t + h, z, p_pred, powers)
         p = p_half + 0.5 * h * f_new
+        if rate is not None:
+            f_new = f_new + rate * p_half
         if powers:
             D = D + 0.5 * h * (pw[0] + pw_new[0])
             W = W + 0.5 * h * (pw[1] + pw_new[1])
         f, pw = f_new, pw_new
     return z, p, D, W, f, pw
+
+
+def linear_rate(system) -> torch.Tensor:
+    """The rate D (1/s; (1 or B, nz)) of the scene's forces linear in the momenta, F = -D p (the terms'
+    ``linear_rate``: ground damping), which the compositions' time-symmetric substep solves for.
+    ValueError naming the first velocity-dependent effect that is not linear in them (relative damping,
+    floor friction and damping, damped struts): the compositions do not run it."""
+    rate = torch.zeros((), dtype=system.dtype, device=system.device)
+    for term in system.terms:
+        if not (term.dissipative or term.needs_velocities):
+            continue
+        law = getattr(term, "linear_rate", None)
+        if law is None:
+            raise ValueError(f"effect {term.name!r} is not a force linear in the momenta, which the compositions (verlet4) need; use verlet")
+        try:
+            rate = rate + law(system)
+        except ValueError as exc:
+            raise ValueError(f"effect {term.name!r}: {exc}, which the compositions (verlet4) need; use verlet") from None
+    return rate
+
+
+def carried_force(system, spec: SolverSpec, f: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
+    """The force a solver's steps carry, from the force ``f`` = F(z, p) at a start state: F itself, or
+    for the compositions the conservative part F + D p (:func:`linear_rate`)."""
+    return f + linear_rate(system) * p if len(spec.stages) > 1 else f
+
+
+#: Suzuki's fourth-order symmetric composition (Phys. Lett. A 146, 1990): substeps p, p, 1 - 4p, p, p
+SUZUKI4 = (_P4 := 1 / (4 - 4 ** (1 / 3)), _P4, 1 - 4 * _P4, _P4, _P4)
+
+
+def _verlet4_steps(system, m_const, z, p, D, W, f, pw, t0, h, n_steps: int, powers: bool):
+    """``n_steps`` steps of :data:`SUZUKI4`'s composition of Verlet substeps (:func:`_verlet_steps`)."""
+    return _verlet_steps(system, m_const, z, p, D, W, f, pw, t0, h, n_steps, powers, SUZUKI4)
 
 
 @dataclass(frozen=True)
@@ -72,7 +124,10 @@ class SolverSpec:
     every tensor it reads comes through its arguments, so one ``torch.compile`` trace serves all
     systems of the same shapes); ``start_force``: it starts from the force at the start state (one
     force evaluation before the first step). method: the torchdiffeq method that steps the others.
-    native: the native backend (:mod:`metarobo.native.verlet`) runs it."""
+    native: the native backend (:mod:`metarobo.native.verlet`) runs it. stages: the Verlet substeps
+    of one step as fractions of it (a composition; one force evaluation each; () for the schemes that
+    are not Verlet compositions). stable_cfl: the largest dt * omega_max at which the linearised
+    scheme is stable (dimensionless; Verlet 2; 0: no fixed limit, the adaptive methods)."""
 
     name: str
     fixed_step: bool
@@ -81,6 +136,8 @@ class SolverSpec:
     start_force: bool = False
     method: str | None = None
     native: bool = False
+    stages: tuple[float, ...] = ()
+    stable_cfl: float = 0.0
 
     @property
     def adaptive(self) -> bool:
@@ -91,8 +148,12 @@ class SolverSpec:
 _RENAMED = {"euler": "euler_explicit"}
 
 _SYMPLECTIC: dict[str, SolverSpec] = {
-    "verlet": SolverSpec("verlet", fixed_step=True, symplectic=True, steps=_verlet_steps, start_force=True, native=True),
-    "euler": SolverSpec("euler", fixed_step=True, symplectic=True, steps=_euler_steps),
+    "verlet": SolverSpec("verlet", fixed_step=True, symplectic=True, steps=_verlet_steps, start_force=True, native=True, stages=(1.0,),
+                         stable_cfl=2.0),
+    # the harmonic oscillator's Suzuki-composed step matrix has |trace| < 2 up to dt * omega = 2.7210
+    "verlet4": SolverSpec("verlet4", fixed_step=True, symplectic=True, steps=_verlet4_steps, start_force=True, native=True, stages=SUZUKI4,
+                          stable_cfl=2.72),
+    "euler": SolverSpec("euler", fixed_step=True, symplectic=True, steps=_euler_steps, stable_cfl=2.0),
 }
 _registry: dict[str, SolverSpec] = {}
 #: the registry by name (declared, not bound: the module's ``__getattr__`` completes it on first access)

@@ -161,18 +161,20 @@ def test_the_operator_rejects_inconsistent_inputs():
     inputs = layout.assemble(system, B)
     params = inputs.params
     z = torch.zeros(nz, B, dtype=torch.float64)
-    steps, hs = torch.tensor([2]), torch.tensor([1e-5], dtype=torch.float64)
+    steps, hs, one = torch.tensor([2]), torch.tensor([1e-5], dtype=torch.float64), torch.ones(1, dtype=torch.float64)
     presc = torch.zeros(2, system.dofs.p_idx.numel(), B, dtype=torch.float64)
     args = (system.hinges, params, system.dofs.free_idx, system.dofs.p_idx, inputs.consts, True, 1e6, [], [])
-    torch.ops.metarobo.verlet_run(z, z, z, steps, hs, presc, *args)  # consistent: runs
+    torch.ops.metarobo.verlet_run(z, z, z, steps, hs, one, presc, *args)  # consistent: runs
     with pytest.raises(RuntimeError, match="prescribed values must be a contiguous CPU"):
-        torch.ops.metarobo.verlet_run(z, z, z, steps, hs, presc[:1], *args)
+        torch.ops.metarobo.verlet_run(z, z, z, steps, hs, one, presc[:1], *args)
     with pytest.raises(RuntimeError, match="masses must be"):
         i = layout.names()["params"].index("m")
         bad = [*params[:i], params[i][:-1], *params[i + 1:]]
-        torch.ops.metarobo.verlet_run(z, z, z, steps, hs, presc, system.hinges, bad, *args[2:])
-    with pytest.raises(RuntimeError, match="at least one step"):
-        torch.ops.metarobo.verlet_run(z, z, z, torch.tensor([0]), hs, presc[:0], *args)
+        torch.ops.metarobo.verlet_run(z, z, z, steps, hs, one, presc, system.hinges, bad, *args[2:])
+    with pytest.raises(RuntimeError, match="positive whole number of steps of 1 substeps"):
+        torch.ops.metarobo.verlet_run(z, z, z, torch.tensor([0]), hs, one, presc[:0], *args)
+    with pytest.raises(RuntimeError, match="positive whole number of steps of 5 substeps"):
+        torch.ops.metarobo.verlet_run(z, z, z, steps, hs, torch.full((5,), 0.2, dtype=torch.float64), presc, *args)
 
 
 def test_threads_split_a_batch_without_changing_results():

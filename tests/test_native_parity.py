@@ -88,7 +88,8 @@ def _native_force(system, z0, p0, h=1e-9):
     presc = native_verlet._prescribed(system, t, B)[0]
     zero = torch.zeros_like(z0.T).contiguous()
     zs, _, fs, bad, _ = torch.ops.metarobo.verlet_run(
-        z0.T.contiguous(), p0.T.contiguous(), zero, torch.tensor([1]), torch.tensor([h], dtype=torch.float64), presc,
+        z0.T.contiguous(), p0.T.contiguous(), zero, torch.tensor([1]), torch.tensor([h], dtype=torch.float64),
+        torch.ones(1, dtype=torch.float64), presc,
         system.hinges.contiguous(), inputs.params, native_verlet._native_rows(system), system.dofs.p_idx.contiguous(), inputs.consts,
         bool(system.velocity_dependent), 1e6, [], world)
     assert bad < 0

@@ -56,6 +56,13 @@ struct Base {
   static void end_adjoint(const M&, const D&, const G&) {}
   template <typename M, typename D, typename T, typename G>
   static void forces_vjp(const M&, const D&, const T*, const T*, const T*, const T*, const G&) {}
+  // a force linear in the momenta, F = -D p per row (viscous damping), for the time-symmetric substep of
+  // the compositions (verlet4): add the rate D (1/s) into rate (R, B); and its reverse, the cotangent gD
+  // (R, B) of the rate into G
+  template <typename M, typename D, typename T>
+  static void linear_rate(const M&, const D&, T*) {}
+  template <typename M, typename D, typename T, typename G>
+  static void linear_rate_vjp(const M&, const D&, const T*, const G&) {}
 };
 
 }  // namespace metarobo_effect

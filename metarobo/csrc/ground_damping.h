@@ -120,6 +120,30 @@ struct Effect : metarobo_effect::Base {
       }
     });
   }
+
+  // F = -c v = -(c / m) p: the rate D = -force(c, 1 / m) on the free rows
+  template <typename M, typename D, typename T>
+  static void linear_rate(const M& m, const D& d, T* rate) {
+    if (!d.on) return;
+    const int64_t B = m.B;
+    const T *inv_m = m.inv_m.data(), *cz = d.cz.data();
+    free_rows(m, [&](int64_t o) {
+      for (int64_t b = 0; b < B; ++b) rate[o + b] -= force(cz[o + b], inv_m[o + b]);
+    });
+  }
+  template <typename M, typename D, typename T, typename G>
+  static void linear_rate_vjp(const M& m, const D& d, const T* g_rate, const G& gr) {
+    if (!d.on) return;
+    const int64_t B = m.B;
+    const T *inv_m = m.inv_m.data(), *cz = d.cz.data();
+    free_rows(m, [&](int64_t o) {
+      for (int64_t b = 0; b < B; ++b) {
+        const auto g = force_vjp(cz[o + b], inv_m[o + b], -g_rate[o + b]);
+        gr.p.cz[o + b] += g.c;
+        gr.p.m[o + b] -= g.v * inv_m[o + b] * inv_m[o + b];  // d(1/m)/dm = -1/m^2
+      }
+    });
+  }
 };
 
 }  // namespace metarobo_damping

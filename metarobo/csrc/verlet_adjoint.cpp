@@ -4,9 +4,15 @@
 // registered in effects.h (the torch reference in metarobo/effects/); this file binds, runs and reverses
 // every registered effect through the registry (METAROBO_EFFECTS) and names none of them, except the
 // struts, which integrate their own state rows (drift, placement, reduction: strut.h). The parameter
-// layout is that of layout.h, and the step that of metarobo/integrate.py:
+// layout is that of layout.h, and the step that of metarobo/solvers.py (_verlet_steps):
 //   p_half = p + h/2 f;  z += h p_half / m;  p_pred = p_half + h/2 f (velocity-dependent forces) or p_half;
 //   f = F(z, p_pred; s(t + h));  p = p_half + h/2 f.
+// A composition (verlet4) makes each step of an output interval's length H the substeps c_j H, c_j the
+// fractions in `stages`; the kernels run substep i of an interval with h = c_(i mod s) H. A composition
+// (more than one stage) needs a time-symmetric substep to reach its order: forces linear in the momenta,
+// F = Fc(z) - D p (the registered effects' linear_rate; ground damping), are taken at p_half, which the
+// first half kick then solves for, and the state carries the conservative force fc = F + D p_half:
+//   p_half = (p + h/2 fc) / (1 + h/2 D);  z += h p_half / m;  F = F(z, p_half);  fc = F + D p_half;  p = p_half + h/2 F.
 // The conservative forces are Q = -dE/dq, so the reverse sweep needs H w (H the Hessian of E over the
 // DOFs and the parameters, w the force cotangent): forward-mode dual numbers (dual.h) through each
 // effect's analytic energy gradient or force law, the same templates the forward run evaluates. Everything is batch-last: (..., B), the designs innermost, so
@@ -49,6 +55,8 @@ struct Model {
   const int64_t* hinges;  // (H, 4): a, p, b, q
   ParamPtrs<const T> prm;
   bool predict;
+  bool symmetric = false;           // the time-symmetric substep of the compositions (see the top)
+  std::vector<T> rate;              // (R, B): D of the forces linear in the momenta (symmetric only)
   const int64_t *free_idx, *p_idx;  // (nz), (np): rows of the free and driven DOFs
   std::vector<uint8_t> free_row;    // (R): 1 on the free rows
   std::vector<uint8_t> seeded;      // (R): rows whose forces carry a cotangent: the free and strut-derived rows
@@ -113,12 +121,23 @@ void step(const Model<T>& M, Scratch<T>& S, T h, const T* presc, const T* sig, T
   const T* inv_m = M.inv_m.data();
   T* ph = S.ph.data();
   T* pp = S.pp.data();
+  const T* D = M.rate.data();
+  if (M.symmetric) {
 #pragma omp simd
-  for (int64_t k = 0; k < N; ++k) {
-    const T half = p[k] + hh * f[k];
-    ph[k] = half;
-    q[k] += h * half * inv_m[k];
-    pp[k] = M.predict ? half + hh * f[k] : half;
+    for (int64_t k = 0; k < N; ++k) {
+      const T half = (p[k] + hh * f[k]) / (T(1) + hh * D[k]);
+      ph[k] = half;
+      q[k] += h * half * inv_m[k];
+      pp[k] = half;
+    }
+  } else {
+#pragma omp simd
+    for (int64_t k = 0; k < N; ++k) {
+      const T half = p[k] + hh * f[k];
+      ph[k] = half;
+      q[k] += h * half * inv_m[k];
+      pp[k] = M.predict ? half + hh * f[k] : half;
+    }
   }
   const auto& W = M.world;
   if (W.S) W.drift(ph, sig, h, q);
@@ -135,7 +154,7 @@ void step(const Model<T>& M, Scratch<T>& S, T h, const T* presc, const T* sig, T
 #pragma omp simd
       for (int64_t b = 0; b < B; ++b) {
         const T fr = Qr[b];
-        f[o + b] = fr;
+        f[o + b] = M.symmetric ? fr + D[o + b] * ph[o + b] : fr;
         p[o + b] = ph[o + b] + hh * fr;
       }
     }
@@ -250,7 +269,8 @@ using L::kWorld;
 
 template <typename T>
 Model<T> make_model(const at::Tensor& hinges, at::TensorList params, at::TensorList world, const at::Tensor& free_idx,
-                    const at::Tensor& p_idx, const at::Tensor& consts, bool predict, int64_t B, int64_t total_steps) {
+                    const at::Tensor& p_idx, const at::Tensor& consts, bool predict, int64_t B, int64_t total_steps,
+                    bool symmetric) {
   TORCH_CHECK(params.size() == kParams, "metarobo verlet kernels: expected ", kParams, " parameter tensors, got ", params.size());
   TORCH_CHECK(world.empty() || world.size() == kWorld, "metarobo::verlet_run: the world is ", kWorld, " tensors or none");
   check(consts, "constants", at::kDouble, {L::kConsts});
@@ -314,6 +334,14 @@ Model<T> make_model(const at::Tensor& hinges, at::TensorList params, at::TensorL
 #undef METAROBO_VELOCITIES
   W.velocities = velocities;
   TORCH_CHECK(!W.velocities || M.np == 0, "metarobo::verlet_run: floor friction or damped struts with driven DOFs are not supported");
+  TORCH_CHECK(!symmetric || !W.velocities,
+              "metarobo::verlet_run: a composition needs forces linear in the momenta (floor friction and damped struts are not)");
+  M.symmetric = symmetric;
+  M.rate.assign(M.R * B, T(0));
+#define METAROBO_RATE(id, E, X) \
+  if (symmetric) E::linear_rate(M, M.d_##id, M.rate.data());
+  METAROBO_EFFECTS(METAROBO_RATE, )
+#undef METAROBO_RATE
   const int64_t S = W.S;
   W.V.assign(3 * M.n * B, T(0));
   W.last_F.assign(4 * S * B, T(0));
@@ -323,16 +351,19 @@ Model<T> make_model(const at::Tensor& hinges, at::TensorList params, at::TensorL
   return M;
 }
 
-void check_schedule(const at::Tensor& steps, const at::Tensor& hs, const at::Tensor& presc, int64_t np, int64_t B,
-                    at::ScalarType dt) {
+void check_schedule(const at::Tensor& steps, const at::Tensor& hs, const at::Tensor& stages, const at::Tensor& presc, int64_t np,
+                    int64_t B, at::ScalarType dt) {
   TORCH_CHECK(steps.device().is_cpu() && steps.scalar_type() == at::kLong && steps.dim() == 1 && steps.is_contiguous(),
               "metarobo verlet kernels: steps must be a 1-D contiguous int64 CPU tensor");
   const int64_t K = steps.size(0);
   check(hs, "hs", at::kDouble, {K});
+  TORCH_CHECK(stages.dim() == 1 && stages.size(0) >= 1, "metarobo verlet kernels: stages must be a 1-D tensor of substep fractions");
+  check(stages, "stages", at::kDouble, {stages.size(0)});
   int64_t total = 0;
   const int64_t* sp = steps.data_ptr<int64_t>();
   for (int64_t k = 0; k < K; ++k) {
-    TORCH_CHECK(sp[k] >= 1, "metarobo verlet kernels: every output interval needs at least one step");
+    TORCH_CHECK(sp[k] >= 1 && sp[k] % stages.size(0) == 0,
+                "metarobo verlet kernels: every output interval needs a positive whole number of steps of ", stages.size(0), " substeps");
     total += sp[k];
   }
   check(presc, "prescribed values", dt, {total, np, B});
@@ -346,7 +377,7 @@ void check_schedule(const at::Tensor& steps, const at::Tensor& hs, const at::Ten
 using RunResult = std::tuple<at::Tensor, at::Tensor, at::Tensor, int64_t, at::Tensor>;
 
 RunResult run_designs(const at::Tensor& z0, const at::Tensor& p0, const at::Tensor& f0,
-                                                             const at::Tensor& steps, const at::Tensor& hs,
+                                                             const at::Tensor& steps, const at::Tensor& hs, const at::Tensor& stages,
                                                              const at::Tensor& presc, const at::Tensor& hinges,
                                                              at::TensorList params, const at::Tensor& free_idx,
                                                              const at::Tensor& p_idx, const at::Tensor& consts, bool predict, double bound, at::TensorList books,
@@ -359,7 +390,7 @@ RunResult run_designs(const at::Tensor& z0, const at::Tensor& p0, const at::Tens
   check(z0, "z0", dt, {nz, B});
   check(p0, "p0", dt, {nz, B});
   check(f0, "f0", dt, {nz, B});
-  check_schedule(steps, hs, presc, p_idx.size(0), B, dt);
+  check_schedule(steps, hs, stages, presc, p_idx.size(0), B, dt);
   auto opts = z0.options();
   at::Tensor zs = at::empty({K + 1, nz, B}, opts), ps = at::empty({K + 1, nz, B}, opts), fs = at::empty({K + 1, nz, B}, opts);
   const bool books_on = !books.empty();
@@ -376,7 +407,7 @@ RunResult run_designs(const at::Tensor& z0, const at::Tensor& p0, const at::Tens
     using T = decltype(zero);
     int64_t total_steps = 0;
     for (int64_t k = 0; k < K; ++k) total_steps += steps.data_ptr<int64_t>()[k];
-    Model<T> M = make_model<T>(hinges, params, world, free_idx, p_idx, consts, predict, B, total_steps);
+    Model<T> M = make_model<T>(hinges, params, world, free_idx, p_idx, consts, predict, B, total_steps, stages.size(0) > 1);
     TORCH_CHECK(M.nz == nz, "metarobo::verlet_run: z0 has ", nz, " coordinates, free_idx ", M.nz);
     TORCH_CHECK(!books_on || !M.world.any(), "metarobo::verlet_run: no energy books with struts, gravity or floor");
     const T* sg = M.world.S ? M.world.sig : nullptr;
@@ -387,13 +418,17 @@ RunResult run_designs(const at::Tensor& z0, const at::Tensor& p0, const at::Tens
     M.scatter(z0.data_ptr<T>(), q.data());
     M.scatter(p0.data_ptr<T>(), p.data());
     M.scatter(f0.data_ptr<T>(), f.data());
+    if (M.symmetric)  // the state carries the conservative force fc = F(z0, p0) + D p0
+      for (int64_t k = 0; k < M.R * B; ++k) f[k] += M.rate[k] * p[k];
     T *Z = zs.data_ptr<T>(), *P = ps.data_ptr<T>(), *F = fs.data_ptr<T>();
     const T* pr = presc.data_ptr<T>();
     const int64_t* sp = steps.data_ptr<int64_t>();
     const double* hp = hs.data_ptr<double>();
+    const double* cp = stages.data_ptr<double>();
+    const int64_t ns = stages.size(0);
     std::copy(z0.data_ptr<T>(), z0.data_ptr<T>() + N, Z);
     std::copy(p0.data_ptr<T>(), p0.data_ptr<T>() + N, P);
-    std::copy(f0.data_ptr<T>(), f0.data_ptr<T>() + N, F);
+    M.gather(f.data(), F);
     // the books: D, W and the powers at the last step
     std::vector<T> D(B, T(0)), W(B, T(0)), pd(B), pw(B), pd_new(B), pw_new(B);
     if (books_on) {
@@ -403,8 +438,8 @@ RunResult run_designs(const at::Tensor& z0, const at::Tensor& p0, const at::Tens
     T* DW = books_on ? dw.data_ptr<T>() : nullptr;
     int64_t g = 0;
     for (int64_t k = 0; k < K && bad < 0; ++k) {
-      const T h = T(hp[k]);
       for (int64_t i = 0; i < sp[k]; ++i, ++g) {
+        const T h = T(hp[k] * cp[i % ns]);
         step<T>(M, S, h, pr + g * M.np * B, sg ? sg + g * sg_step : nullptr, q.data(), p.data(), f.data());
         if (books_on) {
           const int64_t o = g * M.np * B;
@@ -448,16 +483,16 @@ RunResult run_designs(const at::Tensor& z0, const at::Tensor& p0, const at::Tens
 // caller's).
 std::vector<at::Tensor> adjoint_designs(const at::Tensor& zs, const at::Tensor& ps, const at::Tensor& fs,
                                           const at::Tensor& gzs, const at::Tensor& gps, const at::Tensor& steps,
-                                          const at::Tensor& hs, const at::Tensor& presc, const at::Tensor& hinges,
-                                          at::TensorList params, const at::Tensor& free_idx, const at::Tensor& p_idx,
-                                          const at::Tensor& consts, bool predict, at::TensorList world,
-                                          bool step_grads) {
+                                          const at::Tensor& hs, const at::Tensor& stages, const at::Tensor& presc,
+                                          const at::Tensor& hinges, at::TensorList params, const at::Tensor& free_idx,
+                                          const at::Tensor& p_idx, const at::Tensor& consts, bool predict,
+                                          at::TensorList world, bool step_grads) {
   const auto dt = zs.scalar_type();
   TORCH_CHECK(dt == at::kDouble || dt == at::kFloat, "metarobo::verlet_adjoint: float32 or float64 states only");
   TORCH_CHECK(zs.dim() == 3, "metarobo::verlet_adjoint: zs must be (n_out, nz, B)");
   const int64_t K = steps.size(0), nz = zs.size(1), B = zs.size(2);
   for (const auto* t : {&zs, &ps, &fs, &gzs, &gps}) check(*t, "recorded states and cotangents", dt, {K + 1, nz, B});
-  check_schedule(steps, hs, presc, p_idx.size(0), B, dt);
+  check_schedule(steps, hs, stages, presc, p_idx.size(0), B, dt);
   std::vector<at::Tensor> grads;
   for (int i = 0; i < 3; ++i) grads.push_back(at::zeros({nz, B}, zs.options()));  // z0, p0, f0
   grads.push_back(at::zeros(presc.sizes(), zs.options()));
@@ -470,7 +505,7 @@ std::vector<at::Tensor> adjoint_designs(const at::Tensor& zs, const at::Tensor& 
     using T = decltype(zero);
     int64_t n_steps = 0;
     for (int64_t k = 0; k < K; ++k) n_steps += steps.data_ptr<int64_t>()[k];
-    Model<T> M = make_model<T>(hinges, params, world, free_idx, p_idx, consts, predict, B, n_steps);
+    Model<T> M = make_model<T>(hinges, params, world, free_idx, p_idx, consts, predict, B, n_steps, stages.size(0) > 1);
     TORCH_CHECK(M.nz == nz, "metarobo::verlet_adjoint: states have ", nz, " coordinates, free_idx ", M.nz);
     const auto& W = M.world;
     const int64_t SB = 4 * W.S * B, sg_step = 3 * W.S * B;
@@ -497,6 +532,8 @@ std::vector<at::Tensor> adjoint_designs(const at::Tensor& zs, const at::Tensor& 
     Scratch<T> S(M);
     const int64_t* sp = steps.data_ptr<int64_t>();
     const double* hp = hs.data_ptr<double>();
+    const double* cp = stages.data_ptr<double>();
+    const int64_t ns = stages.size(0);
     int64_t max_steps = 0, g_end = 0;
     for (int64_t k = 0; k < K; ++k) {
       max_steps = sp[k] > max_steps ? sp[k] : max_steps;
@@ -507,7 +544,11 @@ std::vector<at::Tensor> adjoint_designs(const at::Tensor& zs, const at::Tensor& 
     std::vector<T> rq(max_steps * RB), rph(max_steps * RB), rpp(max_steps * RB), rf(step_grads ? max_steps * RB : 0),
         rF(max_steps * SB), rV(max_steps * SB), ws(RB), f_start(step_grads ? RB : 0);
     T* ghs = step_grads ? grads.back().template data_ptr<T>() : nullptr;
+    std::vector<T> gh_sub(step_grads ? B : 0);  // one substep's cotangent of its own length h
     std::vector<T> q(RB), p(RB), f(RB), gz(RB, T(0)), gp(RB, T(0)), gf(RB, T(0));
+    // the symmetric substep's: the cotangent of the carried force fc before the kick's, and of the rate D
+    std::vector<T> gfc(M.symmetric ? RB : 0), g_rate(M.symmetric ? RB : 0, T(0));
+    const T* D = M.rate.data();
     const T *Z = zs.data_ptr<T>(), *P = ps.data_ptr<T>(), *F = fs.data_ptr<T>();
     const T *GZ = gzs.data_ptr<T>(), *GP = gps.data_ptr<T>();
     const T* pr = presc.data_ptr<T>();
@@ -517,7 +558,6 @@ std::vector<at::Tensor> adjoint_designs(const at::Tensor& zs, const at::Tensor& 
     M.scatter(GP + K * N, gp.data());
     for (int64_t k = K - 1; k >= 0; --k) {
       const int64_t ms = sp[k], g0 = g_end - ms;
-      const T h = T(hp[k]), hh = T(0.5) * h;
       std::fill(q.begin(), q.end(), T(0));
       std::fill(p.begin(), p.end(), T(0));
       std::fill(f.begin(), f.end(), T(0));
@@ -526,7 +566,7 @@ std::vector<at::Tensor> adjoint_designs(const at::Tensor& zs, const at::Tensor& 
       M.scatter(F + k * N, f.data());
       if (step_grads) std::copy(f.begin(), f.end(), f_start.begin());
       for (int64_t i = 0; i < ms; ++i) {
-        step<T>(M, S, h, pr + (g0 + i) * np * B, sg ? sg + (g0 + i) * sg_step : nullptr, q.data(), p.data(), f.data());
+        step<T>(M, S, T(hp[k] * cp[i % ns]), pr + (g0 + i) * np * B, sg ? sg + (g0 + i) * sg_step : nullptr, q.data(), p.data(), f.data());
         std::copy(q.begin(), q.end(), rq.begin() + i * RB);
         if (step_grads) std::copy(f.begin(), f.end(), rf.begin() + i * RB);
         std::copy(S.ph.begin(), S.ph.end(), rph.begin() + i * RB);
@@ -541,12 +581,21 @@ std::vector<at::Tensor> adjoint_designs(const at::Tensor& zs, const at::Tensor& 
         const T* ppi = rpp.data() + i * RB;
         const T* sgi = sg ? sg + (g0 + i) * sg_step : nullptr;
         T* gsgi = gssig ? gssig + (g0 + i) * sg_step : nullptr;
-        // the step's explicit dependence on its length h (cotangent into ghk): p_i = p_half + h/2 f_i,
-        // q_i = q_{i-1} + h p_half / m (and the struts' drift), and p_half, p_pred = p_{i-1} + h/2 f_{i-1} (+ h/2 f_{i-1})
-        T* ghk = step_grads ? ghs + k * B : nullptr;
+        const T c = T(cp[i % ns]), h = T(hp[k] * cp[i % ns]), hh = T(0.5) * h;  // as the forward run rounds it
+        // the substep's explicit dependence on its length h = c H (cotangent into ghk, then c times it into
+        // H's): p_i = p_half + h/2 f_i, q_i = q_{i-1} + h p_half / m (and the struts' drift), and p_half,
+        // p_pred = p_{i-1} + h/2 f_{i-1} (+ h/2 f_{i-1})
+        T* ghk = step_grads ? gh_sub.data() : nullptr;
+        if (step_grads) std::fill(gh_sub.begin(), gh_sub.end(), T(0));
         const T* fprev = step_grads ? (i ? rf.data() + (i - 1) * RB : f_start.data()) : nullptr;
         // p_i = p_half + h/2 f_i
+        const T* phi = rph.data() + i * RB;
         if (step_grads) row_dots<T>(M.R, B, T(0.5), gp.data(), rf.data() + i * RB, nullptr, ghk);
+        if (M.symmetric) {
+          // f_i is fc_i = F_i + D p_half: p_i = p_half + h/2 (fc_i - D p_half), and fc_i's own cotangent
+          if (step_grads) row_dots<T>(M.R, B, T(-0.5), gp.data(), D, phi, ghk);
+          std::copy(gf.begin(), gf.end(), gfc.begin());
+        }
 #pragma omp simd
         for (int64_t j = 0; j < RB; ++j) gf[j] += hh * gp[j];
         // f_i = F(q_i, p_pred): state rows take the free rows of (dF/dq)^T gf, driven rows go to the
@@ -567,10 +616,22 @@ std::vector<at::Tensor> adjoint_designs(const at::Tensor& zs, const at::Tensor& 
             for (int64_t b = 0; b < B; ++b) gz[r * B + b] += S.gq[r * B + b];
         for (int64_t j = 0; j < np; ++j)
           for (int64_t b = 0; b < B; ++b) gpr[(g0 + i) * np * B + j * B + b] += S.gq[M.p_idx[j] * B + b];
-        const T* phi = rph.data() + i * RB;
         const T* gpp = S.gpp.data();
         T* gm = gm_full.data();
         if (step_grads) row_dots<T>(M.R, B, T(1), gz.data(), phi, inv_m, ghk);  // q_i = q_{i-1} + h p_half / m
+        if (M.symmetric) {
+          // p_half = (p_{i-1} + h/2 fc_{i-1}) / (1 + h/2 D) is also p_pred and enters fc_i = F_i + D p_half
+#pragma omp simd
+          for (int64_t j = 0; j < RB; ++j) {
+            const T u = (gp[j] + gpp[j] + h * gz[j] * inv_m[j] + D[j] * gfc[j]) / (T(1) + hh * D[j]);
+            g_rate[j] += (gfc[j] - hh * u) * phi[j];
+            gm[j] -= h * phi[j] * gz[j] * inv_m[j] * inv_m[j];
+            gf[j] = hh * u;
+            gp[j] = u;
+          }
+          // d p_half / dh = (fc_{i-1} - D p_half) / 2 / (1 + h/2 D): the fc part below, the D part here
+          if (step_grads) row_dots<T>(M.R, B, T(-0.5), gp.data(), D, phi, ghk);
+        } else {
 #pragma omp simd
         for (int64_t j = 0; j < RB; ++j) {
           // p_pred = p_half (+ h/2 f_{i-1}); q_i = q_{i-1} + h p_half / m; p_half = p_{i-1} + h/2 f_{i-1}
@@ -579,13 +640,29 @@ std::vector<at::Tensor> adjoint_designs(const at::Tensor& zs, const at::Tensor& 
           gf[j] = hh * g_half + (M.predict ? hh * gpp[j] : T(0));
           gp[j] = g_half;
         }
+        }
         if (W.S) W.drift_vjp(phi, sgi, h, gz.data(), gp.data(), gf.data(), gsprm, gsgi, ghk);
         // f_{i-1} enters the step only as h/2 f_{i-1}: its whole cotangent here (gf) times f_{i-1} / h
-        if (step_grads) row_dots<T>(M.R, B, T(1) / h, gf.data(), fprev, nullptr, ghk);
+        if (step_grads) {
+          row_dots<T>(M.R, B, T(1) / h, gf.data(), fprev, nullptr, ghk);
+          for (int64_t b = 0; b < B; ++b) ghs[k * B + b] += c * ghk[b];
+        }
       }
       M.scatter_add(GZ + k * N, gz.data());
       M.scatter_add(GP + k * N, gp.data());
       g_end = g0;
+    }
+    if (M.symmetric) {
+      // fc_0 = f0 + D p0 (run_designs); the rate's cotangent goes to the effects that make it
+      std::fill(p.begin(), p.end(), T(0));
+      M.scatter(P, p.data());
+      for (int64_t j = 0; j < RB; ++j) {
+        gp[j] += D[j] * gf[j];
+        g_rate[j] += gf[j] * p[j];
+      }
+#define METAROBO_RATE_VJP(id, E, X) E::linear_rate_vjp(M, M.d_##id, g_rate.data(), G);
+      METAROBO_EFFECTS(METAROBO_RATE_VJP, )
+#undef METAROBO_RATE_VJP
     }
     M.gather(gz.data(), grads[0].data_ptr<T>());
     M.gather(gp.data(), grads[1].data_ptr<T>());
@@ -671,7 +748,7 @@ std::vector<at::Tensor> group_world(at::TensorList world, const std::vector<at::
 }
 
 RunResult verlet_run_op(const at::Tensor& z0, const at::Tensor& p0, const at::Tensor& f0, const at::Tensor& steps,
-                        const at::Tensor& hs, const at::Tensor& presc, const at::Tensor& hinges, at::TensorList params,
+                        const at::Tensor& hs, const at::Tensor& stages, const at::Tensor& presc, const at::Tensor& hinges, at::TensorList params,
                         const at::Tensor& free_idx, const at::Tensor& p_idx, const at::Tensor& consts,
                         bool predict, double bound, at::TensorList books, at::TensorList world) {
   TORCH_CHECK(z0.dim() == 2 && presc.dim() == 3 && presc.size(-1) == z0.size(1),
@@ -679,7 +756,7 @@ RunResult verlet_run_op(const at::Tensor& z0, const at::Tensor& p0, const at::Te
   TORCH_CHECK(world.empty() || world.size() == kWorld, "metarobo::verlet_run: the world is ", kWorld, " tensors or none");
   const auto gs = groups(z0.size(1));
   if (gs.size() == 1)
-    return run_designs(z0, p0, f0, steps, hs, presc, hinges, params, free_idx, p_idx, consts, predict, bound, books,
+    return run_designs(z0, p0, f0, steps, hs, stages, presc, hinges, params, free_idx, p_idx, consts, predict, bound, books,
                        world);
   std::vector<at::Tensor> batched(params.begin(), params.end());
   batched.insert(batched.end(), {z0, p0, f0, presc});
@@ -692,7 +769,7 @@ RunResult verlet_run_op(const at::Tensor& z0, const at::Tensor& p0, const at::Te
     const auto& t = in[i];
     const size_t nb = books.size();
     const auto w = group_world(world, t, kParams + 4 + nb);
-    auto [z, p, f, b, dw] = run_designs(t[kParams], t[kParams + 1], t[kParams + 2], steps, hs, t[kParams + 3], hinges,
+    auto [z, p, f, b, dw] = run_designs(t[kParams], t[kParams + 1], t[kParams + 2], steps, hs, stages, t[kParams + 3], hinges,
                                         at::TensorList(t).slice(0, kParams), free_idx, p_idx, consts, predict,
                                         bound, at::TensorList(t).slice(kParams + 4, nb), w);
     out[i] = {z, p, f, dw};
@@ -711,16 +788,16 @@ RunResult verlet_run_op(const at::Tensor& z0, const at::Tensor& p0, const at::Te
 
 std::vector<at::Tensor> verlet_adjoint_op(const at::Tensor& zs, const at::Tensor& ps, const at::Tensor& fs,
                                           const at::Tensor& gzs, const at::Tensor& gps, const at::Tensor& steps,
-                                          const at::Tensor& hs, const at::Tensor& presc, const at::Tensor& hinges,
-                                          at::TensorList params, const at::Tensor& free_idx, const at::Tensor& p_idx,
-                                          const at::Tensor& consts, bool predict, at::TensorList world,
-                                          bool step_grads) {
+                                          const at::Tensor& hs, const at::Tensor& stages, const at::Tensor& presc,
+                                          const at::Tensor& hinges, at::TensorList params, const at::Tensor& free_idx,
+                                          const at::Tensor& p_idx, const at::Tensor& consts, bool predict,
+                                          at::TensorList world, bool step_grads) {
   TORCH_CHECK(zs.dim() == 3 && presc.dim() == 3 && presc.size(-1) == zs.size(2),
               "metarobo::verlet_adjoint: zs must be (n_out, nz, B) and the prescribed values (steps, np, B)");
   TORCH_CHECK(world.empty() || world.size() == kWorld, "metarobo::verlet_adjoint: the world is ", kWorld, " tensors or none");
   const auto gs = groups(zs.size(2));
   if (gs.size() == 1)
-    return adjoint_designs(zs, ps, fs, gzs, gps, steps, hs, presc, hinges, params, free_idx, p_idx, consts, predict,
+    return adjoint_designs(zs, ps, fs, gzs, gps, steps, hs, stages, presc, hinges, params, free_idx, p_idx, consts, predict,
                            world, step_grads);
   std::vector<at::Tensor> batched(params.begin(), params.end());
   batched.insert(batched.end(), {zs, ps, fs, gzs, gps, presc});
@@ -730,7 +807,7 @@ std::vector<at::Tensor> verlet_adjoint_op(const at::Tensor& zs, const at::Tensor
   in_parallel(gs.size(), [&](size_t i) {
     const auto& t = in[i];
     const auto w = group_world(world, t, kParams + 6);
-    out[i] = adjoint_designs(t[kParams], t[kParams + 1], t[kParams + 2], t[kParams + 3], t[kParams + 4], steps, hs,
+    out[i] = adjoint_designs(t[kParams], t[kParams + 1], t[kParams + 2], t[kParams + 3], t[kParams + 4], steps, hs, stages,
                              t[kParams + 5], hinges, at::TensorList(t).slice(0, kParams), free_idx, p_idx, consts, predict, w, step_grads);
   });
   return join(out);
@@ -739,10 +816,10 @@ std::vector<at::Tensor> verlet_adjoint_op(const at::Tensor& zs, const at::Tensor
 }  // namespace
 
 TORCH_LIBRARY_FRAGMENT(metarobo, m) {
-  m.def("verlet_run(Tensor z0, Tensor p0, Tensor f0, Tensor steps, Tensor hs, Tensor presc, Tensor hinges, Tensor[] params, "
+  m.def("verlet_run(Tensor z0, Tensor p0, Tensor f0, Tensor steps, Tensor hs, Tensor stages, Tensor presc, Tensor hinges, Tensor[] params, "
         "Tensor free_idx, Tensor p_idx, Tensor consts, bool predict, float bound, Tensor[] books, "
         "Tensor[] world) -> (Tensor, Tensor, Tensor, int, Tensor)");
-  m.def("verlet_adjoint(Tensor zs, Tensor ps, Tensor fs, Tensor gzs, Tensor gps, Tensor steps, Tensor hs, Tensor presc, "
+  m.def("verlet_adjoint(Tensor zs, Tensor ps, Tensor fs, Tensor gzs, Tensor gps, Tensor steps, Tensor hs, Tensor stages, Tensor presc, "
         "Tensor hinges, Tensor[] params, Tensor free_idx, Tensor p_idx, Tensor consts, bool predict, "
         "Tensor[] world, bool step_grads) -> Tensor[]");
 }

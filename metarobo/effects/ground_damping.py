@@ -71,5 +71,16 @@ class GroundDampingTerm(Term):
             out["strut_damping"] = torch.stack([self.c[:, dofs.s_a, 0], self.c[:, dofs.s_a, 1], self.c[:, dofs.s_b, 0], self.c[:, dofs.s_b, 1]], -1)
         return out
 
+    def linear_rate(self, system) -> torch.Tensor:
+        """The damping as a force linear in the integrated momenta, F = -D p: D = c / m (1/s) per
+        integrated coordinate (1 or B, nz), for the time-symmetric substep of the compositions
+        (:data:`metarobo.solvers.SUZUKI4`). ValueError with struts, whose damped blocks move with the
+        strut coordinates nonlinearly."""
+        dofs = system.dofs
+        if dofs.struts:
+            raise ValueError("ground damping of strut-driven blocks is not linear in the integrated momenta")
+        m = system.mass_full.reshape(system.mass_full.shape[0], -1)[:, dofs.free_idx]
+        return self.native_params(system)["cz"] / m
+
     def force(self, kin, out: torch.Tensor) -> None:
         out.sub_(self.c * kin.qd)

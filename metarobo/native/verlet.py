@@ -48,7 +48,7 @@ def unsupported(system, solver: str, powers: bool, needs_grad: bool = False) -> 
     (None: it does; builds the library on first use). The energy books (``powers``) are kept only in
     runs that record no gradient (``needs_grad`` False): the adjoint has no cotangents for them."""
     if not solver_spec(solver).native:
-        return f"solver {solver!r} (the native backend runs velocity Verlet only)"
+        return f"solver {solver!r} (the native backend runs velocity Verlet and its compositions: verlet, verlet4)"
     if system.device.type != "cpu":
         return f"device {system.device.type!r} (the native backend is CPU only)"
     if system.dtype not in (torch.float32, torch.float64):
@@ -119,14 +119,15 @@ class _NativeVerlet(torch.autograd.Function):
     """(z0, p0, f0 (nz, B), prescribed values, step sizes hs (K,), *parameters) -> states z, p at the
     output times (K+1, nz, B), the first diverged output (0-d int64, -1: none) and the energy books
     (K+1, 2, B; empty without them); the last two are not differentiable. The kernels read the step
-    sizes from ``meta`` (float64); ``hs`` is there for its cotangent."""
+    sizes and the composition's substep fractions from ``meta`` (float64); ``hs`` is there for its
+    cotangent."""
 
     @staticmethod
     def forward(ctx, meta, z0, p0, f0, presc, hs, *tensors):
-        steps, hs, hinges, free_idx, p_idx, consts, bound, books, fixed = meta
+        steps, hs, stages, hinges, free_idx, p_idx, consts, bound, books, fixed = meta
         n = len(layout.names()["params"])
         params, moving = list(tensors[:n]), list(tensors[n:])
-        zs, ps, fs, bad, dw = torch.ops.metarobo.verlet_run(z0, p0, f0, steps, hs, presc, hinges, params, free_idx, p_idx,
+        zs, ps, fs, bad, dw = torch.ops.metarobo.verlet_run(z0, p0, f0, steps, hs, stages, presc, hinges, params, free_idx, p_idx,
                                                            *consts, bound, books, _world_list(fixed, moving))
         ctx.meta, ctx.hs_dtype = meta, hs.dtype
         ctx.save_for_backward(zs, ps, fs, presc, *params, *moving)
@@ -139,12 +140,12 @@ class _NativeVerlet(torch.autograd.Function):
         zs, ps, fs, presc, *rest = ctx.saved_tensors
         n = len(layout.names()["params"])
         params, moving = rest[:n], rest[n:]
-        steps, hs, hinges, free_idx, p_idx, consts = ctx.meta[:6]
+        steps, hs, stages, hinges, free_idx, p_idx, consts = ctx.meta[:7]
         gzs = torch.zeros_like(zs) if gzs is None else gzs.contiguous()
         gps = torch.zeros_like(ps) if gps is None else gps.contiguous()
         step_grads = ctx.needs_input_grad[5]
-        grads = torch.ops.metarobo.verlet_adjoint(zs, ps, fs, gzs, gps, steps, hs, presc, hinges, params, free_idx, p_idx, *consts,
-                                                  _world_list(ctx.meta[8], moving), step_grads)
+        grads = torch.ops.metarobo.verlet_adjoint(zs, ps, fs, gzs, gps, steps, hs, stages, presc, hinges, params, free_idx, p_idx, *consts,
+                                                  _world_list(ctx.meta[9], moving), step_grads)
         inputs = [*params, *moving]
         ghs = grads[-1].sum(-1).to(ctx.hs_dtype) if step_grads else None
         return (None, *grads[:4], ghs, *(g if x.numel() else None for g, x in zip(grads[4:-1], inputs)))
@@ -157,9 +158,10 @@ def _world_list(fixed, moving: list[torch.Tensor]) -> list[torch.Tensor]:
 
 
 def run(system, z0: torch.Tensor, p0: torch.Tensor, t_out: torch.Tensor, steps: list[int], hs: torch.Tensor, bound: float,
-        powers: bool = False):
+        powers: bool = False, stages: tuple[float, ...] = (1.0,)):
     """Verlet from (z0, p0) (B, nz) at ``t_out[0]`` with ``steps[k]`` steps of ``hs[k]`` (s) in
-    output interval k. Returns the states z, p (n_out, B, nz) at the output times, differentiable
+    output interval k, each step the Verlet substeps ``c hs[k]`` for ``c`` in ``stages`` (a
+    composition, :attr:`metarobo.solvers.SolverSpec.stages`; plain Verlet: (1,)). Returns the states z, p (n_out, B, nz) at the output times, differentiable
     by the native discrete adjoint (w.r.t. the step sizes ``hs`` and output times ``t_out`` too,
     when they carry a gradient: each step's dependence on its length and the prescribed values at
     the step times); the first output index whose state is non-finite or has a
@@ -167,13 +169,16 @@ def run(system, z0: torch.Tensor, p0: torch.Tensor, t_out: torch.Tensor, steps: 
     and with ``powers`` the dissipated energy and actuator work (n_out, B) mJ, else None."""
     B = z0.shape[0]
     t = t_out
-    steps_t = torch.tensor(steps, dtype=torch.int64)
+    s = len(stages)
+    steps_t = torch.tensor(steps, dtype=torch.int64) * s  # substeps per output interval
     hs_d = hs.detach().to(torch.float64).cpu().contiguous()
+    stages_t = torch.tensor(stages, dtype=torch.float64)
     k = torch.repeat_interleave(torch.arange(len(steps)), steps_t)
     first = torch.cumsum(steps_t, 0) - steps_t
-    i = (torch.arange(int(steps_t.sum())) - first[k] + 1).to(t)
-    h_steps = hs[k].to(t)
-    t_steps = t[k] + i * h_steps
+    i = torch.arange(int(steps_t.sum())) - first[k]  # substep i of its interval: step i // s, stage i % s
+    ends = torch.cumsum(stages_t, 0).to(t)  # each stage's end within its step, as a fraction of the step
+    h_steps = hs[k].to(t) * stages_t.to(t)[i % s]
+    t_steps = t[k] + ((i // s).to(t) + ends[i % s]) * hs[k].to(t)
     _, f0, _, pw0 = system.rhs(t_out[0], z0, p0, powers)
     presc, *rates = _prescribed(system, t_steps, B, 3 if powers else 1)
     books = []
@@ -186,7 +191,7 @@ def run(system, z0: torch.Tensor, p0: torch.Tensor, t_out: torch.Tensor, steps: 
     if world:
         world[layout.names()["world"].index("strut_signals")] = _strut_signals(system, B, t_steps, t_steps - 0.5 * h_steps)
     fixed = world[0] if world else None
-    meta = (steps_t, hs_d, system.hinges.contiguous(), _native_rows(system), system.dofs.p_idx.contiguous(),
+    meta = (steps_t, hs_d, stages_t, system.hinges.contiguous(), _native_rows(system), system.dofs.p_idx.contiguous(),
             (inputs.consts, bool(system.velocity_dependent)), float(bound), [b.detach() for b in books], fixed)
     zs, ps, bad, dw = _NativeVerlet.apply(meta, z0.T.contiguous(), p0.T.contiguous(), f0.T.contiguous(), presc, hs, *inputs.params,
                                           *world[1:])
