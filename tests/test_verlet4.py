@@ -7,7 +7,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import torch
 from conftest import Contact, Hinges, small_scene
 from test_adjoint import T_END, _compare, _leaves, _times_of, _value_and_grads
 

@@ -62,7 +62,7 @@ ATOL_PER_RTOL = 1e-2
 REFERENCE = {"solver": Solver("dopri8", rtol=1e-11, atol=1e-11 * ATOL_PER_RTOL), "gradient": Gradient("adjoint")}
 CSV_COLUMNS = [
     "solver", "setting", "dtype", "gradient_mode", "error_mm", "grad_rel_error", "wall_s",
-    "wall_forward_s", "n_force_evals", "peak_mem_mb", "dt_s", "note",
+    "wall_forward_s", "n_steps", "n_force_evals", "peak_mem_mb", "dt_s", "note",
 ]
 
 
@@ -115,14 +115,16 @@ def reference_record() -> dict[str, Any]:
 
 
 def work_precision_cases(quick: bool = False) -> list[Case]:
-    """The rows of the report: fixed-step solvers over cfl, adaptive ones over rtol. Verlet's rows
-    use its native adjoint (the default); one row at the default step shows autograd through the
-    same steps (the same gradient, another cost)."""
+    """The rows of the report: fixed-step solvers over cfl, adaptive ones over rtol. Verlet's and
+    verlet4's rows use the native adjoint (the default); one row at the default step shows autograd
+    through the same steps (the same gradient, another cost)."""
     cfls = sorted({0.25, 0.5, 1.0, 1.9, DEFAULT_CFL})
     verlet = lambda c, dtype="float64": Case("verlet", c, dtype, gradient_mode="native")
+    verlet4 = [Case("verlet4", c, gradient_mode="native") for c in (2.6, 1.6, 1.0)]
     if quick:
         return [
             *(verlet(c) for c in cfls),
+            *verlet4,
             Case("verlet", DEFAULT_CFL),
             *(verlet(c, "float32") for c in (DEFAULT_CFL, 1.9)),
             *(Case("euler", c) for c in (0.5, 1.9)),
@@ -131,6 +133,7 @@ def work_precision_cases(quick: bool = False) -> list[Case]:
     # most telling rows first, so that an interrupted run (the CSV is rewritten per row) keeps them
     return [
         *(verlet(c) for c in sorted(cfls, key=lambda c: c != DEFAULT_CFL)),
+        *verlet4,
         Case("verlet", DEFAULT_CFL),
         *(Case("dopri5", r, gradient_mode="adjoint") for r in (1e-3, 1e-5)),
         *(verlet(c, "float32") for c in (0.5, 1.9, 0.25)),
@@ -369,7 +372,8 @@ def work_precision(
     comment = f"""work-precision on {n} outputs over {t_horizon:.6g} s, scene {scene.design.n_cols} x {scene.design.n_rows}
 reference: float64 {reference_record()['solver']} rtol {reference_record()['rtol']:g} atol {reference_record()['atol']:g}, gradient by continuous adjoint; {ref['source']}
 reference check ({check.solver} cfl {check.setting} {check.gradient_mode}): error_mm {check_err:.3g}, grad_rel_error {check_gerr:.3g}
-setting: dt * omega_max (verlet, euler, rk4; omega_max = {omega:.6g} rad/s) or rtol (atol = {ATOL_PER_RTOL:g} rtol)
+setting: dt * omega_max (verlet, verlet4, euler, rk4; omega_max = {omega:.6g} rad/s) or rtol (atol = {ATOL_PER_RTOL:g} rtol)
+n_steps: steps (verlet4: of five force evaluations each; adaptive solvers: -1); n_force_evals: force evaluations (no Jacobians: every solver here is explicit)
 error_mm: max over outputs of the endeffector deviation from the reference (mm)
 grad_rel_error: |g - g_ref| / |g_ref| of d mean(|u_endeffector|^2) / d (corners, f, A)
 wall_s: forward + backward (s); wall_forward_s: forward with the graph recorded (s); {threads} torch thread(s) per case
@@ -384,7 +388,7 @@ peak_mem_mb: peak RSS (ru_maxrss) of the case's own subprocess minus its high-wa
             row.update(error_mm=math.nan, grad_rel_error=math.nan, note=f"failed: {exc}")
         else:
             row["error_mm"], row["grad_rel_error"] = _errors(m["path"], m["grad"], ref)
-            row.update({k: m[k] for k in ("wall_s", "wall_forward_s", "n_force_evals", "peak_mem_mb", "dt_s")})
+            row.update({k: m[k] for k in ("wall_s", "wall_forward_s", "n_steps", "n_force_evals", "peak_mem_mb", "dt_s")})
             row["note"] = "default" if case.is_default else ""
         rows.append(row)
         write_csv(out / "work_precision.csv", rows, CSV_COLUMNS, comment)

@@ -19,7 +19,7 @@ from metarobo.scene import scene_from_config
 from metarobo.simulate import simulate
 from metarobo.system import System
 
-__all__ = ["effect_costs", "interleaved", "reference_path", "speed", "time_call"]
+__all__ = ["VERLET_CFL", "effect_costs", "interleaved", "reference_path", "speed", "time_call"]
 
 
 def time_call(fn, repeats: int = 5, warmup: int = 1) -> list[float]:
@@ -100,44 +100,56 @@ def _perturbed(scene, n: int, jitter_mm: float = 0.1, seed: int = 0):
     return scene.replace(design=scene.design.with_corners(c.unsqueeze(0) + noise))
 
 
-def speed(config: str, repeats: int = 5, compile: bool = True, batch: int = 64, cfl: float | None = None, backend: str = "auto") -> dict:
-    """Forward and value+gradient wall time (median of ``repeats`` after the first call, which is
-    reported separately as it pays any compilation) of a config's simulation; the gradient is of
-    the endeffector's mean squared displacement w.r.t. all corners, f and A. Also the endeffector
-    error (mm) against :func:`reference_path`, and the cost of ``batch`` designs in one call over
-    one design, in float64 and float32 (``batch`` 0 skips them; timed in alternation, see
-    :func:`interleaved`). ``cfl`` overrides the config's
-    dt * omega_max. ``backend`` "torch" times the torch path (compiled unless ``compile`` is False)
-    where the native Verlet run and adjoint would otherwise run (:func:`metarobo.simulate.simulate`)."""
+#: the comparison every speed run times in alternation with its own solver: Verlet at this dt * omega_max
+VERLET_CFL = 1.9
+
+
+def speed(config: str, repeats: int = 5, compile: bool = True, batch: int = 64, cfl: float | None = None, backend: str = "auto",
+          solver: str | None = None) -> dict:
+    """Forward and value+gradient wall time (medians of ``repeats`` calls after a first, which is
+    reported separately as it pays any compilation) of a config's simulation, timed in alternation
+    with the same run by Verlet at cfl :data:`VERLET_CFL` (``verlet_*``; see :func:`interleaved`); the
+    gradient is of the endeffector's mean squared displacement w.r.t. all corners, f and A. Also the
+    endeffector error (mm) of both against :func:`reference_path`, their steps, and the cost of
+    ``batch`` designs in one call over one design, in float64 and float32 (``batch`` 0 skips them;
+    timed in alternation). ``solver`` and ``cfl`` override the config's solver and dt * omega_max
+    (ValueError naming the limit for a cfl at or beyond the solver's stability limit). ``backend``
+    "torch" times the torch path (compiled unless ``compile`` is False) where the native run and
+    adjoint would otherwise run (:func:`metarobo.simulate.simulate`)."""
     cfg = load(config, "experiment")
     scene = scene_from_config(cfg.data)
     opts = {**cfg.simulation("simulate").simulate_args(scene), "checks": Checks(energy=False, max_energy_error=None), "compile": compile,
             "backend": backend}
-    if cfl is not None:
-        opts["solver"] = dataclasses.replace(opts["solver"], cfl=cfl)
+    run_solver = dataclasses.replace(opts["solver"], **({"name": solver} if solver else {}), **({"cfl": cfl} if cfl is not None else {}))
+    limit = run_solver.spec.stable_cfl
+    if run_solver.dt is None and limit and not run_solver.cfl < limit:
+        raise ValueError(f"cfl {run_solver.cfl:g} is at or beyond {run_solver.name}'s stability limit (dt * omega_max < {limit:g})")
+    opts["solver"] = run_solver
+    verlet = {**opts, "solver": Solver("verlet", cfl=VERLET_CFL)}
 
-    def median_after_first(fn) -> tuple[float, float]:
-        times = time_call(fn, repeats=repeats + 1, warmup=0)
-        return times[0], statistics.median(times[1:])
+    def forward(sc, dtype=torch.float64, o=opts):
+        return lambda: simulate(sc, **{**o, "dtype": dtype})
 
-    def forward(sc, dtype=torch.float64):
-        return lambda: simulate(sc, **{**opts, "dtype": dtype})
+    def gradient(o=opts):
+        def run():
+            sc, leaves = differentiable_scene(scene)
+            (simulate(sc, **o).endeffector_path() ** 2).mean().backward()
+            return [x.grad for x in leaves]
+        return run
 
-    def gradient():
-        sc, leaves = differentiable_scene(scene)
-        (simulate(sc, **opts).endeffector_path() ** 2).mean().backward()
-        return [x.grad for x in leaves]
-
-    first_fwd, fwd = median_after_first(forward(scene))
-    traj = simulate(scene, **opts)
-    err = float((traj.endeffector_path() - reference_path(config, scene, opts)).norm(dim=-1).max())
-    first_grad, grad = median_after_first(gradient)
+    first_fwd = time_call(forward(scene), repeats=1, warmup=0)[0]
+    fwd, v_fwd, fwd_ratio = interleaved(forward(scene), forward(scene, o=verlet), repeats)
+    ref = reference_path(config, scene, opts)
+    traj, v_traj = simulate(scene, **opts), simulate(scene, **verlet)
+    err, v_err = (float((t.endeffector_path() - ref).norm(dim=-1).max()) for t in (traj, v_traj))
+    first_grad = time_call(gradient(), repeats=1, warmup=0)[0]
+    grad, v_grad, grad_ratio = interleaved(gradient(), gradient(verlet), repeats)
     ratios = {}
     if batch:
         many = _perturbed(scene, batch)
         system = System(many)
-        native = backend != "torch" and native_verlet.applies(system, opts["solver"].name, False)
-        ratios["batch_kernels"] = ["native verlet run"] if native else system.fused_terms()
+        native = backend != "torch" and native_verlet.applies(system, run_solver.name, False)
+        ratios["batch_kernels"] = [f"native {run_solver.name} run"] if native else system.fused_terms()
         for name, dtype in (("", torch.float64), ("_float32", torch.float32)):
             single, batched, ratio = interleaved(forward(scene, dtype), forward(many, dtype), repeats)
             ratios[f"batch{batch}_over_single{name}"] = ratio
@@ -146,9 +158,10 @@ def speed(config: str, repeats: int = 5, compile: bool = True, batch: int = 64, 
     d = traj.diagnostics
     return {
         "solver": d["solver"],
-        "cfl": opts["solver"].cfl,
+        "cfl": run_solver.cfl,
         "dt_s": d["dt_s"],
         "omega_max_rad_s": d["omega_max_rad_s"],
+        "n_steps": d["n_steps"],
         "n_force_evals": d["n_force_evals"],
         "compile": compile and not d["native"],
         "native": d["native"],
@@ -157,6 +170,14 @@ def speed(config: str, repeats: int = 5, compile: bool = True, batch: int = 64, 
         "error_mm": err,
         "first_call_s": first_fwd,
         "first_call_gradient_s": first_grad,
+        "verlet_cfl": VERLET_CFL,
+        "verlet_forward_s": v_fwd,
+        "verlet_gradient_s": v_grad,
+        "verlet_n_steps": v_traj.diagnostics["n_steps"],
+        "verlet_n_force_evals": v_traj.diagnostics["n_force_evals"],
+        "verlet_error_mm": v_err,
+        "verlet_over_forward": fwd_ratio,
+        "verlet_over_gradient": grad_ratio,
         **ratios,
         "repeats": repeats,
         "threads": torch.get_num_threads(),

@@ -24,7 +24,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--eager", action="store_true", help="torch path without torch.compile (with --torch-path; no compile cost, slower steps)")
     s.add_argument("--torch-path", action="store_true", help="the torch path (autograd through the steps) instead of the native Verlet run and adjoint")
     s.add_argument("--batch", type=int, default=64, help="designs in the batched runs (0: skip the batch ratios)")
-    s.add_argument("--cfl", type=float, help="dt * omega_max instead of the config's (e.g. 0.16: the JAX peer's 4e-6 mm accuracy)")
+    s.add_argument("--solver", help="a registered solver instead of the config's (e.g. verlet4: the fourth-order composition)")
+    s.add_argument("--cfl", type=float, help="dt * omega_max instead of the config's (e.g. verlet4 at 1.6: the JAX peer's 4e-6 mm accuracy)")
     s.add_argument("--json", action="store_true", help="print one JSON object")
     s.set_defaults(func=run_speed)
     v = bsub.add_parser("env", help="walker env steps per second, single env and batched vector env")
@@ -59,9 +60,13 @@ def run_effects(args: argparse.Namespace) -> int:
 def run_speed(args: argparse.Namespace) -> int:
     from metarobo.bench.speed import speed
 
-    if args.batch < 0 or (args.cfl is not None and not 0 < args.cfl < 2):
-        raise SystemExit("metarobo bench speed: --batch must be >= 0 and --cfl in (0, 2) (Verlet's stability limit)")
-    res = speed(args.config, repeats=args.repeats, compile=not args.eager, batch=args.batch, cfl=args.cfl, backend="torch" if args.torch_path else "auto")
+    if args.batch < 0 or (args.cfl is not None and not args.cfl > 0):
+        raise SystemExit("metarobo bench speed: --batch must be >= 0 and --cfl > 0")
+    try:
+        res = speed(args.config, repeats=args.repeats, compile=not args.eager, batch=args.batch, cfl=args.cfl,
+                    backend="torch" if args.torch_path else "auto", solver=args.solver)
+    except ValueError as exc:
+        raise SystemExit(f"metarobo bench speed: {exc}") from None
     print(json.dumps(res) if args.json else "\n".join(f"{k}: {v}" for k, v in res.items()))
     return 0
 
