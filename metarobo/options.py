@@ -44,12 +44,14 @@ def _number(owner: str, name: str, value: Any, *, allow_none: bool = False, allo
 class Solver:
     """Integrator and step.
 
-    name: a registered solver (:data:`metarobo.solvers.SOLVERS`): ``verlet`` (default), ``euler``
-        or a torchdiffeq method (``dopri5``, ``rk4``, ...).
+    name: a registered solver (:data:`metarobo.solvers.SOLVERS`): ``verlet`` (default), ``verlet4``
+        (fourth-order composition of Verlet substeps, five force evaluations per step), ``euler`` or a
+        torchdiffeq method (``dopri5``, ``rk4``, ...).
     dt: fixed step (s); default ``cfl / omega_max`` for the symplectic solvers (torchdiffeq's
-        fixed-grid methods without it step at the output times). A step with dt * omega_max >= 2
-        is refused (unstable) unless ``allow_unstable``.
-    cfl: dt * omega_max when ``dt`` is None (dimensionless; linear stability limit 2).
+        fixed-grid methods without it step at the output times). A step with dt * omega_max at or
+        beyond the solver's linear stability limit (``SolverSpec.stable_cfl``: 2 for Verlet, 2.72 for
+        verlet4; 2 where none is registered) is refused unless ``allow_unstable``.
+    cfl: dt * omega_max when ``dt`` is None (dimensionless; dt is the whole step, all substeps).
     rtol, atol: tolerances of the adaptive torchdiffeq methods (atol in the state's units: mm,
         rad, and momenta).
     options: extra torchdiffeq options (e.g. ``{"step_size": ...}``, ``{"first_step": ...}``).

@@ -117,7 +117,7 @@ def register_harnesses(bsub: argparse._SubParsersAction) -> None:
     a.add_argument("--t-end", type=float, help="horizon (s) instead of the config's (--quick: half a drive period)")
     a.add_argument("--n-out", type=int, help="number of outputs instead of the config's")
     a.add_argument("--reference", help="reference.npz of an earlier run of the same scene and horizon to reuse")
-    a.add_argument("--solvers", nargs="+", help="only the rows of these solvers (verlet, euler, rk4, dopri5, bosh3, dopri8)")
+    a.add_argument("--solvers", nargs="+", help="only the rows of these solvers (verlet, verlet4, euler, rk4, dopri5, bosh3, dopri8)")
     a.add_argument("--in-process", action="store_true", help="run every case in this process (faster; no peak memory)")
     s = _harness_parser(bsub, "scaling", "cost per force evaluation, per period and per block vs grid and batch size (CSV, PNG)", run_scaling)
     s.add_argument("--grids", nargs="+", type=_grid, help="grids as COLSxROWS (default 4x4 8x8 13x7 20x20 30x30 40x40)")
@@ -152,7 +152,7 @@ def run_accuracy(args: argparse.Namespace) -> int:
     started = time.perf_counter()
     cases = [c for c in work_precision_cases(args.quick) if not args.solvers or c.solver in args.solvers]
     if not cases:
-        raise ConfigError(f"--solvers {' '.join(args.solvers)}: no such rows (use verlet, euler, rk4, dopri5, bosh3, dopri8)")
+        raise ConfigError(f"--solvers {' '.join(args.solvers)}: no such rows (use verlet, verlet4, euler, rk4, dopri5, bosh3, dopri8)")
     out = prepare_out_dir(args.out, force=args.force)
     rows, summary = work_precision(
         args.config, out, quick=args.quick, t_end=args.t_end, n_out=args.n_out, cases=cases, reference=args.reference,
