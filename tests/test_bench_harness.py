@@ -172,3 +172,24 @@ def test_bench_walker_reports_native_times():
     res = walker_speed(repeats=1, torch_path=False, floor_time_s=0.01)
     assert res["path_evaluation_native_s"] > 0 and res["floor_forward_native_s"] > 0
     assert res["floor_forward_steps"] > 100 and "path_evaluation_torch_s" not in res
+
+
+def test_bench_speed_reports_steps_and_verlet_timed_beside_it(tmp_path, monkeypatch, capsys):
+    """``metarobo bench speed --solver verlet4``: its steps and, timed in alternation, Verlet at cfl 1.9
+    (their steps differ: verlet4 at cfl 2.6 takes fewer steps of five force evaluations); a cfl beyond
+    the solver's stability limit is one line."""
+    from metarobo.native import build as native_build
+
+    if not native_build.available():
+        pytest.skip("no C++ compiler / libmvec: the native library cannot build here")
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))  # the dopri8 reference of the tiny scene
+    path = tmp_path / "tiny.yaml"
+    path.write_text(yaml.safe_dump(TINY))
+    assert main(["bench", "speed", "--config", str(path), "--solver", "verlet4", "--cfl", "2.6", "--batch", "0", "--repeats", "1", "--json"]) == 0
+    res = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert res["solver"] == "verlet4" and res["native"] and res["verlet_cfl"] == 1.9
+    assert res["n_force_evals"] == 5 * res["n_steps"] + 1 and res["verlet_n_force_evals"] == res["verlet_n_steps"] + 1
+    assert res["n_steps"] < res["verlet_n_steps"]
+    assert res["verlet_forward_s"] > 0 and res["verlet_gradient_s"] > 0 and res["error_mm"] < res["verlet_error_mm"]
+    with pytest.raises(SystemExit, match="cfl 2.8 is at or beyond verlet4's stability limit"):
+        main(["bench", "speed", "--config", str(path), "--solver", "verlet4", "--cfl", "2.8", "--batch", "0"])
