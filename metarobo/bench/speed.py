@@ -110,7 +110,9 @@ def speed(config: str, repeats: int = 5, compile: bool = True, batch: int = 64, 
     reported separately as it pays any compilation) of a config's simulation, timed in alternation
     with the same run by Verlet at cfl :data:`VERLET_CFL` (``verlet_*``; see :func:`interleaved`); the
     gradient is of the endeffector's mean squared displacement w.r.t. all corners, f and A. Also the
-    endeffector error (mm) of both against :func:`reference_path`, their steps, and the cost of
+    endeffector error (mm) of both against :func:`reference_path`, their steps, the medians of the
+    per-pair ratios of Verlet's time to this run's (``verlet_forward_ratio``, ``verlet_gradient_ratio``:
+    above 1 where this run is faster), and the cost of
     ``batch`` designs in one call over one design, in float64 and float32 (``batch`` 0 skips them;
     timed in alternation). ``solver`` and ``cfl`` override the config's solver and dt * omega_max
     (ValueError naming the limit for a cfl at or beyond the solver's stability limit). ``backend``
@@ -176,8 +178,8 @@ def speed(config: str, repeats: int = 5, compile: bool = True, batch: int = 64, 
         "verlet_n_steps": v_traj.diagnostics["n_steps"],
         "verlet_n_force_evals": v_traj.diagnostics["n_force_evals"],
         "verlet_error_mm": v_err,
-        "verlet_over_forward": fwd_ratio,
-        "verlet_over_gradient": grad_ratio,
+        "verlet_forward_ratio": fwd_ratio,
+        "verlet_gradient_ratio": grad_ratio,
         **ratios,
         "repeats": repeats,
         "threads": torch.get_num_threads(),
