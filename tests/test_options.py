@@ -60,7 +60,7 @@ def test_the_objects_are_frozen_and_accept_the_limits():
 
 
 def test_the_registry_holds_verlet_euler_and_every_torchdiffeq_method():
-    assert {"verlet", "euler"} <= set(SOLVERS)
+    assert {"verlet", "verlet4", "euler"} <= set(SOLVERS)
     assert {SOLVERS["euler_explicit"].method} | {s.method for s in SOLVERS.values() if s.method} == set(TORCHDIFFEQ_SOLVERS)
     verlet, euler = SOLVERS["verlet"], SOLVERS["euler"]
     assert verlet.symplectic and verlet.fixed_step and verlet.native and verlet.start_force and verlet.steps is not None
@@ -68,15 +68,16 @@ def test_the_registry_holds_verlet_euler_and_every_torchdiffeq_method():
     assert SOLVERS["euler_explicit"].method == "euler" and SOLVERS["euler_explicit"].fixed_step
     assert SOLVERS["rk4"].fixed_step and not SOLVERS["rk4"].symplectic
     assert SOLVERS["dopri5"].adaptive and SOLVERS["dopri8"].adaptive and not SOLVERS["dopri5"].native
-    assert [n for n, s in SOLVERS.items() if s.native] == ["verlet"]
+    assert [n for n, s in SOLVERS.items() if s.native] == ["verlet", "verlet4"]
+    assert SOLVERS["verlet4"].symplectic and len(SOLVERS["verlet4"].stages) == 5 and SOLVERS["verlet"].stages == (1.0,)
     assert Solver("dopri5").spec is SOLVERS["dopri5"]
 
 
 def test_an_unknown_solver_is_one_error_listing_the_registered_names():
-    with pytest.raises(ValueError, match=r"unknown solver 'verlett'; registered: verlet, euler, .*dopri5") as info:
+    with pytest.raises(ValueError, match=r"unknown solver 'verlett'; registered: verlet, verlet4, euler, .*dopri5") as info:
         solver_spec("verlett")
     assert "\n" not in str(info.value)
-    with pytest.raises(ValueError, match=r"Solver: name: unknown solver 'rk45'; registered: verlet, euler, "):
+    with pytest.raises(ValueError, match=r"Solver: name: unknown solver 'rk45'; registered: verlet, verlet4, euler, "):
         Solver("rk45")
 
 
