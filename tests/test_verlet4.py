@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 from conftest import Contact, Hinges, small_scene
 from test_adjoint import T_END, _compare, _leaves, _times_of, _value_and_grads
 
@@ -63,8 +64,10 @@ def test_fourth_order_with_damping():
     sc = scene_fn()
 
     def path(name, cfl):
-        tr = simulate(sc, T_END, saveat=SaveAt(n_out=9), solver=Solver(name, cfl=cfl), checks=Checks(max_energy_error=1e-3))
-        return tr.endeffector_path().detach()
+        with torch.no_grad():  # the native run keeps the energy books only without a gradient
+            tr = simulate(sc, T_END, saveat=SaveAt(n_out=9), solver=Solver(name, cfl=cfl), checks=Checks(max_energy_error=1e-3))
+        assert tr.diagnostics["native"]
+        return tr.endeffector_path()
 
     ref = path("verlet4", 0.1)
     e1, e2 = (float((path("verlet4", c) - ref).norm(dim=-1).max()) for c in (1.6, 0.8))
