@@ -53,7 +53,9 @@ def _verlet_steps(system, m_const, z, p, D, W, f, pw, t0, h, n_steps: int, power
     """``n_steps`` steps of size ``h`` from ``t0`` (0-d tensors, s), starting from the force ``f`` and
     powers ``pw`` at the start state; returns the new (z, p, D, W) and the force and powers at the end
     state. Each step is one velocity-Verlet substep of ``c h`` for every ``c`` in ``stages`` (a
-    composition; plain Verlet: one substep of h)."""
+    composition; plain Verlet: one substep of h). With more than one stage the substep is the
+    time-symmetric one (the forces linear in the momenta at p_half, solved for: :func:`linear_rate`)
+    and ``f`` is the conservative force (:func:`carried_force`)."""
     predict = system.velocity_dependent
     struts = bool(system.dofs.struts)
     rate = linear_rate(system) if len(stages) > 1 else None
