@@ -633,13 +633,13 @@ std::vector<at::Tensor> adjoint_designs(const at::Tensor& zs, const at::Tensor& 
           if (step_grads) row_dots<T>(M.R, B, T(-0.5), gp.data(), D, phi, ghk);
         } else {
 #pragma omp simd
-        for (int64_t j = 0; j < RB; ++j) {
-          // p_pred = p_half (+ h/2 f_{i-1}); q_i = q_{i-1} + h p_half / m; p_half = p_{i-1} + h/2 f_{i-1}
-          const T g_half = gp[j] + gpp[j] + h * gz[j] * inv_m[j];
-          gm[j] -= h * phi[j] * gz[j] * inv_m[j] * inv_m[j];
-          gf[j] = hh * g_half + (M.predict ? hh * gpp[j] : T(0));
-          gp[j] = g_half;
-        }
+          for (int64_t j = 0; j < RB; ++j) {
+            // p_pred = p_half (+ h/2 f_{i-1}); q_i = q_{i-1} + h p_half / m; p_half = p_{i-1} + h/2 f_{i-1}
+            const T g_half = gp[j] + gpp[j] + h * gz[j] * inv_m[j];
+            gm[j] -= h * phi[j] * gz[j] * inv_m[j] * inv_m[j];
+            gf[j] = hh * g_half + (M.predict ? hh * gpp[j] : T(0));
+            gp[j] = g_half;
+          }
         }
         if (W.S) W.drift_vjp(phi, sgi, h, gz.data(), gp.data(), gf.data(), gsprm, gsgi, ghk);
         // f_{i-1} enters the step only as h/2 f_{i-1}: its whole cotangent here (gf) times f_{i-1} / h
