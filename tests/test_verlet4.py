@@ -113,3 +113,10 @@ def test_velocity_dependent_effects_it_cannot_take_are_refused_by_name(backend):
     walker = floor_scene(scene_from_config(load_config(Path(__file__).resolve().parents[1] / "experiments" / "walker_floor.yaml")))
     with pytest.raises(ValueError, match="effect '.*'.*which the compositions \\(verlet4\\) need; use verlet"):
         simulate(walker, 1e-3, solver=V4, backend=backend)
+
+
+def test_the_crushing_drive_is_refused_as_with_verlet():
+    """The reliability issue's crushing drive (12 mm on the small grid): verlet4 at cfl 1.5 reaches the
+    same overlap as Verlet and is refused naming the time, the blocks and the depth."""
+    with pytest.raises(SimulationError, match=r"at t = 0.04972 s, blocks 2 \(col 2, row 0\) and 6 \(col 2, row 1\) are 3.18 mm inside each other"):
+        simulate(small_scene(amp=12.0), 2 / 30, saveat=SaveAt(n_out=60), solver=Solver("verlet4", cfl=1.5))
