@@ -76,7 +76,8 @@ def _verlet_steps(system, m_const, z, p, D, W, f, pw, t0, h, n_steps: int, power
         if rate is not None:
             f_new = f_new + rate * p_half
         if powers:
-            D = D + 0.5 * h * (pw[0] + pw_new[0])
+            # the symmetric substep's dissipated power is at p_half, its middle: the midpoint rule
+            D = D + (h * pw_new[0] if rate is not None else 0.5 * h * (pw[0] + pw_new[0]))
             W = W + 0.5 * h * (pw[1] + pw_new[1])
         f, pw = f_new, pw_new
     return z, p, D, W, f, pw

@@ -120,3 +120,18 @@ def test_the_crushing_drive_is_refused_as_with_verlet():
     same overlap as Verlet and is refused naming the time, the blocks and the depth."""
     with pytest.raises(SimulationError, match=r"at t = 0.04972 s, blocks 2 \(col 2, row 0\) and 6 \(col 2, row 1\) are 3.18 mm inside each other"):
         simulate(small_scene(amp=12.0), 2 / 30, saveat=SaveAt(n_out=60), solver=Solver("verlet4", cfl=1.5))
+
+
+def test_energy_books_equal_the_torch_path_and_balance():
+    """The symmetric substep's dissipated power sits at p_half, its middle (midpoint rule): the books of
+    the native run equal the torch path's and balance to 2e-9 here (the trapezoid's: 1e-5)."""
+    scene_fn, _ = _leaves(batch=3, amp=4.0, contact=Contact(k_contact=0.5, min_angle_deg=5.0, cutoff_angle_deg=40.0))
+    with torch.no_grad():
+        sc = scene_fn()
+        a = simulate(sc, T_END, saveat=SaveAt(n_out=9), solver=V4)
+        b = simulate(sc, T_END, saveat=SaveAt(n_out=9), solver=V4, backend="torch")
+    assert a.diagnostics["native"] and not b.diagnostics["native"]
+    for key in ("kinetic", "stored", "dissipated", "work"):
+        assert torch.allclose(a.energies[key], b.energies[key], rtol=1e-9, atol=1e-12), key
+    assert float(a.energies["dissipated"][..., -1].min()) > 0
+    assert a.diagnostics["energy_balance_rel_error"] < 1e-6

@@ -445,7 +445,8 @@ RunResult run_designs(const at::Tensor& z0, const at::Tensor& p0, const at::Tens
           const int64_t o = g * M.np * B;
           powers(M, S, books[0].data_ptr<T>() + o, books[1].data_ptr<T>() + o, books[2].data_ptr<T>(), pd_new.data(), pw_new.data());
           for (int64_t b = 0; b < B; ++b) {
-            D[b] += T(0.5) * h * (pd[b] + pd_new[b]);
+            // the symmetric substep's dissipated power is at p_half, its middle: the midpoint rule
+            D[b] += M.symmetric ? h * pd_new[b] : T(0.5) * h * (pd[b] + pd_new[b]);
             W[b] += T(0.5) * h * (pw[b] + pw_new[b]);
           }
           std::swap(pd, pd_new);
