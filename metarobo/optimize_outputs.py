@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import copy
 import math
+from importlib.metadata import version
 from pathlib import Path
 
 import numpy as np
@@ -18,8 +19,9 @@ from metarobo.cluster import ClusterSpec
 from metarobo.config import load_checked
 from metarobo.errors import ConfigError
 from metarobo.optimize import PathProblem, problem_from_config
-from metarobo.outputs import prepare_out_dir, write_json
+from metarobo.outputs import write_json
 from metarobo.paths import signed_area
+from metarobo.shards import TaskFiles, file_digest
 from metarobo.simulate import backend_summary
 from metarobo.studies import fa_sweep, robustness
 
@@ -173,15 +175,27 @@ def optimized_problem(folder: str | Path) -> PathProblem:
     return problem_from_config(load_checked(path, "optimisation"))
 
 
-def sweep_study(folder: str | Path, n: int, step: float, force: bool = False, cluster: ClusterSpec | None = None) -> dict:
-    """The f-A cost map around the optimised design of a ``metarobo optimize`` folder (one batched
-    simulation, or one task per amplitude on a ``cluster``) into ``FOLDER/sweep``: ``sweep.npz``, ``sweep.json`` and ``sweep.png``. Returns the
-    summary (``sweep.json``'s content, with ``out`` the folder)."""
+def _study_inputs(folder: str | Path) -> dict:
+    """What a study's numbers depend on in a ``metarobo optimize`` folder: a hash of its optimised
+    config and design (the identity part of the study's task files, :mod:`metarobo.shards`)."""
+    return {"inputs_sha256": file_digest([Path(folder) / OPTIMIZED, Path(folder) / "design.npy"]), "metarobo": version("metarobo")}
+
+
+def sweep_study(folder: str | Path, n: int, step: float, force: bool = False, cluster: ClusterSpec | None = None, resume: bool = False,
+                progress: bool = False) -> dict:
+    """The f-A cost map around the optimised design of a ``metarobo optimize`` folder into
+    ``FOLDER/sweep``: ``sweep.npz``, ``sweep.json`` and ``sweep.png``, made from one task file per
+    amplitude row in ``FOLDER/sweep/tasks`` (written as each row returns, in this process or on a
+    ``cluster``; ``resume`` reopens a stopped sweep of the same options and runs only the missing
+    rows; ``force`` moves an old ``FOLDER/sweep`` aside). Returns the summary (``sweep.json``'s
+    content, with ``out`` the folder)."""
     problem = optimized_problem(folder)
-    out = prepare_out_dir(Path(folder) / "sweep", force=force)
+    tasks = TaskFiles.open(Path(folder) / "sweep", {"study": "sweep", "n": n, "step": step, **_study_inputs(folder)}, resume, force)
+    out = tasks.out
     cond = problem.conditions[0]
     sw = fa_sweep(problem.scene, cond.target, cond.frequency_hz, cond.amplitude_mm, n=n, step=step,
-                  n_periods=problem.sim.n_periods, cost=problem.opt.cost, cost_options=problem.opt.cost_options, cluster=cluster, **study_kwargs(problem))
+                  n_periods=problem.sim.n_periods, cost=problem.opt.cost, cost_options=problem.opt.cost_options, cluster=cluster, tasks=tasks,
+                  progress=progress, **study_kwargs(problem))
     np.savez(out / "sweep.npz", frequencies_hz=sw.frequencies_hz, amplitudes_mm=sw.amplitudes_mm, costs_mm=sw.costs_mm,
              paths_mm=sw.paths_mm, periodicity=sw.periodicity, target_mm=cond.target.points.numpy())
     i, j = np.unravel_index(np.nanargmin(sw.costs_mm), sw.costs_mm.shape)
@@ -197,17 +211,22 @@ def sweep_study(folder: str | Path, n: int, step: float, force: bool = False, cl
 
 
 def robustness_study(folder: str | Path, max_error: float, n_errors: int, seeds: int, mode: str, seed: int,
-                     force: bool = False, cluster: ClusterSpec | None = None) -> tuple[list[dict], float, Path]:
+                     force: bool = False, cluster: ClusterSpec | None = None, resume: bool = False,
+                     progress: bool = False) -> tuple[list[dict], float, Path]:
     """Cost under random manufacturing errors (thesis Eq. 4) of the optimised design of a
-    ``metarobo optimize`` folder (one task per error factor on a ``cluster``) into ``FOLDER/robustness``: ``robustness.json``, ``.npz`` and
-    ``.png``. Returns (the statistics per error factor, the wall time (s), the folder)."""
+    ``metarobo optimize`` folder into ``FOLDER/robustness``: ``robustness.json``, ``.npz`` and
+    ``.png``, made from one task file per error factor in ``FOLDER/robustness/tasks`` (written as
+    each factor returns, in this process or on a ``cluster``; ``resume`` and ``force`` as in
+    :func:`sweep_study`). Returns (the statistics per error factor, the wall time (s), the folder)."""
     problem = optimized_problem(folder)
-    out = prepare_out_dir(Path(folder) / "robustness", force=force)
+    identity = {"study": "robustness", "max_error": max_error, "n_errors": n_errors, "seeds": seeds, "mode": mode, "seed": seed, **_study_inputs(folder)}
+    tasks = TaskFiles.open(Path(folder) / "robustness", identity, resume, force)
+    out = tasks.out
     cond = problem.conditions[0]
     errors = np.round(np.linspace(0.0, max_error, n_errors), 6)
     rb = robustness(problem.scene, cond.target, cond.frequency_hz, cond.amplitude_mm, errors, n_seeds=seeds, mode=mode,
                     seed=seed, n_periods=problem.sim.n_periods, cost=problem.opt.cost, cost_options=problem.opt.cost_options,
-                    cluster=cluster, **study_kwargs(problem))
+                    cluster=cluster, tasks=tasks, progress=progress, **study_kwargs(problem))
     stats = rb.stats()
     write_json(out / "robustness.json", {"mode": mode, "seeds": seeds, "seed": seed, "wall_s": rb.wall_s, "per_error_factor": stats})
     np.savez(out / "robustness.npz", error_factors=rb.error_factors, n_invalid=np.array(rb.n_invalid),

@@ -1,5 +1,8 @@
 """Batched studies around an optimised design: the f-A sensitivity map and manufacturing-error
-robustness (thesis Eq. 4). Each map, and each error factor's seeds, is one batched simulation."""
+robustness (thesis Eq. 4). Each row of the map (one amplitude, every frequency), and each error
+factor's seeds, is one task: one batched simulation, run in this process or on a Ray cluster
+(:mod:`metarobo.cluster`), its result written as it returns when the study keeps task files
+(:mod:`metarobo.shards`), so a stopped study resumes with the rest."""
 
 from __future__ import annotations
 
@@ -11,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from metarobo.cluster import ClusterSpec, gather
+from metarobo.cluster import ClusterSpec
 from metarobo.effects.contact import void_angles, void_angles_ref
 from metarobo.errors import ConfigError
 from metarobo.geometry import Design, DesignError
@@ -19,6 +22,7 @@ from metarobo.options import Checks
 from metarobo.overlap import MAX_OVERLAP_MM, block_overlap
 from metarobo.paths import COSTS, PhaseSamples, Target, periodicity, simulate_phases
 from metarobo.scene import Scene
+from metarobo.shards import TaskFiles, run_tasks
 
 __all__ = ["DEFAULT_ERROR_FACTORS", "PERTURBATION_MODES", "RobustnessResult", "SweepResult", "drive_frequencies_hz", "fa_sweep", "failed_elements",
            "modes_summary", "perturb", "robustness",
@@ -108,13 +112,13 @@ class _Study:
     simulate_kwargs: dict
 
 
-def _sweep_points(study: _Study, points: tuple[np.ndarray, np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _sweep_points(study: _Study, points: tuple[np.ndarray, np.ndarray]) -> dict[str, np.ndarray]:
     """One task of :func:`fa_sweep`: the points ``(F, A)`` (Hz, mm) in one batched simulation ->
-    costs (m,) mm, last-period paths (m, n, 2) mm, periodicity (m,)."""
+    ``costs_mm`` (m,) mm, ``paths_mm`` (m, n, 2) mm (last period), ``periodicity`` (m,)."""
     f, a = points
     ph, costs, per = _simulate_costs(study.scene, study.target, torch.as_tensor(f), torch.as_tensor(a), study.n_periods, study.cost,
                                      study.cost_options, study.simulate_kwargs)
-    return costs.numpy(), ph.last.to(torch.float64).numpy(), per.numpy()
+    return {"costs_mm": costs.numpy(), "paths_mm": ph.last.to(torch.float64).numpy(), "periodicity": per.numpy()}
 
 
 def fa_sweep(
@@ -128,24 +132,27 @@ def fa_sweep(
     cost: str = "l2",
     cost_options: dict | None = None,
     cluster: ClusterSpec | None = None,
+    tasks: TaskFiles | None = None,
+    progress: bool = False,
     **simulate_kwargs,
 ) -> SweepResult:
     """Cost of ``scene`` on an ``n x n`` grid of ``(f, A) = (f_opt, A_opt) x sweep_factors(n, step)``,
-    all points in ONE batched simulation of ``n_periods`` periods of each point's own frequency
-    (so all run as long as the lowest frequency needs). Points whose simulation fails
+    ``n_periods`` periods of each point's own frequency. Points whose simulation fails
     (:func:`failed_elements`) get a NaN cost and periodicity.
 
-    On a ``cluster`` (:mod:`metarobo.cluster`) each amplitude's row of ``n`` frequencies is one
-    task: every task holds the same frequencies, so the output times and steps, and with them the
-    numbers, are those of the single batch."""
+    Each amplitude's row of ``n`` frequencies is one task (one batched simulation, which runs as
+    long as the lowest frequency needs), in this process or on a ``cluster``
+    (:mod:`metarobo.cluster`); every row holds the same frequencies, so the output times and steps,
+    and with them the numbers, are those of one batch of the whole map. With ``tasks``
+    (:class:`~metarobo.shards.TaskFiles`) each row is written there as it returns and the rows
+    already there are read instead of simulated. ``progress``: a bar over the rows."""
     start = time.perf_counter()
     fs = frequency_hz * sweep_factors(n, step)
     amps = amplitude_mm * sweep_factors(n, step)
     A, F = np.meshgrid(amps, fs, indexing="ij")  # (na, nf)
     study = _Study(scene, target, n_periods, cost, cost_options, simulate_kwargs)
-    rows = [(F.ravel(), A.ravel())] if cluster is None else list(zip(F, A))
-    parts = gather(cluster, _sweep_points, study, rows)
-    costs, last, per = (np.concatenate([p[k] for p in parts]) for k in range(3))
+    parts = run_tasks(tasks, cluster, _sweep_points, study, list(zip(F, A)), progress, "sweep rows")
+    costs, last, per = (np.concatenate([p[k] for p in parts]) for k in ("costs_mm", "paths_mm", "periodicity"))
     shape = (n, n)
     return SweepResult(fs, amps, costs.reshape(shape), last.reshape(*shape, -1, 2), per.reshape(shape), time.perf_counter() - start)
 
@@ -211,10 +218,11 @@ def _valid(design: Design, corners: torch.Tensor) -> list[int]:
     return keep
 
 
-def _robustness_factor(study: _Study, job: tuple[float, int, int, str, float, float]) -> tuple[np.ndarray, int, np.ndarray | None, np.ndarray | None]:
+def _robustness_factor(study: _Study, job: tuple[float, int, int, str, float, float]) -> dict[str, np.ndarray]:
     """One task of :func:`robustness`: error factor ``e`` with ``n_seeds`` samples drawn from
-    ``seed``, at (f Hz, A mm) -> (costs of the valid samples mm, invalid count, first valid design,
-    its last-period path)."""
+    ``seed``, at (f Hz, A mm) -> ``costs_mm`` of the valid samples (mm), ``n_invalid`` and, if some
+    sample is valid, the first valid design ``example_corners`` (n, 4, 2) mm and its last-period
+    path ``example_path_mm`` (n_points, 2) mm."""
     e, n_seeds, seed, mode, frequency_hz, amplitude_mm = job
     design = study.scene.design
     corners = perturb(design.corners, e, n_seeds, seed, mode)
@@ -227,9 +235,10 @@ def _robustness_factor(study: _Study, job: tuple[float, int, int, str, float, fl
         ok = np.flatnonzero(np.isfinite(c))
         first = int(ok[0]) if ok.size else None
     finite = np.isfinite(c)
+    out = {"costs_mm": c[finite], "n_invalid": np.array(n_seeds - int(finite.sum()))}
     if first is None:
-        return c[finite], n_seeds - int(finite.sum()), None, None
-    return c[finite], n_seeds - int(finite.sum()), corners[keep[first]].numpy(), ph.last[first].to(torch.float64).numpy()
+        return out
+    return {**out, "example_corners": corners[keep[first]].numpy(), "example_path_mm": ph.last[first].to(torch.float64).numpy()}
 
 
 def robustness(
@@ -245,21 +254,25 @@ def robustness(
     cost: str = "l2",
     cost_options: dict | None = None,
     cluster: ClusterSpec | None = None,
+    tasks: TaskFiles | None = None,
+    progress: bool = False,
     **simulate_kwargs,
 ) -> RobustnessResult:
     """Cost under random manufacturing errors (:func:`perturb`) for each error factor, ``n_seeds``
     samples each; invalid designs (failing validation, or whose simulation fails:
     :func:`failed_elements`) are counted and skipped; the valid ones of one factor are simulated as
-    one batch, which is one task on a ``cluster`` (:mod:`metarobo.cluster`; the same seeds, so the
-    same numbers)."""
+    one batch, which is one task, in this process or on a ``cluster`` (:mod:`metarobo.cluster`;
+    the same seeds, so the same numbers). With ``tasks`` (:class:`~metarobo.shards.TaskFiles`)
+    each factor is written there as it returns and the factors already there are read instead of
+    simulated. ``progress``: a bar over the factors."""
     start = time.perf_counter()
     if n_seeds < 1:
         raise ConfigError(f"robustness needs at least one seed, got {n_seeds}")
     study = _Study(scene, target, n_periods, cost, cost_options, simulate_kwargs)
     jobs = [(float(e), n_seeds, seed + 1000 * k, mode, frequency_hz, amplitude_mm) for k, e in enumerate(error_factors)]
-    parts = gather(cluster, _robustness_factor, study, jobs)
-    costs, bad, ex_c, ex_p = (list(v) for v in zip(*parts)) if parts else ([], [], [], [])
-    return RobustnessResult(np.asarray(error_factors, dtype=float), mode, costs, bad, ex_c, ex_p, time.perf_counter() - start)
+    parts = run_tasks(tasks, cluster, _robustness_factor, study, jobs, progress, "error factors")
+    return RobustnessResult(np.asarray(error_factors, dtype=float), mode, [p["costs_mm"] for p in parts], [int(p["n_invalid"]) for p in parts],
+                            [p.get("example_corners") for p in parts], [p.get("example_path_mm") for p in parts], time.perf_counter() - start)
 
 
 # ---------------------------------------------------------------------------- natural frequencies

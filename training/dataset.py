@@ -35,7 +35,6 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-import os
 import time
 import zipfile
 from dataclasses import dataclass
@@ -53,6 +52,7 @@ from metarobo.options import Checks, SaveAt, Solver
 from metarobo.outputs import write_json
 from metarobo.paths import l2_cost, sample_times, signed_area, with_actuation
 from metarobo.scene import Scene
+from metarobo.shards import write_npz
 from metarobo.simulate import simulate, stable_step
 from metarobo.surrogate.experiment import (  # noqa: F401  (re-exported: the dataset's settings live in the library)
     DTYPES,
@@ -377,12 +377,7 @@ def simulate_dataset_batch(job: _BatchJob, k: int) -> tuple[int, dict[str, np.nd
 
 
 def _write_batch(path: Path, arrays: dict, chash: str, k: int) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as fh:
-        np.savez(fh, config_hash=np.array(chash), batch_index=np.array(k), **arrays)
-        fh.flush()
-        os.fsync(fh.fileno())
-    tmp.replace(path)
+    write_npz(path, {"config_hash": np.array(chash), "batch_index": np.array(k), **arrays})
 
 
 def _read_manifest(root: Path) -> dict:

@@ -42,12 +42,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     add_cluster_argument(p)
     p.set_defaults(func=run_optimize)
 
-    s = subparsers.add_parser("sweep", help="f-A cost map around an optimised design (one batched simulation)")
+    s = subparsers.add_parser("sweep", help="f-A cost map around an optimised design (one batched simulation per amplitude)")
     s.add_argument("dir", help="output folder of 'metarobo optimize'")
     s.add_argument("--n", type=int, default=11, help="points per axis (default %(default)s)")
     s.add_argument("--step", type=float, default=0.1, help="step as a fraction of f_opt and A_opt (default %(default)s)")
-    s.add_argument("--force", action="store_true", help="replace DIR/sweep")
-    add_cluster_argument(s)
+    _study_options(s, "DIR/sweep", "amplitude row")
     s.set_defaults(func=run_sweep)
 
     r = subparsers.add_parser("robustness", help="cost under random manufacturing errors (thesis Eq. 4)")
@@ -57,9 +56,18 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     r.add_argument("--n-errors", type=int, default=11, help="error factors from 0 to --max-error (default %(default)s)")
     r.add_argument("--mode", choices=PERTURBATION_MODES, default="thesis", help="thesis: (x, y)(1 + e_f R); block: + e_f R sqrt(block area)")
     r.add_argument("--seed", type=int, default=0, help="random seed (default %(default)s)")
-    r.add_argument("--force", action="store_true", help="replace DIR/robustness")
-    add_cluster_argument(r)
+    _study_options(r, "DIR/robustness", "error factor")
     r.set_defaults(func=run_robustness)
+
+
+def _study_options(p: argparse.ArgumentParser, folder: str, task: str) -> None:
+    """--force | --resume, --quiet and --cluster of a study writing ``folder``, one task per ``task``."""
+    again = p.add_mutually_exclusive_group()
+    again.add_argument("--force", action="store_true", help=f"move an old {folder} aside (to {folder}.old-<timestamp>) and start afresh")
+    again.add_argument("--resume", action="store_true", help=f"continue a stopped study in {folder} with the same options: only the tasks"
+                                                             f" (one per {task}) not yet in {folder}/tasks run")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_cluster_argument(p)
 
 
 # ---------------------------------------------------------------------------- optimize
@@ -108,8 +116,8 @@ def run_optimize(args: argparse.Namespace) -> int:
 
 # ---------------------------------------------------------------------------- studies
 def run_sweep(args: argparse.Namespace) -> int:
-    s = sweep_study(args.dir, args.n, args.step, force=args.force, cluster=args.cluster)
-    how = "one batch" if args.cluster is None else f"{args.n} tasks on --cluster {args.cluster}"
+    s = sweep_study(args.dir, args.n, args.step, force=args.force, cluster=args.cluster, resume=args.resume, progress=not args.quiet)
+    how = f"{args.n} tasks" + ("" if args.cluster is None else f" on --cluster {args.cluster}")
     print(f"swept {s['n_simulations']} (f, A) points in {how} in {s['wall_s']:.1f} s: cost at the optimum"
           f" {s['cost_at_optimum_mm']:.4g} mm, min {s['cost_min_mm']:.4g} mm at"
           f" ({s['frequency_at_min_hz']:.3g} Hz, {s['amplitude_at_min_mm']:.3g} mm); outputs in {s['out']}")
@@ -118,7 +126,7 @@ def run_sweep(args: argparse.Namespace) -> int:
 
 def run_robustness(args: argparse.Namespace) -> int:
     stats, wall_s, out = robustness_study(args.dir, args.max_error, args.n_errors, args.seeds, args.mode, args.seed, force=args.force,
-                                        cluster=args.cluster)
+                                          cluster=args.cluster, resume=args.resume, progress=not args.quiet)
     for s in stats:
         mean = "n/a" if s["mean_cost_mm"] is None else f"{s['mean_cost_mm']:.4g} +- {s['std_cost_mm']:.2g} mm"
         print(f"e_f = {s['error_factor']:.3g}: cost {mean} ({s['n_valid']} valid, {s['n_invalid']} invalid)")
