@@ -18,12 +18,13 @@ import importlib.util
 import re
 from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager
+from contextvars import ContextVar
 from dataclasses import dataclass
 from typing import Any, Protocol, TypeVar
 
 from metarobo.errors import ClusterError, ConfigError
 
-__all__ = ["CLUSTER_HELP", "ClusterSpec", "TaskRunner", "gather", "parse_cluster", "session"]
+__all__ = ["CLUSTER_HELP", "ClusterSpec", "TaskRunner", "ambient", "ambient_cluster", "gather", "parse_cluster", "session"]
 
 S = TypeVar("S")
 T = TypeVar("T")
@@ -167,3 +168,25 @@ def gather(spec: ClusterSpec | None, fn: Callable[[S, T], R], shared: S, items: 
         for i, result in runner.map(fn, shared, items):
             results[i] = result
     return results
+
+
+_AMBIENT: ContextVar[ClusterSpec | None] = ContextVar("metarobo_cluster", default=None)
+
+
+@contextmanager
+def ambient(spec: ClusterSpec | None) -> Iterator[None]:
+    """Inside the block, library code that takes no cluster argument but asks
+    :func:`ambient_cluster` (the multi-gait verification batches, whose callers are many levels
+    up) runs its tasks on ``spec``; one :func:`session` is held open for the whole block, so a
+    ``local:N`` cluster starts once. ``spec`` None: this process, as without the block."""
+    with session(spec):
+        token = _AMBIENT.set(spec)
+        try:
+            yield
+        finally:
+            _AMBIENT.reset(token)
+
+
+def ambient_cluster() -> ClusterSpec | None:
+    """The cluster of the innermost :func:`ambient` block (None outside any: this process)."""
+    return _AMBIENT.get()

@@ -30,6 +30,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from metarobo.cluster import ambient_cluster, gather
 from metarobo.errors import ConfigError
 from metarobo.optimize import PathProblem, append_history, optimize
 from metarobo.paths import signed_area, simulate_phases
@@ -138,7 +139,12 @@ def directions_ok(problem: PathProblem, areas: list[float]) -> bool:
 def verify(problem: PathProblem, xs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Simulator costs ``(K, C)`` mm, signed areas ``(K, C)`` mm^2 and last-period paths
     ``(K, C, n, 2)`` mm of K design vectors: one simulation of all K x C (design, condition) pairs
-    batched (float64, the problem's step; designs checked by :meth:`PathProblem.checked_unpack`)."""
+    batched (float64, the problem's step; designs checked by :meth:`PathProblem.checked_unpack`).
+
+    Inside :func:`metarobo.cluster.ambient` (``metarobo multigait --cluster``) each design (its C
+    conditions) is one task on that cluster when all K designs share their frequencies (the output
+    times and steps, and with them the numbers, are then those of the one batch); designs of
+    different frequencies stay one task."""
     K, C = len(xs), len(problem.conditions)
     corners, fs, amps = [], [], []
     for x in xs:
@@ -146,15 +152,25 @@ def verify(problem: PathProblem, xs: np.ndarray) -> tuple[np.ndarray, np.ndarray
         corners.append(design.corners.expand(C, *design.corners.shape[-3:]))
         fs.append(torch.as_tensor(f, dtype=torch.float64).expand(C))
         amps.append(torch.as_tensor(a, dtype=torch.float64).expand(C))
-    design = problem.base.with_corners(torch.cat(corners))
+    cluster = ambient_cluster()
+    apart = cluster is not None and all(torch.equal(f, fs[0]) for f in fs)
+    groups = [[k] for k in range(K)] if apart else [list(range(K))]
+    batches = [(torch.cat([corners[k] for k in g]), torch.cat([fs[k] for k in g]), torch.cat([amps[k] for k in g])) for g in groups]
     n = problem.conditions[0].target.n_points
-    with torch.no_grad():
-        ph = simulate_phases(problem.scene.replace(design=design), torch.cat(fs), torch.cat(amps), n, problem.sim.n_periods,
-                             **problem.sim.evaluation_args(problem.step()))
-    last = ph.last.to(torch.float64).reshape(K, C, n, 2)
+    last = torch.cat(gather(cluster, _verify_batch, problem, batches)).reshape(K, C, n, 2)
     costs = torch.stack([_costs(problem, last[k]) for k in range(K)])
     areas = torch.stack([signed_area(last[k]) for k in range(K)])
     return costs.numpy(), areas.numpy(), last.numpy()
+
+
+def _verify_batch(problem: PathProblem, batch: tuple[torch.Tensor, torch.Tensor, torch.Tensor]) -> torch.Tensor:
+    """One task of :func:`verify`: corners ``(B, n, 4, 2)`` mm at ``(B,)`` Hz and mm in one
+    simulation -> last-period paths ``(B, n_points, 2)`` mm (float64)."""
+    corners, f, a = batch
+    with torch.no_grad():
+        ph = simulate_phases(problem.scene.replace(design=problem.base.with_corners(corners)), f, a, problem.conditions[0].target.n_points,
+                             problem.sim.n_periods, **problem.sim.evaluation_args(problem.step()))
+    return ph.last.to(torch.float64)
 
 
 def _best_verified(problem: PathProblem, costs: np.ndarray, areas: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:

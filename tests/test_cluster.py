@@ -229,3 +229,64 @@ def test_the_search_scan_on_the_cluster_equals_one_process(ray_cluster, tmp_path
         for key in a.keys() - {"wall_s"}:
             assert b[key] == (a[key] if isinstance(a[key], (str, dict)) else pytest.approx(a[key], rel=1e-9, abs=1e-12)), key
     assert len((tmp_path / "many" / "scan.jsonl").read_text().splitlines()) == 18
+
+
+def test_a_study_stopped_in_one_process_resumes_on_the_cluster(ray_cluster, tmp_path, monkeypatch):
+    """The task files are the same with and without --cluster: a sweep and a robustness study
+    stopped after one task in this process finish on local:2 with the uninterrupted numbers."""
+    import yaml
+    from test_shards import ROBUSTNESS, STUDIES, SWEEP, assert_same_npz, stop_after
+
+    cfg = tmp_path / "tiny.yaml"
+    cfg.write_text(yaml.safe_dump(tiny_config()))
+    assert cli.main(["optimize", str(cfg), "--out", str(tmp_path / "one"), "--maxeval", "1", "--quiet"]) == 0
+    shutil.copytree(tmp_path / "one", tmp_path / "resumed")
+    for verb, opts in ((("sweep", SWEEP), ("robustness", ROBUSTNESS))):
+        assert cli.main([verb, str(tmp_path / "one"), *opts]) == 0
+        with monkeypatch.context() as m:
+            stop_after(m, 1)
+            assert cli.main([verb, str(tmp_path / "resumed"), *opts]) == 130
+        assert cli.main([verb, str(tmp_path / "resumed"), *STUDIES[verb], "--resume", "--cluster", "local:2"]) == 0
+        assert_same_npz(tmp_path / "one" / verb / f"{verb}.npz", tmp_path / "resumed" / verb / f"{verb}.npz")
+
+
+def test_multigait_verification_on_the_cluster_equals_one_batch(ray_cluster, monkeypatch):
+    """``verify`` inside ``ambient(local:2)``: one task per design, the numbers of the one batch."""
+    from test_surrogate import SCENE
+
+    from metarobo import multigait
+    from metarobo.cluster import ambient, gather
+    from metarobo.multigait import verify
+
+    cuts: list[tuple] = []
+    monkeypatch.setattr(multigait, "gather", lambda spec, fn, shared, items: cuts.append((spec, len(items))) or gather(spec, fn, shared, items))
+
+    problem = problem_from_config(SCENE)
+    g = np.random.default_rng(0)
+    xs = np.stack([problem.x0 + 0.02 * g.standard_normal(problem.x0.shape) * (k > 0) for k in range(3)])
+    one = verify(problem, xs)
+    with ambient(LOCAL2):
+        many = verify(problem, xs)
+    assert cuts == [(None, 1), (LOCAL2, 3)]
+    for a, b in zip(one, many):
+        np.testing.assert_allclose(b, a, rtol=1e-9, atol=1e-12)
+
+
+def test_multigait_command_on_the_cluster_writes_the_same_result(ray_cluster, tmp_path):
+    import copy
+    import json
+
+    import yaml
+    from test_surrogate import SCENE
+
+    cfg = {**copy.deepcopy(SCENE), "search": {"simulator_only": {"maxeval": 1},
+                                              "surrogate_assisted": {"checkpoint": "none.ckpt", "surrogate_config": "none.yaml"}}}
+    (tmp_path / "mg.yaml").write_text(yaml.safe_dump(cfg))
+    results = []
+    for name, extra in (("one", []), ("cluster", ["--cluster", "local:2"])):
+        assert cli.main(["multigait", str(tmp_path / "mg.yaml"), "--out", str(tmp_path / name), "--only", "simulator_only", "--quiet", *extra]) == 0
+        results.append(json.loads((tmp_path / name / "result.json").read_text()))
+    for key, field in (("start", "costs_mm"), ("start", "signed_area_mm2"), ("simulator_only", "cost_cw_mm"), ("simulator_only", "cost_ccw_mm")):
+        np.testing.assert_allclose(results[1][key][field], results[0][key][field], rtol=1e-9, err_msg=f"{key}.{field}")
+    paths = [np.load(tmp_path / name / "simulator_only" / "paths_mm.npy") for name in ("one", "cluster")]
+    np.testing.assert_allclose(paths[1], paths[0], rtol=1e-9, atol=1e-12)

@@ -7,6 +7,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from metarobo.commands._args import add_cluster_argument
 from metarobo.outputs import FORCE_HELP
 
 #: the two searches (as metarobo.multigait_report.SEARCHES; kept here so --help needs no torch import)
@@ -22,12 +23,15 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--force", action="store_true", help=FORCE_HELP)
     p.add_argument("--map-n", type=int, default=9, help="frequencies on the f-A map (default %(default)s)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
+    add_cluster_argument(p)  # each simulator verification batch: one task per design
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
+    from metarobo.cluster import ambient
     from metarobo.multigait_report import run_study
 
-    run_study(args.config, args.out, args.only, args.force, args.map_n, progress=not args.quiet)
+    with ambient(args.cluster):  # the verification batches run on the cluster (one session for the whole study)
+        run_study(args.config, args.out, args.only, args.force, args.map_n, progress=not args.quiet)
     print((Path(args.out) / "result.md").read_text())
     return 0
