@@ -34,7 +34,7 @@ CLI = ("metarobo.cli", "metarobo.commands")
 LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("foundation", ("metarobo", "metarobo.errors", "metarobo.outputs", "metarobo.config", "metarobo.geometry", "metarobo.kinematics",
                     "metarobo.signals", "metarobo.actuation", "metarobo.dofs", "metarobo.overlap", "metarobo.solvers",
-                    "metarobo.options", "metarobo.cluster")),
+                    "metarobo.options", "metarobo.cluster", "metarobo.shards")),
     ("physics", ("metarobo.effects", "metarobo.native", "metarobo.scene", "metarobo.system", "metarobo.integrate",
                  "metarobo.simulate")),
     ("studies", ("metarobo.paths", "metarobo.optimize", "metarobo.optimize_outputs", "metarobo.search", "metarobo.studies", "metarobo.walker",
