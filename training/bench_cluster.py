@@ -17,6 +17,7 @@ import dataclasses
 import json
 import re
 import statistics
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -37,9 +38,11 @@ def run_once(exp, spec: ClusterSpec | None) -> dict:
 
     def log(msg: str) -> None:
         tasks.append(float(re.search(r"([0-9.]+) s$", msg).group(1)))  # type: ignore[union-attr]  # generate's batch line
+        if len(tasks) % 50 == 0:
+            print(f"  {len(tasks)} batches, {time.perf_counter() - start:.0f} s", file=sys.stderr, flush=True)
 
+    start = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp:
-        start = time.perf_counter()
         generate(exp, Path(tmp) / "data", progress=False, log=log, cluster=spec)
         wall = time.perf_counter() - start
     return {"cluster": str(spec) if spec else None, "wall_s": round(wall, 2), "tasks": len(tasks), "task_s_sum": round(sum(tasks), 1)}
@@ -63,6 +66,8 @@ def main() -> None:
     p.add_argument("--samples", type=int, default=160, help="dataset size (overrides dataset.n_samples)")
     p.add_argument("--workers", type=int, default=2, help="local Ray workers")
     p.add_argument("--pairs", type=int, default=2, help="single/cluster pairs, run in alternation")
+    p.add_argument("--runs", choices=("both", "cluster", "single"), default="both",
+                   help="both: the pairs; cluster or single: that side alone (--pairs times), for a workload too long to pair (default %(default)s)")
     args = p.parse_args()
     exp = load_experiment(args.config)
     exp = dataclasses.replace(exp, data=dataclasses.replace(exp.data, n_samples=args.samples))
@@ -70,12 +75,17 @@ def main() -> None:
     print(json.dumps({"torch_threads": torch.get_num_threads(), "samples": args.samples, "batch_size": exp.data.batch_size}))
     ratios = []
     for _ in range(args.pairs):
-        one, many = run_once(exp, None), run_once(exp, spec)
-        ratios.append(one["wall_s"] / many["wall_s"])
-        busy = many["task_s_sum"] / (args.workers * many["wall_s"])
-        print(json.dumps(one))
-        print(json.dumps({**many, "workers_busy_fraction": round(busy, 3), "speedup": round(ratios[-1], 3)}))
-    print(json.dumps({"median_speedup": round(statistics.median(ratios), 3), **task_overhead(exp, spec)}))
+        if args.runs in ("both", "single"):
+            one = run_once(exp, None)
+            print(json.dumps({**one, "outside_tasks_fraction": round(1 - one["task_s_sum"] / one["wall_s"], 4)}), flush=True)
+        if args.runs in ("both", "cluster"):
+            many = run_once(exp, spec)
+            busy = many["task_s_sum"] / (args.workers * many["wall_s"])
+            speedup = {"speedup": round(one["wall_s"] / many["wall_s"], 3)} if args.runs == "both" else {}
+            print(json.dumps({**many, "workers_busy_fraction": round(busy, 4), **speedup}), flush=True)
+            ratios += [speedup["speedup"]] if speedup else []
+    median = {"median_speedup": round(statistics.median(ratios), 3)} if ratios else {}
+    print(json.dumps({**median, **task_overhead(exp, spec)}), flush=True)
 
 
 if __name__ == "__main__":
