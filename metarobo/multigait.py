@@ -157,6 +157,7 @@ def verify(problem: PathProblem, xs: np.ndarray) -> tuple[np.ndarray, np.ndarray
     groups = [[k] for k in range(K)] if apart else [list(range(K))]
     batches = [(torch.cat([corners[k] for k in g]), torch.cat([fs[k] for k in g]), torch.cat([amps[k] for k in g])) for g in groups]
     n = problem.conditions[0].target.n_points
+    problem.step()  # fixed here, once, before the tasks take copies of the problem
     last = torch.cat(gather(cluster, _verify_batch, problem, batches)).reshape(K, C, n, 2)
     costs = torch.stack([_costs(problem, last[k]) for k in range(K)])
     areas = torch.stack([signed_area(last[k]) for k in range(K)])
