@@ -253,7 +253,7 @@ OPTIMISATION = {
 MULTIGAIT = {
     **OPTIMISATION,
     "search": {
-        "simulator_only": {"maxeval": COUNT},
+        "simulator_only": {"maxeval": COUNT, "global_search": PATH_SEARCH},
         "surrogate_assisted": {
             "checkpoint": TEXT, "surrogate_config": TEXT, "n_screen": COUNT, "n_starts": COUNT, "surrogate_maxeval": COUNT, "trust_mm": POS,
             "n_verify": COUNT, "corrections": INDEX, "correction_trust_mm": NUMBERS, "refine_maxeval": INDEX, "seed": INDEX,

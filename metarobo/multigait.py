@@ -5,7 +5,10 @@ The problem is the multi-condition :class:`~metarobo.optimize.PathProblem` of a 
 manufacturability constraints of the path tools; only the corners vary). Two searches start from
 the same design:
 
-* :func:`simulator_only`: NLopt MMA on the simulator's autograd gradients (``optimize``).
+* :func:`simulator_only`: NLopt MMA on the simulator's autograd gradients (``optimize``); with
+  ``search.simulator_only.global_search`` (the keys of a path search, :mod:`metarobo.search`) first
+  a batched scan of start families, multi-start MMA with continuation and a refinement
+  (:func:`metarobo.search.run_search` on the several-condition problem, drives fixed).
 * :func:`surrogate_assisted`: (1) screen ``n_screen`` feasible candidates drawn like the surrogate's
   training designs and rank them by the surrogate's multi-gait cost; (2) from the best
   ``n_starts``, run MMA on the surrogate (its gradients, the same constraints) over the amplitudes
@@ -33,12 +36,14 @@ import torch
 from metarobo.errors import ConfigError
 from metarobo.optimize import PathProblem, append_history, optimize
 from metarobo.paths import signed_area, simulate_phases
+from metarobo.search import SearchSettings, run_search, search_from_config
 from metarobo.surrogate import FeatureLayout, cosine_modes, draw_candidates, feasible, load_experiment, load_surrogate
 
 __all__ = [
     "SearchResult",
     "SurrogateSearchSettings",
     "directions_ok",
+    "global_search_settings",
     "search_settings",
     "simulator_only",
     "smooth_basis",
@@ -52,8 +57,9 @@ __all__ = [
 class SearchResult:
     """Outcome of one search: the simulator-verified costs (mm) per condition, signed areas (mm^2,
     positive = CCW), whether every condition's path turns the target's way, the design vector,
-    wall and CPU time (s), simulator evaluations, a log of stages and the verified last-period
-    paths ``(C, n, 2)`` mm."""
+    wall and CPU time (s), simulator evaluations, a log of stages, the verified last-period
+    paths ``(C, n, 2)`` mm and the problem ``x`` belongs to when it is not the config's (a global
+    search's winning start family, its targets at the chosen drive phases)."""
 
     x: np.ndarray
     costs_mm: list[float]
@@ -64,6 +70,7 @@ class SearchResult:
     n_simulations: int
     stages: list[dict] = field(default_factory=list)
     paths_mm: np.ndarray | None = None
+    problem: PathProblem | None = None
 
     def summary(self, problem: PathProblem) -> dict:
         names = [c.target.name + f"_{'cw' if _target_sign(problem, i) < 0 else 'ccw'}" for i, c in enumerate(problem.conditions)]
@@ -107,13 +114,16 @@ class SurrogateSearchSettings:
             raise ConfigError("search.surrogate_assisted: corrections must be >= 0 and correction_trust_mm a list of positive radii (mm)")
 
 
-def search_settings(cfg: dict) -> tuple[int, SurrogateSearchSettings]:
-    """(simulator-only MMA evaluations, surrogate-assisted settings) from a config's ``search:``."""
+def search_settings(cfg: dict) -> tuple[int, SurrogateSearchSettings | None]:
+    """(simulator-only MMA evaluations, surrogate-assisted settings) from a config's ``search:``
+    (None without a ``search.surrogate_assisted`` section)."""
     spec = dict(cfg.get("search", {}) or {})
     if set(spec) - {"simulator_only", "surrogate_assisted"}:
         raise ConfigError(f"search: unknown keys {sorted(set(spec) - {'simulator_only', 'surrogate_assisted'})}")
     sim = dict(spec.get("simulator_only", {}) or {})
-    sur = dict(spec.get("surrogate_assisted", {}) or {})
+    if spec.get("surrogate_assisted") is None:
+        return int(sim.get("maxeval", 10)), None
+    sur = dict(spec["surrogate_assisted"])
     if "checkpoint" not in sur or "surrogate_config" not in sur:
         raise ConfigError("search.surrogate_assisted needs 'checkpoint' and 'surrogate_config'")
     base = Path(cfg.get("_base_dir", "."))
@@ -124,6 +134,12 @@ def search_settings(cfg: dict) -> tuple[int, SurrogateSearchSettings]:
     if unknown:
         raise ConfigError(f"search.surrogate_assisted: unknown keys {sorted(unknown)}")
     return int(sim.get("maxeval", 10)), SurrogateSearchSettings(**sur)
+
+
+def global_search_settings(cfg: dict) -> SearchSettings | None:
+    """``search.simulator_only.global_search`` of a multi-gait config (None when absent)."""
+    sim = (cfg.get("search", {}) or {}).get("simulator_only", {}) or {}
+    return search_from_config(sim.get("global_search"))
 
 
 def _target_sign(problem: PathProblem, i: int) -> float:
@@ -192,15 +208,26 @@ def _clock() -> tuple[float, float]:
     return time.perf_counter(), time.process_time()
 
 
-def simulator_only(problem: PathProblem, out: Path, progress: bool = True) -> SearchResult:
-    """MMA on simulator gradients from the problem's start; the final design re-verified."""
+def simulator_only(problem: PathProblem, out: Path, progress: bool = True, search: SearchSettings | None = None,
+                   design_spec: dict | None = None) -> SearchResult:
+    """MMA on simulator gradients from the problem's start, or, with ``search``, the global search
+    (:func:`metarobo.search.run_search` in ``out/search``, resumable; ``design_spec`` the config's
+    ``design:`` section whose parameters its families vary); the final design re-verified."""
     t0, c0 = _clock()
-    res = optimize(problem, out / "history.jsonl", progress=progress)
-    costs, areas, paths = verify(problem, res.x_best[None])
+    if search is None:
+        res = optimize(problem, out / "history.jsonl", progress=progress)
+        final, n_scan = problem, 0
+        stages = [{"stage": "simulator MMA", "evaluations": res.n_evaluations, "stop_reason": res.stop_reason, "wall_s": res.wall_s}]
+    else:
+        found = run_search(problem, search, out / "search", design_spec=design_spec, progress=progress)
+        res, final, n_scan = found.result, found.problem, found.summary["n_scan_simulations"]
+        (out / "history.jsonl").write_text("")  # every MMA record of the search, numbered through (rewritten on a rerun)
+        append_history(out / "history.jsonl", found.records)
+        stages = [{"stage": "global search", **found.summary}]
+    costs, areas, paths = verify(final, res.x_best[None])
     t1, c1 = _clock()
-    stages = [{"stage": "simulator MMA", "evaluations": res.n_evaluations, "stop_reason": res.stop_reason, "wall_s": res.wall_s}]
-    return SearchResult(res.x_best, costs[0].tolist(), areas[0].tolist(), directions_ok(problem, areas[0].tolist()), t1 - t0, c1 - c0,
-                        res.n_evaluations + 1, stages, paths[0])
+    return SearchResult(res.x_best, costs[0].tolist(), areas[0].tolist(), directions_ok(final, areas[0].tolist()), t1 - t0, c1 - c0,
+                        res.n_evaluations + n_scan + 1, stages, paths[0], None if final is problem else final)
 
 
 def surrogate_paths(module, problem: PathProblem, corners: torch.Tensor) -> torch.Tensor:

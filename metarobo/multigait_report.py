@@ -4,6 +4,7 @@ wall times, a table and the f-A map of both gaits (see docs/surrogate.md)."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -11,7 +12,7 @@ import numpy as np
 import torch
 import yaml
 
-from metarobo.multigait import search_settings, simulator_only, surrogate_assisted, surrogate_costs, verify
+from metarobo.multigait import global_search_settings, search_settings, simulator_only, surrogate_assisted, surrogate_costs, verify
 
 __all__ = ["SEARCHES", "run_study"]
 
@@ -42,12 +43,16 @@ def run_study(config: str | Path, out: str | Path, only: str | None = None, forc
     (the table), ``paths.png`` and, with a checkpoint, ``fa_map.png`` (``map_n`` frequencies).
     Returns the result mapping."""
     from metarobo.config import load_checked
+    from metarobo.errors import ConfigError
     from metarobo.geometry import Design
     from metarobo.optimize import problem_from_config
     from metarobo.outputs import write_json
 
     cfg = load_checked(config, "multigait")
     maxeval, sur = search_settings(cfg)
+    global_search = global_search_settings(cfg)
+    if sur is None and only != "simulator_only":
+        raise ConfigError(f"{config}: no search.surrogate_assisted section: run only the simulator-only search (--only simulator_only)")
     out = _out_dir(Path(out), Path(config).read_text(), force)
     (out / "config.yaml").write_text(Path(config).read_text())
     problem = problem_from_config(cfg, maxeval=maxeval)
@@ -63,11 +68,18 @@ def run_study(config: str | Path, out: str | Path, only: str | None = None, forc
         if only not in (None, name):
             continue
         folder.mkdir(exist_ok=True)
-        res = simulator_only(problem, folder, progress) if name == "simulator_only" else surrogate_assisted(problem, sur, folder, progress)
-        design = problem.unpack(torch.as_tensor(res.x))[0]
+        if name == "simulator_only":
+            res = simulator_only(problem, folder, progress, global_search, cfg.get("design"))
+            settings = {"maxeval": maxeval, "global_search": None if global_search is None else dataclasses.asdict(global_search)}
+        else:
+            assert sur is not None  # refused above
+            res = surrogate_assisted(problem, sur, folder, progress)
+            settings = sur.__dict__
+        own = res.problem or problem  # the problem its design vector belongs to
+        design = own.unpack(torch.as_tensor(res.x))[0]
         design.save(folder / "design.npy")
         np.save(folder / "paths_mm.npy", res.paths_mm)
-        summaries[name] = {**res.summary(problem), "settings": {"maxeval": maxeval} if name == "simulator_only" else sur.__dict__}
+        summaries[name] = {**res.summary(own), "settings": settings, "verification": own.verify(res.x)}
         write_json(done, summaries[name])
         designs[name] = design.corners.detach().numpy()
     start = {"costs_mm": costs0[0].tolist(), "signed_area_mm2": areas0[0].tolist(), "cost_total_mm": float(costs0[0] @ problem.weights.numpy())}
@@ -79,14 +91,15 @@ def run_study(config: str | Path, out: str | Path, only: str | None = None, forc
         a, b = summaries["simulator_only"], summaries["surrogate_assisted"]
         result["wall_ratio_surrogate_over_simulator"] = b["wall_s"] / a["wall_s"]
         result["surrogate_at_least_as_good"] = b["cost_total_mm"] <= a["cost_total_mm"]
-    result["surrogate_offline"] = _offline_cost(sur.checkpoint)
-    if Path(sur.checkpoint).exists() and (out / "simulator_only" / "history.jsonl").exists():
+    if sur is not None:
+        result["surrogate_offline"] = _offline_cost(sur.checkpoint)
+    if sur is not None and Path(sur.checkpoint).exists() and (out / "simulator_only" / "history.jsonl").exists():
         result["surrogate_on_simulator_only_designs"] = _surrogate_vs_history(problem, sur, out / "simulator_only" / "history.jsonl")
     write_json(out / "result.json", result)
     _table(out / "result.md", result)
     paths = {"start": paths0[0], **{n: np.load(out / n / "paths_mm.npy") for n in summaries}}
     _plot_paths(out / "paths.png", problem, paths, {"start": start, **summaries})
-    if Path(sur.checkpoint).exists() and designs:
+    if sur is not None and Path(sur.checkpoint).exists() and designs:
         _plot_fa_map(out / "fa_map.png", problem, sur, designs, paths, map_n)
     return result
 

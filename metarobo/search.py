@@ -15,6 +15,12 @@ MMA is local, and the cost of a dynamic path has a basin per resonance and per s
    start whose first evaluation fails is recorded and skipped;
 3. **refines** the best start's design with Eq. 1 and the evaluations left.
 
+A problem with several conditions (the multi-gait problem: one design, each condition its own
+fixed drive (f, A) and target) is searched the same way over the start families only: its drives
+stay fixed (the gaits are defined by them), each family is one batched simulation of every
+condition, scored by the weighted sum of the conditions' costs, and with ``free_phase`` each
+condition's target gets its own drive phase (a shift is then a list, one per condition).
+
 Every stage writes its own history under ``DIR/search/`` and a state file, so ``--resume``
 continues where the run stopped. With ``free_phase`` the target's drive phase (which target point
 belongs to drive phase 0, a convention the thesis does not state) is chosen by the search: the
@@ -47,8 +53,11 @@ from metarobo.optimize import (
     load_history,
     optimize,
 )
-from metarobo.paths import COSTS, Target, shift_costs, simulate_phases
+from metarobo.paths import COSTS, Target, shift_costs, signed_area, simulate_phases
 from metarobo.studies import failed_elements
+
+#: a target shift (:func:`shifted_target`): one int for a one-condition problem, one per condition otherwise
+Shift = int | list[int]
 
 __all__ = ["SearchResult", "SearchSettings", "Stage", "best_shift", "run_search", "search_from_config", "shifted_target"]
 
@@ -260,8 +269,9 @@ class _Search:
 
     def __init__(self, problem: PathProblem, settings: SearchSettings, folder: Path, progress: bool, design_spec: dict,
                  cluster: ClusterSpec | None = None) -> None:
-        if len(problem.conditions) != 1:
-            raise ConfigError("search works with one condition (the multi-gait search has its own)")
+        if len(problem.conditions) > 1 and (problem.opt.optimize_frequency or problem.opt.optimize_amplitude):
+            raise ConfigError("search with several conditions keeps each condition's drive (f, A) fixed: set optimizer.optimize_frequency"
+                              " and optimizer.optimize_amplitude to false")
         if settings.families and design_type(design_spec) != "rotating_squares":
             raise ConfigError("search.families varies rotating-squares designs: set design.type to rotating_squares")
         o = problem.opt
@@ -270,6 +280,7 @@ class _Search:
         self.problem, self.settings, self.folder, self.progress, self.design_spec = problem, settings, folder, progress, design_spec
         self.cluster = cluster
         self.target = problem.conditions[0].target
+        self.multi = len(problem.conditions) > 1
         folder.mkdir(parents=True, exist_ok=True)
         path = folder / _STATE
         self.state: dict = json.loads(path.read_text()) if path.exists() else {}
@@ -287,17 +298,23 @@ class _Search:
         rs = RotatingSquaresSection.of({**self.design_spec, **family})
         return rotating_squares(base.n_cols, base.n_rows, angle_deg=rs.angle_deg, spacing=rs.spacing_mm, hinge_ratio=rs.hinge_ratio)
 
-    def start_problem(self, start: dict, stage: Stage, shift: int, maxeval: int) -> PathProblem:
+    def conditions(self, start: dict, shift: Shift, scale: float = 1.0) -> list[Condition]:
+        """The start's conditions with their targets shifted by ``shift`` and scaled by ``scale``: one
+        condition at the start's (f, A), or, with several conditions, each at its own fixed drive."""
+        if not self.multi:
+            return [Condition(start["frequency_hz"], start["amplitude_mm"], shifted_target(self.target, int(shift), scale))]
+        shifts = shift if isinstance(shift, list) else [int(shift)] * len(self.problem.conditions)
+        return [dataclasses.replace(c, target=shifted_target(c.target, k, scale)) for c, k in zip(self.problem.conditions, shifts)]
+
+    def start_problem(self, start: dict, stage: Stage, shift: Shift, maxeval: int) -> PathProblem:
         p = self.problem
         design = self.family_design(start["family"])
-        target = shifted_target(self.target, shift, stage.target_scale)
         opt = dataclasses.replace(p.opt, cost=stage.cost, cost_options=stage.cost_options or p.opt.cost_options,
                                   maxeval=maxeval, frequency_scan=0, scan_starts=1,
                                   overlap_penalty=stage.overlap_penalty)
-        cond = Condition(start["frequency_hz"], start["amplitude_mm"], target)
         sim = dataclasses.replace(p.sim, n_periods=stage.n_periods or p.sim.n_periods,
                                   max_overlap_mm=p.sim.max_overlap_mm if stage.check_overlap else None)
-        return PathProblem(p.scene.replace(design=design), [cond], opt, sim)
+        return PathProblem(p.scene.replace(design=design), self.conditions(start, shift, stage.target_scale), opt, sim)
 
     # --- 1. scan
     def scan(self) -> list[dict]:
@@ -332,7 +349,8 @@ class _Search:
     def scan_family(self, family: dict) -> list[dict]:
         """Scan records of one family: every (f, A) grid point, scored without gradients, one batched
         simulation per frequency (so every period's samples are checked for overlapping blocks, as in
-        an MMA evaluation, without the union of all frequencies' output times)."""
+        an MMA evaluation, without the union of all frequencies' output times); with several
+        conditions one record (:meth:`scan_conditions`)."""
         F, A = self._grid()
         base = {"family": family}
         try:
@@ -346,6 +364,9 @@ class _Search:
         sim = self.problem.sim
         scene = self.problem.scene.replace(design=design)
         kwargs = sim.evaluation_args(probe.step(), max_energy_error=None, max_overlap_mm=None)  # judged per element below
+        if self.multi:
+            return [{**base, "frequency_hz": float(F[0]), "amplitude_mm": float(A[0]), **self.scan_conditions(scene, kwargs),
+                     "wall_s": time.perf_counter() - start}]
         failed = np.ones(len(F), dtype=bool)
         shifts = torch.full((len(F), self.target.n_points), math.nan, dtype=torch.float64)
         drift = torch.full((len(F),), math.nan, dtype=torch.float64)
@@ -377,6 +398,30 @@ class _Search:
                            periodicity_mm=float(drift[k]))
             out.append(rec)
         return out
+
+    def scan_conditions(self, scene, kwargs: dict) -> dict:
+        """The scan record's scores of one start design at every condition of a several-condition
+        problem (one batched simulation): ``cost_mm`` the weighted sum of the conditions' Eq. 1 costs
+        (mm), ``shift`` the per-condition target shifts (``free_phase``, else zeros) and
+        ``cost_shifted_mm`` the weighted sum there, ``costs_shifted_mm`` per condition, the signed
+        areas (mm^2, positive = CCW) and the periodicity (mm); or ``cost_mm: None`` and why."""
+        p = self.problem
+        if not self._actuator_ok(p.f0, p.a0).all():
+            return {"cost_mm": None, "failed": "outside the actuator limits (not simulated)"}
+        with torch.no_grad():
+            try:
+                ph = simulate_phases(scene, p.f0, p.a0, self.target.n_points, self.settings.scan_periods or p.sim.n_periods, **kwargs)
+            except SimulationError:
+                ph = None
+            if ph is None or failed_elements(scene, ph.own_q, p.sim.max_overlap_mm if self.settings.scan_check_overlap else None).any():
+                return {"cost_mm": None, "failed": "simulation failed (blocks overlapping or crushed past the contact barrier, or non-finite)"}
+        last = ph.last.to(torch.float64)
+        costs = torch.stack([shift_costs(last[c], p.targets[c]) for c in range(len(p.conditions))])  # (C, n)
+        shift = costs.argmin(1) if self.settings.free_phase else torch.zeros(len(p.conditions), dtype=torch.long)
+        best = costs.gather(1, shift[:, None])[:, 0]
+        return {"cost_mm": float(p.weights @ costs[:, 0]), "shift": shift.tolist(), "cost_shifted_mm": float(p.weights @ best),
+                "costs_shifted_mm": best.tolist(), "signed_area_mm2": signed_area(last).tolist(),
+                "periodicity_mm": float((ph.samples[:, -1] - ph.samples[:, -2]).norm(dim=-1).amax())}
 
     def _actuator_ok(self, f: torch.Tensor, a: torch.Tensor) -> np.ndarray:
         c = self.problem.opt.constraints
@@ -432,7 +477,7 @@ class _Search:
         return chosen
 
     # --- 2. starts and 3. refinement
-    def run_stage(self, name: str, start: dict, stage: Stage, shift: int, maxeval: int, x0: np.ndarray | None) -> dict:
+    def run_stage(self, name: str, start: dict, stage: Stage, shift: Shift, maxeval: int, x0: np.ndarray | None) -> dict:
         """One MMA stage (resumed from its history when it was interrupted); returns its state entry."""
         done = self.state.setdefault("stages", {})
         if name in done and done[name].get("complete"):
@@ -453,14 +498,16 @@ class _Search:
             raise KeyboardInterrupt
         return entry
 
-    def rephase(self, start: dict, x: np.ndarray | None, shift: int) -> int:
-        """The target shift that fits the start's current best path (``free_phase``), else ``shift``."""
+    def rephase(self, start: dict, x: np.ndarray | None, shift: Shift) -> Shift:
+        """The target shift that fits the start's current best path (``free_phase``), else ``shift``
+        (with several conditions, one per condition)."""
         if not self.settings.free_phase or x is None:
             return shift
         problem = self.start_problem(start, Stage(check_overlap=False), shift, 1)  # the phase needs no overlap check
         with torch.no_grad():
-            ev = problem.evaluate(x, gradient=False)
-        return best_shift(ev.phases.last[0].to(torch.float64), self.target)[0]
+            last = problem.evaluate(x, gradient=False).phases.last.to(torch.float64)
+        shifts = [best_shift(last[c], cond.target)[0] for c, cond in enumerate(self.problem.conditions)]
+        return shifts if self.multi else shifts[0]
 
     def screen(self, starts: list[dict]) -> list[int]:
         """Indices of the starts that go on: all without screening, else the ``starts`` whose short
@@ -473,7 +520,7 @@ class _Search:
         stage = s.stages[0]
         costs = []
         for j, start in enumerate(starts):
-            entry = self.run_stage(f"screen{j}", start, stage, int(start.get("shift", 0)), s.screen_maxeval, None)
+            entry = self.run_stage(f"screen{j}", start, stage, start.get("shift", 0), s.screen_maxeval, None)
             costs.append(entry.get("cost_mm", math.inf) if "failed" not in entry else math.inf)
         keep = sorted(np.argsort(costs, kind="stable")[: s.starts].tolist())
         self.state["screened"] = keep
@@ -484,7 +531,7 @@ class _Search:
         """All stages of start ``j`` (from its screening result when screened); its final Eq. 1
         result on the full-size target (None if it failed)."""
         screened = self.state.get("stages", {}).get(f"screen{j}", {})
-        x, shift = (np.asarray(screened["x"]), int(screened["shift"])) if "x" in screened else (None, int(start.get("shift", 0)))
+        x, shift = (np.asarray(screened["x"]), screened["shift"]) if "x" in screened else (None, start.get("shift", 0))
         for k, (stage, budget) in enumerate(zip(self.settings.stages, self.settings.budgets())):
             shift = self.rephase(start, x, shift)
             entry = self.run_stage(f"start{j}_stage{k}", start, stage, shift, budget, x)
@@ -550,7 +597,7 @@ def run_search(problem: PathProblem, settings: SearchSettings, folder: str | Pat
         "starts": [{**st, "screen_mm": s.state["stages"].get(f"screen{j}", {}).get("cost_mm"),
                     "result_mm": next((f["cost_mm"] for f in finals if f["start"] == j), None)} for j, st in enumerate(starts)],
         "winner": {"start": best["start"], **start, "target_shift": best["shift"],
-                   "target_phase_shift_rad": 2 * math.pi * best["shift"] / problem.conditions[0].target.n_points},
+                   "target_phase_shift_rad": _phase_rad(best["shift"], problem.conditions[0].target.n_points)},
         "n_mma_evaluations": len(records),
         "wall_s": time.perf_counter() - t0,
     }
@@ -563,6 +610,11 @@ def run_search(problem: PathProblem, settings: SearchSettings, folder: str | Pat
                                 sum(r.get("wall_s", 0.0) for r in scan) + sum(r["wall_s"] for r in records),
                                 entry.get("stop_reason", ""), records)
     return SearchResult(final_problem, result, records, summary)
+
+
+def _phase_rad(shift: Shift, n_points: int) -> float | list[float]:
+    """The drive phase (rad) of a target shift of ``n_points`` points (one per condition for a list)."""
+    return [2 * math.pi * k / n_points for k in shift] if isinstance(shift, list) else 2 * math.pi * shift / n_points
 
 
 def _all_records(folder: Path, stages: dict) -> list[dict]:

@@ -242,3 +242,40 @@ def test_bad_search_values_name_file_and_line(tmp_path, text, where, message):
         source = load(path, "optimisation")
         search_from_config(source.data["search"], source)
     assert str(err.value).startswith(f"{path}:{where}: {message}"), str(err.value)
+
+
+def gaits_config(**search) -> dict:
+    """The tiny scene with two conditions (a CW and a CCW ellipse at their own fixed drives)."""
+    cfg = search_config(**search)
+    del cfg["target"]
+    cfg["optimizer"] = {"maxeval": 10, "max_shift_mm": 1.0, "optimize_frequency": False, "optimize_amplitude": False}
+    cfg["conditions"] = [
+        {"frequency_hz": 80.0, "amplitude_mm": 2.0, "target": {"type": "ellipse", "ra_mm": 0.5, "rb_mm": 0.25, "n_points": 11, "direction": "cw"}},
+        {"frequency_hz": 90.0, "amplitude_mm": 2.0, "target": {"type": "ellipse", "ra_mm": 0.5, "rb_mm": 0.25, "n_points": 11, "direction": "ccw"}}]
+    return cfg
+
+
+def test_several_conditions_are_searched_over_families_with_a_phase_each(tmp_path):
+    cfg = gaits_config()
+    problem = problem_from_config(cfg)
+    found = run_search(problem, search_from_config(cfg["search"]), tmp_path / "s", design_spec=cfg["design"], progress=False)
+    scan = [json.loads(line) for line in (tmp_path / "s" / "scan.jsonl").read_text().splitlines()]
+    assert len(scan) == 2 and all(len(r["shift"]) == 2 and len(r["costs_shifted_mm"]) == 2 for r in scan)
+    assert all(r["cost_shifted_mm"] == pytest.approx(sum(r["costs_shifted_mm"])) for r in scan)
+    shifts = found.summary["winner"]["target_shift"]
+    assert isinstance(shifts, list) and len(shifts) == 2 and len(found.summary["winner"]["target_phase_shift_rad"]) == 2
+    # the winner's problem keeps both fixed drives, its targets rolled by its shifts
+    final = found.problem
+    assert final.f0.tolist() == [80.0, 90.0] and final.n_freq == final.n_amp == 0
+    for c, k in enumerate(shifts):
+        assert torch.equal(final.targets[c], torch.roll(problem.targets[c], k, 0))
+    with torch.no_grad():
+        assert final.evaluate(found.result.x_best, gradient=False).cost_mm == pytest.approx(found.result.cost_best_mm, rel=1e-9)
+    assert found.summary["n_mma_evaluations"] <= 10
+
+
+def test_several_conditions_need_fixed_drives(tmp_path):
+    cfg = gaits_config()
+    cfg["optimizer"] = {**cfg["optimizer"], "optimize_frequency": True, "bounds": {"frequency_hz": [60.0, 100.0]}}
+    with pytest.raises(ConfigError, match="keeps each condition's drive"):
+        run_search(problem_from_config(cfg), search_from_config(cfg["search"]), tmp_path / "s", design_spec=cfg["design"], progress=False)
