@@ -27,7 +27,7 @@ endeffector: lower_right
 conditions:
   - {frequency_hz: 14.0, amplitude_mm: 2.0, weight: 1.0, target: {type: ellipse, ra_mm: 4.0, rb_mm: 2.0, direction: cw, n_points: 51, phase0: 0.0}}
   - {frequency_hz: 18.0, amplitude_mm: 2.0, weight: 1.0, target: {type: ellipse, ra_mm: 4.0, rb_mm: 2.0, direction: ccw, n_points: 51, phase0: 0.0}}
-simulation: {n_periods: 60, solver: verlet, cfl: 1.0, dtype: float64}   # score period 60 (limit cycle checked in result.json's verification)
+simulation: {n_periods: 30, solver: verlet, cfl: 1.0, dtype: float64}   # score period 30: the start families' paths move < 1e-6 mm per period by period 40 (scan); the limit cycle is checked in result.json's verification
 optimizer:
   maxeval: 20                        # replaced by search.simulator_only.maxeval
   ftol_rel: 1.0e-6
@@ -45,13 +45,13 @@ optimizer:
     hinge_length_ratio: [0.5, 2.0]
 search:
   simulator_only:
-    maxeval: 160                     # MMA evaluations in all (starts and refinement); the scan's batched simulations come on top
+    maxeval: 80                      # MMA evaluations in all (starts and refinement); the scan's batched simulations come on top
     global_search:                   # docs/optimization.md 'Global search', over start families only (the drives are fixed)
       families: {angle_deg: [30, 32.5, 35], hinge_ratio: [0.1, 0.15, 0.2], spacing_mm: [13, 15]}
       free_phase: true               # each gait's target phase is chosen by the search
       scan_periods: 40               # each family: both gaits in one batched simulation of 40 periods
-      starts: 3                      # MMA from the 3 best families ...
-      start_maxeval: 40              # ... 40 evaluations each: phase-free cost (period 30), then Eq. 1 (period 60)
+      starts: 2                      # MMA from the 2 best families ...
+      start_maxeval: 30              # ... 30 evaluations each: phase-free cost (period 20), then Eq. 1 (period 30)
       stages:
-        - {cost: phase_free, share: 0.5, n_periods: 30}
+        - {cost: phase_free, share: 0.5, n_periods: 20}
         - {cost: l2, share: 0.5}

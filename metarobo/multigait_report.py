@@ -40,13 +40,15 @@ def _out_dir(out: Path, cfg_text: str, force: bool) -> Path:
 def run_study(config: str | Path, out: str | Path, only: str | None = None, force: bool = False, map_n: int = 9, progress: bool = True) -> dict:
     """Both searches of a multi-gait config (or ``only`` one) from the same start into ``out``: one
     subfolder per search (a search already finished there is kept), ``result.json``, ``result.md``
-    (the table), ``paths.png`` and, with a checkpoint, ``fa_map.png`` (``map_n`` frequencies).
+    (the table), ``paths.png``, each search's ``design.png`` (its start family's design and the
+    found one) and, with a checkpoint, ``fa_map.png`` (``map_n`` frequencies).
     Returns the result mapping."""
     from metarobo.config import load_checked
     from metarobo.errors import ConfigError
     from metarobo.geometry import Design
     from metarobo.optimize import problem_from_config
     from metarobo.outputs import write_json
+    from metarobo.plot import plot_geometry
 
     cfg = load_checked(config, "multigait")
     maxeval, sur = search_settings(cfg)
@@ -79,6 +81,8 @@ def run_study(config: str | Path, out: str | Path, only: str | None = None, forc
         design = own.unpack(torch.as_tensor(res.x))[0]
         design.save(folder / "design.npy")
         np.save(folder / "paths_mm.npy", res.paths_mm)
+        np.save(folder / "targets_mm.npy", own.targets.numpy())  # at the drive phases it was scored with
+        plot_geometry(folder / "design.png", own.base.corners.numpy(), design.corners.detach().numpy(), own.scene)
         summaries[name] = {**res.summary(own), "settings": settings, "verification": own.verify(res.x)}
         write_json(done, summaries[name])
         designs[name] = design.corners.detach().numpy()
@@ -98,7 +102,8 @@ def run_study(config: str | Path, out: str | Path, only: str | None = None, forc
     write_json(out / "result.json", result)
     _table(out / "result.md", result)
     paths = {"start": paths0[0], **{n: np.load(out / n / "paths_mm.npy") for n in summaries}}
-    _plot_paths(out / "paths.png", problem, paths, {"start": start, **summaries})
+    targets = {n: np.load(out / n / "targets_mm.npy") for n in summaries if (out / n / "targets_mm.npy").exists()}
+    _plot_paths(out / "paths.png", problem, paths, {"start": start, **summaries}, targets)
     if sur is not None and Path(sur.checkpoint).exists() and designs:
         _plot_fa_map(out / "fa_map.png", problem, sur, designs, paths, map_n)
     return result
@@ -151,8 +156,10 @@ def _figure():
     return plt
 
 
-def _plot_paths(path: Path, problem, paths: dict, summaries: dict) -> None:
-    """Simulator paths of each design at each condition against the targets."""
+def _plot_paths(path: Path, problem, paths: dict, summaries: dict, targets: dict) -> None:
+    """Simulator paths of each design at each condition against the targets; ``targets`` (mm, per
+    search) are the targets at the drive phases a search scored with (a cross marks their phase-0
+    point in the search's colour) where they differ from the config's."""
     plt = _figure()
     C = len(problem.conditions)
     fig, axes = plt.subplots(1, C, figsize=(4.5 * C, 5.5))
@@ -164,10 +171,12 @@ def _plot_paths(path: Path, problem, paths: dict, summaries: dict) -> None:
             cost = summaries[name]["costs_mm"][c] if isinstance(summaries[name]["costs_mm"], list) else list(summaries[name]["costs_mm"].values())[c]
             line = ax.plot(*np.vstack([p[c], p[c][:1]]).T, label=f"{name} ({cost:.3g} mm)")[0]
             ax.plot(*p[c][0], "o", color=line.get_color())
+            if name in targets and not np.allclose(targets[name][c], tg):
+                ax.plot(*targets[name][c][0], "x", color=line.get_color(), ms=9, mew=2)
         cond = problem.conditions[c]
         ax.set(title=f"{cond.frequency_hz:g} Hz, A = {cond.amplitude_mm:g} mm", xlabel="x (mm)", ylabel="y (mm)", aspect="equal")
         ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.15))
-    fig.suptitle("simulator-verified endeffector paths (dot: drive phase 0)")
+    fig.suptitle("simulator-verified endeffector paths (dot: drive phase 0; cross: a search's target point at phase 0)")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)

@@ -138,3 +138,23 @@ def test_multigait_command_writes_both_searches(setup, tmp_path):
     assert json.loads((out / "result.json").read_text())["simulator_only"]["wall_s"] == res["simulator_only"]["wall_s"]
     with pytest.raises(SystemExit):
         main(["multigait", str(setup / "scene.yaml"), "--out", str(out), "--only", "bogus"])
+
+
+def test_simulator_only_global_search_without_a_surrogate(tmp_path):
+    """search.simulator_only.global_search runs the family search on both gaits; without a
+    surrogate_assisted section only --only simulator_only runs; the design saved is the winning
+    family's, its costs the simulator's, and the result carries the limit-cycle verification."""
+    from test_search import gaits_config
+
+    cfg = gaits_config()
+    cfg["search"] = {"simulator_only": {"maxeval": 10, "global_search": {**cfg["search"], "starts": 1}}}
+    path = tmp_path / "gaits.yaml"
+    path.write_text(yaml.safe_dump(cfg))
+    out = tmp_path / "out"
+    assert main(["multigait", str(path), "--out", str(out), "--quiet"]) == 2  # no surrogate section: refused in one line
+    assert main(["multigait", str(path), "--out", str(out), "--quiet", "--only", "simulator_only"]) == 0
+    res = json.loads((out / "result.json").read_text())["simulator_only"]
+    assert {"cost_cw_mm", "cost_ccw_mm", "direction_ok", "wall_s"} <= set(res) and "surrogate_assisted" not in res
+    assert res["stages"][0]["stage"] == "global search" and len(res["stages"][0]["winner"]["target_shift"]) == 2
+    assert res["verification"]["periods_simulated"] >= 2 * cfg["simulation"]["n_periods"]
+    assert (out / "simulator_only" / "search" / "state.json").exists()
