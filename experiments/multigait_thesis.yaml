@@ -45,7 +45,7 @@ optimizer:
     hinge_length_ratio: [0.5, 2.0]
 search:
   simulator_only:
-    maxeval: 200                     # MMA evaluations in all (starts and refinement); the scan's batched simulations come on top
+    maxeval: 130                     # MMA evaluations in all (starts and refinement); the scan's batched simulations come on top
     global_search:                   # docs/optimization.md 'Global search', over start families only (the drives are fixed)
       families: {angle_deg: [30, 32.5, 35], hinge_ratio: [0.1, 0.15, 0.2], spacing_mm: [13, 15]}
       free_phase: true               # each gait's target phase is chosen by the search
