@@ -54,6 +54,7 @@ from metarobo.optimize import (
     optimize,
 )
 from metarobo.paths import COSTS, Target, shift_costs, signed_area, simulate_phases
+from metarobo.scene import Scene
 from metarobo.studies import failed_elements
 
 #: a target shift (:func:`shifted_target`): one int for a one-condition problem, one per condition otherwise
@@ -399,12 +400,13 @@ class _Search:
             out.append(rec)
         return out
 
-    def scan_conditions(self, scene, kwargs: dict) -> dict:
+    def scan_conditions(self, scene: Scene, kwargs: dict) -> dict:
         """The scan record's scores of one start design at every condition of a several-condition
         problem (one batched simulation): ``cost_mm`` the weighted sum of the conditions' Eq. 1 costs
         (mm), ``shift`` the per-condition target shifts (``free_phase``, else zeros) and
         ``cost_shifted_mm`` the weighted sum there, ``costs_shifted_mm`` per condition, the signed
-        areas (mm^2, positive = CCW) and the periodicity (mm); or ``cost_mm: None`` and why."""
+        areas (mm^2, positive = CCW) and the periodicity (mm); or ``cost_mm: None`` and why. (The
+        record's ``frequency_hz`` and ``amplitude_mm`` are the first condition's.)"""
         p = self.problem
         if not self._actuator_ok(p.f0, p.a0).all():
             return {"cost_mm": None, "failed": "outside the actuator limits (not simulated)"}
