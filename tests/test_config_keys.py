@@ -29,15 +29,15 @@ EXPERIMENTS = ROOT / "experiments"
 KIND = {
     "bench_13x7": "experiment", "demo_small": "experiment", "calibrate_dynamic": "calibration_dynamic",
     "calibrate_static": "calibration_static", "multigait": "multigait", "multigait_thesis": "multigait",
-    "multigait_thesis_found": "multigait", "schedule_example": "schedule",
+    "multigait_thesis_low_damping": "multigait", "multigait_thesis_found": "multigait", "schedule_example": "schedule",
     "surrogate_multigait": "surrogate", "walker_ppo": "policy", "walker_ppo_stage": "policy", "walker_rllib": "rllib",
 }
 SCENE_BASED = ("scene", "optimisation", "multigait", "calibration_dynamic", "experiment")
 
 
 def test_every_shipped_config_passes_its_kind():
-    paths = sorted(EXPERIMENTS.glob("*.yaml"))
-    assert len(paths) >= 19 and set(KIND) <= {p.stem for p in paths}
+    paths = sorted(EXPERIMENTS.glob("*.yaml")) + sorted(EXPERIMENTS.glob("rules/*.yaml"))  # the rules studies too
+    assert len(paths) >= 25 and set(KIND) <= {p.stem for p in paths}
     for path in paths:
         kind = KIND.get(path.stem, "optimisation")
         cfg = load_config(path)
