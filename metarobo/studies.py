@@ -289,10 +289,20 @@ def drive_frequencies_hz(scene) -> list[float]:
 def modes_summary(scene: Scene, n_modes: int = 6) -> dict:
     """The ``n_modes`` lowest natural frequencies (Hz) of a scene with its clamps and drives held,
     how many of them are rigid-body modes (0 Hz), its drive frequencies (Hz) and their ratio to
-    the first elastic mode."""
+    the first elastic mode, and the modes' damping ratios (:meth:`System.modal_damping_ratios`;
+    None for a rigid-body mode; ``modal_damping_ratios: None`` and ``modal_damping_note`` why, where
+    they are not defined)."""
     from metarobo.system import System
 
-    hz = System(scene).natural_frequencies_hz(n_modes)[0].tolist()
+    system = System(scene)
+    damping: dict = {}
+    try:
+        hz_t, zeta = system.modal_damping_ratios(n_modes)
+        hz = hz_t[0].tolist()
+        damping["modal_damping_ratios"] = [None if z != z else z for z in zeta[0].tolist()]
+    except ValueError as exc:
+        hz = system.natural_frequencies_hz(n_modes)[0].tolist()
+        damping = {"modal_damping_ratios": None, "modal_damping_note": str(exc)}
     drives = drive_frequencies_hz(scene)
     elastic = [f for f in hz if f > 1e-6 * max(hz[-1], 1.0)]
     return {
@@ -301,4 +311,5 @@ def modes_summary(scene: Scene, n_modes: int = 6) -> dict:
         "drive_frequencies_hz": drives,
         "drive_over_first_elastic": [d / elastic[0] for d in drives] if elastic else [],
         "n_blocks": scene.design.n_blocks,
+        **damping,
     }

@@ -239,6 +239,43 @@ class System:
         quasi-static. Dense eigensolver up to ``DENSE_HESSIAN_MAX`` moving DOFs, else Lanczos."""
         return self._modal_eigenvalues(k, largest=False).clamp_min(0).sqrt() / (2 * math.pi)
 
+    def modal_damping_ratios(self, k: int = 6) -> tuple[torch.Tensor, torch.Tensor]:
+        """The ``k`` lowest natural frequencies (Hz) and their modal damping ratios (dimensionless),
+        each (B, k): zeta_i = phi_i^T (M^-1/2 C M^-1/2) phi_i / (2 omega_i), phi_i the mass-scaled
+        mode shapes of the undamped linearised system and C the ground damping's coefficients (N s/mm,
+        N mm s/rad; diagonal). It is the damping mode i would have if the damping did not couple the
+        modes; ground dashpots that differ between translation and rotation couple them a little.
+        NaN for a rigid-body mode (0 Hz), 0 without ground damping. ValueError for a scene with
+        another velocity-dependent effect (relative damping, the floor: not a diagonal C) or more
+        than ``DENSE_HESSIAN_MAX`` moving DOFs (the mode shapes come from the dense eigensolver)."""
+        other = [t.name for t in self.terms if (t.dissipative or t.needs_velocities) and t.name != "ground_damping"]
+        if other:
+            raise ValueError(f"modal damping ratios are defined here for ground damping only; the scene also has {other[0]!r}")
+        op = self._modal_operator()
+        if op is None:
+            empty = torch.zeros(self._param_batch(), 0, dtype=self.dtype)
+            return empty, empty
+        matvec, B, nm = op
+        if nm > DENSE_HESSIAN_MAX:
+            raise ValueError(f"modal damping ratios need the dense eigensolver: {nm} moving DOFs > {DENSE_HESSIAN_MAX}")
+        lam, phi = torch.linalg.eigh(self._dense_modal_matrix(matvec, B, nm).cpu())
+        k = min(k, nm)
+        lam, phi = lam[:, :k], phi[:, :, :k]
+        moving = self._moving_dofs().cpu()
+        m = self.mass_full.reshape(self.mass_full.shape[0], -1)[:, moving].cpu()
+        rate = torch.zeros(1, nm, dtype=self.dtype)
+        for term in self.terms:
+            if term.name == "ground_damping":
+                rate = rate + term.c.reshape(term.c.shape[0], -1)[:, moving].cpu() / m  # M^-1/2 C M^-1/2, diagonal (1/s)
+        omega = lam.clamp_min(0).sqrt()
+        zeta = (phi**2 * rate.unsqueeze(-1)).sum(1) / (2 * omega)
+        zeta = torch.where(omega > 1e-6 * omega.max().clamp_min(1.0), zeta, torch.full_like(zeta, math.nan))
+        return omega / (2 * math.pi), zeta
+
+    def _moving_dofs(self) -> torch.Tensor:
+        """Indices into the flat (n_blocks * 3) DOFs of those that move (free or strut-driven)."""
+        return (self.dofs.damped_mask.reshape(-1) > 0).nonzero().squeeze(-1)
+
     def _modal_eigenvalues(self, k: int, largest: bool) -> torch.Tensor:
         """The ``k`` largest or smallest eigenvalues (B, k), ascending, on the CPU, of
         M^-1/2 K M^-1/2 ((rad/s)^2): dense up to ``DENSE_HESSIAN_MAX`` moving DOFs, else Lanczos.
@@ -263,7 +300,7 @@ class System:
         """(matvec, B, n_moving): x (B, n) -> M^-1/2 K M^-1/2 x over the moving DOFs at rest, K the
         stored energy's Hessian (no autograd graph kept); None when nothing moves."""
         n3 = self.n_blocks * 3
-        moving = (self.dofs.damped_mask.reshape(-1) > 0).nonzero().squeeze(-1)
+        moving = self._moving_dofs()
         nm = moving.numel()
         if nm == 0:
             return None

@@ -52,7 +52,9 @@ def test_modes_reports_natural_frequencies_beside_the_drive(tmp_path, capsys):
     hz = res["natural_frequencies_hz"]
     assert len(hz) == 3 and 0 < hz[0] <= hz[1] <= hz[2] and res["n_rigid_body_modes"] == 0
     assert res["drive_frequencies_hz"] == [40.0] and res["drive_over_first_elastic"][0] == 40.0 / hz[0]
+    assert len(res["modal_damping_ratios"]) == 3 and all(0 < z < 1 for z in res["modal_damping_ratios"])
     assert main(["modes", str(cfg)]) == 0
-    assert "x the first elastic mode" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "x the first elastic mode" in out and "modal damping ratios: " in out
     assert main(["modes", str(cfg), "-n", "0"]) == 2
     assert "--n-modes must be at least 1" in capsys.readouterr().err

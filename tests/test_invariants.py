@@ -4,7 +4,7 @@ import math
 
 import pytest
 import torch
-from conftest import Contact, Hinges, small_scene
+from conftest import Contact, GroundDamping, Hinges, RelativeDamping, small_scene
 
 from metarobo.actuation import PrescribedMotion
 from metarobo.geometry import Design
@@ -155,3 +155,50 @@ def test_solvers_agree(solver, tight_reference):
     tr = simulate(sc, 0.02, saveat=SaveAt(n_out=11), solver=Solver(solver, dt=None if solver != "rk4" else 2e-5, cfl=0.2 if solver == "euler" else 0.5))
     tol = 5e-2 if solver == "euler" else 2e-3
     assert (tr.q - ref.q).abs().max() < tol
+
+
+def _lowest_mode(sys_):
+    """(omega rad/s, mass-scaled shape over the moving DOFs, moving DOF indices, their masses) of the lowest mode."""
+    moving = sys_._moving_dofs()
+    m = sys_.mass_full[0].reshape(-1)[moving]
+    matvec, B, nm = sys_._modal_operator()
+    lam, vec = torch.linalg.eigh(sys_._dense_modal_matrix(matvec, B, nm)[0])
+    return float(lam[0].sqrt()), m.rsqrt() * vec[:, 0], moving, m
+
+
+def test_modal_damping_ratio_is_exact_for_damping_proportional_to_mass():
+    sc0 = small_scene(n_cols=3, n_rows=3, drive=False, effects=(Hinges(),))
+    mass = System(sc0).mass_full[0]  # (n_blocks, 3): m, m, I
+    rate = 7.0  # 1/s: C = rate M, so every mode has zeta = rate / (2 omega)
+    sc = small_scene(n_cols=3, n_rows=3, drive=False, effects=(Hinges(), GroundDamping(c_xy=rate * mass[:, 0], c_theta=rate * mass[:, 2])))
+    hz, zeta = System(sc).modal_damping_ratios(5)
+    assert torch.allclose(zeta, rate / (2 * 2 * math.pi * hz), rtol=1e-9)
+    assert torch.allclose(hz, System(sc0).natural_frequencies_hz(5), rtol=1e-9)
+
+
+def test_modal_damping_ratio_matches_the_free_decay_of_the_lowest_mode():
+    """The thesis's ground damping (zeta 1.86 % of a reference diamond): the lowest mode, started alone,
+    decays at the predicted ratio (fitted e^(-zeta omega t) cos(omega_d t + phase), least squares)."""
+    sc = small_scene(n_cols=3, n_rows=3, drive=False, effects=(Hinges(), GroundDamping()))
+    sys_ = System(sc)
+    predicted = float(sys_.modal_damping_ratios(1)[1][0, 0])
+    omega, mode, moving, m = _lowest_mode(sys_)
+    q0 = torch.zeros(sys_.n_blocks * 3, dtype=torch.float64).index_copy(0, moving, 1e-4 * mode / mode.abs().max()).reshape(-1, 3)
+    tr = simulate(sc, 6 * 2 * math.pi / omega, saveat=SaveAt(n_out=301), solver=Solver("dopri5", rtol=1e-10, atol=1e-14), q0=q0)
+    amp = (tr.q[0].reshape(301, -1)[:, moving] * (m * mode)).sum(-1) / (m * mode * mode).sum()
+
+    def residual(z: float) -> float:
+        decay, wd = torch.exp(-z * omega * tr.t), omega * math.sqrt(1 - z * z)
+        x = torch.stack([decay * torch.cos(wd * tr.t), decay * torch.sin(wd * tr.t)], -1)
+        return float((x @ torch.linalg.lstsq(x, amp[:, None]).solution - amp[:, None]).pow(2).sum())
+
+    grid = torch.linspace(0.5 * predicted, 1.5 * predicted, 401).tolist()
+    fitted = min(grid, key=residual)
+    assert 0.02 < predicted < 0.1  # several times the 1.86 % of the reference diamond
+    assert fitted == pytest.approx(predicted, rel=0.02)
+
+
+def test_modal_damping_ratios_refuse_a_damping_that_is_not_to_ground():
+    sc = small_scene(n_cols=3, n_rows=2, drive=False, effects=(Hinges(), RelativeDamping()))
+    with pytest.raises(ValueError, match="ground damping only"):
+        System(sc).modal_damping_ratios(3)

@@ -11,7 +11,7 @@ import json
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("modes", help="lowest natural frequencies (Hz) of a scene with its clamps and drives held")
+    p = sub.add_parser("modes", help="lowest natural frequencies (Hz) of a scene with its clamps and drives held, and their damping ratios")
     p.add_argument("config", help="experiment config (YAML/TOML)")
     p.add_argument("-n", "--n-modes", type=int, default=6, help="how many modes (default 6)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
@@ -34,6 +34,8 @@ def run(args: argparse.Namespace) -> int:
         return 0
     print(f"{args.config}: {scene.design.n_blocks} blocks, lowest natural frequencies (Hz):")
     print("  " + ", ".join(f"{f:.2f}" for f in hz))
+    if result["modal_damping_ratios"] is not None:
+        print("  modal damping ratios: " + ", ".join("-" if z is None else f"{100 * z:.2f} %" for z in result["modal_damping_ratios"]))
     if result["n_rigid_body_modes"]:
         print(
             f"  ({result['n_rigid_body_modes']} modes at 0 Hz: rigid-body motion no clamp holds; a strut's"
