@@ -229,14 +229,15 @@ def simulator_only(problem: PathProblem, out: Path, progress: bool = True, searc
                    design_spec: dict | None = None) -> SearchResult:
     """MMA on simulator gradients from the problem's start, or, with ``search``, the global search
     (:func:`metarobo.search.run_search` in ``out/search``, resumable; ``design_spec`` the config's
-    ``design:`` section whose parameters its families vary); the final design re-verified."""
+    ``design:`` section whose parameters its families vary; inside :func:`metarobo.cluster.ambient`
+    its scan, screening runs and starts are tasks on that cluster); the final design re-verified."""
     t0, c0 = _clock()
     if search is None:
         res = optimize(problem, out / "history.jsonl", progress=progress)
         final, n_scan = problem, 0
         stages = [{"stage": "simulator MMA", "evaluations": res.n_evaluations, "stop_reason": res.stop_reason, "wall_s": res.wall_s}]
     else:
-        found = run_search(problem, search, out / "search", design_spec=design_spec, progress=progress)
+        found = run_search(problem, search, out / "search", design_spec=design_spec, progress=progress, cluster=ambient_cluster())
         res, final, n_scan = found.result, found.problem, found.summary["n_scan_simulations"]
         (out / "history.jsonl").write_text("")  # every MMA record of the search, numbered through (rewritten on a rerun)
         append_history(out / "history.jsonl", found.records)

@@ -29,11 +29,13 @@ cyclic shift that fits the current best path, re-chosen before every stage.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import difflib
 import itertools
 import json
 import math
+import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -511,6 +513,52 @@ class _Search:
         shifts = [best_shift(last[c], cond.target)[0] for c, cond in enumerate(self.problem.conditions)]
         return shifts if self.multi else shifts[0]
 
+    def remote(self, kind: str, jobs: list[tuple[int, dict]]) -> None:
+        """On a cluster: each screening run (``kind`` "screen") or start (all its stages, "start") of
+        ``jobs`` ((j, start)) as one task; the stages' state entries and histories are written here as
+        each task returns, so the loops that follow find them complete. Without a cluster, or when
+        nothing is left to run, nothing happens (the loops run them here)."""
+        if self.cluster is None:
+            return
+        done = self.state.get("stages", {})
+        todo = [(kind, j, start, self._histories(kind, j)) for j, start in jobs if not self._complete(kind, j, done)]
+        if not todo:
+            return
+        from tqdm import tqdm
+
+        label = {"screen": "screening runs", "start": "starts"}[kind]
+        bar = tqdm(total=len(todo), desc=f"search: {label} on the cluster", unit="task", disable=not self.progress, dynamic_ncols=True)
+        with session(self.cluster) as runner:
+            for _, out in runner.map(_remote_stages, self, todo):
+                for name, text in out["histories"].items():
+                    tmp = self.folder / f"{name}.jsonl.tmp"
+                    tmp.write_text(text)
+                    tmp.replace(self.folder / f"{name}.jsonl")
+                self.state.setdefault("stages", {}).update(out["stages"])
+                ran = self.state.setdefault("cluster_tasks", {})  # the record of what ran on a cluster
+                ran[kind] = ran.get(kind, 0) + 1
+                self.save()
+                bar.update(1)
+        bar.close()
+
+    def _stage_names(self, kind: str, j: int) -> list[str]:
+        return [f"screen{j}"] if kind == "screen" else [f"start{j}_stage{k}" for k in range(len(self.settings.stages))]
+
+    def _complete(self, kind: str, j: int, done: dict) -> bool:
+        """Whether the job's stages are complete (a start that failed in a stage ends there)."""
+        for name in self._stage_names(kind, j):
+            entry = done.get(name, {})
+            if not entry.get("complete"):
+                return False
+            if "failed" in entry:
+                return True
+        return True
+
+    def _histories(self, kind: str, j: int) -> dict[str, str]:
+        """The histories the job's stages have here (an interrupted stage resumes from its own on the worker)."""
+        paths = {name: self.folder / f"{name}.jsonl" for name in self._stage_names(kind, j)}
+        return {name: path.read_text() for name, path in paths.items() if path.exists()}
+
     def screen(self, starts: list[dict]) -> list[int]:
         """Indices of the starts that go on: all without screening, else the ``starts`` whose short
         MMA run of the first stage's cost (``screen{j}``) reached the lowest cost (failed ones last)."""
@@ -519,15 +567,19 @@ class _Search:
             return list(range(len(starts)))
         if "screened" in self.state:
             return self.state["screened"]
-        stage = s.stages[0]
+        self.remote("screen", list(enumerate(starts)))
         costs = []
         for j, start in enumerate(starts):
-            entry = self.run_stage(f"screen{j}", start, stage, start.get("shift", 0), s.screen_maxeval, None)
+            entry = self.screen_run(j, start)
             costs.append(entry.get("cost_mm", math.inf) if "failed" not in entry else math.inf)
         keep = sorted(np.argsort(costs, kind="stable")[: s.starts].tolist())
         self.state["screened"] = keep
         self.save()
         return keep
+
+    def screen_run(self, j: int, start: dict) -> dict:
+        """Screening run ``j``: the first stage's cost for ``screen_maxeval`` evaluations from the start."""
+        return self.run_stage(f"screen{j}", start, self.settings.stages[0], start.get("shift", 0), self.settings.screen_maxeval, None)
 
     def run_start(self, j: int, start: dict) -> dict | None:
         """All stages of start ``j`` (from its screening result when screened); its final Eq. 1
@@ -557,12 +609,33 @@ def _scan_family(search: _Search, family: dict) -> list[dict]:
     return search.scan_family(family)
 
 
+def _remote_stages(search: _Search, job: tuple[str, int, dict, dict[str, str]]) -> dict:
+    """One task of :meth:`_Search.remote`: screening run or start ``j`` in a scratch folder of the
+    worker (seeded with the job's histories); its stages' state entries and histories."""
+    kind, j, start, histories = job
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = Path(tmp)
+        for name, text in histories.items():
+            (folder / f"{name}.jsonl").write_text(text)
+        local = copy.copy(search)
+        local.folder, local.progress, local.cluster, local.state = folder, False, None, copy.deepcopy(search.state)
+        if kind == "screen":
+            local.screen_run(j, start)
+        else:
+            local.run_start(j, start)
+        stages = local.state.get("stages", {})
+        names = [name for name in local._stage_names(kind, j) if name in stages]
+        return {"stages": {name: stages[name] for name in names},
+                "histories": {name: (folder / f"{name}.jsonl").read_text() for name in names if (folder / f"{name}.jsonl").exists()}}
+
+
 def run_search(problem: PathProblem, settings: SearchSettings, folder: str | Path, design_spec: dict | None = None,
                progress: bool = True, cluster: ClusterSpec | None = None) -> SearchResult:
     """Scan, multi-start MMA and refinement of ``problem`` (its ``optimizer.maxeval`` is the total
     of MMA evaluations; scan simulations are counted apart); writes and resumes ``folder``.
     ``design_spec`` is the config's ``design:`` section (the families vary its parameters). On a
-    ``cluster`` (:mod:`metarobo.cluster`) each start family's scan is one task; the MMA starts run here."""
+    ``cluster`` (:mod:`metarobo.cluster`) each start family's scan, each screening run and each MMA start
+    (all its stages) is one task; the refinement runs here."""
     t0 = time.perf_counter()
     s = _Search(problem, settings, Path(folder), progress, design_spec or {"type": DEFAULT_DESIGN_TYPE}, cluster)
     if settings.mma_budget >= problem.opt.maxeval:
@@ -573,6 +646,7 @@ def run_search(problem: PathProblem, settings: SearchSettings, folder: str | Pat
     starts = s.pick_starts(scan)
     tol = problem.opt.constraints.tol
     kept = s.screen(starts)
+    s.remote("start", [(j, starts[j]) for j in kept])
     finals = [r for j in kept if (r := s.run_start(j, starts[j])) is not None]
     if not finals:
         ended = s.state.get("final_failed", {})

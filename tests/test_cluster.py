@@ -5,6 +5,7 @@ resumed; bad ``--cluster`` values."""
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import signal
@@ -229,6 +230,31 @@ def test_the_search_scan_on_the_cluster_equals_one_process(ray_cluster, tmp_path
         for key in a.keys() - {"wall_s"}:
             assert b[key] == (a[key] if isinstance(a[key], (str, dict)) else pytest.approx(a[key], rel=1e-9, abs=1e-12)), key
     assert len((tmp_path / "many" / "scan.jsonl").read_text().splitlines()) == 18
+
+
+def test_the_search_screening_and_starts_on_the_cluster_equal_one_process(ray_cluster, tmp_path):
+    """Each screening run and each MMA start is one task; the stages' entries and histories written
+    here are those of the one-process run (MMA is deterministic), and so is the result."""
+    from metarobo.search import run_search, search_from_config
+    from tests.test_search import search_config
+
+    cfg = search_config(screen_starts=3, screen_maxeval=2)
+    cfg["optimizer"]["maxeval"] = 18  # 3 screening runs of 2, 2 starts of 4, 4 for the refinement
+    problem, settings = problem_from_config(cfg), search_from_config(cfg["search"])
+    runs = {name: run_search(problem, settings, tmp_path / name, design_spec=cfg["design"], progress=False, cluster=cluster)
+            for name, cluster in (("one", None), ("many", LOCAL2))}
+    one, many = runs["one"], runs["many"]
+    states = {d: json.loads((tmp_path / d / "state.json").read_text()) for d in ("one", "many")}
+    assert "cluster_tasks" not in states["one"] and states["many"]["cluster_tasks"] == {"screen": 3, "start": 2}
+    assert many.result.cost_best_mm == pytest.approx(one.result.cost_best_mm, rel=1e-9)
+    np.testing.assert_allclose(many.result.x_best, one.result.x_best, rtol=1e-9, atol=1e-12)
+    names = sorted(p.name for p in (tmp_path / "one").glob("*.jsonl"))
+    assert [n for n in names if n.startswith(("screen", "start"))] and names == sorted(p.name for p in (tmp_path / "many").glob("*.jsonl"))
+    for name in set(names) - {"scan.jsonl"}:  # the scan's families arrive in any order (the test above)
+        a, b = ((tmp_path / d / name).read_text().splitlines() for d in ("one", "many"))
+        assert len(a) == len(b), name
+        for ra, rb in zip(map(json.loads, a), map(json.loads, b)):
+            assert rb["cost_mm"] == pytest.approx(ra["cost_mm"], rel=1e-9), name
 
 
 def test_a_study_stopped_in_one_process_resumes_on_the_cluster(ray_cluster, tmp_path, monkeypatch):
