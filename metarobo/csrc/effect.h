@@ -12,6 +12,7 @@
 //     bind(in, d)                        shape checks and pointers (in.p.<slot>, in.w.<slot>: the tensors,
 //                                        in.c.<const>: the constants, in.M: the model, in.check(...))
 //     forces(M, d, q, cs, pp, Q)         add the generalised forces at state q (cs: half angles, pp: p_pred)
+//     power(M, d, q, cs, pp, pd)         the dissipated power (the energy books)
 //     forces_vjp(M, d, q, cs, pp, w, G)  their reverse for the force cotangent w: into G.gq, G.gpp, and
 //                                        the parameter cotangents G.p.<slot>, G.w.<slot>
 //   };
@@ -40,14 +41,16 @@ struct Base {
   static int64_t extra_rows(const In&) { return 0; }
   template <typename In, typename D>
   static void bind(In&, D&) {}
-  // whether the forces read the block velocities (M.world.V: friction, damped strut rows)
+  // whether the forces read the block velocities M.world.V (friction, damped strut rows, relative
+  // damping: the free rows' p_pred / m, the driven rows' prescribed rates, the strut-derived rows')
   template <typename D>
   static bool velocities(const D&) { return false; }
   template <typename M, typename D, typename T>
   static void forces(const M&, const D&, const T*, const T*, const T*, T*) {}
-  // dissipated power into pd (B) at p_pred pp (the energy books)
+  // dissipated power (N mm/s) into pd (B) at state q (cs: half angles) and p_pred pp, after a step's
+  // force evaluation (the block velocities M.world.V are the step's: the energy books)
   template <typename M, typename D, typename T>
-  static void power(const M&, const D&, const T*, T*) {}
+  static void power(const M&, const D&, const T*, const T*, const T*, T*) {}
   // the adjoint's start: redirect cotangent pointers of G to the effect's scratch; its end: gather them
   // into the output pointers out
   template <typename M, typename D, typename G>

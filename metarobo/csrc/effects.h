@@ -11,6 +11,7 @@
 #include "gravity.h"
 #include "ground_damping.h"
 #include "hinge.h"
+#include "relative_damping.h"
 #include "strut.h"
 #include "system_slots.h"
 
@@ -21,4 +22,5 @@
   E(CONTACT, metarobo_contact::Effect, X)         \
   E(GRAVITY, metarobo_gravity::Effect, X)         \
   E(FLOOR, metarobo_floor::Effect, X)             \
-  E(GROUND_DAMPING, metarobo_damping::Effect, X)
+  E(GROUND_DAMPING, metarobo_damping::Effect, X)  \
+  E(RELATIVE_DAMPING, metarobo_reldamp::Effect, X)

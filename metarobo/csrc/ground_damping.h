@@ -82,7 +82,7 @@ struct Effect : metarobo_effect::Base {
 
   // dissipated power sum cz (p_pred / m)^2 over the free rows
   template <typename M, typename D, typename T>
-  static void power(const M& m, const D& d, const T* pp, T* pd) {
+  static void power(const M& m, const D& d, const T*, const T*, const T* pp, T* pd) {
     if (!d.on) return;
     const int64_t B = m.B;
     const T *inv_m = m.inv_m.data(), *cz = d.cz.data();

@@ -23,6 +23,42 @@ struct HingeGrad {
   S rax, ray, rbx, rby, v0x, v0y, l0, ks, kg, kr;  // dE/d(parameters)
 };
 
+// The hinge vector v (mm) from corner p of block a to corner q of block b and the rotated arms R_a ra,
+// R_b rb (mm): c_a, s_a, c_b, s_b: cos, sin of theta_a, theta_b; u: the blocks' displacements (mm);
+// c: their reference centroids, r: the corners' reference arms (mm), of the scalar P (the state's S, or
+// plain T where they are parameters of an energy gradient). Shared by the hinge law and the relative
+// damping's (relative_damping.h).
+template <typename S>
+struct HingeVector {
+  S rpx, rpy, rqx, rqy, vx, vy;
+};
+template <typename S, typename P>
+METAROBO_INLINE HingeVector<S> hinge_vector(S c_a, S s_a, S c_b, S s_b, S uax, S uay, S ubx, S uby, P cax, P cay, P cbx, P cby,
+                                            P rax, P ray, P rbx, P rby) {
+  HingeVector<S> h;
+  h.rpx = c_a * rax - s_a * ray;
+  h.rpy = s_a * rax + c_a * ray;
+  h.rqx = c_b * rbx - s_b * rby;
+  h.rqy = s_b * rbx + c_b * rby;
+  // the torch path's association (corner = (centroid + u) + arm): a design at rest then has v = v0
+  // exactly, and so no forces
+  h.vx = ((cbx + ubx) + h.rqx) - ((cax + uax) + h.rpx);
+  h.vy = ((cby + uby) + h.rqy) - ((cay + uay) + h.rpy);
+  return h;
+}
+
+// cos and sin of theta and of the mean angle from the half angles (cha = cos(theta_a/2), ...), as every
+// caller keeps them: no further trigonometry
+template <typename S>
+struct FullAngles {
+  S c_a, s_a, c_b, s_b, cw, sw;
+};
+template <typename S>
+METAROBO_INLINE FullAngles<S> full_angles(S cha, S sha, S chb, S shb) {
+  using T = decltype(metarobo_dual::value(cha));
+  return {cha * cha - sha * sha, T(2) * cha * sha, chb * chb - shb * shb, T(2) * chb * shb, cha * chb - sha * shb, sha * chb + cha * shb};
+}
+
 // c_a, s_a, c_b, s_b: cos, sin of theta_a, theta_b; cw, sw: of (theta_a + theta_b)/2; u: the blocks'
 // displacements; phi = theta_b - theta_a; then the hinge's centroids, arms, v0 and stiffness
 template <typename S, typename T>
@@ -30,12 +66,8 @@ METAROBO_INLINE HingeGrad<S> hinge_grad(S c_a, S s_a, S c_b, S s_b, S cw, S sw, 
                                T cbx, T cby, T rax, T ray, T rbx, T rby, T v0x, T v0y, T l0, T ks, T kg, T kr) {
   using metarobo_dual::datan2;
   using metarobo_dual::dsqrt;
-  const S rpx = c_a * rax - s_a * ray, rpy = s_a * rax + c_a * ray;
-  const S rqx = c_b * rbx - s_b * rby, rqy = s_b * rbx + c_b * rby;
-  // the torch path's association (corner = (centroid + u) + arm): a design at rest then has v = v0
-  // exactly, and so no forces
-  const S vx = ((cbx + ubx) + rqx) - ((cax + uax) + rpx);
-  const S vy = ((cby + uby) + rqy) - ((cay + uay) + rpy);
+  const HingeVector<S> hv = hinge_vector<S, T>(c_a, s_a, c_b, s_b, uax, uay, ubx, uby, cax, cay, cbx, cby, rax, ray, rbx, rby);
+  const S rpx = hv.rpx, rpy = hv.rpy, rqx = hv.rqx, rqy = hv.rqy, vx = hv.vx, vy = hv.vy;
   const S len = dsqrt(vx * vx + vy * vy);
   const S wx = cw * v0x - sw * v0y, wy = sw * v0x + cw * v0y;
   const S cr = wx * vy - wy * vx, dt = wx * vx + wy * vy;
@@ -66,14 +98,13 @@ METAROBO_INLINE HingeGrad<S> hinge_grad(S c_a, S s_a, S c_b, S s_b, S cw, S sw, 
   return g;
 }
 
-// The same from the half angles of the two blocks (cha = cos(theta_a/2), ...), as every caller keeps
-// them: cos/sin of the angles and of their mean follow without further trigonometry.
+// The same from the half angles of the two blocks (cha = cos(theta_a/2), ...).
 template <typename S, typename T>
 METAROBO_INLINE HingeGrad<S> hinge_grad_half(S cha, S sha, S chb, S shb, S uax, S uay, S ubx, S uby, S phi, T cax, T cay, T cbx,
                                     T cby, T rax, T ray, T rbx, T rby, T v0x, T v0y, T l0, T ks, T kg, T kr) {
-  return hinge_grad<S, T>(cha * cha - sha * sha, T(2) * cha * sha, chb * chb - shb * shb, T(2) * chb * shb,
-                          cha * chb - sha * shb, sha * chb + cha * shb, uax, uay, ubx, uby, phi, cax, cay, cbx, cby, rax,
-                          ray, rbx, rby, v0x, v0y, l0, ks, kg, kr);
+  const FullAngles<S> f = full_angles(cha, sha, chb, shb);
+  return hinge_grad<S, T>(f.c_a, f.s_a, f.c_b, f.s_b, f.cw, f.sw, uax, uay, ubx, uby, phi, cax, cay, cbx, cby, rax, ray, rbx, rby,
+                          v0x, v0y, l0, ks, kg, kr);
 }
 
 // Add hinge h's generalised forces Q = -dE/dq of design b to the rows of its blocks a and b (fa, fb:

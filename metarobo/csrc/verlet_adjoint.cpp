@@ -29,6 +29,7 @@
 #include <cstdint>
 #include <future>
 #include <limits>
+#include <optional>
 #include <vector>
 
 #include "dual.h"
@@ -113,9 +114,10 @@ struct Scratch {
 };
 
 // One Verlet step of the full-layout state (q, p, f), in place, with step h and the prescribed
-// displacements (np, B) at the end of the step. Leaves p_half and p_pred in S.ph, S.pp.
+// displacements (np, B) at the end of the step, and their velocities pv (np, B; null: the forces read
+// none). Leaves p_half and p_pred in S.ph, S.pp.
 template <typename T>
-void step(const Model<T>& M, Scratch<T>& S, T h, const T* presc, const T* sig, T* q, T* p, T* f) {
+void step(const Model<T>& M, Scratch<T>& S, T h, const T* presc, const T* pv, const T* sig, T* q, T* p, T* f) {
   const int64_t N = M.R * M.B, B = M.B;
   const T hh = T(0.5) * h;
   const T* inv_m = M.inv_m.data();
@@ -142,7 +144,10 @@ void step(const Model<T>& M, Scratch<T>& S, T h, const T* presc, const T* sig, T
   const auto& W = M.world;
   if (W.S) W.drift(ph, sig, h, q);
   M.set_prescribed(presc, q);
-  if (W.velocities) W.free_velocities(pp, inv_m, M.free_idx, M.nz);
+  if (W.velocities) {
+    W.free_velocities(pp, inv_m, M.free_idx, M.nz);
+    W.driven_velocities(pv, M.p_idx, M.np);
+  }
   if (W.S) W.place(sig, pp, q);
   M.half_angles(q, S.cs.data());
   M.forces(q, S.cs.data(), pp, S.Q.data());
@@ -161,16 +166,16 @@ void step(const Model<T>& M, Scratch<T>& S, T h, const T* presc, const T* sig, T
   }
 }
 
-// The energy books' powers after a step (S holds its p_pred and forces), per design: the dissipated
+// The energy books' powers after a step to q (S holds its half angles, p_pred and forces), per design: the dissipated
 // power of the registered effects (their power()), and actuator power sum_j (m_j a_j - Q_j) v_j over the
 // driven rows (v, a: their prescribed velocity and acceleration).
 template <typename T>
-void powers(const Model<T>& M, const Scratch<T>& S, const T* vel, const T* acc, const T* m_p, T* pd, T* pw) {
+void powers(const Model<T>& M, const Scratch<T>& S, const T* q, const T* vel, const T* acc, const T* m_p, T* pd, T* pw) {
   const int64_t B = M.B;
   std::fill(pd, pd + B, T(0));
   std::fill(pw, pw + B, T(0));
-  const T *pp = S.pp.data(), *Q = S.Q.data();
-#define METAROBO_POWER(id, E, X) E::power(M, M.d_##id, pp, pd);
+  const T *pp = S.pp.data(), *Q = S.Q.data(), *cs = S.cs.data();
+#define METAROBO_POWER(id, E, X) E::power(M, M.d_##id, q, cs, pp, pd);
   METAROBO_EFFECTS(METAROBO_POWER, )
 #undef METAROBO_POWER
   for (int64_t j = 0; j < M.np; ++j)
@@ -270,7 +275,7 @@ using L::kWorld;
 template <typename T>
 Model<T> make_model(const at::Tensor& hinges, at::TensorList params, at::TensorList world, const at::Tensor& free_idx,
                     const at::Tensor& p_idx, const at::Tensor& consts, bool predict, int64_t B, int64_t total_steps,
-                    bool symmetric) {
+                    bool symmetric, bool driven_rates) {
   TORCH_CHECK(params.size() == kParams, "metarobo verlet kernels: expected ", kParams, " parameter tensors, got ", params.size());
   TORCH_CHECK(world.empty() || world.size() == kWorld, "metarobo::verlet_run: the world is ", kWorld, " tensors or none");
   check(consts, "constants", at::kDouble, {L::kConsts});
@@ -333,7 +338,8 @@ Model<T> make_model(const at::Tensor& hinges, at::TensorList params, at::TensorL
   METAROBO_EFFECTS(METAROBO_VELOCITIES, )
 #undef METAROBO_VELOCITIES
   W.velocities = velocities;
-  TORCH_CHECK(!W.velocities || M.np == 0, "metarobo::verlet_run: floor friction or damped struts with driven DOFs are not supported");
+  TORCH_CHECK(!W.velocities || M.np == 0 || driven_rates,
+              "metarobo::verlet_run: forces that read the block velocities with driven DOFs need the prescribed velocities (presc_rate)");
   TORCH_CHECK(!symmetric || !W.velocities,
               "metarobo::verlet_run: a composition needs forces linear in the momenta (floor friction and damped struts are not)");
   M.symmetric = symmetric;
@@ -374,6 +380,8 @@ void check_schedule(const at::Tensor& steps, const at::Tensor& hs, const at::Ten
 // stops there (later outputs are NaN). With the energy books (books = prescribed velocities and
 // accelerations (steps, np, B), driven masses (np, B), the powers at the start (2, B)), also the
 // dissipated energy and actuator work (n_out, 2, B) by the trapezoidal rule, else an empty tensor.
+// pv: the driven rows' prescribed velocities at the steps' ends (steps, np, B; mm/s, rad/s) for the
+// forces that read block velocities (relative damping), or empty.
 using RunResult = std::tuple<at::Tensor, at::Tensor, at::Tensor, int64_t, at::Tensor>;
 
 RunResult run_designs(const at::Tensor& z0, const at::Tensor& p0, const at::Tensor& f0,
@@ -381,7 +389,7 @@ RunResult run_designs(const at::Tensor& z0, const at::Tensor& p0, const at::Tens
                                                              const at::Tensor& presc, const at::Tensor& hinges,
                                                              at::TensorList params, const at::Tensor& free_idx,
                                                              const at::Tensor& p_idx, const at::Tensor& consts, bool predict, double bound, at::TensorList books,
-                                                             at::TensorList world) {
+                                                             at::TensorList world, const at::Tensor& pv) {
   const auto dt = z0.scalar_type();
   TORCH_CHECK(dt == at::kDouble || dt == at::kFloat, "metarobo::verlet_run: float32 or float64 states only");
   TORCH_CHECK(z0.dim() == 2, "metarobo::verlet_run: z0 must be (nz, B)");
@@ -402,13 +410,15 @@ RunResult run_designs(const at::Tensor& z0, const at::Tensor& p0, const at::Tens
     check(books[2], "driven masses", dt, {np, B});
     check(books[3], "initial powers", dt, {2, B});
   }
+  if (pv.numel()) check(pv, "prescribed velocities", dt, presc.sizes());
   int64_t bad = -1;
   by_dtype(dt, [&](auto zero) {
     using T = decltype(zero);
     int64_t total_steps = 0;
     for (int64_t k = 0; k < K; ++k) total_steps += steps.data_ptr<int64_t>()[k];
-    Model<T> M = make_model<T>(hinges, params, world, free_idx, p_idx, consts, predict, B, total_steps, stages.size(0) > 1);
+    Model<T> M = make_model<T>(hinges, params, world, free_idx, p_idx, consts, predict, B, total_steps, stages.size(0) > 1, pv.numel() > 0);
     TORCH_CHECK(M.nz == nz, "metarobo::verlet_run: z0 has ", nz, " coordinates, free_idx ", M.nz);
+    const T* pva = pv.numel() ? pv.data_ptr<T>() : nullptr;
     TORCH_CHECK(!books_on || !M.world.any(), "metarobo::verlet_run: no energy books with struts, gravity or floor");
     const T* sg = M.world.S ? M.world.sig : nullptr;
     const int64_t sg_step = 3 * M.world.S * B;
@@ -440,10 +450,11 @@ RunResult run_designs(const at::Tensor& z0, const at::Tensor& p0, const at::Tens
     for (int64_t k = 0; k < K && bad < 0; ++k) {
       for (int64_t i = 0; i < sp[k]; ++i, ++g) {
         const T h = T(hp[k] * cp[i % ns]);
-        step<T>(M, S, h, pr + g * M.np * B, sg ? sg + g * sg_step : nullptr, q.data(), p.data(), f.data());
+        step<T>(M, S, h, pr + g * M.np * B, pva ? pva + g * M.np * B : nullptr, sg ? sg + g * sg_step : nullptr, q.data(), p.data(),
+                f.data());
         if (books_on) {
           const int64_t o = g * M.np * B;
-          powers(M, S, books[0].data_ptr<T>() + o, books[1].data_ptr<T>() + o, books[2].data_ptr<T>(), pd_new.data(), pw_new.data());
+          powers(M, S, q.data(), books[0].data_ptr<T>() + o, books[1].data_ptr<T>() + o, books[2].data_ptr<T>(), pd_new.data(), pw_new.data());
           for (int64_t b = 0; b < B; ++b) {
             // the symmetric substep's dissipated power is at p_half, its middle: the midpoint rule
             D[b] += M.symmetric ? h * pd_new[b] : T(0.5) * h * (pd[b] + pd_new[b]);
@@ -481,19 +492,20 @@ RunResult run_designs(const at::Tensor& z0, const at::Tensor& p0, const at::Tens
 // of the strut parameters, strut damping, strut signals, gravity weight and floor; last, those of
 // the step sizes hs per design (K, B; with step_grads, else (0, B)): the partial derivatives of the
 // steps w.r.t. their length (the prescribed values' and signals' dependence on the step times is the
-// caller's).
+// caller's); and after them those of the prescribed velocities pv (as run_designs; empty without).
 std::vector<at::Tensor> adjoint_designs(const at::Tensor& zs, const at::Tensor& ps, const at::Tensor& fs,
                                           const at::Tensor& gzs, const at::Tensor& gps, const at::Tensor& steps,
                                           const at::Tensor& hs, const at::Tensor& stages, const at::Tensor& presc,
                                           const at::Tensor& hinges, at::TensorList params, const at::Tensor& free_idx,
                                           const at::Tensor& p_idx, const at::Tensor& consts, bool predict,
-                                          at::TensorList world, bool step_grads) {
+                                          at::TensorList world, bool step_grads, const at::Tensor& pv) {
   const auto dt = zs.scalar_type();
   TORCH_CHECK(dt == at::kDouble || dt == at::kFloat, "metarobo::verlet_adjoint: float32 or float64 states only");
   TORCH_CHECK(zs.dim() == 3, "metarobo::verlet_adjoint: zs must be (n_out, nz, B)");
   const int64_t K = steps.size(0), nz = zs.size(1), B = zs.size(2);
   for (const auto* t : {&zs, &ps, &fs, &gzs, &gps}) check(*t, "recorded states and cotangents", dt, {K + 1, nz, B});
   check_schedule(steps, hs, stages, presc, p_idx.size(0), B, dt);
+  if (pv.numel()) check(pv, "prescribed velocities", dt, presc.sizes());
   std::vector<at::Tensor> grads;
   for (int i = 0; i < 3; ++i) grads.push_back(at::zeros({nz, B}, zs.options()));  // z0, p0, f0
   grads.push_back(at::zeros(presc.sizes(), zs.options()));
@@ -502,11 +514,14 @@ std::vector<at::Tensor> adjoint_designs(const at::Tensor& zs, const at::Tensor& 
   if (!world.empty())
     for (int i = 1; i < kWorld; ++i) grads.push_back(at::zeros(world[i].sizes(), world[i].options()));
   grads.push_back(at::zeros({step_grads ? K : 0, B}, zs.options()));  // step sizes hs, per design (summed by the caller)
+  grads.push_back(pv.numel() ? at::zeros(presc.sizes(), zs.options()) : at::zeros({0}, zs.options()));  // the prescribed velocities
   by_dtype(dt, [&](auto zero) {
     using T = decltype(zero);
     int64_t n_steps = 0;
     for (int64_t k = 0; k < K; ++k) n_steps += steps.data_ptr<int64_t>()[k];
-    Model<T> M = make_model<T>(hinges, params, world, free_idx, p_idx, consts, predict, B, n_steps, stages.size(0) > 1);
+    Model<T> M = make_model<T>(hinges, params, world, free_idx, p_idx, consts, predict, B, n_steps, stages.size(0) > 1, pv.numel() > 0);
+    const T* pva = pv.numel() ? pv.data_ptr<T>() : nullptr;
+    T* gpva = pv.numel() ? grads.back().template data_ptr<T>() : nullptr;
     TORCH_CHECK(M.nz == nz, "metarobo::verlet_adjoint: states have ", nz, " coordinates, free_idx ", M.nz);
     const auto& W = M.world;
     const int64_t SB = 4 * W.S * B, sg_step = 3 * W.S * B;
@@ -544,7 +559,7 @@ std::vector<at::Tensor> adjoint_designs(const at::Tensor& zs, const at::Tensor& 
     // rows' forces and velocities); the force at the interval's start
     std::vector<T> rq(max_steps * RB), rph(max_steps * RB), rpp(max_steps * RB), rf(step_grads ? max_steps * RB : 0),
         rF(max_steps * SB), rV(max_steps * SB), ws(RB), f_start(step_grads ? RB : 0);
-    T* ghs = step_grads ? grads.back().template data_ptr<T>() : nullptr;
+    T* ghs = step_grads ? grads[grads.size() - 2].template data_ptr<T>() : nullptr;
     std::vector<T> gh_sub(step_grads ? B : 0);  // one substep's cotangent of its own length h
     std::vector<T> q(RB), p(RB), f(RB), gz(RB, T(0)), gp(RB, T(0)), gf(RB, T(0));
     // the symmetric substep's: the cotangent of the carried force fc before the kick's, and of the rate D
@@ -567,7 +582,8 @@ std::vector<at::Tensor> adjoint_designs(const at::Tensor& zs, const at::Tensor& 
       M.scatter(F + k * N, f.data());
       if (step_grads) std::copy(f.begin(), f.end(), f_start.begin());
       for (int64_t i = 0; i < ms; ++i) {
-        step<T>(M, S, T(hp[k] * cp[i % ns]), pr + (g0 + i) * np * B, sg ? sg + (g0 + i) * sg_step : nullptr, q.data(), p.data(), f.data());
+        step<T>(M, S, T(hp[k] * cp[i % ns]), pr + (g0 + i) * np * B, pva ? pva + (g0 + i) * np * B : nullptr,
+                sg ? sg + (g0 + i) * sg_step : nullptr, q.data(), p.data(), f.data());
         std::copy(q.begin(), q.end(), rq.begin() + i * RB);
         if (step_grads) std::copy(f.begin(), f.end(), rf.begin() + i * RB);
         std::copy(S.ph.begin(), S.ph.end(), rph.begin() + i * RB);
@@ -603,14 +619,18 @@ std::vector<at::Tensor> adjoint_designs(const at::Tensor& zs, const at::Tensor& 
         // prescribed values; the struts' generalised forces seed their derived rows first
         const T* seeds = gf.data();
         const T* rVi = rV.data() + i * SB;
-        if (W.any()) W.begin_vjp(ppi, inv_m, M.free_idx, M.nz, rVi);
+        const T* pvi = pva ? pva + (g0 + i) * np * B : nullptr;
+        if (W.any() || W.velocities) W.begin_vjp(ppi, inv_m, M.free_idx, M.nz, pvi, M.p_idx, np, rVi);
         if (W.S) {
           std::copy(gf.begin(), gf.end(), ws.begin());
           W.reduce_vjp(qi, sgi, rF.data() + i * SB, rVi, gf.data(), ws.data(), gsprm, gsdamp, gsgi);
           seeds = ws.data();
         }
         force_vjp(M, S, qi, ppi, seeds, G);  // leaves the half angles of q_i in S.cs
-        if (W.any() && W.velocities) W.velocity_vjp(ppi, inv_m, M.free_idx, M.nz, S.gpp.data(), gm_full.data());
+        if (W.velocities) {
+          W.velocity_vjp(ppi, inv_m, M.free_idx, M.nz, S.gpp.data(), gm_full.data());
+          if (gpva) W.driven_velocity_vjp(M.p_idx, np, gpva + (g0 + i) * np * B);
+        }
         if (W.S) W.place_vjp(qi, ppi, sgi, S.gq.data(), S.gpp.data(), gsprm, gsgi);
         for (int64_t r = 0; r < M.R; ++r)
           if (M.free_row[r])
@@ -751,18 +771,21 @@ std::vector<at::Tensor> group_world(at::TensorList world, const std::vector<at::
 RunResult verlet_run_op(const at::Tensor& z0, const at::Tensor& p0, const at::Tensor& f0, const at::Tensor& steps,
                         const at::Tensor& hs, const at::Tensor& stages, const at::Tensor& presc, const at::Tensor& hinges, at::TensorList params,
                         const at::Tensor& free_idx, const at::Tensor& p_idx, const at::Tensor& consts,
-                        bool predict, double bound, at::TensorList books, at::TensorList world) {
+                        bool predict, double bound, at::TensorList books, at::TensorList world,
+                        const std::optional<at::Tensor>& presc_rate) {
+  const at::Tensor pv = presc_rate.has_value() ? *presc_rate : at::zeros({0}, z0.options());
   TORCH_CHECK(z0.dim() == 2 && presc.dim() == 3 && presc.size(-1) == z0.size(1),
               "metarobo::verlet_run: z0 must be (nz, B) and the prescribed values (steps, np, B)");
   TORCH_CHECK(world.empty() || world.size() == kWorld, "metarobo::verlet_run: the world is ", kWorld, " tensors or none");
   const auto gs = groups(z0.size(1));
   if (gs.size() == 1)
     return run_designs(z0, p0, f0, steps, hs, stages, presc, hinges, params, free_idx, p_idx, consts, predict, bound, books,
-                       world);
+                       world, pv);
   std::vector<at::Tensor> batched(params.begin(), params.end());
   batched.insert(batched.end(), {z0, p0, f0, presc});
   batched.insert(batched.end(), books.begin(), books.end());
   append_world(batched, world);
+  batched.push_back(pv);  // last (an empty one stays empty)
   const auto in = cut(gs, batched);
   std::vector<std::vector<at::Tensor>> out(gs.size());
   std::vector<int64_t> bad(gs.size(), -1);
@@ -772,7 +795,7 @@ RunResult verlet_run_op(const at::Tensor& z0, const at::Tensor& p0, const at::Te
     const auto w = group_world(world, t, kParams + 4 + nb);
     auto [z, p, f, b, dw] = run_designs(t[kParams], t[kParams + 1], t[kParams + 2], steps, hs, stages, t[kParams + 3], hinges,
                                         at::TensorList(t).slice(0, kParams), free_idx, p_idx, consts, predict,
-                                        bound, at::TensorList(t).slice(kParams + 4, nb), w);
+                                        bound, at::TensorList(t).slice(kParams + 4, nb), w, t.back());
     out[i] = {z, p, f, dw};
     bad[i] = b;
   });
@@ -792,24 +815,27 @@ std::vector<at::Tensor> verlet_adjoint_op(const at::Tensor& zs, const at::Tensor
                                           const at::Tensor& hs, const at::Tensor& stages, const at::Tensor& presc,
                                           const at::Tensor& hinges, at::TensorList params, const at::Tensor& free_idx,
                                           const at::Tensor& p_idx, const at::Tensor& consts, bool predict,
-                                          at::TensorList world, bool step_grads) {
+                                          at::TensorList world, bool step_grads, const std::optional<at::Tensor>& presc_rate) {
+  const at::Tensor pv = presc_rate.has_value() ? *presc_rate : at::zeros({0}, zs.options());
   TORCH_CHECK(zs.dim() == 3 && presc.dim() == 3 && presc.size(-1) == zs.size(2),
               "metarobo::verlet_adjoint: zs must be (n_out, nz, B) and the prescribed values (steps, np, B)");
   TORCH_CHECK(world.empty() || world.size() == kWorld, "metarobo::verlet_adjoint: the world is ", kWorld, " tensors or none");
   const auto gs = groups(zs.size(2));
   if (gs.size() == 1)
     return adjoint_designs(zs, ps, fs, gzs, gps, steps, hs, stages, presc, hinges, params, free_idx, p_idx, consts, predict,
-                           world, step_grads);
+                           world, step_grads, pv);
   std::vector<at::Tensor> batched(params.begin(), params.end());
   batched.insert(batched.end(), {zs, ps, fs, gzs, gps, presc});
   append_world(batched, world);
+  batched.push_back(pv);  // last (an empty one stays empty)
   const auto in = cut(gs, batched);
   std::vector<std::vector<at::Tensor>> out(gs.size());
   in_parallel(gs.size(), [&](size_t i) {
     const auto& t = in[i];
     const auto w = group_world(world, t, kParams + 6);
     out[i] = adjoint_designs(t[kParams], t[kParams + 1], t[kParams + 2], t[kParams + 3], t[kParams + 4], steps, hs, stages,
-                             t[kParams + 5], hinges, at::TensorList(t).slice(0, kParams), free_idx, p_idx, consts, predict, w, step_grads);
+                             t[kParams + 5], hinges, at::TensorList(t).slice(0, kParams), free_idx, p_idx, consts, predict, w, step_grads,
+                             t.back());
   });
   return join(out);
 }
@@ -819,10 +845,10 @@ std::vector<at::Tensor> verlet_adjoint_op(const at::Tensor& zs, const at::Tensor
 TORCH_LIBRARY_FRAGMENT(metarobo, m) {
   m.def("verlet_run(Tensor z0, Tensor p0, Tensor f0, Tensor steps, Tensor hs, Tensor stages, Tensor presc, Tensor hinges, Tensor[] params, "
         "Tensor free_idx, Tensor p_idx, Tensor consts, bool predict, float bound, Tensor[] books, "
-        "Tensor[] world) -> (Tensor, Tensor, Tensor, int, Tensor)");
+        "Tensor[] world, Tensor? presc_rate=None) -> (Tensor, Tensor, Tensor, int, Tensor)");
   m.def("verlet_adjoint(Tensor zs, Tensor ps, Tensor fs, Tensor gzs, Tensor gps, Tensor steps, Tensor hs, Tensor stages, Tensor presc, "
         "Tensor hinges, Tensor[] params, Tensor free_idx, Tensor p_idx, Tensor consts, bool predict, "
-        "Tensor[] world, bool step_grads) -> Tensor[]");
+        "Tensor[] world, bool step_grads, Tensor? presc_rate=None) -> Tensor[]");
 }
 
 TORCH_LIBRARY_IMPL(metarobo, CPU, m) {

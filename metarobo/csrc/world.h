@@ -1,5 +1,5 @@
 // The forward run's and the adjoint's world: the state the struts (strut.h) keep and the block
-// velocities the velocity-dependent forces read (floor friction, damped strut rows), batch-last
+// velocities the velocity-dependent forces read (floor friction, damped strut rows, relative damping), batch-last
 // (..., B) like verlet_adjoint.cpp: the block velocities, the reverse sweep's velocity cotangents, and
 // the struts' members (defined in strut.h, which includes this header after its row enum).
 #pragma once
@@ -54,13 +54,24 @@ struct World {
     }
   }
 
+  // the driven rows' prescribed velocities pv (np, B; mm/s, rad/s, at the step's end) into V (nothing
+  // without them: pv null)
+  void driven_velocities(const T* pv, const int64_t* p_idx, int64_t np) const {
+    if (!pv) return;
+    for (int64_t j = 0; j < np; ++j)
+      if (p_idx[j] < 3 * n) std::copy(pv + j * B, pv + (j + 1) * B, V.begin() + p_idx[j] * B);
+  }
+
   // Start of a step's reverse: zero the velocity cotangents and rebuild the step's block velocities V
-  // (free rows from p_pred, strut-derived rows from their recording Vd (S, 4, B)).
-  void begin_vjp(const T* pp, const T* inv_m, const int64_t* free_idx, int64_t nz, const T* Vd) const {
+  // (free rows from p_pred, driven rows from their prescribed velocities pv (np, B) where given,
+  // strut-derived rows from their recording Vd (S, 4, B)).
+  void begin_vjp(const T* pp, const T* inv_m, const int64_t* free_idx, int64_t nz, const T* pv, const int64_t* p_idx, int64_t np,
+                 const T* Vd) const {
     std::fill(g_V.begin(), g_V.end(), T(0));
     if (!velocities) return;
     std::fill(V.begin(), V.end(), T(0));
     free_velocities(pp, inv_m, free_idx, nz);
+    driven_velocities(pv, p_idx, np);
     for (int64_t k = 0; k < S; ++k) {
       const int64_t a = sidx[4 * k], bb = sidx[4 * k + 1];
       for (int d = 0; d < 2; ++d) {
@@ -68,6 +79,13 @@ struct World {
         std::copy(Vd + (k * 4 + 2 + d) * B, Vd + (k * 4 + 3 + d) * B, V.begin() + (bb * 3 + d) * B);
       }
     }
+  }
+
+  // The driven rows' velocity cotangents g_V into those of their prescribed velocities gpv (np, B).
+  void driven_velocity_vjp(const int64_t* p_idx, int64_t np, T* gpv) const {
+    for (int64_t j = 0; j < np; ++j)
+      if (p_idx[j] < 3 * n)
+        for (int64_t b = 0; b < B; ++b) gpv[j * B + b] += g_V[p_idx[j] * B + b];
   }
 
   // The free rows' velocity cotangents g_V (v = p_pred / m) into gpp and the mass cotangents gm (full layout).

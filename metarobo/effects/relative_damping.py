@@ -59,6 +59,13 @@ class RelativeDampingTerm(Term):
             c_ax, c_sh, c_rot = (as_param(c, system, nh, name, positive=False) for c, name in zip(explicit, ("c_axial", "c_shear", "c_rot")))
         self.c_ax, self.c_sh, self.c_rot = c_ax, c_sh, c_rot
 
+    def native_params(self, system) -> dict:
+        """The native backend's slots (csrc/relative_damping.h): rd_axial, rd_shear (N s/mm) and rd_rot
+        (N mm s/rad), each (1 or B, H); the rates' l0 is the hinges' own slot (``system.l0``)."""
+        nh = self.l0.shape[-1]
+        c = torch.broadcast_tensors(self.c_ax, self.c_sh, self.c_rot)
+        return dict(zip(("rd_axial", "rd_shear", "rd_rot"), (x.expand(x.shape[0], nh) for x in c)))
+
     def rates(self, kin) -> tuple[torch.Tensor, ...]:
         v = kin.pos[:, self.ib] - kin.pos[:, self.ia]
         length = torch.sqrt(v[..., 0] ** 2 + v[..., 1] ** 2)

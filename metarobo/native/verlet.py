@@ -116,39 +116,43 @@ def _prescribed(system, t: torch.Tensor, B: int, order: int = 1) -> list[torch.T
 
 
 class _NativeVerlet(torch.autograd.Function):
-    """(z0, p0, f0 (nz, B), prescribed values, step sizes hs (K,), *parameters) -> states z, p at the
+    """(z0, p0, f0 (nz, B), prescribed values, their rates (mm/s, rad/s; empty where no force reads the
+    driven blocks' velocities), step sizes hs (K,), *parameters) -> states z, p at the
     output times (K+1, nz, B), the first diverged output (0-d int64, -1: none) and the energy books
     (K+1, 2, B; empty without them); the last two are not differentiable. The kernels read the step
     sizes and the composition's substep fractions from ``meta`` (float64); ``hs`` is there for its
     cotangent."""
 
     @staticmethod
-    def forward(ctx, meta, z0, p0, f0, presc, hs, *tensors):
+    def forward(ctx, meta, z0, p0, f0, presc, presc_rate, hs, *tensors):
         steps, hs, stages, hinges, free_idx, p_idx, consts, bound, books, fixed = meta
         n = len(layout.names()["params"])
         params, moving = list(tensors[:n]), list(tensors[n:])
+        rate = presc_rate if presc_rate.numel() else None
         zs, ps, fs, bad, dw = torch.ops.metarobo.verlet_run(z0, p0, f0, steps, hs, stages, presc, hinges, params, free_idx, p_idx,
-                                                           *consts, bound, books, _world_list(fixed, moving))
+                                                           *consts, bound, books, _world_list(fixed, moving), rate)
         ctx.meta, ctx.hs_dtype = meta, hs.dtype
-        ctx.save_for_backward(zs, ps, fs, presc, *params, *moving)
+        ctx.save_for_backward(zs, ps, fs, presc, presc_rate, *params, *moving)
         first_bad = torch.tensor(bad)
         ctx.mark_non_differentiable(first_bad, dw)
         return zs, ps, first_bad, dw
 
     @staticmethod
     def backward(ctx, gzs, gps, *_):
-        zs, ps, fs, presc, *rest = ctx.saved_tensors
+        zs, ps, fs, presc, presc_rate, *rest = ctx.saved_tensors
         n = len(layout.names()["params"])
         params, moving = rest[:n], rest[n:]
         steps, hs, stages, hinges, free_idx, p_idx, consts = ctx.meta[:7]
         gzs = torch.zeros_like(zs) if gzs is None else gzs.contiguous()
         gps = torch.zeros_like(ps) if gps is None else gps.contiguous()
-        step_grads = ctx.needs_input_grad[5]
+        step_grads = ctx.needs_input_grad[6]
+        rate = presc_rate if presc_rate.numel() else None
         grads = torch.ops.metarobo.verlet_adjoint(zs, ps, fs, gzs, gps, steps, hs, stages, presc, hinges, params, free_idx, p_idx, *consts,
-                                                  _world_list(ctx.meta[9], moving), step_grads)
+                                                  _world_list(ctx.meta[9], moving), step_grads, rate)
         inputs = [*params, *moving]
-        ghs = grads[-1].sum(-1).to(ctx.hs_dtype) if step_grads else None
-        return (None, *grads[:4], ghs, *(g if x.numel() else None for g, x in zip(grads[4:-1], inputs)))
+        ghs = grads[-2].sum(-1).to(ctx.hs_dtype) if step_grads else None
+        g_rate = grads[-1] if rate is not None else None
+        return (None, *grads[:4], g_rate, ghs, *(g if x.numel() else None for g, x in zip(grads[4:-2], inputs)))
 
 
 def _world_list(fixed, moving: list[torch.Tensor]) -> list[torch.Tensor]:
@@ -180,7 +184,10 @@ def run(system, z0: torch.Tensor, p0: torch.Tensor, t_out: torch.Tensor, steps: 
     h_steps = hs[k].to(t) * stages_t.to(t)[i % s]
     t_steps = t[k] + ((i // s).to(t) + ends[i % s]) * hs[k].to(t)
     _, f0, _, pw0 = system.rhs(t_out[0], z0, p0, powers)
-    presc, *rates = _prescribed(system, t_steps, B, 3 if powers else 1)
+    # the driven blocks' velocities where a force reads the block velocities (relative damping)
+    driven_rates = bool(system.dofs.p_idx.numel()) and system.need_velocities
+    presc, *rates = _prescribed(system, t_steps, B, 3 if powers else 2 if driven_rates else 1)
+    presc_rate = rates[0] if driven_rates else presc.new_zeros(0)
     books = []
     if powers:
         dofs = system.dofs
@@ -193,7 +200,7 @@ def run(system, z0: torch.Tensor, p0: torch.Tensor, t_out: torch.Tensor, steps: 
     fixed = world[0] if world else None
     meta = (steps_t, hs_d, stages_t, system.hinges.contiguous(), _native_rows(system), system.dofs.p_idx.contiguous(),
             (inputs.consts, bool(system.velocity_dependent)), float(bound), [b.detach() for b in books], fixed)
-    zs, ps, bad, dw = _NativeVerlet.apply(meta, z0.T.contiguous(), p0.T.contiguous(), f0.T.contiguous(), presc, hs, *inputs.params,
+    zs, ps, bad, dw = _NativeVerlet.apply(meta, z0.T.contiguous(), p0.T.contiguous(), f0.T.contiguous(), presc, presc_rate, hs, *inputs.params,
                                           *world[1:])
     return zs.transpose(1, 2), ps.transpose(1, 2), int(bad), (dw[:, 0], dw[:, 1]) if powers else None
 
