@@ -6,7 +6,7 @@ from types import SimpleNamespace
 
 import pytest
 import torch
-from conftest import Contact, GroundDamping, Hinges, small_scene
+from conftest import Contact, GroundDamping, Hinges, RelativeDamping, small_scene
 
 from metarobo.actuation import PrescribedMotion, Strut
 from metarobo.effects import Floor, FloorFriction, Gravity
@@ -342,3 +342,92 @@ def test_native_gradient_matches_finite_differences_in_the_frequency_with_moving
     with torch.no_grad():
         fd = (float(loss(torch.tensor(40.0 + h, dtype=torch.float64))) - float(loss(torch.tensor(40.0 - h, dtype=torch.float64)))) / (2 * h)
     assert float(g) == pytest.approx(fd, rel=1e-6)
+
+
+def _relative_damping_leaves(scale=5.0):
+    """_leaves' driven small scene (A = 4 mm) with relative damping instead of ground damping and
+    engaged contact; its per-hinge damping coefficients (``scale`` times the zeta = 1.86 % default,
+    N s/mm and N mm s/rad; at 10 times the step is near Verlet's limit for the damping) are gradient
+    leaves after the corners, f, A and k_shear."""
+    probe, leaves = _leaves(amp=4.0)
+    base = probe()
+    default = System(base.replace(effects=(Hinges(19.48, 3.683, 2.64), RelativeDamping()))).terms[1]
+    nh = base.design.hinges.shape[0]
+    g = torch.Generator().manual_seed(5)
+    coef = [(scale * c.detach().expand(1, nh)[0] * (1 + 0.2 * torch.rand(nh, generator=g, dtype=torch.float64))).requires_grad_(True)
+            for c in (default.c_ax, default.c_sh, default.c_rot)]
+
+    def scene():
+        damping = RelativeDamping(c_axial=coef[0], c_shear=coef[1], c_rot=coef[2])
+        engaged = Contact(k_contact=0.5, min_angle_deg=5.0, cutoff_angle_deg=40.0)
+        return base.replace(design=base.design.with_corners(leaves[0]), effects=(Hinges(19.48, leaves[3], 2.64), damping, engaged),
+                            drives=(PrescribedMotion(base.drives[0].block, RaisedCosine(leaves[1], leaves[2])),))
+
+    return scene, [*leaves, *coef]
+
+
+def test_relative_damping_in_a_driven_run_with_contact_equals_the_torch_path():
+    """Trajectories (to 1e-11 mm), and the gradients w.r.t. the corners, f, A, k_shear and the three
+    damping coefficients; the driven block's prescribed velocity enters the damping of its hinges."""
+    scene_fn, leaves = _relative_damping_leaves()
+    system = System(scene_fn())
+    assert [t.name for t in system.terms] == ["hinges", "relative_damping", "contact"] and system.dofs.p_idx.numel()
+    tr = simulate(scene_fn(), T_END, saveat=SaveAt(n_out=9), checks=Checks(energy=False))
+    a1, a2 = system.terms[2].angles(SimpleNamespace(q=tr.q))
+    assert float(torch.minimum(a1, a2).min().detach()) < system.terms[2].c  # the barrier is engaged
+    _compare(scene_fn, leaves)
+
+
+def test_relative_damping_energy_books_equal_the_torch_path():
+    scene_fn, _ = _relative_damping_leaves()
+    with torch.no_grad():
+        tn = simulate(scene_fn(), T_END, saveat=SaveAt(n_out=9), backend="native")
+        tt = simulate(scene_fn(), T_END, saveat=SaveAt(n_out=9), backend="torch")
+    assert tn.diagnostics["native"] and not tt.diagnostics["native"]
+    assert torch.allclose(tn.q, tt.q, rtol=0, atol=1e-11)
+    for key in ("dissipated", "work"):
+        scale = float(tt.energies[key].abs().max())
+        assert scale > 0, key
+        assert float((tn.energies[key] - tt.energies[key]).abs().max()) <= 1e-10 * scale, key
+    assert tn.diagnostics["energy_check"].startswith("passed"), tn.diagnostics["energy_check"]
+
+
+def test_relative_damping_torch_gradients_match_finite_differences():
+    """The torch path's gradient w.r.t. A, a damping coefficient and a corner coordinate against central
+    differences (the native one equals it: above)."""
+    scene_fn, leaves = _relative_damping_leaves()
+    _, g = _value_and_grads(scene_fn, leaves, False)
+
+    def loss():
+        with torch.no_grad():
+            tr = simulate(scene_fn(), T_END, saveat=SaveAt(n_out=9), checks=Checks(energy=False), backend="torch")
+            return float((tr.endeffector_path() ** 2).sum() + tr.q[..., 2].square().sum())
+
+    for i, index, h in ((2, (), 1e-5), (5, (1,), 1e-3 * float(leaves[5][1].detach())), (0, (3, 1, 0), 1e-5)):
+        x = leaves[i]
+        x0 = float(x[index])
+        with torch.no_grad():
+            x[index] = x0 + h
+        up = loss()
+        with torch.no_grad():
+            x[index] = x0 - h
+        down = loss()
+        with torch.no_grad():
+            x[index] = x0
+        assert float(g[i][index]) == pytest.approx((up - down) / (2 * h), rel=1e-5), (i, index)
+
+
+def test_relative_damping_of_strut_driven_blocks_equals_the_torch_path():
+    """The strut-derived rows' velocities (the world's) enter the damping of the strut blocks' hinges."""
+    zeta = torch.tensor(0.05, dtype=torch.float64, requires_grad=True)
+    base = small_scene(drive=False).replace(struts=(Strut(5, 6, RaisedCosine(40.0, 0.3)),))
+    out = {}
+    for backend in ("native", "torch"):
+        corners = base.design.corners.clone().requires_grad_(True)
+        sc = base.replace(design=base.design.with_corners(corners), effects=(Hinges(19.48, 3.683, 2.64), RelativeDamping(zeta=zeta)))
+        tr = simulate(sc, T_END, saveat=SaveAt(n_out=9), checks=Checks(energy=False), backend=backend)
+        assert tr.diagnostics["native"] == (backend == "native")
+        out[backend] = (tr.q.detach(), *torch.autograd.grad((tr.q**2).sum(), (corners, zeta)))
+    for a, b in zip(out["native"], out["torch"]):
+        assert float(b.abs().max()) > 0
+        assert float((a - b).abs().max()) <= 1e-10 * float(b.abs().max())

@@ -103,7 +103,7 @@ def test_a_step_beyond_the_limit_is_refused():
         simulate(sc, 1e-3, solver=Solver("verlet4", dt=2.8 / omega))
 
 
-@pytest.mark.parametrize("backend", ["auto", "torch"])
+@pytest.mark.parametrize("backend", ["auto", "torch", "native"])
 def test_velocity_dependent_effects_it_cannot_take_are_refused_by_name(backend):
     sc = small_scene().replace(effects=(Hinges(19.48, 3.683, 2.64), RelativeDamping()))
     with pytest.raises(ValueError, match="effect 'relative_damping' is not a force linear in the momenta"):
