@@ -16,7 +16,7 @@ import torch
 from conftest import small_scene
 
 from metarobo.actuation import Strut
-from metarobo.effects import EFFECTS, Contact, Floor, Hinges
+from metarobo.effects import EFFECTS, Contact, Effect, Floor, Hinges, Term
 from metarobo.errors import BackendError
 from metarobo.integrate import integrate
 from metarobo.kinematics import compute_kinematics
@@ -172,9 +172,29 @@ def test_hessian_vector_products_trajectories_and_gradients(name, n_steps):
         assert float((a - b).abs().max()) <= 1e-8 * scale, (name, what, float((a - b).abs().max()), scale)
 
 
-@pytest.mark.parametrize("name", TORCH_ONLY)
+class _Tether(Effect):
+    """A torch-only effect of the test alone (every registered effect is native): a linear spring of
+    k = 1e-3 N/mm (N mm/rad) holding every DOF at rest."""
+
+    name = "tether_test_only"
+
+    def bind(self, system):
+        return _TetherTerm()
+
+
+class _TetherTerm(Term):
+    name = "tether_test_only"
+
+    def force(self, kin, out):
+        out.sub_(1e-3 * kin.q)
+
+    def energy(self, kin):
+        return 0.5e-3 * kin.q.square().sum((-1, -2))
+
+
+@pytest.mark.parametrize("name", [*TORCH_ONLY, _Tether.name])
 def test_effects_without_native_code_are_named_by_the_fallback(name):
-    sc = _scene(name)
+    sc = _scene(name) if name in EFFECTS else small_scene(effects=(Hinges(), _Tether()), drive=False)
     tr = simulate(sc, 0.002, saveat=SaveAt(n_out=3), checks=Checks(energy=False))
     assert tr.diagnostics["backend"] == "torch" and repr(name) in tr.diagnostics["backend_fallback"]
     with pytest.raises(BackendError, match=repr(name)):
