@@ -11,6 +11,7 @@ checks (every C++ slot and effect has its torch declaration). Nothing else chang
 """
 
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -135,8 +136,9 @@ def test_a_toy_effect_is_its_header_plus_one_registry_entry(tmp_path):
     (csrc / "toy_spring.h").write_text(TOY_HEADER)
     registry = csrc / "effects.h"
     text = registry.read_text()
-    last = "  E(GROUND_DAMPING, metarobo_damping::Effect, X)\n"
-    assert last in text and '#include "system_slots.h"\n' in text
+    entries = re.findall(r"^  E\(\w+, [\w:]+, X\)\n", text, re.M)  # the registry's last entry ends without a backslash
+    assert len(entries) == 1 and '#include "system_slots.h"\n' in text, entries
+    last = entries[0]
     text = text.replace('#include "system_slots.h"\n', '#include "system_slots.h"\n#include "toy_spring.h"\n')
     text = text.replace(last, last.rstrip("\n") + " \\\n  E(TOY_SPRING, metarobo_toy_spring::Effect, X)\n")
     registry.write_text(text)
