@@ -24,10 +24,13 @@ def test_unlisted_effect_never_evaluated(monkeypatch, absent, term_cls):
     monkeypatch.setattr(term_cls, "force", spy)
     monkeypatch.setattr(term_cls, "energy", energy_spy)
     effects = (Hinges(),) + tuple(v for k, v in listed.items() if k != absent)
-    simulate(small_scene(n_cols=3, n_rows=2, effects=effects), 0.002, saveat=SaveAt(n_out=3))
+    # the torch path, where the terms' own force and energy run (every listed effect is native too, and
+    # there only the initial force is the term's)
+    simulate(small_scene(n_cols=3, n_rows=2, effects=effects), 0.002, saveat=SaveAt(n_out=3), backend="torch")
     assert calls == {"n": 0, "energy": 0}
     # and when listed, it is evaluated at every force evaluation
-    tr = simulate(small_scene(n_cols=3, n_rows=2, effects=effects + (listed[absent],)), 0.002, saveat=SaveAt(n_out=3), checks=Checks(energy=False))
+    tr = simulate(small_scene(n_cols=3, n_rows=2, effects=effects + (listed[absent],)), 0.002, saveat=SaveAt(n_out=3), checks=Checks(energy=False),
+                  backend="torch")
     assert calls["n"] == tr.diagnostics["n_force_evals"]
 
 
