@@ -69,10 +69,68 @@ inline float dsqrt(float a) { return std::sqrt(a); }
 inline double datan2(double y, double x) { return metarobo_vm::vatan2(y, x); }
 inline float datan2(float y, float x) { return metarobo_vm::vatan2(y, x); }
 
+// Forward-mode dual numbers with N tangents: the gradient of a scalar law over N inputs in one
+// evaluation (relative_damping.h), where N seeded Dual<T> evaluations would repeat the values' work.
+template <typename T, int N>
+struct DualN {
+  T v;
+  T e[N];
+};
+template <typename T, int N>
+inline DualN<T, N> constant(T x) {
+  DualN<T, N> r;
+  r.v = x;
+  for (int i = 0; i < N; ++i) r.e[i] = T(0);
+  return r;
+}
+// a + s b (tangents), with the value v
+template <typename T, int N>
+inline DualN<T, N> combine(T v, const DualN<T, N>& a, T sa, const DualN<T, N>& b, T sb) {
+  DualN<T, N> r;
+  r.v = v;
+  for (int i = 0; i < N; ++i) r.e[i] = sa * a.e[i] + sb * b.e[i];
+  return r;
+}
+template <typename T, int N>
+inline DualN<T, N> scaled(T v, const DualN<T, N>& a, T s) {
+  DualN<T, N> r;
+  r.v = v;
+  for (int i = 0; i < N; ++i) r.e[i] = s * a.e[i];
+  return r;
+}
+template <typename T, int N> inline DualN<T, N> operator+(const DualN<T, N>& a, const DualN<T, N>& b) { return combine(a.v + b.v, a, T(1), b, T(1)); }
+template <typename T, int N> inline DualN<T, N> operator-(const DualN<T, N>& a, const DualN<T, N>& b) { return combine(a.v - b.v, a, T(1), b, T(-1)); }
+template <typename T, int N> inline DualN<T, N> operator-(const DualN<T, N>& a) { return scaled(-a.v, a, T(-1)); }
+template <typename T, int N> inline DualN<T, N> operator*(const DualN<T, N>& a, const DualN<T, N>& b) { return combine(a.v * b.v, a, b.v, b, a.v); }
+template <typename T, int N> inline DualN<T, N> operator/(const DualN<T, N>& a, const DualN<T, N>& b) {
+  const T r = T(1) / b.v, v = a.v * r;
+  return combine(v, a, r, b, -v * r);
+}
+template <typename T, int N> inline DualN<T, N> operator+(const DualN<T, N>& a, T b) { return scaled(a.v + b, a, T(1)); }
+template <typename T, int N> inline DualN<T, N> operator+(T a, const DualN<T, N>& b) { return scaled(a + b.v, b, T(1)); }
+template <typename T, int N> inline DualN<T, N> operator-(const DualN<T, N>& a, T b) { return scaled(a.v - b, a, T(1)); }
+template <typename T, int N> inline DualN<T, N> operator-(T a, const DualN<T, N>& b) { return scaled(a - b.v, b, T(-1)); }
+template <typename T, int N> inline DualN<T, N> operator*(const DualN<T, N>& a, T b) { return scaled(a.v * b, a, b); }
+template <typename T, int N> inline DualN<T, N> operator*(T a, const DualN<T, N>& b) { return scaled(a * b.v, b, a); }
+template <typename T, int N> inline DualN<T, N> operator/(const DualN<T, N>& a, T b) { return scaled(a.v / b, a, T(1) / b); }
+template <typename T, int N> inline DualN<T, N> operator/(T a, const DualN<T, N>& b) {
+  const T r = T(1) / b.v;
+  return scaled(a * r, b, -a * r * r);
+}
+template <typename T, int N> inline DualN<T, N> dsqrt(const DualN<T, N>& a) {
+  const T s = std::sqrt(a.v);
+  return scaled(s, a, T(0.5) / s);
+}
+template <typename T, int N>
+struct Lift<DualN<T, N>> {
+  static DualN<T, N> of(T x) { return constant<T, N>(x); }
+};
+
 // the value of a scalar, for branches
 inline double value(double x) { return x; }
 inline float value(float x) { return x; }
 template <typename T> inline T value(Dual<T> x) { return x.v; }
+template <typename T, int N> inline T value(const DualN<T, N>& x) { return x.v; }
 
 // the tangent (0 for plain numbers)
 template <typename T> inline T tangent(Dual<T> x) { return x.e; }

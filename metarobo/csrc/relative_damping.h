@@ -10,7 +10,7 @@
 // the force is linear in the velocities with the symmetric matrix -J^T C J, so the velocity cotangent of
 // the force cotangent w is the force at the velocities w, and w^T F = -sum c_i r_i(w) r_i(qdot) gives
 // the coefficients' cotangents; its derivative over the state and the geometry (angles, displacements,
-// centroids, arms, l0) is one dual evaluation of the same rates per input.
+// centroids, arms, l0) is one evaluation of the same rates on duals with a tangent per input.
 #pragma once
 
 #include <cstdint>
@@ -25,10 +25,10 @@
 namespace metarobo_reldamp {
 
 // what the rates need of the geometry: the rotated arms R_a r_a, R_b r_b (mm), the unit hinge vector n
-// and the hinge length |v| (mm)
+// and the inverse hinge length
 template <typename S>
 struct Frame {
-  S rpx, rpy, rqx, rqy, nx, ny, len;
+  S rpx, rpy, rqx, rqy, nx, ny, inv_len;  // inv_len: 1 / |v| (1/mm)
 };
 template <typename S, typename P>
 METAROBO_INLINE Frame<S> frame(S cha, S sha, S chb, S shb, S uax, S uay, S ubx, S uby, P cax, P cay, P cbx, P cby, P rax, P ray,
@@ -36,8 +36,8 @@ METAROBO_INLINE Frame<S> frame(S cha, S sha, S chb, S shb, S uax, S uay, S ubx, 
   using metarobo_dual::dsqrt;
   const auto a = metarobo_hinge::full_angles(cha, sha, chb, shb);
   const auto h = metarobo_hinge::hinge_vector<S, P>(a.c_a, a.s_a, a.c_b, a.s_b, uax, uay, ubx, uby, cax, cay, cbx, cby, rax, ray, rbx, rby);
-  const S len = dsqrt(h.vx * h.vx + h.vy * h.vy);
-  return {h.rpx, h.rpy, h.rqx, h.rqy, h.vx / len, h.vy / len, len};
+  const S inv = decltype(metarobo_dual::value(cha))(1) / dsqrt(h.vx * h.vx + h.vy * h.vy);
+  return {h.rpx, h.rpy, h.rqx, h.rqy, h.vx * inv, h.vy * inv, inv};
 }
 
 // the strain rates ax, sh (mm/s), rot (rad/s) at the block velocities va, vb (vx, vy mm/s, w rad/s)
@@ -50,14 +50,14 @@ METAROBO_INLINE Rates<S> rates(const Frame<S>& f, V vax, V vay, V wa, V vbx, V v
   const S dvx = (vbx + wb * (V(0) - f.rqy)) - (vax + wa * (V(0) - f.rpy));
   const S dvy = (vby + wb * f.rqx) - (vay + wa * f.rpx);
   const S cr = f.nx * dvy - f.ny * dvx;
-  return {f.nx * dvx + f.ny * dvy, (cr / f.len - V(0.5) * (wa + wb)) * l0, metarobo_dual::lift<S>(wb - wa)};
+  return {f.nx * dvx + f.ny * dvy, (cr * f.inv_len - V(0.5) * (wa + wb)) * l0, metarobo_dual::lift<S>(wb - wa)};
 }
 
 // the generalised forces -dR/dqdot of blocks a and b (fa, fb: x, y in N, theta in N mm), from the rates
 template <typename S>
 METAROBO_INLINE void force(const Frame<S>& f, const Rates<S>& r, S l0, S c_ax, S c_sh, S c_rot, S* fa, S* fb) {
   using T = decltype(metarobo_dual::value(l0));
-  const S fl = c_ax * r.ax, fs = c_sh * r.sh * l0 / f.len;
+  const S fl = c_ax * r.ax, fs = c_sh * r.sh * l0 * f.inv_len;
   const S gx = fl * f.nx - fs * f.ny, gy = fl * f.ny + fs * f.nx;
   const S tc = T(0.5) * c_sh * r.sh * l0, td = c_rot * r.rot;
   fa[0] = gx;
@@ -164,8 +164,7 @@ struct Effect : metarobo_effect::Base {
   template <typename M, typename D, typename T, typename G>
   static void forces_vjp(const M& m, const D& d, const T* q, const T* cs, const T*, const T* w, const G& gr) {
     if (!d.on) return;
-    using metarobo_dual::Dual;
-    using DT = Dual<T>;
+    using DT = metarobo_dual::DualN<T, kDirs>;
     const int64_t B = m.B;
     T *gq = gr.gq, *g_V = m.world.g_V.data();
     each_hinge(m, q, cs, [&](int64_t h, const auto& x) {
@@ -203,21 +202,25 @@ struct Effect : metarobo_effect::Base {
         gax[b] -= rw.ax * rv.ax;
         gsh[b] -= rw.sh * rv.sh;
         grot[b] -= rw.rot * rv.rot;
-        // the state's and the geometry's: d(w^T F)/dx, one dual evaluation per input x
-        T g[kDirs];
+        // the state's and the geometry's: the gradient of w^T F over the inputs (Dir), one evaluation
+        // on duals with a tangent per input
         const T cha = r.csa[b], sha = r.csa[B + b], chb = r.csb[b], shb = r.csb[B + b];
-        for (int j = 0; j < kDirs; ++j) {
-          auto e = [j](int k) { return j == k ? T(1) : T(0); };
-          const T ea = e(TA) * T(0.5), eb = e(TB) * T(0.5);
-          const Frame<DT> fd = frame<DT, DT>(
-              DT{cha, -sha * ea}, DT{sha, cha * ea}, DT{chb, -shb * eb}, DT{shb, chb * eb}, DT{r.ua[b], T(0)}, DT{r.ua[B + b], T(0)},
-              DT{r.ub[b], e(UBX)}, DT{r.ub[B + b], e(UBY)}, DT{r.ca[b], T(0)}, DT{r.ca[B + b], T(0)}, DT{r.cb[b], T(0)},
-              DT{r.cb[B + b], T(0)}, DT{r.ra[b], e(RAX)}, DT{r.ra[B + b], e(RAY)}, DT{r.rb[b], e(RBX)}, DT{r.rb[B + b], e(RBY)});
-          const DT ld{l0[b], e(L0)};
-          const Rates<DT> dv = rates<DT, T, DT>(fd, va[b], va[B + b], va[2 * B + b], vb[b], vb[B + b], vb[2 * B + b], ld);
-          const Rates<DT> dw = rates<DT, T, DT>(fd, ua_w[0], ua_w[1], ua_w[2], ub_w[0], ub_w[1], ub_w[2], ld);
-          g[j] = -(cax[b] * (dw.ax * dv.ax).e + csh[b] * (dw.sh * dv.sh).e + crot[b] * (dw.rot * dv.rot).e);
-        }
+        auto in = [](T v, int dir, T slope) {
+          DT x = metarobo_dual::constant<T, kDirs>(v);
+          if (dir >= 0) x.e[dir] = slope;
+          return x;
+        };
+        const Frame<DT> fd = frame<DT, DT>(in(cha, TA, T(-0.5) * sha), in(sha, TA, T(0.5) * cha), in(chb, TB, T(-0.5) * shb),
+                                           in(shb, TB, T(0.5) * chb), in(r.ua[b], -1, T(0)), in(r.ua[B + b], -1, T(0)),
+                                           in(r.ub[b], UBX, T(1)), in(r.ub[B + b], UBY, T(1)), in(r.ca[b], -1, T(0)),
+                                           in(r.ca[B + b], -1, T(0)), in(r.cb[b], -1, T(0)), in(r.cb[B + b], -1, T(0)),
+                                           in(r.ra[b], RAX, T(1)), in(r.ra[B + b], RAY, T(1)), in(r.rb[b], RBX, T(1)),
+                                           in(r.rb[B + b], RBY, T(1)));
+        const DT ld = in(l0[b], L0, T(1));
+        const Rates<DT> dv = rates<DT, T, DT>(fd, va[b], va[B + b], va[2 * B + b], vb[b], vb[B + b], vb[2 * B + b], ld);
+        const Rates<DT> dw = rates<DT, T, DT>(fd, ua_w[0], ua_w[1], ua_w[2], ub_w[0], ub_w[1], ub_w[2], ld);
+        const DT phi = T(0) - (cax[b] * (dw.ax * dv.ax) + csh[b] * (dw.sh * dv.sh) + crot[b] * (dw.rot * dv.rot));
+        const T* g = phi.e;
         ga[2 * B + b] += g[TA];
         gb[2 * B + b] += g[TB];
         for (int k = 0; k < 2; ++k) {
