@@ -3,6 +3,7 @@
 With n = v/|v| and corner velocities V: axial rate n.(V_q - V_p) (mm/s); shear rate
 (n x (V_q - V_p)/|v| - (thetadot_a + thetadot_b)/2) l0 (mm/s); rotation rate thetadot_b - thetadot_a
 (rad/s). R = 1/2 sum(c_axial ax^2 + c_shear sh^2 + c_rot rot^2) and the force is -dR/dqdot.
+The native backend's twin is ``metarobo/csrc/relative_damping.h`` (slots: :meth:`RelativeDampingTerm.native_params`).
 """
 
 from __future__ import annotations
