@@ -344,17 +344,17 @@ def test_native_gradient_matches_finite_differences_in_the_frequency_with_moving
     assert float(g) == pytest.approx(fd, rel=1e-6)
 
 
-def _relative_damping_leaves(scale=5.0):
+def _relative_damping_leaves(scale=5.0, batch=1):
     """_leaves' driven small scene (A = 4 mm) with relative damping instead of ground damping and
     engaged contact; its per-hinge damping coefficients (``scale`` times the zeta = 1.86 % default,
     N s/mm and N mm s/rad; at 10 times the step is near Verlet's limit for the damping) are gradient
-    leaves after the corners, f, A and k_shear."""
-    probe, leaves = _leaves(amp=4.0)
+    leaves after the corners, f, A and k_shear (``batch`` > 1: per-design corners and f)."""
+    probe, leaves = _leaves(batch=batch, amp=4.0)
     base = probe()
     default = System(base.replace(effects=(Hinges(19.48, 3.683, 2.64), RelativeDamping()))).terms[1]
     nh = base.design.hinges.shape[0]
     g = torch.Generator().manual_seed(5)
-    coef = [(scale * c.detach().expand(1, nh)[0] * (1 + 0.2 * torch.rand(nh, generator=g, dtype=torch.float64))).requires_grad_(True)
+    coef = [(scale * c.detach().expand(-1, nh)[0] * (1 + 0.2 * torch.rand(nh, generator=g, dtype=torch.float64))).requires_grad_(True)
             for c in (default.c_ax, default.c_sh, default.c_rot)]
 
     def scene():
@@ -366,16 +366,23 @@ def _relative_damping_leaves(scale=5.0):
     return scene, [*leaves, *coef]
 
 
-def test_relative_damping_in_a_driven_run_with_contact_equals_the_torch_path():
+@pytest.mark.parametrize("batch", [1, 3])
+def test_relative_damping_in_a_driven_run_with_contact_equals_the_torch_path(batch):
     """Trajectories (to 1e-11 mm), and the gradients w.r.t. the corners, f, A, k_shear and the three
-    damping coefficients; the driven block's prescribed velocity enters the damping of its hinges."""
-    scene_fn, leaves = _relative_damping_leaves()
+    damping coefficients; the driven block's prescribed velocity enters the damping of its hinges. A
+    batch runs in two thread groups (the prescribed velocities cut with it)."""
+    scene_fn, leaves = _relative_damping_leaves(batch=batch)
     system = System(scene_fn())
     assert [t.name for t in system.terms] == ["hinges", "relative_damping", "contact"] and system.dofs.p_idx.numel()
     tr = simulate(scene_fn(), T_END, saveat=SaveAt(n_out=9), checks=Checks(energy=False))
     a1, a2 = system.terms[2].angles(SimpleNamespace(q=tr.q))
     assert float(torch.minimum(a1, a2).min().detach()) < system.terms[2].c  # the barrier is engaged
-    _compare(scene_fn, leaves)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        _compare(scene_fn, leaves)
+    finally:
+        torch.set_num_threads(threads)
 
 
 def test_relative_damping_energy_books_equal_the_torch_path():
