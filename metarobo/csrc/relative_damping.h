@@ -74,8 +74,8 @@ METAROBO_INLINE S power_of(const Rates<S>& r, S c_ax, S c_sh, S c_rot) {
   return c_ax * r.ax * r.ax + c_sh * r.sh * r.sh + c_rot * r.rot * r.rot;
 }
 
-// the inputs the reverse differentiates (one dual evaluation each): the two angles, b's displacement
-// (a's and the centroids' follow: v depends on (c_b + u_b) - (c_a + u_a)), the reference arms and l0
+// the inputs the reverse differentiates (a dual tangent each): the two angles, b's displacement (a's and
+// the centroids' follow: v depends on (c_b + u_b) - (c_a + u_a)), the reference arms and l0
 enum Dir { TA, TB, UBX, UBY, RAX, RAY, RBX, RBY, L0, kDirs };
 
 // The effect (effect.h): every hinge of the model's (H, 4) index, forward and reverse.
@@ -96,7 +96,7 @@ struct Effect : metarobo_effect::Base {
   template <typename D>
   static bool velocities(const D& d) { return d.on; }
 
-  // the hinge's frame and rates at the world's velocities, design b
+  // the hinge's frame (design b), and its rates at the block velocities va, vb (3, B)
   template <typename T, typename R>
   static METAROBO_INLINE Frame<T> frame_of(const R& r, int64_t b, int64_t B) {
     return frame<T, T>(r.csa[b], r.csa[B + b], r.csb[b], r.csb[B + b], r.ua[b], r.ua[B + b], r.ub[b], r.ub[B + b], r.ca[b], r.ca[B + b],
