@@ -3,6 +3,7 @@
 With n = v/|v| and corner velocities V: axial rate n.(V_q - V_p) (mm/s); shear rate
 (n x (V_q - V_p)/|v| - (thetadot_a + thetadot_b)/2) l0 (mm/s); rotation rate thetadot_b - thetadot_a
 (rad/s). R = 1/2 sum(c_axial ax^2 + c_shear sh^2 + c_rot rot^2) and the force is -dR/dqdot.
+The native backend's twin is ``metarobo/csrc/relative_damping.h`` (slots: :meth:`RelativeDampingTerm.native_params`).
 """
 
 from __future__ import annotations
@@ -58,6 +59,13 @@ class RelativeDampingTerm(Term):
         else:
             c_ax, c_sh, c_rot = (as_param(c, system, nh, name, positive=False) for c, name in zip(explicit, ("c_axial", "c_shear", "c_rot")))
         self.c_ax, self.c_sh, self.c_rot = c_ax, c_sh, c_rot
+
+    def native_params(self, system) -> dict:
+        """The native backend's slots (csrc/relative_damping.h): rd_axial, rd_shear (N s/mm) and rd_rot
+        (N mm s/rad), each (1 or B, H); the rates' l0 is the hinges' own slot (``system.l0``)."""
+        nh = self.l0.shape[-1]
+        c = torch.broadcast_tensors(self.c_ax, self.c_sh, self.c_rot)
+        return dict(zip(("rd_axial", "rd_shear", "rd_rot"), (x.expand(x.shape[0], nh) for x in c)))
 
     def rates(self, kin) -> tuple[torch.Tensor, ...]:
         v = kin.pos[:, self.ib] - kin.pos[:, self.ia]
