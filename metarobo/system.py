@@ -239,38 +239,54 @@ class System:
         quasi-static. Dense eigensolver up to ``DENSE_HESSIAN_MAX`` moving DOFs, else Lanczos."""
         return self._modal_eigenvalues(k, largest=False).clamp_min(0).sqrt() / (2 * math.pi)
 
+    #: the velocity-dependent terms whose forces are linear in the velocities at rest (-C qdot)
+    LINEAR_VISCOUS = ("ground_damping", "relative_damping")
+
     def modal_damping_ratios(self, k: int = 6) -> tuple[torch.Tensor, torch.Tensor]:
         """The ``k`` lowest natural frequencies (Hz) and their modal damping ratios (dimensionless),
         each (B, k): zeta_i = phi_i^T (M^-1/2 C M^-1/2) phi_i / (2 omega_i), phi_i the mass-scaled
-        mode shapes of the undamped linearised system and C the ground damping's coefficients (N s/mm,
-        N mm s/rad; diagonal). It is the damping mode i would have if the damping did not couple the
-        modes; ground dashpots that differ between translation and rotation couple them a little.
-        NaN for a rigid-body mode (0 Hz), 0 without ground damping. ValueError for a scene with
-        another velocity-dependent effect (relative damping, the floor: not a diagonal C) or more
-        than ``DENSE_HESSIAN_MAX`` moving DOFs (the mode shapes come from the dense eigensolver)."""
-        other = [t.name for t in self.terms if (t.dissipative or t.needs_velocities) and t.name != "ground_damping"]
+        mode shapes of the undamped linearised system and C = -dF/dqdot at rest of the viscous terms
+        (:attr:`LINEAR_VISCOUS`: dashpots to ground, N s/mm and N mm s/rad, and the hinges' relative
+        damping). It is the damping mode i would have if the damping did not couple the modes (it
+        couples them a little where C is not proportional to M and K). NaN for a rigid-body mode
+        (0 Hz), 0 without damping. ValueError for a scene with another velocity-dependent effect (the
+        floor: not linear) or more than ``DENSE_HESSIAN_MAX`` moving DOFs (the mode shapes come from
+        the dense eigensolver)."""
+        other = [t.name for t in self.terms if (t.dissipative or t.needs_velocities) and t.name not in self.LINEAR_VISCOUS]
         if other:
-            raise ValueError(f"modal damping ratios are defined here for ground damping only; the scene also has {other[0]!r}")
+            raise ValueError(f"modal damping ratios are defined here for viscous damping ({', '.join(self.LINEAR_VISCOUS)}) only;"
+                             f" the scene also has {other[0]!r}")
         op = self._modal_operator()
         if op is None:
             empty = torch.zeros(self._param_batch(), 0, dtype=self.dtype)
             return empty, empty
         matvec, B, nm = op
+        if B > 1:
+            raise ValueError(f"modal damping ratios take one design at a time, got a batch of {B}")
         if nm > DENSE_HESSIAN_MAX:
             raise ValueError(f"modal damping ratios need the dense eigensolver: {nm} moving DOFs > {DENSE_HESSIAN_MAX}")
         lam, phi = torch.linalg.eigh(self._dense_modal_matrix(matvec, B, nm).cpu())
         k = min(k, nm)
         lam, phi = lam[:, :k], phi[:, :, :k]
-        moving = self._moving_dofs().cpu()
-        m = self.mass_full.reshape(self.mass_full.shape[0], -1)[:, moving].cpu()
-        rate = torch.zeros(1, nm, dtype=self.dtype)
-        for term in self.terms:
-            if term.name == "ground_damping":
-                rate = rate + term.c.reshape(term.c.shape[0], -1)[:, moving].cpu() / m  # M^-1/2 C M^-1/2, diagonal (1/s)
+        damping = self._modal_damping_matrix(nm).cpu().unsqueeze(0)  # M^-1/2 C M^-1/2 (1/s)
         omega = lam.clamp_min(0).sqrt()
-        zeta = (phi**2 * rate.unsqueeze(-1)).sum(1) / (2 * omega)
+        zeta = torch.einsum("bik,bij,bjk->bk", phi, damping, phi) / (2 * omega)
         zeta = torch.where(omega > 1e-6 * omega.max().clamp_min(1.0), zeta, torch.full_like(zeta, math.nan))
         return omega / (2 * math.pi), zeta
+
+    def _modal_damping_matrix(self, nm: int) -> torch.Tensor:
+        """M^-1/2 C M^-1/2 (nm, nm) of a single design over the moving DOFs (1/s): the viscous terms'
+        forces at rest for each mass-scaled unit velocity, all in one batch (they are linear in it)."""
+        moving = self._moving_dofs()
+        s = self.mass_full.reshape(1, -1)[:, moving].rsqrt()
+        qd = torch.zeros(nm, self.n_blocks * 3, dtype=self.dtype, device=self.device).index_copy(1, moving, torch.diag(s[0]))
+        qd = qd.reshape(nm, -1, 3)
+        kin = compute_kinematics(torch.zeros((), dtype=self.dtype, device=self.device), torch.zeros_like(qd), qd, self.centroids, self.arms0, True)
+        out = torch.zeros_like(qd)
+        for term in self.terms:
+            if term.name in self.LINEAR_VISCOUS:
+                term.force(kin, out)
+        return -(s * out.reshape(nm, -1)[:, moving]).T
 
     def _moving_dofs(self) -> torch.Tensor:
         """Indices into the flat (n_blocks * 3) DOFs of those that move (free or strut-driven)."""

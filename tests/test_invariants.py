@@ -1,6 +1,7 @@
 """Physics invariants of the integrated dynamics."""
 
 import math
+from pathlib import Path
 
 import pytest
 import torch
@@ -176,10 +177,12 @@ def test_modal_damping_ratio_is_exact_for_damping_proportional_to_mass():
     assert torch.allclose(hz, System(sc0).natural_frequencies_hz(5), rtol=1e-9)
 
 
-def test_modal_damping_ratio_matches_the_free_decay_of_the_lowest_mode():
-    """The thesis's ground damping (zeta 1.86 % of a reference diamond): the lowest mode, started alone,
-    decays at the predicted ratio (fitted e^(-zeta omega t) cos(omega_d t + phase), least squares)."""
-    sc = small_scene(n_cols=3, n_rows=3, drive=False, effects=(Hinges(), GroundDamping()))
+@pytest.mark.parametrize("damping, bounds", [(GroundDamping(), (0.02, 0.1)), (RelativeDamping(zeta=0.1), (0.005, 0.1))])
+def test_modal_damping_ratio_matches_the_free_decay_of_the_lowest_mode(damping, bounds):
+    """The thesis's ground damping (zeta 1.86 % of a reference diamond) and relative damping: the lowest
+    mode, started alone, decays at the predicted ratio (fitted e^(-zeta omega t) cos(omega_d t + phase),
+    least squares)."""
+    sc = small_scene(n_cols=3, n_rows=3, drive=False, effects=(Hinges(), damping))
     sys_ = System(sc)
     predicted = float(sys_.modal_damping_ratios(1)[1][0, 0])
     omega, mode, moving, m = _lowest_mode(sys_)
@@ -194,11 +197,14 @@ def test_modal_damping_ratio_matches_the_free_decay_of_the_lowest_mode():
 
     grid = torch.linspace(0.5 * predicted, 1.5 * predicted, 401).tolist()
     fitted = min(grid, key=residual)
-    assert 0.02 < predicted < 0.1  # several times the 1.86 % of the reference diamond
+    assert bounds[0] < predicted < bounds[1]  # ground damping: several times the 1.86 % of the reference diamond
     assert fitted == pytest.approx(predicted, rel=0.02)
 
 
-def test_modal_damping_ratios_refuse_a_damping_that_is_not_to_ground():
-    sc = small_scene(n_cols=3, n_rows=2, drive=False, effects=(Hinges(), RelativeDamping()))
-    with pytest.raises(ValueError, match="ground damping only"):
-        System(sc).modal_damping_ratios(3)
+def test_modal_damping_ratios_refuse_a_damping_that_is_not_viscous():
+    from metarobo.config import load_checked
+    from metarobo.scene import scene_from_config
+
+    scene = scene_from_config(load_checked(Path(__file__).resolve().parents[1] / "experiments" / "walker_floor.yaml", "experiment"))
+    with pytest.raises(ValueError, match="viscous damping"):
+        System(scene).modal_damping_ratios(3)
