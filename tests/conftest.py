@@ -34,4 +34,14 @@ def random_state(n_blocks, batch=1, scale=0.3, seed=0, dtype=torch.float64):
     return q, qd
 
 
-__all__ = ["Contact", "GroundDamping", "Hinges", "RelativeDamping", "random_state", "small_scene"]
+#: the kind of each shipped config (experiments/, experiments/rules/) that is not an optimisation config:
+#: what its command checks it as (tests/test_config.py, tests/test_config_keys.py)
+SHIPPED_KIND = {
+    "bench_13x7": "experiment", "demo_small": "experiment", "calibrate_dynamic": "calibration_dynamic",
+    "calibrate_static": "calibration_static", "multigait": "multigait", "multigait_thesis": "multigait",
+    "multigait_thesis_low_damping": "multigait", "multigait_thesis_low_damping_found": "multigait",
+    "multigait_thesis_found": "multigait", "schedule_example": "schedule",
+    "surrogate_multigait": "surrogate", "walker_ppo": "policy", "walker_ppo_stage": "policy", "walker_rllib": "rllib",
+}
+
+__all__ = ["SHIPPED_KIND", "Contact", "GroundDamping", "Hinges", "RelativeDamping", "random_state", "small_scene"]

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import pytest
 import yaml
+from conftest import SHIPPED_KIND as KIND
 
 from metarobo.actuation import Clamp, PrescribedMotion, Strut
 from metarobo.calibrate import DYNAMIC_PARAMETERS, StaticSpecimen
@@ -25,14 +26,6 @@ from metarobo.signals import SIGNALS
 
 ROOT = Path(__file__).resolve().parents[1]
 EXPERIMENTS = ROOT / "experiments"
-#: the kind of each shipped config that is not an optimisation config: what its command checks it as
-KIND = {
-    "bench_13x7": "experiment", "demo_small": "experiment", "calibrate_dynamic": "calibration_dynamic",
-    "calibrate_static": "calibration_static", "multigait": "multigait", "multigait_thesis": "multigait",
-    "multigait_thesis_low_damping": "multigait", "multigait_thesis_low_damping_found": "multigait",
-    "multigait_thesis_found": "multigait", "schedule_example": "schedule",
-    "surrogate_multigait": "surrogate", "walker_ppo": "policy", "walker_ppo_stage": "policy", "walker_rllib": "rllib",
-}
 SCENE_BASED = ("scene", "optimisation", "multigait", "calibration_dynamic", "experiment")
 
 
