@@ -55,3 +55,18 @@ search:
       stages:
         - {cost: phase_free, share: 0.5, n_periods: 20}
         - {cost: l2, share: 0.5}
+  surrogate_assisted:                # docs/surrogate.md 'Thesis size: the surrogate'
+    checkpoint: ../checkpoints/surrogate_multigait_thesis/surrogate.ckpt
+    surrogate_config: surrogate_multigait_thesis.yaml
+    families: true                   # candidates over the search's start families, each optimised in its own family's box
+    free_phase: true                 # each gait's target phase chosen (surrogate to screen, simulator to verify)
+    n_screen: 20000                  # candidates ranked on the surrogate (both gaits each)
+    screen_batch: 4096
+    n_starts: 4                      # best screened designs (plus the config's start) optimised on the surrogate
+    surrogate_maxeval: 40
+    trust_mm: 0.1                    # bound on each smooth-mode amplitude (mm) around a start
+    smooth_modes: 3
+    n_verify: 4                      # surrogate optima verified in one batched simulation
+    corrections: 2
+    correction_trust_mm: [0.05, 0.1, 0.2]
+    refine_maxeval: 130              # simulator-gradient MMA evaluations afterwards: as many as the simulator-only search's

@@ -257,7 +257,7 @@ MULTIGAIT = {
         "surrogate_assisted": {
             "checkpoint": TEXT, "surrogate_config": TEXT, "n_screen": COUNT, "n_starts": COUNT, "surrogate_maxeval": COUNT, "trust_mm": POS,
             "n_verify": COUNT, "corrections": INDEX, "correction_trust_mm": NUMBERS, "refine_maxeval": INDEX, "seed": INDEX,
-            "smooth_modes": COUNT, "correction_modes": _opt(INDEX)},
+            "smooth_modes": COUNT, "correction_modes": _opt(INDEX), "screen_batch": COUNT, "families": FLAG, "free_phase": FLAG},
     },
 }
 PARAMETER_NAMES = ("k_stretch", "k_shear", "k_rot", "zeta")
@@ -285,7 +285,8 @@ SURROGATE = {
         "n_samples": COUNT, "batch_size": COUNT, "seed": INDEX, "frequency_hz": PAIR, "amplitude_mm": PAIR, "angles_deg": NUMBERS,
         "max_perturbation_mm": NONNEG, "smooth_modes": COUNT, "noise_fraction": FRACTION, "history": None, "history_fraction": FRACTION,
         "history_perturbation_mm": NONNEG, "n_periods": COUNT, "n_points": CURVE["n_points"], "dtype": DTYPE,
-        "frequency_sampling": _choice("uniform", "van_der_corput"), "constraints": CONSTRAINTS},
+        "frequency_sampling": _choice("uniform", "van_der_corput"), "constraints": CONSTRAINTS, "hinge_ratios": NUMBERS,
+        "spacings_mm": NUMBERS, "max_shift_mm": _opt(POS), "drive": _choice("sampled", "conditions"), "cfl": _opt(POS)},
     "training": {
         "seed": INDEX, "max_epochs": COUNT, "batch_size": COUNT, "lr": POS, "weight_decay": NONNEG, "val_fraction": FRACTION,
         "test_fraction": FRACTION, "channels": COUNT, "n_conv": COUNT, "head_channels": COUNT, "hidden": COUNT},

@@ -25,6 +25,7 @@ The surrogate (:mod:`metarobo.surrogate`) is loaded from a checkpoint; training 
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass, field
@@ -36,16 +37,18 @@ import torch
 from metarobo.cluster import ambient_cluster, gather
 from metarobo.errors import ConfigError
 from metarobo.optimize import PathProblem, append_history, optimize
-from metarobo.paths import signed_area, simulate_phases
-from metarobo.search import SearchSettings, run_search, search_from_config
-from metarobo.surrogate import FeatureLayout, cosine_modes, draw_candidates, feasible, load_experiment, load_surrogate
+from metarobo.paths import shift_costs, signed_area, simulate_phases
+from metarobo.search import SearchSettings, run_search, search_from_config, shifted_target
+from metarobo.surrogate import Family, cosine_modes, draw_family_candidates, expected_layout, feasible, load_experiment, load_surrogate
 
 __all__ = [
     "SearchResult",
     "SurrogateSearchSettings",
     "directions_ok",
+    "family_problem",
     "global_search_settings",
     "search_settings",
+    "simulate_designs",
     "simulator_only",
     "smooth_basis",
     "surrogate_assisted",
@@ -93,7 +96,14 @@ class SurrogateSearchSettings:
     (output-corrected surrogate rounds after verification, each verifying one surrogate optimum
     per radius of correction_trust_mm in one simulator batch), correction_modes (modes per grid axis
     the corrected rounds move; 0: every corner coordinate; default smooth_modes), refine_maxeval
-    (simulator MMA evaluations after that), seed (of the screened candidates)."""
+    (simulator MMA evaluations after that), seed (of the screened candidates; chunk i of
+    screen_batch candidates is drawn with seed + 100000 i), screen_batch (candidates drawn and
+    predicted per chunk when screening), families (each candidate is searched in the box
+    around its own start family's design, the families of the surrogate config's dataset, as the
+    simulator-only global search does; False: every candidate in the box of the config's start
+    design), free_phase (each gait's target drive phase is the cyclic shift that fits the path
+    best: chosen on the surrogate to screen and before its MMA, on the simulator when verifying;
+    corrections and refinement keep the verified best's phases)."""
 
     checkpoint: str
     surrogate_config: str
@@ -108,6 +118,9 @@ class SurrogateSearchSettings:
     seed: int = 1
     smooth_modes: int = 3
     correction_modes: int | None = None
+    screen_batch: int = 4096
+    families: bool = False
+    free_phase: bool = False
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "correction_trust_mm", tuple(float(t) for t in self.correction_trust_mm))
@@ -161,10 +174,19 @@ def verify(problem: PathProblem, xs: np.ndarray) -> tuple[np.ndarray, np.ndarray
     conditions) is one task on that cluster when all K designs share their frequencies (the output
     times and steps, and with them the numbers, are then those of the one batch); designs of
     different frequencies stay one task."""
-    K, C = len(xs), len(problem.conditions)
+    K = len(xs)
+    last = simulate_designs(problem, [problem.checked_unpack(torch.as_tensor(x, dtype=torch.float64)) for x in xs])
+    costs = torch.stack([_costs(problem, last[k]) for k in range(K)])
+    areas = torch.stack([signed_area(last[k]) for k in range(K)])
+    return costs.numpy(), areas.numpy(), last.numpy()
+
+
+def simulate_designs(problem: PathProblem, designs: list[tuple]) -> torch.Tensor:
+    """Last-period paths ``(K, C, n, 2)`` mm of K unpacked designs ``(design, f, A)`` at the
+    problem's C conditions, all in one batched simulation with the problem's step (see :func:`verify`)."""
+    K, C = len(designs), len(problem.conditions)
     corners, fs, amps = [], [], []
-    for x in xs:
-        design, f, a = problem.checked_unpack(torch.as_tensor(x, dtype=torch.float64))
+    for design, f, a in designs:
         corners.append(design.corners.expand(C, *design.corners.shape[-3:]))
         fs.append(torch.as_tensor(f, dtype=torch.float64).expand(C))
         amps.append(torch.as_tensor(a, dtype=torch.float64).expand(C))
@@ -174,10 +196,7 @@ def verify(problem: PathProblem, xs: np.ndarray) -> tuple[np.ndarray, np.ndarray
     batches = [(torch.cat([corners[k] for k in g]), torch.cat([fs[k] for k in g]), torch.cat([amps[k] for k in g])) for g in groups]
     n = problem.conditions[0].target.n_points
     problem.step()  # fixed here, once, before the tasks take copies of the problem
-    last = torch.cat(gather(cluster, _verify_batch, problem, batches)).reshape(K, C, n, 2)
-    costs = torch.stack([_costs(problem, last[k]) for k in range(K)])
-    areas = torch.stack([signed_area(last[k]) for k in range(K)])
-    return costs.numpy(), areas.numpy(), last.numpy()
+    return torch.cat(gather(cluster, _verify_batch, problem, batches)).reshape(K, C, n, 2)
 
 
 def _verify_batch(problem: PathProblem, batch: tuple[torch.Tensor, torch.Tensor, torch.Tensor]) -> torch.Tensor:
@@ -268,17 +287,72 @@ def _objective(module, problem: PathProblem, corners: torch.Tensor, offset: torc
     return (problem.weights * surrogate_costs(module, problem, corners, offset)).sum(-1)
 
 
-def _screen(module, problem: PathProblem, s: SurrogateSearchSettings) -> np.ndarray:
-    """Design vectors of the ``n_starts`` best of ``n_screen`` candidates (those meeting the
-    problem's constraints) by surrogate cost."""
-    corners = torch.as_tensor(draw_candidates(load_experiment(s.surrogate_config), s.n_screen, s.seed))
-    corners = corners[feasible(problem.base.with_corners(corners), problem.base, problem.opt.constraints)]
+def _screen(module, problem: PathProblem, s: SurrogateSearchSettings) -> list[tuple[PathProblem, np.ndarray]]:
+    """The ``n_starts`` best of ``n_screen`` candidates (drawn like the surrogate's training designs,
+    meeting the constraints, inside the box) by surrogate cost, each as (its problem, its design
+    vector). Without ``families`` and ``free_phase`` every problem is ``problem``; with ``families``
+    a candidate's problem is its start family's (that design as the start, the box and the
+    hinge-length ratio around it), with ``free_phase`` its targets are shifted to the surrogate
+    path's best drive phase per gait."""
+    exp = load_experiment(s.surrogate_config)
+    drawn = [draw_family_candidates(exp, min(s.screen_batch, s.n_screen - i), s.seed + 100_000 * (i // s.screen_batch))
+             for i in range(0, s.n_screen, s.screen_batch)]  # in chunks of screen_batch (memory), each chunk its own seed
+    corners = torch.as_tensor(np.concatenate([c for c, _ in drawn]))
+    fam_idx = np.concatenate([f for _, f in drawn])
+    fams = exp.data.families(exp.scene_cfg)
+    if not s.families:
+        keep = feasible(problem.base.with_corners(corners), problem.base, problem.opt.constraints)
+        corners, fam_idx = corners[keep], fam_idx[keep.numpy()]
     with torch.no_grad():
-        total = _objective(module, problem, corners)
-    x = ((corners.reshape(len(corners), -1) - problem.theta0) / problem.opt.scale_mm).numpy()
-    inside = ((x >= problem.lower[: problem.n_geom]) & (x <= problem.upper[: problem.n_geom])).all(1)
-    order = [i for i in torch.argsort(total).tolist() if inside[i]][: s.n_starts]
-    return np.concatenate([x[order], np.broadcast_to(problem.x0[problem.n_geom :], (len(order), problem.size - problem.n_geom))], 1)
+        costs = torch.cat([_shift_costs(problem, surrogate_paths(module, problem, corners[i : i + s.screen_batch]))
+                           for i in range(0, len(corners), s.screen_batch)])  # (K, C, n)
+    shifts = costs.argmin(-1) if s.free_phase else torch.zeros(costs.shape[:2], dtype=torch.long)
+    total = (problem.weights * costs.gather(-1, shifts[..., None])[..., 0]).sum(-1)
+    out: list[tuple[PathProblem, np.ndarray]] = []
+    for i in torch.argsort(total).tolist():
+        if len(out) == s.n_starts:
+            break
+        own = family_problem(problem, fams[int(fam_idx[i])] if s.families else None, shifts[i].tolist() if s.free_phase else None)
+        x = np.concatenate([((corners[i].reshape(-1) - own.theta0) / own.opt.scale_mm).numpy(), own.x0[own.n_geom :]])
+        if ((x >= own.lower) & (x <= own.upper)).all() and (not s.families or own.violation(x) <= own.opt.constraints.tol):
+            out.append((own, x))
+    return out
+
+
+def _shift_costs(problem: PathProblem, paths: torch.Tensor) -> torch.Tensor:
+    """Eq. 1 costs ``(K, C, n)`` mm of paths ``(K, C, n, 2)`` against every cyclic shift of each condition's target (no gradient)."""
+    with torch.no_grad():
+        return torch.stack([shift_costs(paths[:, c], problem.targets[c].to(paths)) for c in range(len(problem.conditions))], 1)
+
+
+def family_problem(problem: PathProblem, family: Family | None = None, shifts: list[int] | None = None) -> PathProblem:
+    """``problem`` started from a rotating-squares start family's design (None: its own start; the
+    box and the hinge-length ratio are then around that design), each condition's target rolled
+    by its shift of ``shifts`` (:func:`metarobo.search.shifted_target`; None: as they are)."""
+    if family is None and shifts is None:
+        return problem
+    scene = problem.scene if family is None else problem.scene.replace(design=family.design(problem.base))
+    conds = problem.conditions if shifts is None else [dataclasses.replace(c, target=shifted_target(c.target, k)) for c, k in zip(problem.conditions, shifts)]
+    return PathProblem(scene, list(conds), problem.opt, problem.sim)
+
+
+def _verify_mixed(problem: PathProblem, starts: list[tuple[PathProblem, np.ndarray]], free_phase: bool):
+    """Verify designs of several problems (start families, target phases) in one batched simulation
+    with the smallest of their steps: (costs ``(K, C)`` mm, signed areas ``(K, C)`` mm^2, paths
+    ``(K, C, n, 2)`` mm, each design's problem). With ``free_phase`` each gait's target is
+    re-shifted to the simulated path's best drive phase (the problem returned carries that)."""
+    host = min((p for p, _ in starts), key=lambda p: p.step())
+    last = simulate_designs(host, [p.checked_unpack(torch.as_tensor(x, dtype=torch.float64)) for p, x in starts])
+    problems = []
+    for k, (p, _) in enumerate(starts):
+        if free_phase:
+            shifts = _shift_costs(problem, last[k : k + 1])[0].argmin(-1).tolist()
+            p = PathProblem(p.scene, [dataclasses.replace(c, target=shifted_target(c.target, j)) for c, j in zip(problem.conditions, shifts)],
+                            p.opt, p.sim)
+        problems.append(p)
+    costs = torch.stack([_costs(problems[k], last[k]) for k in range(len(starts))])
+    areas = torch.stack([signed_area(last[k]) for k in range(len(starts))])
+    return costs.numpy(), areas.numpy(), last.numpy(), problems
 
 
 def smooth_basis(problem: PathProblem, n_modes: int) -> np.ndarray:
@@ -350,8 +424,6 @@ def _refine(problem: PathProblem, x: np.ndarray, cost: float, violation: float, 
     """``refine_maxeval`` new designs from simulator MMA steps from ``x``: ``optimize`` resumed
     from a history whose only record is the verified design (so MMA starts there; its first
     evaluation re-evaluates ``x`` with the gradient, hence ``refine_maxeval + 1`` evaluations)."""
-    import dataclasses
-
     history = out / "history.jsonl"
     history.write_text("")
     append_history(history, [{"eval": 0, "cost_mm": cost, "costs_mm": [], "violation": violation, "periodicity": [], "wall_s": 0.0,
@@ -363,41 +435,54 @@ def _refine(problem: PathProblem, x: np.ndarray, cost: float, violation: float, 
 
 def surrogate_assisted(problem: PathProblem, s: SurrogateSearchSettings, out: Path, progress: bool = True) -> SearchResult:
     """Screen on the surrogate, optimise on the surrogate, verify in one simulator batch, refine
-    with the simulator (see the module docstring)."""
+    with the simulator (see the module docstring). The result's ``problem`` is the best design's
+    (its start family and target phases) when that is not ``problem``."""
     t0, c0 = _clock()
     n = problem.conditions[0].target.n_points
-    expected = FeatureLayout(problem.base.n_cols, problem.base.n_rows, n, (0.0, 0.0), (0.0, 0.0))
+    exp = load_experiment(s.surrogate_config)
+    expected = dataclasses.replace(expected_layout(exp), n_cols=problem.base.n_cols, n_rows=problem.base.n_rows, n_points=n)
     module = load_surrogate(s.checkpoint, expected)
     stages = []
 
     def stage(name: str, **info) -> None:
         stages.append({"stage": name, "wall_s": time.perf_counter() - t0, **info})
 
-    starts = np.concatenate([problem.x0[None], _screen(module, problem, s)])
-    stage("screen", candidates=s.n_screen)
-    optima = [_surrogate_mma(module, problem, x, s) for x in starts]
-    optima.sort(key=lambda r: r[1])
-    stage("surrogate MMA", starts=len(starts), surrogate_cost_best_mm=optima[0][1])
-    xs = np.stack([x for x, _ in optima[: s.n_verify]])
-    costs, areas, paths = verify(problem, xs)
+    screened = _screen(module, problem, s)
+    start = problem
+    if s.free_phase:  # the config's start at the surrogate's best phases
+        with torch.no_grad():
+            shifts0 = _shift_costs(problem, surrogate_paths(module, problem, problem.base.corners[None]))[0].argmin(-1).tolist()
+        start = family_problem(problem, None, shifts0)
+    starts = [(start, problem.x0), *screened]
+    stage("screen", candidates=s.n_screen, starts=len(starts))
+    optima = sorted(((p, *_surrogate_mma(module, p, x, s)) for p, x in starts), key=lambda r: r[2])
+    stage("surrogate MMA", starts=len(starts), surrogate_cost_best_mm=optima[0][2])
+    picked = [(p, x) for p, x, _ in optima[: s.n_verify]]
+    xs = np.stack([x for _, x in picked])
+    if s.families or s.free_phase:
+        costs, areas, paths, owns = _verify_mixed(problem, picked, s.free_phase)
+    else:
+        costs, areas, paths = verify(problem, xs)
+        owns = [problem] * len(xs)
     totals, ok, pick = _best_verified(problem, costs, areas)
     log = _VerifiedLog(problem, out / "verified.jsonl")
     log.add("simulator verification", xs, costs, totals)
     stage("simulator verification", designs=len(xs), costs_total_mm=totals.tolist(), directions_ok=ok.tolist())
     n_sims = len(xs)
+    best = owns[pick]  # the problem the best design belongs to (start family, target phases)
     x_best, best_costs, best_areas, best_paths = xs[pick], costs[pick], areas[pick], paths[pick]
     best_ok, best_total = bool(ok[pick]), float(totals[pick])
     scale = 1.0
     for r in range(s.corrections):
         # output space mapping: the surrogate plus its error at the best verified design, which
         # makes it exact there; optimise that within a few radii, verify all in one batch
-        design, _, _ = problem.unpack(torch.as_tensor(x_best, dtype=torch.float64))
+        design, _, _ = best.unpack(torch.as_tensor(x_best, dtype=torch.float64))
         with torch.no_grad():
-            offset = torch.as_tensor(best_paths) - surrogate_paths(module, problem, design.corners[None])[0]
-        cands = np.stack([_surrogate_mma(module, problem, x_best, s, offset, scale * t, s.correction_modes)[0] for t in s.correction_trust_mm])
-        c_costs, c_areas, c_paths = verify(problem, cands)
+            offset = torch.as_tensor(best_paths) - surrogate_paths(module, best, design.corners[None])[0]
+        cands = np.stack([_surrogate_mma(module, best, x_best, s, offset, scale * t, s.correction_modes)[0] for t in s.correction_trust_mm])
+        c_costs, c_areas, c_paths = verify(best, cands)
         n_sims += len(cands)
-        c_totals, c_ok, j = _best_verified(problem, c_costs, c_areas)
+        c_totals, c_ok, j = _best_verified(best, c_costs, c_areas)
         log.add(f"corrected surrogate {r + 1}", cands, c_costs, c_totals)
         improved = (c_ok[j] and not best_ok) or (c_ok[j] == best_ok and c_totals[j] < best_total)
         if improved:
@@ -408,14 +493,14 @@ def surrogate_assisted(problem: PathProblem, s: SurrogateSearchSettings, out: Pa
         stage(f"corrected surrogate {r + 1}", designs=len(cands), costs_total_mm=c_totals.tolist(), directions_ok=c_ok.tolist(),
               accepted=bool(improved), trust_scale=scale)
     if s.refine_maxeval > 0:
-        res = _refine(problem, x_best, best_total, problem.violation(x_best), out, s.refine_maxeval, progress)
+        res = _refine(best, x_best, best_total, best.violation(x_best), out, s.refine_maxeval, progress)
         n_sims += res.n_evaluations - 1
         if res.cost_best_mm < best_total:
-            rc, ra, rp = verify(problem, res.x_best[None])
+            rc, ra, rp = verify(best, res.x_best[None])
             n_sims += 1
-            if directions_ok(problem, ra[0].tolist()) or not best_ok:
+            if directions_ok(best, ra[0].tolist()) or not best_ok:
                 x_best, best_costs, best_areas, best_paths = res.x_best, rc[0], ra[0], rp[0]
         stage("simulator refinement", evaluations=res.n_evaluations - 1, stop_reason=res.stop_reason)
     t1, c1 = _clock()
-    return SearchResult(x_best, best_costs.tolist(), best_areas.tolist(), directions_ok(problem, best_areas.tolist()), t1 - t0, c1 - c0, n_sims,
-                        stages, best_paths)
+    return SearchResult(x_best, best_costs.tolist(), best_areas.tolist(), directions_ok(best, best_areas.tolist()), t1 - t0, c1 - c0, n_sims,
+                        stages, best_paths, None if best is problem else best)

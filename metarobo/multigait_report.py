@@ -41,7 +41,7 @@ def run_study(config: str | Path, out: str | Path, only: str | None = None, forc
     """Both searches of a multi-gait config (or ``only`` one) from the same start into ``out``: one
     subfolder per search (a search already finished there is kept), ``result.json``, ``result.md``
     (the table), ``paths.png``, each search's ``design.png`` (its start family's design and the
-    found one) and, with a checkpoint, ``fa_map.png`` (``map_n`` frequencies).
+    found one) and, with a checkpoint trained over f and A ranges, ``fa_map.png`` (``map_n`` frequencies).
     Returns the result mapping."""
     from metarobo.config import load_checked
     from metarobo.errors import ConfigError
@@ -97,16 +97,25 @@ def run_study(config: str | Path, out: str | Path, only: str | None = None, forc
         result["surrogate_at_least_as_good"] = b["cost_total_mm"] <= a["cost_total_mm"]
     if sur is not None:
         result["surrogate_offline"] = _offline_cost(sur.checkpoint)
-    if sur is not None and Path(sur.checkpoint).exists() and (out / "simulator_only" / "history.jsonl").exists():
+    # a global search's history holds vectors of its start families' problems (and shifted targets): not comparable here
+    if sur is not None and global_search is None and Path(sur.checkpoint).exists() and (out / "simulator_only" / "history.jsonl").exists():
         result["surrogate_on_simulator_only_designs"] = _surrogate_vs_history(problem, sur, out / "simulator_only" / "history.jsonl")
     write_json(out / "result.json", result)
     _table(out / "result.md", result)
     paths = {"start": paths0[0], **{n: np.load(out / n / "paths_mm.npy") for n in summaries}}
     targets = {n: np.load(out / n / "targets_mm.npy") for n in summaries if (out / n / "targets_mm.npy").exists()}
     _plot_paths(out / "paths.png", problem, paths, {"start": start, **summaries}, targets)
-    if sur is not None and Path(sur.checkpoint).exists() and designs:
+    if sur is not None and Path(sur.checkpoint).exists() and designs and _maps_drives(sur):
         _plot_fa_map(out / "fa_map.png", problem, sur, designs, paths, map_n)
     return result
+
+
+def _maps_drives(sur) -> bool:
+    """Whether the surrogate was trained over ranges of f and A (an f-A map is then inside its data);
+    one trained at the conditions' drives only (``dataset.drive: conditions``) knows nothing between them."""
+    from metarobo.surrogate import load_experiment
+
+    return load_experiment(sur.surrogate_config).data.drive == "sampled"
 
 
 def _offline_cost(checkpoint: str) -> dict:

@@ -13,6 +13,7 @@ from types import SimpleNamespace
 import pytest
 import torch
 import yaml
+from test_config_keys import KIND  # the kind of each shipped config that is not an optimisation config (what its command reads it as)
 
 from metarobo import config
 from metarobo.config import (
@@ -32,12 +33,6 @@ from metarobo.errors import ConfigError
 ROOT = Path(__file__).resolve().parents[1]
 EXPERIMENTS = ROOT / "experiments"
 SHIPPED = sorted([*EXPERIMENTS.glob("*.yaml"), *(EXPERIMENTS / "rules").glob("*.yaml")])
-#: the kind of each shipped config that is not an optimisation config (what its command reads it as)
-KIND = {
-    "bench_13x7": "experiment", "demo_small": "experiment", "calibrate_dynamic": "calibration_dynamic",
-    "calibrate_static": "calibration_static", "multigait": "multigait", "schedule_example": "schedule",
-    "surrogate_multigait": "surrogate", "walker_ppo": "policy", "walker_ppo_stage": "policy", "walker_rllib": "rllib",
-}
 
 
 def _kind(path: Path) -> str:

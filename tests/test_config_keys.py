@@ -30,7 +30,8 @@ KIND = {
     "bench_13x7": "experiment", "demo_small": "experiment", "calibrate_dynamic": "calibration_dynamic",
     "calibrate_static": "calibration_static", "multigait": "multigait", "multigait_thesis": "multigait",
     "multigait_thesis_low_damping": "multigait", "multigait_thesis_found": "multigait", "schedule_example": "schedule",
-    "surrogate_multigait": "surrogate", "walker_ppo": "policy", "walker_ppo_stage": "policy", "walker_rllib": "rllib",
+    "surrogate_multigait": "surrogate", "surrogate_multigait_thesis": "surrogate", "multigait_thesis_budget": "multigait",
+    "walker_ppo": "policy", "walker_ppo_stage": "policy", "walker_rllib": "rllib",
 }
 SCENE_BASED = ("scene", "optimisation", "multigait", "calibration_dynamic", "experiment")
 

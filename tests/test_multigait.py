@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import torch
 import yaml
-from test_surrogate import SCENE, write_configs
+from test_surrogate import FAMILY_DATA, SCENE, write_configs
 
 from metarobo.cli import main
 from metarobo.errors import ConfigError
@@ -158,3 +158,31 @@ def test_simulator_only_global_search_without_a_surrogate(tmp_path):
     assert res["stages"][0]["stage"] == "global search" and len(res["stages"][0]["winner"]["target_shift"]) == 2
     assert res["verification"]["periods_simulated"] >= 2 * cfg["simulation"]["n_periods"]
     assert (out / "simulator_only" / "search" / "state.json").exists()
+
+
+def test_family_search_with_free_phases_reports_its_own_problem(tmp_path):
+    """families + free_phase: candidates over the surrogate config's start families, each in its own
+    family's box, each gait at its best drive phase; the result's problem is the winner's family
+    and phases, and its costs are the simulator's there (one batched verification of all families)."""
+    from metarobo.paths import shift_costs
+    from metarobo.surrogate import family_bases
+
+    exp = load_experiment(write_configs(tmp_path, data=FAMILY_DATA))
+    generate(exp, tmp_path / "data", progress=False, log=lambda m: None)
+    module, _ = train(exp, [tmp_path / "data"], tmp_path / "run", TrainSettings.from_dict(exp.training), progress=False)
+    export_weights(module, tmp_path / "surrogate.ckpt")
+    problem = problem_from_config(yaml.safe_load((tmp_path / "scene.yaml").read_text()))
+    s = SurrogateSearchSettings(**{**SEARCH["surrogate_assisted"], "checkpoint": str(tmp_path / "surrogate.ckpt"),
+                                   "surrogate_config": str(tmp_path / "surrogate.yaml"), "families": True, "free_phase": True, "n_starts": 3,
+                                   "n_verify": 3, "screen_batch": 8, "corrections": 0, "refine_maxeval": 0})
+    out = tmp_path / "out"
+    out.mkdir()
+    res = surrogate_assisted(problem, s, out, progress=False)
+    own = res.problem or problem
+    assert any(torch.equal(own.base.corners, d.corners) for _, d in family_bases(exp)) or own.base is problem.base
+    costs, areas, paths = verify(own, res.x[None])
+    np.testing.assert_allclose(res.costs_mm, costs[0], rtol=1e-6)
+    assert res.direction_ok == directions_ok(own, areas[0].tolist()) and own.violation(res.x) <= own.opt.constraints.tol
+    assert res.stages[2]["stage"] == "simulator verification" and res.stages[2]["designs"] == 3 and res.n_simulations == 3
+    for c in range(len(problem.conditions)):  # the verified phases: no other cyclic shift of a gait's target fits the path better
+        assert float(shift_costs(torch.as_tensor(paths[0, c]), problem.targets[c]).min()) == pytest.approx(res.costs_mm[c], rel=1e-6)

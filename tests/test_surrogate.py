@@ -206,3 +206,101 @@ def test_train_resume_checkpoint_and_layout_checks(tiny, tmp_path):
 def test_feature_layout_roundtrip():
     lay = FeatureLayout(13, 9, 24, (12.0, 20.0), (1.5, 2.5))
     assert FeatureLayout.from_dict(lay.to_dict()) == lay
+
+
+# ---------------------------------------------------------------------------- start families, fixed gaits
+#: drawn over two hinge ratios and two spacings, every design at both conditions of SCENE (200 and 240 Hz)
+FAMILY_DATA = {**DATA, "n_samples": 12, "drive": "conditions", "frequency_hz": [200.0, 240.0], "amplitude_mm": [0.2, 0.2],
+               "hinge_ratios": [0.12, 0.15], "spacings_mm": [14.0, 15.0], "max_shift_mm": 0.12, "cfl": 0.5}
+
+
+@pytest.fixture(scope="module")
+def families(tmp_path_factory):
+    root = tmp_path_factory.mktemp("families")
+    exp = load_experiment(write_configs(root / "cfg", data=FAMILY_DATA))
+    generate(exp, root / "data", progress=False, log=lambda m: None)
+    return exp, root / "data"
+
+
+def test_family_samples_pair_designs_with_both_gaits_inside_the_box(families):
+    from metarobo.surrogate import family_bases
+
+    exp, data = families
+    sb = sample_batch(exp, 0)
+    assert sb.frequency_hz.tolist() == [200.0, 240.0, 200.0, 240.0] and (sb.amplitude_mm == 0.2).all()
+    assert np.array_equal(sb.corners[0::2], sb.corners[1::2])  # each design at both conditions, consecutive
+    bases = {(fam.hinge_ratio, fam.spacing_mm, fam.angle_deg): d for fam, d in family_bases(exp)}
+    assert len(bases) == 2 * 2 * 2
+    for i in range(len(sb.corners)):
+        base = bases[(sb.hinge_ratio[i], sb.spacing_mm[i], sb.angle_deg[i])]
+        assert np.abs(sb.corners[i] - base.corners.numpy()).max() <= 0.12 + 1e-12  # the max_shift_mm box of its own family
+        assert feasible(base.with_corners(torch.as_tensor(sb.corners[i : i + 1])), base, exp.data.constraints).all()
+    manifest, arrays = load_dataset(data, require_complete=True)
+    assert manifest["samples_per_design"] == 2 and np.array_equal(arrays["design_index"], np.arange(12) // 2)
+    assert set(arrays["spacing_mm"]) <= {14.0, 15.0} and arrays["valid"].all()
+    split = split_indices(arrays["design_index"], 0, 0.3, 0.3)
+    for idx in split.values():  # a design's two gaits never straddle the split
+        assert set(arrays["design_index"][idx]).isdisjoint(set(np.delete(arrays["design_index"], idx)))
+
+
+def test_dataset_cfl_steps_the_stiffest_family(families):
+    from metarobo.simulate import stable_step
+    from metarobo.surrogate import family_bases
+    from metarobo.system import System
+    from training.dataset import dataset_step
+
+    exp, data = families
+    steps = [stable_step(System(exp.scene.replace(design=d)), 0.5)[0] for _, d in family_bases(exp)]
+    assert dataset_step(exp) == min(steps) < max(steps)  # the 14 mm families are lighter: a smaller step
+    assert json.loads((data / "manifest.json").read_text())["dt_s"] == min(steps)
+
+
+def test_scaled_layout_takes_the_spacing_out_of_the_offsets(families, tmp_path):
+    from metarobo.geometry import rotating_squares
+
+    exp, data = families
+    lay = expected_layout(exp)
+    assert lay.version == 2 and lay.globals_[-1] == "spacing_mm" and lay.spacing_mm == (14.0, 15.0)
+    assert FeatureLayout.from_dict(lay.to_dict()) == lay
+    module, _ = train(exp, [data], tmp_path / "run", TrainSettings.from_dict(exp.training), progress=False)
+    d14 = rotating_squares(4, 3, 15.0, 14.0, 0.15).corners[None].float()
+    torch.testing.assert_close(module.scale(d14), torch.tensor([14.0 / 15.0]))  # the reference is the 15 mm design
+    assert module.offsets(d14).abs().max() < 1e-4  # a scaled rotating-squares design has no offsets left
+    g = module.global_features(torch.tensor([200.0]), torch.tensor([0.2]), d14)
+    torch.testing.assert_close(g, torch.tensor([[-1.0, -1.0, -1.0]]))
+    export_weights(module, tmp_path / "s.ckpt")
+    loaded = load_surrogate(tmp_path / "s.ckpt", lay)
+    torch.testing.assert_close(loaded.predict_mm(d14, torch.tensor([240.0]), torch.tensor([0.2])),
+                               module.predict_mm(d14, torch.tensor([240.0]), torch.tensor([0.2])))
+    with pytest.raises(SurrogateError, match="feature layout"):  # an unscaled (version 1) scene does not take it
+        load_surrogate(tmp_path / "s.ckpt", FeatureLayout(4, 3, 8, (200.0, 240.0), (0.2, 0.2)))
+
+
+@pytest.mark.parametrize(("change", "message"), [
+    ({"n_samples": 11}, "must be multiples of 2"),
+    ({"frequency_hz": [210.0, 250.0]}, "the condition at 200.0 Hz, 0.2 mm lies outside"),
+    ({"drive": "gaits"}, "dataset.drive: must be one of"),
+    ({"cfl": 2.0}, "cfl must be in"),
+    ({"hinge_ratios": [0.15, 1.2]}, "hinge_ratios must be"),
+    ({"max_shift_mm": 0}, "max_shift_mm"),
+])
+def test_bad_family_settings_are_refused_in_one_line(tmp_path, change, message):
+    from metarobo.errors import ConfigError
+
+    with pytest.raises(ConfigError, match=message) as err:
+        load_experiment(write_configs(tmp_path, data={**FAMILY_DATA, **change}))
+    assert "\n" not in str(err.value)
+
+
+def test_thesis_surrogate_config_loads():
+    from metarobo.multigait import search_settings
+    from metarobo.scene import load_config
+
+    root = Path(__file__).resolve().parents[1] / "experiments"
+    exp = load_experiment(root / "surrogate_multigait_thesis.yaml")
+    lay = expected_layout(exp)
+    assert (lay.n_cols, lay.n_rows, lay.n_points, lay.spacing_mm) == (13, 9, 51, (13.0, 15.0))
+    assert len(exp.data.families(exp.scene_cfg)) == 18 and exp.data.drive == "conditions"
+    _, s = search_settings(load_config(root / "multigait_thesis.yaml"))
+    assert s is not None and s.families and s.free_phase and s.n_screen >= 10_000
+    assert Path(s.surrogate_config).resolve() == (root / "surrogate_multigait_thesis.yaml").resolve()

@@ -60,6 +60,7 @@ from metarobo.surrogate.experiment import (  # noqa: F401  (re-exported: the dat
     NOT_SAMPLE_KEYS,
     DatasetConfig,
     Experiment,
+    family_bases,
     load_experiment,
     portable_scene_cfg,
     rotating_reference,
@@ -79,6 +80,7 @@ __all__ = [
     "load_datasets",
     "load_experiment",
     "parse_shard",
+    "dataset_step",
     "sample_batch",
     "simulate_batch",
     "simulate_dataset_batch",
@@ -94,6 +96,10 @@ _SIMULATOR_FILES = ("simulate.py", "integrate.py", "system.py", "dofs.py", "actu
 _MAX_REDRAWS = 50
 _ARRAYS = ("corners", "frequency_hz", "amplitude_mm", "angle_deg", "scale_mm", "source", "trajectory", "previous",
            "periodicity_mm", "signed_area_mm2", "size_mm", "costs_mm", "valid")
+
+
+#: arrays of datasets drawn over several hinge ratios or spacings (the start family of each sample)
+_FAMILY_ARRAYS = ("hinge_ratio", "spacing_mm")
 
 
 class DatasetError(ConfigError):
@@ -152,52 +158,81 @@ def history_designs(paths: tuple[str, ...], scene_cfg: dict) -> np.ndarray:
 
 @dataclass
 class SampleBatch:
-    """Drawn (not yet simulated) batch: one frequency (Hz), per-sample amplitudes (mm), designs
-    ``(B, n, 4, 2)`` mm, base angles (degrees, NaN for history designs), perturbation scales (mm)
-    and source codes (index into :data:`SOURCES`)."""
+    """Drawn (not yet simulated) batch: per-sample drive frequencies (Hz; one per batch with
+    ``drive: sampled``) and amplitudes (mm), designs ``(B, n, 4, 2)`` mm, base angles (degrees,
+    NaN for history designs), hinge ratios and spacings (mm) of the start family (NaN for history
+    designs), perturbation scales (mm) and source codes (index into :data:`SOURCES`)."""
 
-    frequency_hz: float
+    frequency_hz: np.ndarray
     amplitude_mm: np.ndarray
     corners: np.ndarray
     angle_deg: np.ndarray
     scale_mm: np.ndarray
     source: np.ndarray
+    hinge_ratio: np.ndarray
+    spacing_mm: np.ndarray
+
+
+def _drives(exp: Experiment, k: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, int]:
+    """Batch ``k``'s drives: (frequencies ``(B,)`` Hz, amplitudes ``(B,)`` mm, samples per design)."""
+    d = exp.data
+    n = d.batch_samples(k)
+    if d.drive == "conditions":
+        conds = exp.scene_cfg["conditions"]
+        f = np.tile([float(c["frequency_hz"]) for c in conds], n // len(conds))
+        return f, np.tile([float(c["amplitude_mm"]) for c in conds], n // len(conds)), len(conds)
+    f = float(rng.uniform(*d.frequency_hz))
+    if d.frequency_sampling == "van_der_corput":
+        f = d.frequency_hz[0] + (d.frequency_hz[1] - d.frequency_hz[0]) * van_der_corput(k + 1)
+    return np.full(n, f), rng.uniform(*d.amplitude_mm, size=n), 1
 
 
 def sample_batch(exp: Experiment, k: int, history: np.ndarray | None = None) -> SampleBatch:
     """Draw batch ``k`` (deterministic in the config's seed and ``k``); every design meets the
-    manufacturability constraints (a rejected perturbation is redrawn, up to 50 times, then halved)."""
+    manufacturability constraints (the hinge-length ratio against its start family's design) and
+    the ``max_shift_mm`` box around that design (a rejected perturbation is redrawn, up to 50
+    times, then halved). With ``drive: conditions`` each design appears once per condition, in
+    consecutive samples."""
     d = exp.data
     rng = np.random.default_rng([d.seed, k])
-    n = d.batch_samples(k)
-    f = float(rng.uniform(*d.frequency_hz))
-    if d.frequency_sampling == "van_der_corput":
-        f = d.frequency_hz[0] + (d.frequency_hz[1] - d.frequency_hz[0]) * van_der_corput(k + 1)
-    amps = rng.uniform(*d.amplitude_mm, size=n)
+    freqs, amps, per_design = _drives(exp, k, rng)
     nc, nr = exp.reference.n_cols, exp.reference.n_rows
-    bases = {a: rotating_reference(exp.reference, a, exp.scene_cfg).corners.numpy() for a in d.angles_deg}
-    corners, angles, scales, sources = [], [], [], []
-    for _ in range(n):
+    fams = family_bases(exp)
+    bases = [(fam, design.corners.numpy(), design) for fam, design in fams]
+    out: dict[str, list] = {key: [] for key in ("corners", "angle", "ratio", "spacing", "scale", "source")}
+    for _ in range(len(amps) // per_design):
         from_history = history is not None and len(history) and rng.uniform() < d.history_fraction
         if from_history:
-            base, angle, scale = history[rng.integers(len(history))], math.nan, d.history_perturbation_mm
+            fam, base, ref = None, history[rng.integers(len(history))], exp.reference
+            scale = d.history_perturbation_mm
         else:
-            angle = float(d.angles_deg[rng.integers(len(d.angles_deg))])
-            base, scale = bases[angle], float(rng.uniform(0, d.max_perturbation_mm))
+            fam, base, ref = bases[rng.integers(len(bases))]
+            scale = float(rng.uniform(0, d.max_perturbation_mm))
         for attempt in range(_MAX_REDRAWS + 8):
             s = scale if attempt < _MAX_REDRAWS else scale * 0.5 ** (attempt - _MAX_REDRAWS + 1)
             offset = (1 - d.noise_fraction) * smooth_field(rng, nc, nr, d.smooth_modes) + d.noise_fraction * rng.standard_normal(base.shape)
             cand = base + s * offset
-            design = Design(torch.as_tensor(cand[None]), nc, nr)
-            if bool(feasible(design, exp.reference, d.constraints)[0]):
+            inside = d.max_shift_mm is None or from_history or float(np.abs(s * offset).max()) <= d.max_shift_mm
+            if inside and bool(feasible(Design(torch.as_tensor(cand[None]), nc, nr), ref, d.constraints)[0]):
                 break
         else:
             cand, s = base, 0.0
-        corners.append(cand)
-        angles.append(angle)
-        scales.append(s)
-        sources.append(SOURCES.index("history" if from_history else "rotating_squares"))
-    return SampleBatch(f, amps, np.stack(corners), np.asarray(angles), np.asarray(scales), np.asarray(sources))
+        nan = math.nan
+        for key, value in (("corners", cand), ("angle", fam.angle_deg if fam else nan), ("ratio", fam.hinge_ratio if fam else nan),
+                           ("spacing", fam.spacing_mm if fam else nan), ("scale", s),
+                           ("source", SOURCES.index("history" if from_history else "rotating_squares"))):
+            out[key] += [value] * per_design
+    return SampleBatch(freqs, amps, np.stack(out["corners"]), np.asarray(out["angle"]), np.asarray(out["scale"]), np.asarray(out["source"]),
+                       np.asarray(out["ratio"]), np.asarray(out["spacing"]))
+
+
+def dataset_step(exp: Experiment) -> float:
+    """The dataset's fixed step (s): the scene config's ``simulation.cfl`` over the start design's
+    omega_max, or, with ``dataset.cfl``, that cfl over the largest omega_max of the start families'
+    designs (so every family is inside verlet's stability limit)."""
+    if exp.data.cfl is None:
+        return stable_step(System(exp.scene), simulation_section(exp.scene_cfg, "simulate").cfl)[0]
+    return min(stable_step(System(exp.scene.replace(design=design)), exp.data.cfl)[0] for _, design in family_bases(exp))
 
 
 # ---------------------------------------------------------------------------- simulation
@@ -217,25 +252,30 @@ def simulate_batch(scene: Scene, corners: torch.Tensor, frequency_hz: float, amp
 
 
 def _simulate_robust(scene: Scene, sb: SampleBatch, exp: Experiment, dt: float, compile: bool = False) -> tuple[np.ndarray, np.ndarray]:
-    """Simulate a batch; if the batch fails, each sample alone (failed samples: NaN, valid False)."""
+    """Simulate a batch, one batched simulation per drive frequency; if one fails, each of its
+    samples alone (failed samples: NaN, valid False)."""
     d = exp.data
     dt_type = DTYPES[d.dtype]
     corners = torch.as_tensor(sb.corners, dtype=torch.float64)
     amps = torch.as_tensor(sb.amplitude_mm, dtype=torch.float64)
+    out = np.full((len(amps), 2, d.n_points, 2), np.nan)
+    valid = np.zeros(len(amps), bool)
     with torch.no_grad():
-        try:
-            paths = simulate_batch(scene, corners, sb.frequency_hz, amps, d.n_points, d.n_periods, dt, compile=compile, dtype=dt_type)
-            return paths.numpy(), np.ones(len(amps), bool)
-        except SimulationError:
-            out = np.full((len(amps), 2, d.n_points, 2), np.nan)
-            valid = np.zeros(len(amps), bool)
-            for i in range(len(amps)):
+        for f in np.unique(sb.frequency_hz):
+            idx = np.flatnonzero(sb.frequency_hz == f)
+            try:
+                out[idx] = simulate_batch(scene, corners[idx], float(f), amps[idx], d.n_points, d.n_periods, dt, compile=compile, dtype=dt_type).numpy()
+                valid[idx] = True
+                continue
+            except SimulationError:
+                pass
+            for i in idx:
                 try:
-                    out[i] = simulate_batch(scene, corners[i : i + 1], sb.frequency_hz, amps[i : i + 1], d.n_points, d.n_periods, dt, dtype=dt_type)[0].numpy()
+                    out[i] = simulate_batch(scene, corners[i : i + 1], float(f), amps[i : i + 1], d.n_points, d.n_periods, dt, dtype=dt_type)[0].numpy()
                     valid[i] = True
                 except SimulationError:
                     pass
-            return out, valid
+    return out, valid
 
 
 def summarise(last_two: np.ndarray, targets: torch.Tensor) -> dict[str, np.ndarray]:
@@ -297,6 +337,7 @@ def _manifest(exp: Experiment, dt: float) -> dict:
         "solver": "verlet",
         "dt_s": dt,
         "target_names": [f"condition_{c}" for c in range(len(conditions_from_config(exp.scene_cfg)))],
+        "samples_per_design": len(exp.scene_cfg["conditions"]) if d.drive == "conditions" else 1,
     }
 
 
@@ -327,7 +368,7 @@ def generate(exp: Experiment, root: str | Path, shard: tuple[int, int] = (0, 1),
     root = Path(root)
     root.mkdir(parents=True, exist_ok=True)
     i, n = shard
-    dt = stable_step(System(exp.scene), simulation_section(exp.scene_cfg, "simulate").cfl)[0]
+    dt = dataset_step(exp)
     expected = _manifest(exp, dt)
     man_path = root / MANIFEST
     if man_path.exists():
@@ -349,7 +390,8 @@ def generate(exp: Experiment, root: str | Path, shard: tuple[int, int] = (0, 1),
         for _, (k, arrays, wall_s) in runner.map(simulate_dataset_batch, _BatchJob(exp, dt, targets, history, compile), todo):
             _write_batch(out / _batch_name(k), arrays, expected["config_hash"], k)
             bar.update(1)
-            log(f"batch {k}: {len(arrays['valid'])} samples at {arrays['frequency_hz'][0]:.3f} Hz, {int(arrays['valid'].sum())} valid, {wall_s:.1f} s")
+            fs = ", ".join(f"{f:.3f}" for f in np.unique(arrays["frequency_hz"]))
+            log(f"batch {k}: {len(arrays['valid'])} samples at {fs} Hz, {int(arrays['valid'].sum())} valid, {wall_s:.1f} s")
     bar.close()
     return {"simulated": len(todo), "skipped": len(mine) - len(todo), "samples": sum(d.batch_samples(k) for k in mine), "wall_s": time.perf_counter() - start}
 
@@ -371,8 +413,10 @@ def simulate_dataset_batch(job: _BatchJob, k: int) -> tuple[int, dict[str, np.nd
     t0 = time.perf_counter()
     sb = sample_batch(job.exp, k, job.history)
     last_two, valid = _simulate_robust(job.exp.scene, sb, job.exp, job.dt, job.compile)
-    arrays = {"corners": sb.corners.astype(np.float32), "frequency_hz": np.full(len(valid), sb.frequency_hz), "amplitude_mm": sb.amplitude_mm,
+    arrays = {"corners": sb.corners.astype(np.float32), "frequency_hz": sb.frequency_hz, "amplitude_mm": sb.amplitude_mm,
               "angle_deg": sb.angle_deg, "scale_mm": sb.scale_mm, "source": sb.source, "valid": valid, **summarise(last_two, job.targets)}
+    if job.exp.data.hinge_ratios is not None or job.exp.data.spacings_mm is not None:  # the family; absent in datasets of one ratio and spacing
+        arrays.update(hinge_ratio=sb.hinge_ratio, spacing_mm=sb.spacing_mm)
     return k, arrays, time.perf_counter() - t0
 
 
@@ -435,6 +479,10 @@ def load_dataset(root: str | Path, require_complete: bool = False) -> tuple[dict
     parts = [(k, _load_batch(found[k], manifest, k)) for k in sorted(found)]
     arrays = {a: np.concatenate([p[a] for _, p in parts]) for a in _ARRAYS}
     arrays["sample_index"] = np.concatenate([k * manifest["batch_size"] + np.arange(len(p["valid"])) for k, p in parts])
+    arrays["design_index"] = arrays["sample_index"] // int(manifest.get("samples_per_design", 1))  # a design's drives stay in one split
+    for key in _FAMILY_ARRAYS:
+        if all(key in p for _, p in parts):
+            arrays[key] = np.concatenate([p[key] for _, p in parts])
     return manifest, arrays
 
 
@@ -461,4 +509,4 @@ def load_datasets(roots: list[str | Path] | tuple[str | Path, ...]) -> tuple[lis
         parts.append({**arrays, "part": np.full(len(arrays["valid"]), i)})
     if not parts:
         raise DatasetError("no dataset folder given")
-    return manifests, {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+    return manifests, {k: np.concatenate([p[k] for p in parts]) for k in parts[0] if all(k in p for p in parts)}

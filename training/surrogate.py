@@ -100,7 +100,8 @@ class SurrogateModule(SurrogatePredictor, pl.LightningModule):
 def split_indices(sample_index: np.ndarray, seed: int, val_fraction: float, test_fraction: float, part: np.ndarray | None = None) -> dict[str, np.ndarray]:
     """Deterministic train/val/test split (positions into the arrays) keyed on each sample's index
     in its dataset folder (``part``), so a dataset that grows (resumed generation) keeps every
-    sample in its split."""
+    sample in its split. Pass the design index (``design_index`` of :func:`training.dataset.load_dataset`)
+    to keep the samples of one design (its drives) in one split."""
     part = np.zeros(len(sample_index), dtype=int) if part is None else np.asarray(part)
     u = np.empty(len(sample_index))
     for p in np.unique(part):
@@ -132,7 +133,7 @@ class SurrogateData(pl.LightningDataModule):
         self.arrays = {k: v[keep] for k, v in arrays.items()}
         if not len(self.arrays["valid"]):
             raise ConfigError(f"{self.roots} hold no valid samples")
-        self.splits = split_indices(self.arrays["sample_index"], self.seed, self.val_fraction, self.test_fraction, self.arrays["part"])
+        self.splits = split_indices(self.arrays["design_index"], self.seed, self.val_fraction, self.test_fraction, self.arrays["part"])
         empty = [name for name, idx in self.splits.items() if not len(idx)]
         if empty:
             raise ConfigError(f"{self.roots}: the {', '.join(empty)} split(s) are empty with {len(self.arrays['valid'])} valid samples;"

@@ -25,7 +25,7 @@ from metarobo.outputs import write_json
 from metarobo.paths import l2_cost, signed_area
 from metarobo.simulate import stable_step
 from metarobo.system import System
-from training.dataset import Experiment, load_dataset, load_datasets, simulate_batch
+from training.dataset import DTYPES, Experiment, load_dataset, load_datasets, simulate_batch
 from training.surrogate import (
     SurrogateModule,
     expected_layout,
@@ -33,7 +33,8 @@ from training.surrogate import (
     split_indices,
 )
 
-__all__ = ["error_metrics", "evaluate", "nearest_distance_mm", "plot_parity", "plot_work_precision", "predict", "work_precision"]
+__all__ = ["data_error", "error_metrics", "evaluate", "nearest_distance_mm", "plot_parity", "plot_work_precision", "predict", "speed_alternating",
+           "work_precision"]
 
 #: fixed-step solver settings on the work-precision chart: (label, solver, cfl); the reference is verlet at cfl 0.125
 WORK_PRECISION_SOLVERS = (("verlet cfl 0.25", "verlet", 0.25), ("verlet cfl 0.5 (default)", "verlet", 0.5), ("verlet cfl 1.0", "verlet", 1.0),
@@ -102,6 +103,60 @@ def simulator_speed(exp: Experiment, corners: np.ndarray, f: float, a: np.ndarra
         simulate_batch(exp.scene, c[0], f, am, d.n_points, d.n_periods, dt)
         batched = (time.perf_counter() - t0) / len(am)
     return {"simulator_single_s": single, "simulator_batched_s_per_traj": batched, "simulator_batch": len(am)}, single_traj
+
+
+def speed_alternating(exp: Experiment, module: SurrogateModule, corners: np.ndarray, f: np.ndarray, a: np.ndarray, dt: float,
+                      repeats: int = 5) -> tuple[dict, np.ndarray]:
+    """Simulator against surrogate on the same batch of samples (designs ``(B, n, 4, 2)`` mm at
+    their own drives, f ``(B,)`` Hz, A ``(B,)`` mm), timed in alternation ``repeats`` times: the
+    simulator as the dataset runs it (float64 unless the dataset says otherwise, the dataset's step
+    ``dt`` s, one batched simulation per distinct frequency), the surrogate in one call. Returns
+    the per-repeat seconds per sample of both, their ratios and median, and the simulated
+    trajectories ``(B, n, 2)`` mm (to re-check the stored ones)."""
+    d = exp.data
+    c = torch.as_tensor(corners, dtype=torch.float64)
+    am = torch.as_tensor(a, dtype=torch.float64)
+    cs, fs, amps = (torch.as_tensor(x, dtype=torch.float32) for x in (corners, f, a))
+    traj = np.zeros((len(c), d.n_points, 2))
+
+    def simulate_all() -> None:
+        for fk in np.unique(f):
+            idx = np.flatnonzero(f == fk)
+            traj[idx] = simulate_batch(exp.scene, c[idx], float(fk), am[idx], d.n_points, d.n_periods, dt, dtype=DTYPES[d.dtype])[:, 1].numpy()
+
+    sim_s, sur_s = [], []
+    with torch.no_grad():
+        module.predict_mm(cs, fs, amps)  # warm-up
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            simulate_all()
+            sim_s.append((time.perf_counter() - t0) / len(c))
+            t0 = time.perf_counter()
+            module.predict_mm(cs, fs, amps)
+            sur_s.append((time.perf_counter() - t0) / len(c))
+    ratios = [a_ / b_ for a_, b_ in zip(sim_s, sur_s)]
+    return {"batch": len(c), "frequencies_hz": np.unique(f).tolist(), "simulator_s_per_sample": sim_s, "surrogate_s_per_sample": sur_s,
+            "ratios": ratios, "ratio_median": float(np.median(ratios))}, traj
+
+
+def data_error(exp: Experiment, corners: np.ndarray, f: np.ndarray, a: np.ndarray, stored: np.ndarray, n_periods: int) -> dict:
+    """RMS point error (mm) of stored trajectories ``(B, n, 2)`` against a reference simulation of
+    the same samples: float64, the scene config's own step (``simulation.cfl`` on the start
+    design), ``n_periods`` periods from rest; what the dataset's periods, step and dtype cost."""
+    from metarobo.config import simulation_section
+
+    d = exp.data
+    dt = stable_step(System(exp.scene), simulation_section(exp.scene_cfg, "simulate").cfl)[0]
+    c = torch.as_tensor(corners, dtype=torch.float64)
+    am = torch.as_tensor(a, dtype=torch.float64)
+    ref = np.zeros_like(stored)
+    with torch.no_grad():
+        for fk in np.unique(f):
+            idx = np.flatnonzero(f == fk)
+            ref[idx] = simulate_batch(exp.scene, c[idx], float(fk), am[idx], d.n_points, n_periods, dt)[:, 1].numpy()
+    per = np.sqrt(((stored - ref) ** 2).sum(-1).mean(-1))
+    return {"rmse_mm": float(np.sqrt((per**2).mean())), "max_mm": float(per.max()), "n": len(per), "reference_periods": n_periods,
+            "reference_dt_s": dt, "reference_dtype": "float64"}
 
 
 def work_precision(exp: Experiment, module: SurrogateModule, corners: np.ndarray, f: float, a: np.ndarray, omega_max: float) -> list[dict]:
@@ -194,9 +249,12 @@ def _bins(values: np.ndarray, edges: np.ndarray, pred: np.ndarray, true: np.ndar
 
 
 def evaluate(checkpoint: str | Path, exp: Experiment, data_dirs: list[str], out: Path, sim_batch: int = 8, work_precision_batch: int = 2,
-             ood_dirs: tuple[str, ...] = ()) -> dict:
+             ood_dirs: tuple[str, ...] = (), speed_repeats: int = 5, reference_periods: int = 0) -> dict:
     """Evaluate ``checkpoint`` on the held-out split of ``data_dirs`` (and on any extra datasets
-    ``ood_dirs``, all samples); write ``out/result.json`` and the figures; return the result."""
+    ``ood_dirs``, all samples); write ``out/result.json`` and the figures; return the result.
+    ``sim_batch`` test designs (each at all its drives) are timed on simulator and surrogate in
+    alternation ``speed_repeats`` times; ``reference_periods`` > 0 also re-simulates them in float64
+    at the scene config's step for that many periods (the dataset's own error)."""
     from metarobo.optimize import conditions_from_config
 
     module = load_surrogate(checkpoint, expected_layout(exp))
@@ -205,7 +263,7 @@ def evaluate(checkpoint: str | Path, exp: Experiment, data_dirs: list[str], out:
     keep = arrays["valid"].astype(bool)
     arrays = {k: v[keep] for k, v in arrays.items()}
     sp = module.hparams.split or {"seed": 0, "val_fraction": 0.1, "test_fraction": 0.1}
-    splits = split_indices(arrays["sample_index"], sp["seed"], sp["val_fraction"], sp["test_fraction"], arrays["part"])
+    splits = split_indices(arrays["design_index"], sp["seed"], sp["val_fraction"], sp["test_fraction"], arrays["part"])
     te, tr = splits["test"], splits["train"]
     targets_obj = [c.target for c in conditions_from_config(exp.scene_cfg)]
     targets = np.stack([t.points.numpy() for t in targets_obj])
@@ -217,6 +275,13 @@ def evaluate(checkpoint: str | Path, exp: Experiment, data_dirs: list[str], out:
     by_distance = _bins(dist, np.quantile(dist, [0, 0.25, 0.5, 0.75, 1.0]), pred, true, targets, size, "nearest_train_mm")
     by_scale = _bins(arrays["scale_mm"][te], np.linspace(0, exp.data.max_perturbation_mm, 4), pred, true, targets, size, "perturbation_mm")
     baseline = error_metrics(np.broadcast_to(arrays["trajectory"][tr].mean(0), true.shape).copy(), true, targets, size)
+    by_drive = []
+    for fk in np.unique(arrays["frequency_hz"][te]) if exp.data.drive == "conditions" else []:
+        sel = arrays["frequency_hz"][te] == fk
+        mean = arrays["trajectory"][tr][arrays["frequency_hz"][tr] == fk].mean(0)
+        by_drive.append({"frequency_hz": float(fk), **error_metrics(pred[sel], true[sel], targets, size),
+                         "mean_predictor_rmse_mm": error_metrics(np.broadcast_to(mean, true[sel].shape).copy(), true[sel], targets, size)["rmse_mm"],
+                         "path_size_mm_median": float(np.median(arrays["size_mm"][te][sel]))})
     ood = []
     for od in ood_dirs:
         _, oa = load_dataset(od)
@@ -229,8 +294,18 @@ def evaluate(checkpoint: str | Path, exp: Experiment, data_dirs: list[str], out:
     dt = manifest["dt_s"]
     batch_ids = arrays["part"][te] * 10**6 + arrays["sample_index"][te] // np.asarray([m["batch_size"] for m in manifests])[arrays["part"][te]]
     ids, counts = np.unique(batch_ids, return_counts=True)
-    first = te[batch_ids == ids[counts.argmax()]][: max(sim_batch, work_precision_batch)]
+    first = te[batch_ids == ids[counts.argmax()]]
     f0 = float(arrays["frequency_hz"][first[0]])
+    first = first[arrays["frequency_hz"][first] == f0][: max(sim_batch, work_precision_batch)]
+    # the alternating comparison: the first sim_batch test designs, each at all its drives
+    designs = np.unique(arrays["design_index"][te])[:sim_batch]
+    chosen = te[np.isin(arrays["design_index"][te], designs)]
+    cf = (arrays[k][chosen] for k in ("corners", "frequency_hz", "amplitude_mm"))
+    alternating, alt_traj = speed_alternating(exp, module, *cf, dt, repeats=speed_repeats)
+    alternating["designs"] = len(designs)
+    alternating["recheck_rmse_mm"] = float(np.sqrt(((alt_traj - arrays["trajectory"][chosen]) ** 2).sum(-1).mean()))
+    data_err = (data_error(exp, *(arrays[k][chosen] for k in ("corners", "frequency_hz", "amplitude_mm", "trajectory")), reference_periods)
+                if reference_periods else None)
     sim_timing, sim_traj = simulator_speed(exp, arrays["corners"][first[:sim_batch]], f0, arrays["amplitude_mm"][first[:sim_batch]], dt)
     sur_timing = surrogate_speed(module, arrays["corners"][te], arrays["frequency_hz"][te], arrays["amplitude_mm"][te])
     recheck = float(np.sqrt(((sim_traj - arrays["trajectory"][first[0]]) ** 2).sum(-1).mean()))
@@ -247,6 +322,9 @@ def evaluate(checkpoint: str | Path, exp: Experiment, data_dirs: list[str], out:
         "mean_predictor": {k: baseline[k] for k in ("rmse_mm", "rmse_rel", "cost_abs_error_mm", "direction_accuracy")},
         "by_nearest_train_distance": by_distance,
         "by_perturbation_scale": by_scale,
+        "by_drive": by_drive,
+        "speed_alternating": alternating,
+        "data_error_vs_reference": data_err,
         "out_of_distribution": ood,
         **sim_timing,
         **sur_timing,

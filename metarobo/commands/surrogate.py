@@ -49,6 +49,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     e.add_argument("--data", default=None, nargs="+", help="dataset folder(s) (default: those the checkpoint was trained on)")
     e.add_argument("--ood", nargs="*", default=[], help="extra dataset folders evaluated whole (e.g. drawn beyond the training ranges)")
     e.add_argument("--sim-batch", type=int, default=8, help="test designs simulated again for the speed comparison (default %(default)s)")
+    e.add_argument("--speed-repeats", type=int, default=5, help="alternating simulator/surrogate timings of those designs (default %(default)s)")
+    e.add_argument("--reference-periods", type=int, default=0, help="also re-simulate those designs in float64 at the scene config's step for"
+                                                                    " this many periods: the dataset's own error (default 0: skip)")
     e.add_argument("--force", action="store_true", help=FORCE_HELP)
     e.set_defaults(func=run_eval)
 
@@ -110,8 +113,14 @@ def run_eval(args: argparse.Namespace) -> int:
         raise ConfigError("the checkpoint does not record its config and data folder: pass --config and --data")
     exp = load_experiment(config)
     out = prepare_out_dir(args.out, force=args.force)
-    res = evaluate(args.checkpoint, exp, data, out, sim_batch=args.sim_batch, ood_dirs=tuple(args.ood))
+    if args.speed_repeats < 1 or args.reference_periods < 0 or args.reference_periods == 1 or args.sim_batch < 1:
+        from metarobo.errors import ConfigError
+
+        raise ConfigError("--sim-batch and --speed-repeats must be at least 1, --reference-periods 0 (skip) or at least 2")
+    res = evaluate(args.checkpoint, exp, data, out, sim_batch=args.sim_batch, ood_dirs=tuple(args.ood), speed_repeats=args.speed_repeats,
+                   reference_periods=args.reference_periods)
     keys = ("rmse_mm", "rmse_rel", "cost_abs_error_mm", "direction_accuracy", "speedup", "n_test")
-    print(json.dumps({k: res[k] for k in keys}))
+    print(json.dumps({**{k: res[k] for k in keys}, "speed_alternating_median": res["speed_alternating"]["ratio_median"],
+                      "by_drive": [{k: r[k] for k in ("frequency_hz", "rmse_mm", "rmse_rel")} for r in res["by_drive"]]}))
     print(f"outputs in {out}")
     return 0

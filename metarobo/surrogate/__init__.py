@@ -3,7 +3,7 @@ checkpoint and inference (:mod:`metarobo.surrogate.model`), the surrogate config
 (:mod:`metarobo.surrogate.experiment`) and design sampling (:mod:`metarobo.surrogate.sampling`).
 Generating data and training live in ``training/`` (an application over the library)."""
 
-from metarobo.surrogate.experiment import DatasetConfig, Experiment, load_experiment
+from metarobo.surrogate.experiment import DatasetConfig, Experiment, Family, family_bases, load_experiment
 from metarobo.surrogate.model import (
     FeatureLayout,
     Surrogate,
@@ -12,18 +12,21 @@ from metarobo.surrogate.model import (
     expected_layout,
     load_surrogate,
 )
-from metarobo.surrogate.sampling import cosine_modes, draw_candidates, feasible, smooth_field
+from metarobo.surrogate.sampling import cosine_modes, draw_candidates, draw_family_candidates, feasible, smooth_field
 
 __all__ = [
     "DatasetConfig",
     "Experiment",
+    "Family",
     "FeatureLayout",
     "Surrogate",
     "SurrogateError",
     "SurrogatePredictor",
     "cosine_modes",
     "draw_candidates",
+    "draw_family_candidates",
     "expected_layout",
+    "family_bases",
     "feasible",
     "load_experiment",
     "load_surrogate",

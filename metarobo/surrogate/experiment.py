@@ -16,11 +16,16 @@ from metarobo.geometry import Design, rotating_squares
 from metarobo.optimize import ConstraintSettings, _constraints_from_config
 from metarobo.scene import Scene, scene_from_config
 
-__all__ = ["DTYPES", "FREQUENCY_SAMPLING", "NOT_SAMPLE_KEYS", "DatasetConfig", "Experiment", "load_experiment", "portable_scene_cfg", "rotating_reference"]
+__all__ = ["DRIVES", "DTYPES", "FREQUENCY_SAMPLING", "NOT_SAMPLE_KEYS", "DatasetConfig", "Experiment", "Family", "family_bases", "load_experiment",
+           "portable_scene_cfg", "rotating_reference"]
 
 #: how batch k's drive frequency is drawn: iid uniform, or the base-2 van der Corput point k + 1
 #: (16, 14, 18, 13, 17, ... Hz for [12, 20]), which covers the range evenly with few batches
 FREQUENCY_SAMPLING = ("uniform", "van_der_corput")
+#: what drives a sample: ``sampled`` (each batch one frequency from ``frequency_hz``, each sample an
+#: amplitude from ``amplitude_mm``) or ``conditions`` (every design at every condition (f, A) of the
+#: scene config, e.g. the two fixed gaits of a multi-gait problem)
+DRIVES = ("sampled", "conditions")
 
 
 @dataclass(frozen=True)
@@ -37,7 +42,17 @@ class DatasetConfig:
     ``history_fraction`` (plus a perturbation of ``history_perturbation_mm``); n_periods: simulated
     periods from rest (the last is recorded); n_points: phase samples per period; dtype: the
     simulation's floating-point type (float32 is about 2.5x faster per step on CPU);
-    frequency_sampling: one of :data:`FREQUENCY_SAMPLING` (each batch shares one frequency).
+    frequency_sampling: one of :data:`FREQUENCY_SAMPLING` (each batch shares one frequency);
+    hinge_ratios, spacings_mm: the rotating-squares hinge ratios and spacings (mm) drawn uniformly
+    with the angles (None: the scene config's design); each sample's start family is the triple,
+    and its constraints' hinge-length ratio is taken against that family's design; max_shift_mm:
+    bound (mm) on every corner coordinate's offset from its family's design (the optimiser's
+    ``max_shift_mm`` box; a draw beyond it is redrawn; None: no bound); drive: one of
+    :data:`DRIVES` (with ``conditions``, ``n_samples`` and ``batch_size`` count (design, condition)
+    pairs, each a multiple of the number of conditions, and ``frequency_hz`` / ``amplitude_mm``
+    are the feature ranges, which must hold every condition); cfl: the step is ``cfl /
+    omega_max``, the largest omega_max (rad/s) of every family's design (None: the scene config's
+    ``simulation.cfl`` on its start design).
     """
 
     n_samples: int = 2048
@@ -56,6 +71,11 @@ class DatasetConfig:
     n_points: int = 24
     dtype: str = "float64"
     frequency_sampling: str = "uniform"
+    hinge_ratios: tuple[float, ...] | None = None
+    spacings_mm: tuple[float, ...] | None = None
+    max_shift_mm: float | None = None
+    drive: str = "sampled"
+    cfl: float | None = None
     constraints: ConstraintSettings = field(default_factory=ConstraintSettings)
 
     def __post_init__(self) -> None:
@@ -74,6 +94,13 @@ class DatasetConfig:
             (self.n_points >= 3, f"n_points must be at least 3, got {self.n_points}"),
             (self.dtype in DTYPES, f"dtype must be one of {sorted(DTYPES)}, got {self.dtype!r}"),
             (self.frequency_sampling in FREQUENCY_SAMPLING, f"frequency_sampling must be one of {FREQUENCY_SAMPLING}, got {self.frequency_sampling!r}"),
+            (self.hinge_ratios is None or (len(self.hinge_ratios) >= 1 and all(0 < r < 1 for r in self.hinge_ratios)),
+             f"hinge_ratios must be a non-empty list of ratios in (0, 1), got {self.hinge_ratios}"),
+            (self.spacings_mm is None or (len(self.spacings_mm) >= 1 and all(v > 0 for v in self.spacings_mm)),
+             f"spacings_mm must be a non-empty list of positive spacings (mm), got {self.spacings_mm}"),
+            (self.max_shift_mm is None or self.max_shift_mm > 0, f"max_shift_mm must be positive (mm) or null, got {self.max_shift_mm}"),
+            (self.drive in DRIVES, f"drive must be one of {DRIVES}, got {self.drive!r}"),
+            (self.cfl is None or 0 < self.cfl < 2, f"cfl must be in (0, 2) (verlet's stability limit) or null, got {self.cfl}"),
         ]
         for ok, msg in checks:
             if not ok:
@@ -98,8 +125,9 @@ class DatasetConfig:
                 spec[key] = tuple(float(v) for v in spec[key])
                 if len(spec[key]) != 2:
                     raise ConfigError(f"dataset.{key} must be a pair [low, high], got {spec[key]}")
-        if "angles_deg" in spec:
-            spec["angles_deg"] = tuple(float(v) for v in spec["angles_deg"])
+        for key in ("angles_deg", "hinge_ratios", "spacings_mm"):
+            if spec.get(key) is not None:
+                spec[key] = tuple(float(v) for v in spec[key])
         if "history" in spec:
             spec["history"] = tuple(str((Path(base_dir) / p).resolve()) for p in spec["history"])
         spec["constraints"] = _constraints_from_config(spec.get("constraints", {}))
@@ -109,7 +137,34 @@ class DatasetConfig:
             raise ConfigError(f"dataset: {exc}") from exc
 
     def to_dict(self) -> dict:
-        return asdict(self)
+        out = asdict(self)
+        for key in ("hinge_ratios", "spacings_mm", "max_shift_mm", "cfl"):  # absent when unset: old datasets keep their config hash
+            if out[key] is None:
+                del out[key]
+        if out["drive"] == "sampled":
+            del out["drive"]
+        return out
+
+    def families(self, scene_cfg: dict) -> list[Family]:
+        """Every start family (angle, hinge ratio, spacing) samples are drawn from: the angles times
+        the hinge ratios times the spacings (the scene config's where unset)."""
+        rs = RotatingSquaresSection.of(scene_cfg.get("design"))
+        ratios = self.hinge_ratios or (rs.hinge_ratio,)
+        spacings = self.spacings_mm or (rs.spacing_mm,)
+        return [Family(a, r, s) for a in self.angles_deg for r in ratios for s in spacings]
+
+
+@dataclass(frozen=True)
+class Family:
+    """A rotating-squares start family: angle (deg), hinge ratio (hinge length / spacing), spacing (mm)."""
+
+    angle_deg: float
+    hinge_ratio: float
+    spacing_mm: float
+
+    def design(self, like: Design) -> Design:
+        """This family's design on ``like``'s grid."""
+        return rotating_squares(like.n_cols, like.n_rows, self.angle_deg, self.spacing_mm, self.hinge_ratio)
 
 
 @dataclass(frozen=True)
@@ -149,7 +204,31 @@ def load_experiment(path: str | Path) -> Experiment:
     if design_type(design_spec) != "rotating_squares":
         raise ConfigError(f"{path}: the surrogate needs a rotating_squares start design in the scene config (features are offsets from it)")
     reference = rotating_reference(scene.design, RotatingSquaresSection.of(design_spec).angle_deg, scene_cfg)
+    if data.drive == "conditions":
+        _check_conditions(data, scene_cfg, path)
     return Experiment(scene_cfg, scene, data, dict(cfg.get("training", {}) or {}), reference, path)
+
+
+def _check_conditions(data: DatasetConfig, scene_cfg: dict, path: Path) -> None:
+    """``drive: conditions``: the scene config has conditions, each inside the feature ranges, and
+    the sample counts are multiples of their number."""
+    conds = scene_cfg.get("conditions") or []
+    if not conds:
+        raise ConfigError(f"{path}: dataset.drive is 'conditions' but the scene config has no 'conditions' list")
+    n = len(conds)
+    for c in conds:
+        f, a = float(c["frequency_hz"]), float(c["amplitude_mm"])
+        if not (data.frequency_hz[0] <= f <= data.frequency_hz[1] and data.amplitude_mm[0] <= a <= data.amplitude_mm[1]):
+            raise ConfigError(f"{path}: dataset.drive 'conditions': the condition at {f} Hz, {a} mm lies outside dataset.frequency_hz"
+                              f" {list(data.frequency_hz)} / amplitude_mm {list(data.amplitude_mm)} (the feature ranges)")
+    if data.batch_size % n or data.n_samples % n:
+        raise ConfigError(f"{path}: dataset.drive 'conditions' simulates every design at the {n} conditions: batch_size ({data.batch_size})"
+                          f" and n_samples ({data.n_samples}) must be multiples of {n}")
+
+
+def family_bases(exp: Experiment) -> list[tuple[Family, Design]]:
+    """Every start family of the experiment's dataset with its design."""
+    return [(fam, fam.design(exp.reference)) for fam in exp.data.families(exp.scene_cfg)]
 
 
 def rotating_reference(like: Design, angle_deg: float, scene_cfg: dict) -> Design:

@@ -5,7 +5,12 @@ Features (layout version :data:`LAYOUT_VERSION`): the design as a 2-D grid of bl
 ``(n_rows, n_cols)`` with 8 channels, the corner offsets (mm) of each block from the reference
 rotating-squares design (corners 0..3, x then y), standardised per channel; the drive frequency (Hz)
 and amplitude (mm) mapped linearly from the dataset ranges to ``[-1, 1]``, fed both as constant
-grid channels and to the head. Target: the last-period trajectory divided by the amplitude (the
+grid channels and to the head. Layout version 2 (:data:`SCALED_LAYOUT_VERSION`, datasets drawn
+over several spacings) first divides each design by its scale against the reference, the
+least-squares ratio of its block centroids to the reference's (a rotating-squares design of
+spacing a is the reference scaled by a / a_ref), and adds that spacing (mm, ``scale * a_ref``)
+as a third global; the grid channels are then the offsets of the scaled-back design, a few mm
+at most, not the tens of mm that the spacing alone moves the far corners. Target: the last-period trajectory divided by the amplitude (the
 response is nearly linear in A), standardised per output. The model (:class:`GridCNN`) is a small
 residual CNN over the grid followed by an MLP on the flattened grid (block positions matter: the
 clamps, drive and endeffector sit at fixed places), so it is differentiable in corners, f and A.
@@ -36,6 +41,8 @@ __all__ = [
     "CHANNELS",
     "GLOBALS",
     "LAYOUT_VERSION",
+    "SCALED_GLOBALS",
+    "SCALED_LAYOUT_VERSION",
     "FeatureLayout",
     "GridCNN",
     "HyperParameters",
@@ -48,8 +55,11 @@ __all__ = [
 
 #: version of the feature/target layout; a checkpoint of another version is refused
 LAYOUT_VERSION = 1
+#: the layout with the spacing as a global (``FeatureLayout.spacing_mm`` set)
+SCALED_LAYOUT_VERSION = 2
 CHANNELS = tuple(f"d{xy}{c}" for c in range(4) for xy in "xy")
 GLOBALS = ("frequency_hz", "amplitude_mm")
+SCALED_GLOBALS = (*GLOBALS, "spacing_mm")
 
 
 class SurrogateError(ConfigError):
@@ -59,7 +69,7 @@ class SurrogateError(ConfigError):
 @dataclass(frozen=True)
 class FeatureLayout:
     """What a checkpoint's inputs and outputs mean: grid, phase samples, channel and global names,
-    the input ranges (Hz, mm) and the layout version."""
+    the input ranges (Hz, mm; ``spacing_mm`` only in the scaled layout, version 2) and the layout version."""
 
     n_cols: int
     n_rows: int
@@ -69,15 +79,28 @@ class FeatureLayout:
     channels: tuple[str, ...] = CHANNELS
     globals_: tuple[str, ...] = GLOBALS
     version: int = LAYOUT_VERSION
+    spacing_mm: tuple[float, float] | None = None
+
+    @classmethod
+    def of(cls, n_cols: int, n_rows: int, n_points: int, frequency_hz: tuple[float, float], amplitude_mm: tuple[float, float],
+           spacing_mm: tuple[float, float] | None = None) -> FeatureLayout:
+        """The layout of this code for these sizes and ranges: version 1, or with a spacing range the scaled version 2."""
+        if spacing_mm is None:
+            return cls(n_cols, n_rows, n_points, frequency_hz, amplitude_mm)
+        return cls(n_cols, n_rows, n_points, frequency_hz, amplitude_mm, CHANNELS, SCALED_GLOBALS, SCALED_LAYOUT_VERSION, spacing_mm)
 
     def to_dict(self) -> dict:
-        return {"n_cols": self.n_cols, "n_rows": self.n_rows, "n_points": self.n_points, "frequency_hz": list(self.frequency_hz),
-                "amplitude_mm": list(self.amplitude_mm), "channels": list(self.channels), "globals": list(self.globals_), "version": self.version}
+        out = {"n_cols": self.n_cols, "n_rows": self.n_rows, "n_points": self.n_points, "frequency_hz": list(self.frequency_hz),
+               "amplitude_mm": list(self.amplitude_mm), "channels": list(self.channels), "globals": list(self.globals_), "version": self.version}
+        if self.spacing_mm is not None:
+            out["spacing_mm"] = list(self.spacing_mm)
+        return out
 
     @classmethod
     def from_dict(cls, d: dict) -> FeatureLayout:
+        spacing = tuple(d["spacing_mm"]) if d.get("spacing_mm") is not None else None
         return cls(int(d["n_cols"]), int(d["n_rows"]), int(d["n_points"]), tuple(d["frequency_hz"]), tuple(d["amplitude_mm"]),
-                   tuple(d["channels"]), tuple(d["globals"]), int(d["version"]))
+                   tuple(d["channels"]), tuple(d["globals"]), int(d["version"]), spacing)
 
     def check(self, expected: FeatureLayout, source: str) -> None:
         """Raise :class:`SurrogateError` naming every difference to ``expected``."""
@@ -96,18 +119,19 @@ class FeatureLayout:
 class GridCNN(nn.Module):
     """Residual CNN over the block grid + MLP head.
 
-    Input: grid features ``(B, 8, n_rows, n_cols)`` (standardised offsets) and globals ``(B, 2)``
+    Input: grid features ``(B, 8, n_rows, n_cols)`` (standardised offsets) and globals ``(B, n_globals)``
     (in ``[-1, 1]``); output ``(B, 2 n_points)`` standardised trajectory/amplitude.
     """
 
-    def __init__(self, n_cols: int, n_rows: int, n_points: int, channels: int = 48, n_conv: int = 4, head_channels: int = 16, hidden: int = 256) -> None:
+    def __init__(self, n_cols: int, n_rows: int, n_points: int, channels: int = 48, n_conv: int = 4, head_channels: int = 16, hidden: int = 256,
+                 n_globals: int = len(GLOBALS)) -> None:
         super().__init__()
-        n_in = len(CHANNELS) + len(GLOBALS)
+        n_in = len(CHANNELS) + n_globals
         self.stem = nn.Sequential(nn.Conv2d(n_in, channels, 3, padding=1), nn.GELU())
         self.blocks = nn.ModuleList(nn.Sequential(nn.Conv2d(channels, channels, 3, padding=1), nn.GELU()) for _ in range(n_conv - 1))
         self.reduce = nn.Sequential(nn.Conv2d(channels, head_channels, 1), nn.GELU())
         self.head = nn.Sequential(
-            nn.Linear(head_channels * n_cols * n_rows + len(GLOBALS), hidden), nn.GELU(),
+            nn.Linear(head_channels * n_cols * n_rows + n_globals, hidden), nn.GELU(),
             nn.Linear(hidden, hidden), nn.GELU(),
             nn.Linear(hidden, 2 * n_points),
         )
@@ -140,7 +164,7 @@ class SurrogatePredictor:
         module: Any = self
         self.layout = FeatureLayout.from_dict(layout)
         L = self.layout
-        self.net = GridCNN(L.n_cols, L.n_rows, L.n_points, **(model or {}))
+        self.net = GridCNN(L.n_cols, L.n_rows, L.n_points, n_globals=len(L.globals_), **(model or {}))
         module.register_buffer("reference", torch.as_tensor(np.asarray(reference_corners), dtype=torch.float32))
         module.register_buffer("x_mean", torch.zeros(len(CHANNELS)))
         module.register_buffer("x_std", torch.ones(len(CHANNELS)))
@@ -148,21 +172,50 @@ class SurrogatePredictor:
         module.register_buffer("y_std", torch.ones(2 * L.n_points))
 
     # --- features
-    def grid_features(self, corners: torch.Tensor) -> torch.Tensor:
+    def scale(self, corners: torch.Tensor) -> torch.Tensor:
+        """``(B,)``: each design's size against the reference, the least-squares ratio of its block
+        centroids to the reference's (1 in the unscaled layout, version 1)."""
+        c = corners.to(self.reference)
+        if self.layout.spacing_mm is None:
+            return c.new_ones(c.shape[0])
+        ref = self.reference.mean(-2)
+        return (c.mean(-2) * ref).sum((-1, -2)) / ref.pow(2).sum()
+
+    def offsets(self, corners: torch.Tensor, scale: torch.Tensor | None = None) -> torch.Tensor:
+        """Corner offsets ``(B, n_blocks * 8)`` mm of designs ``(B, n_blocks, 4, 2)`` mm from the
+        reference, each design first divided by its :meth:`scale` (or the given one)."""
+        c = corners.to(self.reference)
+        if self.layout.spacing_mm is not None:
+            c = c / (self.scale(c) if scale is None else scale)[:, None, None, None]
+        return (c - self.reference).reshape(c.shape[0], -1, 8)
+
+    def grid_features(self, corners: torch.Tensor, scale: torch.Tensor | None = None) -> torch.Tensor:
         """Standardised corner offsets ``(B, 8, n_rows, n_cols)`` of designs ``(B, n_blocks, 4, 2)`` mm."""
         L = self.layout
-        off = (corners.to(self.reference) - self.reference).reshape(corners.shape[0], L.n_rows, L.n_cols, 8)
+        off = self.offsets(corners, scale).reshape(corners.shape[0], L.n_rows, L.n_cols, 8)
         return ((off - self.x_mean) / self.x_std).permute(0, 3, 1, 2)
 
-    def global_features(self, frequency_hz: torch.Tensor, amplitude_mm: torch.Tensor) -> torch.Tensor:
+    def global_features(self, frequency_hz: torch.Tensor, amplitude_mm: torch.Tensor, corners: torch.Tensor | None = None,
+                        scale: torch.Tensor | None = None) -> torch.Tensor:
+        """Globals ``(B, n_globals)`` in ``[-1, 1]`` over the layout's ranges: f, A and (scaled layout,
+        from ``corners`` or their precomputed ``scale``) the spacing (mm)."""
         (f0, f1), (a0, a1) = self.layout.frequency_hz, self.layout.amplitude_mm
         f = 2 * (frequency_hz.to(self.reference) - f0) / max(f1 - f0, 1e-9) - 1
         a = 2 * (amplitude_mm.to(self.reference) - a0) / max(a1 - a0, 1e-9) - 1
-        return torch.stack([f, a], -1)
+        if self.layout.spacing_mm is None:
+            return torch.stack([f, a], -1)
+        if scale is None:
+            if corners is None:
+                raise SurrogateError("this surrogate's globals include the spacing: pass the designs' corners")
+            scale = self.scale(corners)
+        s0, s1 = self.layout.spacing_mm
+        ref = self.reference.mean(-2)
+        spacing = scale * (ref[1] - ref[0]).norm()  # blocks 0 and 1 are neighbours, one spacing apart
+        return torch.stack([f, a, 2 * (spacing - s0) / max(s1 - s0, 1e-9) - 1], -1)
 
     def set_normalisation(self, corners: torch.Tensor, trajectory: torch.Tensor, amplitude_mm: torch.Tensor) -> None:
         """Per-channel input and per-output target statistics from training data (mm)."""
-        off = (corners.to(self.reference) - self.reference).reshape(corners.shape[0], -1, 8)
+        off = self.offsets(corners)
         self.x_mean.copy_(off.mean((0, 1)))
         self.x_std.copy_(off.std((0, 1)).clamp_min(1e-6))
         y = (trajectory.to(self.reference) / amplitude_mm.to(self.reference)[:, None, None]).reshape(len(trajectory), -1)
@@ -171,7 +224,8 @@ class SurrogatePredictor:
 
     def forward(self, corners: torch.Tensor, frequency_hz: torch.Tensor, amplitude_mm: torch.Tensor) -> torch.Tensor:
         """Standardised outputs ``(B, 2 n)``."""
-        return self.net(self.grid_features(corners), self.global_features(frequency_hz, amplitude_mm))
+        scale = self.scale(corners) if self.layout.spacing_mm is not None else None  # once for both
+        return self.net(self.grid_features(corners, scale), self.global_features(frequency_hz, amplitude_mm, corners, scale))
 
     def predict_mm(self, corners: torch.Tensor, frequency_hz: torch.Tensor, amplitude_mm: torch.Tensor) -> torch.Tensor:
         """Trajectories ``(B, n, 2)`` mm (differentiable in all inputs)."""
@@ -204,7 +258,8 @@ class Surrogate(SurrogatePredictor, nn.Module):
 def expected_layout(exp) -> FeatureLayout:
     """The feature layout a surrogate of this experiment (:class:`metarobo.surrogate.experiment.Experiment`) must have."""
     r, d = exp.reference, exp.data
-    return FeatureLayout(r.n_cols, r.n_rows, d.n_points, d.frequency_hz, d.amplitude_mm)
+    spacing = None if d.spacings_mm is None else (min(d.spacings_mm), max(d.spacings_mm))
+    return FeatureLayout.of(r.n_cols, r.n_rows, d.n_points, d.frequency_hz, d.amplitude_mm, spacing)
 
 
 def load_surrogate(path: str | Path, expected: FeatureLayout | None = None, map_location: str = "cpu") -> Surrogate:

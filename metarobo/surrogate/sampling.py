@@ -9,14 +9,15 @@ import torch
 
 from metarobo.geometry import Design
 from metarobo.optimize import ConstraintSettings, corner_angles_deg, edge_lengths, gap_angles_deg, separations_mm
-from metarobo.surrogate.experiment import Experiment, rotating_reference
+from metarobo.surrogate.experiment import Experiment, family_bases
 
-__all__ = ["cosine_modes", "draw_candidates", "feasible", "smooth_field"]
+__all__ = ["cosine_modes", "draw_candidates", "draw_family_candidates", "feasible", "smooth_field"]
 
 
 def feasible(design: Design, reference: Design, limits: ConstraintSettings) -> torch.Tensor:
     """Boolean ``(B,)``: which designs of a batch meet the manufacturability limits (corner angle,
-    gap angle, edge length, neighbour separation, hinge length ratio against ``reference``)."""
+    gap angle, edge length, neighbour separation, hinge length ratio against ``reference``: one
+    design, or one per design of the batch)."""
     c = design.corners
     ok = torch.ones(c.shape[0], dtype=torch.bool)
     if limits.min_corner_angle_deg is not None:
@@ -55,13 +56,25 @@ def draw_candidates(exp: Experiment, n: int, seed: int) -> np.ndarray:
     """``n`` designs ``(m, n_blocks, 4, 2)`` mm drawn like the rotating-squares training designs
     (vectorised, no redraws: the ones that fail the constraints are dropped, so ``m <= n``); for
     screening many candidates on a surrogate."""
+    return draw_family_candidates(exp, n, seed)[0]
+
+
+def draw_family_candidates(exp: Experiment, n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """As :func:`draw_candidates`, with the start family of each kept design: (corners ``(m,
+    n_blocks, 4, 2)`` mm, indices ``(m,)`` into ``exp.data.families(exp.scene_cfg)``). Each design
+    is its family's design plus a perturbation; it is kept when it meets the constraints (the
+    hinge-length ratio against its family's design) and, with ``dataset.max_shift_mm``, stays
+    within that many mm of its family's design in every corner coordinate."""
     d = exp.data
     rng = np.random.default_rng([seed, 1_000_003])
     ref = exp.reference
-    bases = np.stack([rotating_reference(ref, a, exp.scene_cfg).corners.numpy() for a in d.angles_deg])
-    pick = rng.integers(len(d.angles_deg), size=n)
+    bases = np.stack([design.corners.numpy() for _, design in family_bases(exp)])
+    pick = rng.integers(len(bases), size=n)
     fields = np.stack([smooth_field(rng, ref.n_cols, ref.n_rows, d.smooth_modes) for _ in range(n)])
     offset = (1 - d.noise_fraction) * fields + d.noise_fraction * rng.standard_normal(fields.shape)
-    corners = bases[pick] + rng.uniform(0, d.max_perturbation_mm, size=(n, 1, 1, 1)) * offset
-    ok = feasible(ref.with_corners(torch.as_tensor(corners)), ref, d.constraints).numpy()
-    return corners[ok]
+    shift = rng.uniform(0, d.max_perturbation_mm, size=(n, 1, 1, 1)) * offset
+    corners = bases[pick] + shift
+    ok = feasible(ref.with_corners(torch.as_tensor(corners)), ref.with_corners(torch.as_tensor(bases[pick])), d.constraints).numpy()
+    if d.max_shift_mm is not None:
+        ok &= np.abs(shift).reshape(n, -1).max(1) <= d.max_shift_mm
+    return corners[ok], pick[ok]
