@@ -303,11 +303,14 @@ def _screen(module, problem: PathProblem, s: SurrogateSearchSettings) -> list[tu
     if not s.families:
         keep = feasible(problem.base.with_corners(corners), problem.base, problem.opt.constraints)
         corners, fam_idx = corners[keep], fam_idx[keep.numpy()]
+    chunks = [corners[i : i + s.screen_batch] for i in range(0, len(corners), s.screen_batch)]
     with torch.no_grad():
-        costs = torch.cat([_shift_costs(problem, surrogate_paths(module, problem, corners[i : i + s.screen_batch]))
-                           for i in range(0, len(corners), s.screen_batch)])  # (K, C, n)
-    shifts = costs.argmin(-1) if s.free_phase else torch.zeros(costs.shape[:2], dtype=torch.long)
-    total = (problem.weights * costs.gather(-1, shifts[..., None])[..., 0]).sum(-1)
+        if s.free_phase:  # each gait at the cyclic shift of its target that fits the predicted path best
+            costs = torch.cat([_shift_costs(problem, surrogate_paths(module, problem, c)) for c in chunks])  # (K, C, n)
+            shifts = costs.argmin(-1)
+            total = (problem.weights * costs.gather(-1, shifts[..., None])[..., 0]).sum(-1)
+        else:  # the problem's own cost at its targets
+            total = torch.cat([_objective(module, problem, c) for c in chunks])
     out: list[tuple[PathProblem, np.ndarray]] = []
     for i in torch.argsort(total).tolist():
         if len(out) == s.n_starts:
