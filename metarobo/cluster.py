@@ -111,8 +111,12 @@ class RayRunner:
                 for ref in done:
                     yield pending.pop(ref), self._get(ref)
         finally:
-            for ref in pending:  # a stopped caller (an error, Ctrl-C): queued tasks never start, running ones finish unread
-                ray.cancel(ref)
+            # a stopped caller (an error, Ctrl-C): queued tasks never start, and a running one's worker
+            # process is ended, not interrupted: a KeyboardInterrupt raised inside a task can land in the
+            # middle of a first import (torch.func's lazy import of torch._dynamo), and the half-imported
+            # module would break every later task on that worker; Ray starts a fresh worker instead
+            for ref in pending:
+                ray.cancel(ref, force=True)
 
     def _get(self, ref: Any) -> Any:
         ray = self.ray

@@ -217,6 +217,42 @@ def test_a_task_error_is_the_error_itself(ray_cluster, problem):
         robustness(*args, n_seeds=1, mode="bogus", cluster=LOCAL2, n_periods=2, **problem.sim.evaluation_args(None))
 
 
+def test_a_stopped_caller_ends_the_worker_of_a_running_task(ray_cluster, tmp_path):
+    """A caller that stops reading (an error, Ctrl-C) cancels its tasks; a running one's worker process
+    is ended rather than interrupted (an interrupt inside a first import would leave a half-imported
+    module for every later task on that worker), and later tasks run on fresh workers."""
+
+    def _pid_task(folder: str, k: int) -> int:  # nested: pickled by value for the workers
+        """Task k: its worker's pid; task 0 writes it to ``folder`` first and then runs for a minute."""
+        if k == 0:
+            (Path(folder) / "running.pid").write_text(str(os.getpid()))
+            time.sleep(60)
+        return os.getpid()
+
+    with session(LOCAL2) as runner:
+        results = runner.map(_pid_task, str(tmp_path), [0, 1, 2])
+        for _, pid in results:  # task 1 or 2: task 0 is running (its pid written) or queued
+            break
+        deadline = time.time() + 30
+        while not (tmp_path / "running.pid").exists() and time.time() < deadline:
+            time.sleep(0.1)
+        running = int((tmp_path / "running.pid").read_text())
+        results.close()  # the caller stops: the generator's finally cancels task 0
+        deadline = time.time() + 30
+        while _alive(running) and time.time() < deadline:
+            time.sleep(0.2)
+        assert not _alive(running)
+        assert running not in {pid for _, pid in runner.map(_pid_task, str(tmp_path), [1, 2, 3, 4])}
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    return True
+
+
 def test_the_search_scan_on_the_cluster_equals_one_process(ray_cluster, tmp_path):
     from metarobo.search import _Search, search_from_config
     from tests.test_search import search_config
