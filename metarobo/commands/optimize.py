@@ -109,9 +109,14 @@ def run_optimize(args: argparse.Namespace) -> int:
         print(f"metarobo optimize: {res.stop_reason}; keeping the best design of {res.n_evaluations} evaluations")
     summary = write_optimize_outputs(out, cfg, problem, res, search)
     print(f"cost {summary['cost_initial_mm']:.4g} mm -> {summary['cost_final_mm']:.4g} mm after {res.n_evaluations} evaluations"
-          f" ({res.stop_reason}); f = {summary['frequency_hz']} Hz, A = {summary['amplitude_mm']} mm;"
+          f" ({res.stop_reason}); f = {_numbers(summary['frequency_hz'])} Hz, A = {_numbers(summary['amplitude_mm'])} mm;"
           f" {time.perf_counter() - start:.1f} s; outputs in {out}")
     return 0
+
+
+def _numbers(value: float | list[float]) -> str:
+    """One value, or one per condition, to 4 significant digits."""
+    return ", ".join(f"{v:.4g}" for v in value) if isinstance(value, list) else f"{value:.4g}"
 
 
 # ---------------------------------------------------------------------------- studies
