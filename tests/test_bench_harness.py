@@ -193,3 +193,24 @@ def test_bench_speed_reports_steps_and_verlet_timed_beside_it(tmp_path, monkeypa
     assert res["verlet_forward_s"] > 0 and res["verlet_gradient_s"] > 0 and res["error_mm"] < res["verlet_error_mm"]
     with pytest.raises(SystemExit, match="cfl 2.8 is at or beyond verlet4's stability limit"):
         main(["bench", "speed", "--config", str(path), "--solver", "verlet4", "--cfl", "2.8", "--batch", "0"])
+
+
+def test_bench_damping_times_both_models_and_refuses_a_scene_without_ground_damping(tmp_path, capsys):
+    """``metarobo bench damping`` on the tiny scene: both damping models on the native backend, the four
+    pairs timed; a scene without ground damping (nothing to compare) is one line."""
+    from metarobo.native import build as native_build
+
+    if not native_build.available():
+        pytest.skip("no C++ compiler / libmvec: the native library cannot build here")
+    path = tmp_path / "tiny.yaml"
+    path.write_text(yaml.safe_dump(TINY))
+    assert main(["bench", "damping", "--config", str(path), "--periods", "0.5", "--repeats", "1", "--json"]) == 0
+    res = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert res["ground_backend"] == res["relative_backend"] == "native"
+    for key in ("relative_over_ground_forward", "relative_over_ground_gradient", "torch_over_native_relative_forward",
+                "torch_over_native_relative_gradient"):
+        assert res[key]["first_s"] > 0 and res[key]["second_s"] > 0 and res[key]["ratio"] > 0
+    no_damping = {**TINY, "effects": [e for e in TINY["effects"] if "ground_damping" not in str(e)]}
+    path.write_text(yaml.safe_dump(no_damping))
+    with pytest.raises(SystemExit, match="has no ground_damping effect to compare"):
+        main(["bench", "damping", "--config", str(path), "--periods", "0.5"])

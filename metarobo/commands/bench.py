@@ -1,4 +1,4 @@
-"""``metarobo bench effects|speed|env|walker|accuracy|scaling|memory``: benchmarks that write tables, never timed tests."""
+"""``metarobo bench effects|speed|env|walker|damping|accuracy|scaling|memory``: benchmarks that write tables, never timed tests."""
 
 from __future__ import annotations
 
@@ -41,6 +41,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     w.add_argument("--native-only", action="store_true", help="skip the torch-path comparison (its path evaluation takes minutes)")
     w.add_argument("--json", action="store_true", help="print one JSON object")
     w.set_defaults(func=run_walker)
+    d = bsub.add_parser("damping", help="ground vs relative damping, and relative damping native vs the torch path (times in alternation)")
+    d.add_argument("--config", default=str(Path(__file__).resolve().parents[2] / "experiments" / "ellipse_vertical.yaml"),
+                   help="a scene with ground damping (its zeta is given to the relative damping)")
+    d.add_argument("--periods", type=float, default=2.0, help="drive periods simulated (default 2)")
+    d.add_argument("--repeats", type=int, default=5, help="timed pairs (medians reported)")
+    d.add_argument("--json", action="store_true", help="print one JSON object")
+    d.set_defaults(func=run_damping)
     register_harnesses(bsub)
 
 
@@ -68,6 +75,28 @@ def run_speed(args: argparse.Namespace) -> int:
     except ValueError as exc:
         raise SystemExit(f"metarobo bench speed: {exc}") from None
     print(json.dumps(res) if args.json else "\n".join(f"{k}: {v}" for k, v in res.items()))
+    return 0
+
+
+def run_damping(args: argparse.Namespace) -> int:
+    from metarobo.bench.damping import damping_models
+
+    if not args.periods > 0 or args.repeats < 1:
+        raise SystemExit("metarobo bench damping: --periods must be > 0 and --repeats >= 1")
+    try:
+        res = damping_models(args.config, args.periods, args.repeats)
+    except StopIteration:
+        raise SystemExit(f"metarobo bench damping: {args.config} has no ground_damping effect to compare") from None
+    if args.json:
+        print(json.dumps(res))
+        return 0
+    print(f"{args.config}: {res['t_end_s']:.3g} s simulated, {res['ground_n_steps']} steps; backends: ground {res['ground_backend']},"
+          f" relative {res['relative_backend']}")
+    print(f"{'pair (first / second)':<40}{'first (s)':>12}{'second (s)':>12}{'median ratio':>14}")
+    for key in ("relative_over_ground_forward", "relative_over_ground_gradient", "torch_over_native_relative_forward",
+                "torch_over_native_relative_gradient"):
+        r = res[key]
+        print(f"{key:<40}{r['first_s']:>12.4f}{r['second_s']:>12.4f}{r['ratio']:>14.2f}")
     return 0
 
 
