@@ -13,6 +13,7 @@ error against that reference (mm) and the time per design (s, both gaits)."""
 from __future__ import annotations
 
 import argparse
+import math
 import time
 
 import numpy as np
@@ -21,7 +22,7 @@ import torch
 from metarobo.config import load_checked
 from metarobo.geometry import rotating_squares
 from metarobo.options import Checks, Solver
-from metarobo.paths import simulate_phases
+from metarobo.paths import l2_cost, simulate_phases
 from metarobo.scene import scene_from_config
 from metarobo.simulate import stable_step
 from metarobo.surrogate.sampling import smooth_field
@@ -32,8 +33,8 @@ N_POINTS = 51
 
 
 def _rms(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    """RMS distance (mm) of two batches of paths (..., n_points, 2) over their points."""
-    return (a - b).norm(dim=-1).pow(2).mean(-1).sqrt()
+    """RMS distance (mm) of two batches of paths (..., n_points, 2) over their points: Eq. 1 / sqrt(n)."""
+    return l2_cost(a, b) / math.sqrt(a.shape[-2])
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -22,10 +22,12 @@ def damping_models(config: str, periods: float = 2.0, repeats: int = 5) -> dict:
     forward run and of value+gradient (the endeffector's mean squared displacement w.r.t. all corners,
     f and A) over ``periods`` drive periods: ground damping vs relative damping (auto backend: native
     where it covers both) and relative damping on the native backend vs the torch path. The scene's
-    GroundDamping is replaced by RelativeDamping with its zeta and spacing."""
+    GroundDamping is replaced by RelativeDamping with its zeta and spacing; ValueError without one."""
     cfg = load(config, "experiment")
     ground = scene_from_config(cfg.data)
-    gd = next(e for e in ground.effects if isinstance(e, GroundDamping))
+    gd = next((e for e in ground.effects if isinstance(e, GroundDamping)), None)
+    if gd is None:
+        raise ValueError(f"{config} has no ground_damping effect to compare")
     relative = ground.replace(effects=tuple(RelativeDamping(zeta=gd.zeta, spacing=gd.spacing) if e is gd else e for e in ground.effects))
     opts = {**cfg.simulation("simulate").simulate_args(ground), "checks": Checks(energy=False, max_energy_error=None)}
     opts["t_end"] = periods * ground.drive_period

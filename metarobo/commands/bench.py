@@ -85,8 +85,8 @@ def run_damping(args: argparse.Namespace) -> int:
         raise SystemExit("metarobo bench damping: --periods must be > 0 and --repeats >= 1")
     try:
         res = damping_models(args.config, args.periods, args.repeats)
-    except StopIteration:
-        raise SystemExit(f"metarobo bench damping: {args.config} has no ground_damping effect to compare") from None
+    except ValueError as exc:  # a missing or unparsable config, or no ground damping: one line
+        raise SystemExit(f"metarobo bench damping: {' '.join(str(exc).split())}") from None
     if args.json:
         print(json.dumps(res))
         return 0
