@@ -198,6 +198,8 @@ EFFECTS = Typed(None, {
     "relative_damping": {"zeta": NONNEG_PARAM, "spacing": POS, "c_axial": _opt(NONNEG_PARAM), "c_shear": _opt(NONNEG_PARAM),
                          "c_rot": _opt(NONNEG_PARAM)},
     "contact": {"k_contact": _opt(POS_PARAM), "min_angle_deg": NUM, "cutoff_angle_deg": NUM, "delta": POS},
+    "block_contact": {"stiffness_n_mm": dataclasses.replace(POS, unit="N/mm"), "delta_mm": dataclasses.replace(POS, unit="mm"),
+                      "reach_mm": dataclasses.replace(POS, unit="mm")},
     "gravity": {"g_mm_s2": PARAM, "direction_deg": NUM},
     "floor": FLOOR,
     "floor_friction": FRICTION,

@@ -190,13 +190,16 @@ class System:
     def omega_max(self) -> float:
         """Largest angular eigenfrequency (rad/s) of the linearised free system at rest, over the
         batch: sqrt of the top eigenvalue of M^-1/2 K M^-1/2, K the Hessian of the stored energy over
-        the DOFs that move (free and strut-driven), lever-arm terms included. One vectorised
-        Hessian for all designs (the designs are independent, so each basis vector probes all)."""
+        the DOFs that move (free and strut-driven), lever-arm terms included, plus the squares of the
+        frequencies terms slack at rest add once engaged (:meth:`Term.stiffening_omega`: block contact).
+        One vectorised Hessian for all designs (the designs are independent, so each basis vector
+        probes all)."""
         key = self._fingerprint()
         if key is not None and key in _OMEGA_CACHE:
             return _OMEGA_CACHE[key]
         lam = self._modal_eigenvalues(1, largest=True)
-        omega = float(lam.max().clamp_min(0).sqrt()) if lam.numel() else 0.0
+        top = float(lam.max().clamp_min(0)) if lam.numel() else 0.0
+        omega = math.sqrt(top + sum(t.stiffening_omega() ** 2 for t in self.terms))
         if key is not None:
             if len(_OMEGA_CACHE) >= OMEGA_CACHE_SIZE:
                 _OMEGA_CACHE.pop(next(iter(_OMEGA_CACHE)))

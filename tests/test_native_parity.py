@@ -32,6 +32,9 @@ pytestmark = pytest.mark.skipif(not build.available(), reason="no C++ compiler /
 #: parameters that engage an effect in a short run from a perturbed state (default: the class's defaults)
 #: (the voids of the test scene open 50-68 degrees; its perturbed state pushes corners below the floor)
 ENGAGED = {"contact": lambda: Contact(k_contact=0.5, min_angle_deg=40.0, cutoff_angle_deg=65.0)}
+#: the perturbation (mm, rad) of the test state for effects it must be larger to engage (default 0.2): block
+#: contact needs a corner pushed into a neighbouring block (hinged corners are 2.25 mm apart at rest; 3: one corner 0.15 mm deep)
+ENGAGED_SCALE = {"block_contact": 3.0}
 #: effects another effect needs in the scene (bind refuses it alone)
 COMPANIONS = {"floor_friction": ("floor",)}
 #: the native actuator, which is part of the scene's actuation rather than an effect
@@ -64,9 +67,10 @@ NATIVE = [n for n in EFFECTS if layout.has_native_params(_bound_term(n))] + [STR
 TORCH_ONLY = [n for n in EFFECTS if n not in NATIVE]
 
 
-def _state(system, seed=0, scale=0.2):
+def _state(system, seed=0):
     """A perturbed state (z0, p0) (1, nz): displacements and rotations of +-scale (mm, rad), every
-    block lowered by scale / 2 (mm)."""
+    block lowered by scale / 2 (mm); scale 0.2 or the largest of the scene's effects in ENGAGED_SCALE."""
+    scale = max(ENGAGED_SCALE.get(t.name, 0.2) for t in system.terms)
     g = torch.Generator().manual_seed(seed)
     nz, nf = system.dofs.n_z, system.dofs.n_free
     z = (torch.rand(1, nz, generator=g, dtype=torch.float64) - 0.5) * 2 * scale
@@ -102,10 +106,17 @@ def test_forces_and_energy_gradient(name):
     z0, p0 = _state(system)
     for p in (torch.zeros_like(p0), p0):  # at rest (conservative forces alone) and moving (damping, friction)
         z1, f_native = _native_force(system, z0, p)
-        f_torch = system.rhs(torch.tensor(1e-9, dtype=torch.float64), z1, p)[1]
+        t = torch.tensor(1e-9, dtype=torch.float64)
+        f_torch = system.rhs(t, z1, p)[1]
         scale = float(f_torch.abs().max())
         assert scale > 0
         assert float((f_native - f_torch).abs().max()) <= 1e-10 * scale, name
+    # the state engages every effect: each term's own force is nonzero there (moving: damping, friction)
+    kin = system.kinematics(t, system.state_at(t, z1, p0))
+    for term in system.terms:
+        own = torch.zeros(1, system.n_blocks, 3, dtype=torch.float64)
+        term.force(kin, own)
+        assert float(own.abs().max()) > 0, (name, term.name)
     conservative = all(t.energy(compute_kinematics(torch.tensor(0.0), *(torch.zeros(1, system.n_blocks, 3, dtype=torch.float64),) * 2,
                                                    system.centroids, system.arms0, False)) is not None for t in system.terms)
     if conservative and not system.dofs.struts:

@@ -6,6 +6,7 @@
 // strut index (the only world tensor not cut by design, metarobo/native/layout.py).
 #pragma once
 
+#include "block_contact.h"
 #include "contact_barrier.h"
 #include "floor.h"
 #include "gravity.h"
@@ -15,12 +16,13 @@
 #include "strut.h"
 #include "system_slots.h"
 
-#define METAROBO_EFFECTS(E, X)                    \
-  E(SYSTEM, metarobo_system::Effect, X)           \
-  E(STRUT, metarobo_strut::Effect, X)             \
-  E(HINGE, metarobo_hinge::Effect, X)             \
-  E(CONTACT, metarobo_contact::Effect, X)         \
-  E(GRAVITY, metarobo_gravity::Effect, X)         \
-  E(FLOOR, metarobo_floor::Effect, X)             \
-  E(GROUND_DAMPING, metarobo_damping::Effect, X)  \
+#define METAROBO_EFFECTS(E, X)                        \
+  E(SYSTEM, metarobo_system::Effect, X)               \
+  E(STRUT, metarobo_strut::Effect, X)                 \
+  E(HINGE, metarobo_hinge::Effect, X)                 \
+  E(CONTACT, metarobo_contact::Effect, X)             \
+  E(BLOCK_CONTACT, metarobo_block_contact::Effect, X) \
+  E(GRAVITY, metarobo_gravity::Effect, X)             \
+  E(FLOOR, metarobo_floor::Effect, X)                 \
+  E(GROUND_DAMPING, metarobo_damping::Effect, X)      \
   E(RELATIVE_DAMPING, metarobo_reldamp::Effect, X)

@@ -37,15 +37,29 @@ METAROBO_INLINE S depth(const S* x, S& ax, S& ay) {
   return x[H] - (x[CY] + x[UY] + ay);
 }
 
+// the depth d (mm) clamped to [0, delta]
+template <typename S, typename T>
+METAROBO_INLINE S ramp(const S& d, T delta) {
+  using metarobo_dual::lift;
+  return metarobo_dual::value(d) < T(0) ? lift<S>(T(0)) : (metarobo_dual::value(d) > delta ? lift<S>(delta) : d);
+}
+
+// the penalty law per unit stiffness at depth d (mm): d^2 / (2 delta) up to the smoothing depth delta
+// (mm), d - delta/2 beyond, 0 above the surface (the force of block_contact.h's corners too)
+template <typename S, typename T>
+METAROBO_INLINE S penalty(const S& d, T delta, T inv_delta) {
+  const S dq = ramp(d, delta);
+  const S deep = metarobo_dual::value(d) > delta ? d - delta : metarobo_dual::lift<S>(T(0));
+  return T(0.5) * dq * dq * inv_delta + deep;
+}
+
 template <typename S, typename T>
 METAROBO_INLINE void corner(const S* x, T delta, T inv_delta, T vs2, bool friction, S* q) {
   using metarobo_dual::dsqrt;
-  using metarobo_dual::value;
   S ax, ay;
   const S d = depth(x, ax, ay);
-  const S dq = value(d) < T(0) ? metarobo_dual::lift<S>(T(0)) : (value(d) > delta ? metarobo_dual::lift<S>(delta) : d);
-  const S deep = value(d) > delta ? d - delta : metarobo_dual::lift<S>(T(0));
-  const S fn = x[K] * (T(0.5) * dq * dq * inv_delta + deep);
+  const S dq = ramp(d, delta);
+  const S fn = x[K] * penalty(d, delta, inv_delta);
   S fx = metarobo_dual::lift<S>(T(0)), fy = fn;
   if (friction) {
     const S cvx = x[VX] - x[W] * ay, cvy = x[VY] + x[W] * ax;

@@ -45,6 +45,12 @@ class Term:
         """Stored energy (N*mm = mJ) per batch element, or None for non-conservative terms."""
         return None
 
+    def stiffening_omega(self) -> float:
+        """Upper bound (rad/s) of the angular frequency the term adds to the system once engaged, for
+        terms slack at rest (penalty contact), which the linearisation of
+        :meth:`~metarobo.system.System.omega_max` cannot see; 0 for the others."""
+        return 0.0
+
     def native_params(self, system: System) -> dict[str, torch.Tensor | float]:
         """The term's parameters for the native backend (:mod:`metarobo.native`), by slot name of the
         C++ layout (the slots its ``csrc`` header declares, registered in ``csrc/effects.h``): batch-first tensors (1 or B, *shape), ``"slot.row"`` for a row

@@ -32,7 +32,7 @@ from metarobo.effects.base import Effect, Term, as_param
 from metarobo.errors import ConfigError
 from metarobo.kinematics import cross2
 
-__all__ = ["Floor", "FloorFriction", "corner_forces_to_blocks"]
+__all__ = ["Floor", "FloorFriction", "corner_forces_to_blocks", "penalty_energy", "penalty_force"]
 
 
 @dataclass
@@ -59,6 +59,21 @@ def corner_forces_to_blocks(fx: torch.Tensor, fy: torch.Tensor, arm: torch.Tenso
     out += torch.stack([fx, fy, tau], -1).reshape(B, n, 4, 3).sum(-2)
 
 
+def penalty_force(d: torch.Tensor, k: torch.Tensor | float, delta: float) -> torch.Tensor:
+    """The penalty law's force (N) at penetration depths ``d`` (mm), zero for d <= 0: k d^2 / (2 delta)
+    up to the smoothing depth ``delta`` (mm), k (d - delta/2) beyond (``k`` N/mm); C1 in d."""
+    dq = d.clamp(0.0, delta)
+    return k * (0.5 * dq * dq / delta + (d - delta).clamp_min(0.0))
+
+
+def penalty_energy(d: torch.Tensor, delta: float) -> torch.Tensor:
+    """The penalty law's energy per unit stiffness (mJ per N/mm = mm^2) at depths ``d`` (mm), the
+    integral of :func:`penalty_force` over d: d^3 / (6 delta), then delta^2/6 + (d^2 - delta d)/2."""
+    dq = d.clamp(0.0, delta)
+    deep = (d - delta).clamp_min(0.0)
+    return dq**3 / (6.0 * delta) + deep * (0.5 * delta + 0.5 * deep)
+
+
 class FloorTerm(Term):
     name = "floor"
 
@@ -78,8 +93,7 @@ class FloorTerm(Term):
 
     def normal_force(self, d: torch.Tensor) -> torch.Tensor:
         """Elastic normal force (N) per corner for penetrations ``d`` (mm), zero above the floor."""
-        dq = d.clamp(0.0, self.delta)
-        return self.k * (0.5 * dq * dq / self.delta + (d - self.delta).clamp_min(0.0))
+        return penalty_force(d, self.k, self.delta)
 
     def force(self, kin, out: torch.Tensor) -> None:
         fy = self.normal_force(self.penetration(kin))
@@ -91,11 +105,7 @@ class FloorTerm(Term):
         return {"floor.k": self.k[:, 0], "floor.height": self.height[:, 0], "floor_delta": self.delta}
 
     def energy(self, kin) -> torch.Tensor:
-        d = self.penetration(kin)
-        dq = d.clamp(0.0, self.delta)
-        deep = (d - self.delta).clamp_min(0.0)
-        e = dq**3 / (6.0 * self.delta) + deep * (0.5 * self.delta + 0.5 * deep)
-        return (self.k * e).sum(-1)
+        return (self.k * penalty_energy(self.penetration(kin), self.delta)).sum(-1)
 
 
 @dataclass
