@@ -13,4 +13,5 @@ from metarobo.effects.relative_damping import RelativeDamping
 EFFECTS: dict[str, type[Effect]] = {cls.name: cls for cls in (Hinges, GroundDamping, RelativeDamping, Contact, BlockContact, Gravity, Floor,
                                                               FloorFriction)}
 
-__all__ = ["EFFECTS", "STIFFNESS_SETS", "BlockContact", "Contact", "Effect", "Floor", "FloorFriction", "Gravity", "GroundDamping", "Hinges", "RelativeDamping", "Term"]
+__all__ = ["EFFECTS", "STIFFNESS_SETS", "BlockContact", "Contact", "Effect", "Floor", "FloorFriction", "Gravity", "GroundDamping", "Hinges",
+           "RelativeDamping", "Term"]
