@@ -1,16 +1,16 @@
 """Blocks inside each other along a trajectory: the penetration depth between every pair of blocks
 that can touch, at every output frame.
 
-The simulated physics has no block-to-block contact: the ``contact`` effect is an angle barrier on
-the two voids of each hinge, so a large drive amplitude can push a block straight through a
-neighbour (or a diagonal one) while every hinge angle stays legal. This module measures what the
-hinge angles cannot see: at each output frame, the corners of each block are rebuilt from its DOFs
-(exact rigid-body transforms, :func:`~metarobo.kinematics.compute_kinematics`) and every pair of
-blocks that can reach each other gets its separating-axis signed distance
-(:func:`~metarobo.geometry.convex_separation`). :func:`~metarobo.simulate.simulate` reports the
-deepest penetration and refuses runs beyond :data:`MAX_OVERLAP_MM`. Scenes whose blocks must touch
-(pressed together by a load, or designs whose blocks meet at rest) need a block-to-block contact
-effect, which the simulator does not have yet; this check only refuses what it would have to stop.
+The ``contact`` effect is an angle barrier on the two voids of each hinge, so a large drive amplitude
+can push a block straight through a neighbour (or a diagonal one) while every hinge angle stays legal;
+the ``block_contact`` effect (:mod:`metarobo.effects.block_contact`, a penalty force on corners inside
+other blocks) stops that, in the scenes that list it. This module measures it either way: at each
+output frame, the corners of each block are rebuilt from its DOFs (exact rigid-body transforms,
+:func:`~metarobo.kinematics.compute_kinematics`) and every pair of blocks that can reach each other
+gets its separating-axis signed distance (:func:`~metarobo.geometry.convex_separation`).
+:func:`~metarobo.simulate.simulate` reports the deepest penetration and refuses runs beyond
+:data:`MAX_OVERLAP_MM`: without block contact what the physics lets through, with it a penalty
+contact too soft for the load (its penetration is force / stiffness).
 
 Only the output frames are checked: an overlap that opens and closes between two output times is
 not seen (:func:`~metarobo.paths.simulate_phases`, used by the optimiser and the studies, outputs
@@ -178,10 +178,14 @@ def check_overlap(diag: dict, max_overlap_mm: float, scene) -> None:
                  " (optimizer.constraints.min_separation_mm > 0)")
     else:
         cause = "the drive amplitude is likely too large (blocks crushing each other): lower it"
+        if scene.effect("block_contact") is None:
+            cause += " or add the 'block_contact' effect (a penalty force on corners inside other blocks)"
+        else:
+            cause += " or raise the block_contact stiffness_n_mm (its penetration is force / stiffness)"
         if scene.effect("contact") is None:
             cause += " or add the 'contact' effect (its hinge angle barrier keeps hinged blocks from rotating into each other)"
     raise SimulationError(
         f"blocks overlap: at t = {diag['block_overlap_time_s']:.4g} s, blocks {a} and {b}{where} are {depth:.3g} mm inside each other"
-        f" ({gap:.3g} mm apart at rest; tolerance {max_overlap_mm:g} mm). The simulation has no block-to-block contact; {cause}"
+        f" ({gap:.3g} mm apart at rest; tolerance {max_overlap_mm:g} mm); {cause}"
         " (simulate(checks=Checks(max_overlap_mm=None)) or, for `metarobo simulate`, simulation.max_overlap_mm: null only reports it)"
     )

@@ -3,6 +3,8 @@
 import pytest
 from conftest import Contact, GroundDamping, Hinges, RelativeDamping, small_scene
 
+from metarobo.effects import BlockContact
+from metarobo.effects.block_contact import BlockContactTerm
 from metarobo.effects.contact import ContactTerm
 from metarobo.effects.ground_damping import GroundDampingTerm
 from metarobo.effects.relative_damping import RelativeDampingTerm
@@ -10,9 +12,10 @@ from metarobo.options import Checks, SaveAt
 from metarobo.simulate import simulate
 
 
-@pytest.mark.parametrize("absent,term_cls", [("relative", RelativeDampingTerm), ("contact", ContactTerm), ("ground", GroundDampingTerm)])
+@pytest.mark.parametrize("absent,term_cls", [("relative", RelativeDampingTerm), ("contact", ContactTerm), ("ground", GroundDampingTerm),
+                                             ("block", BlockContactTerm)])
 def test_unlisted_effect_never_evaluated(monkeypatch, absent, term_cls):
-    listed = {"relative": RelativeDamping(), "contact": Contact(), "ground": GroundDamping()}
+    listed = {"relative": RelativeDamping(), "contact": Contact(), "ground": GroundDamping(), "block": BlockContact()}
     calls = {"n": 0, "energy": 0}
 
     def spy(self, kin, out):

@@ -67,8 +67,8 @@ METAROBO_INLINE void corner_edge(const S* x, T delta, T inv_delta, S* q) {
   q[QJT] = g.ly * fx - g.lx * fy;
 }
 
-// The inputs of corner c of block i against block j's edge from corner e to e + 1, design b; returns
-// whether the corner is inside the quad (then the nearest edge's inputs are in x)
+// The inputs x of corner c of block i against block j, design b: whether the corner is inside j's quad,
+// and then the nearest edge (from j's corner edge to edge + 1) and its inputs in x
 template <typename T>
 METAROBO_INLINE bool nearest_edge(int64_t B, const T* q, const T* cs, const T* arms0, const T* centroids, const T* k, int64_t i,
                                   int64_t j, int c, int64_t b, T* x, int& edge) {
@@ -88,14 +88,17 @@ METAROBO_INLINE bool nearest_edge(int64_t B, const T* q, const T* cs, const T* a
   x[RX] = arms0[((i * 4 + c) * 2) * B + b];
   x[RY] = arms0[((i * 4 + c) * 2 + 1) * B + b];
   x[K] = k[b];
-  T best = T(0);
-  edge = -1;
-  for (int e = 0; e < 4; ++e) {
+  auto set_edge = [&](int e) {
     const int e1 = (e + 1) % 4;
     x[R0X] = arms0[((j * 4 + e) * 2) * B + b];
     x[R0Y] = arms0[((j * 4 + e) * 2 + 1) * B + b];
     x[R1X] = arms0[((j * 4 + e1) * 2) * B + b];
     x[R1Y] = arms0[((j * 4 + e1) * 2 + 1) * B + b];
+  };
+  T best = T(0);
+  edge = -1;
+  for (int e = 0; e < 4; ++e) {
+    set_edge(e);
     Geometry<T> g;
     const T d = depth(x, g);
     if (!(d > T(0))) return false;  // outside this edge's half-plane: outside the quad
@@ -104,11 +107,7 @@ METAROBO_INLINE bool nearest_edge(int64_t B, const T* q, const T* cs, const T* a
       edge = e;
     }
   }
-  const int e1 = (edge + 1) % 4;
-  x[R0X] = arms0[((j * 4 + edge) * 2) * B + b];
-  x[R0Y] = arms0[((j * 4 + edge) * 2 + 1) * B + b];
-  x[R1X] = arms0[((j * 4 + e1) * 2) * B + b];
-  x[R1Y] = arms0[((j * 4 + e1) * 2 + 1) * B + b];
+  set_edge(edge);
   return true;
 }
 
