@@ -39,7 +39,8 @@ def random_state(n_blocks, batch=1, scale=0.3, seed=0, dtype=torch.float64):
 SHIPPED_KIND = {
     "bench_13x7": "experiment", "demo_small": "experiment", "calibrate_dynamic": "calibration_dynamic",
     "calibrate_static": "calibration_static", "multigait": "multigait", "multigait_thesis": "multigait",
-    "multigait_thesis_low_damping": "multigait", "multigait_thesis_low_damping_found": "multigait", "multigait_thesis_low_damping_weighted": "multigait",
+    "multigait_thesis_low_damping": "multigait", "multigait_thesis_low_damping_found": "multigait",
+    "multigait_thesis_low_damping_weighted": "multigait", "multigait_thesis_low_damping_block_contact": "multigait",
     "multigait_thesis_found": "multigait", "schedule_example": "schedule",
     "surrogate_multigait": "surrogate", "surrogate_multigait_thesis": "surrogate", "multigait_thesis_budget": "multigait",
     "walker_ppo": "policy", "walker_ppo_stage": "policy", "walker_rllib": "rllib",
