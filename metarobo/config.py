@@ -286,10 +286,14 @@ SURROGATE = {
         "max_perturbation_mm": NONNEG, "smooth_modes": COUNT, "noise_fraction": FRACTION, "history": None, "history_fraction": FRACTION,
         "history_perturbation_mm": NONNEG, "n_periods": COUNT, "n_points": CURVE["n_points"], "dtype": DTYPE,
         "frequency_sampling": _choice("uniform", "van_der_corput"), "constraints": CONSTRAINTS, "hinge_ratios": NUMBERS,
-        "spacings_mm": NUMBERS, "max_shift_mm": _opt(POS), "drive": _choice("sampled", "conditions"), "cfl": _opt(POS)},
+        "spacings_mm": NUMBERS, "max_shift_mm": _opt(POS), "drive": _choice("sampled", "conditions"), "cfl": _opt(POS),
+        "quantity": _choice("trajectory", "walker_velocity")},
     "training": {
         "seed": INDEX, "max_epochs": COUNT, "batch_size": COUNT, "lr": POS, "weight_decay": NONNEG, "val_fraction": FRACTION,
         "test_fraction": FRACTION, "channels": COUNT, "n_conv": COUNT, "head_channels": COUNT, "hidden": COUNT},
+    "search": {  # metarobo.walker_surrogate.WalkerSurrogateSettings (a walker_velocity surrogate's assisted search)
+        "checkpoint": TEXT, "n_screen": COUNT, "n_starts": COUNT, "surrogate_maxeval": COUNT, "trust_mm": POS, "smooth_modes": INDEX,
+        "n_verify": COUNT, "refine_maxeval": INDEX, "seed": INDEX, "screen_batch": COUNT},
 }
 WALKER_ENV = {
     "config": TEXT, "cache_dir": TEXT, "model": _choice("full", "map"), "control_period_s": POS, "episode_time_s": POS, "forward": NUM,

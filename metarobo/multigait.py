@@ -53,6 +53,7 @@ __all__ = [
     "smooth_basis",
     "surrogate_assisted",
     "surrogate_costs",
+    "surrogate_mma",
     "verify",
 ]
 
@@ -378,50 +379,73 @@ def _surrogate_mma(module, problem: PathProblem, x0: np.ndarray, s: SurrogateSea
     so the designs stay in the family the surrogate was trained on; ``n_modes`` overrides the
     settings' ``smooth_modes``; constraints and bounds of the problem as in the simulator search.
     Returns (best x, surrogate cost)."""
+
+    def objective(xt: torch.Tensor) -> torch.Tensor:
+        design, _, _ = problem.unpack(xt)
+        return _objective(module, problem, design.corners[None], offset)[0]
+
+    basis = smooth_basis(problem, s.smooth_modes if n_modes is None else n_modes)
+    return surrogate_mma(problem, x0, objective, basis, s.trust_mm if trust_mm is None else trust_mm, s.surrogate_maxeval)
+
+
+def surrogate_mma(problem: PathProblem, x0: np.ndarray, objective, basis: np.ndarray, trust_mm: float, maxeval: int,
+                  free_tail: bool = False) -> tuple[np.ndarray, float]:
+    """NLopt MMA on a differentiable surrogate ``objective`` (a function of the full scaled design
+    vector, a tensor, returning a scalar tensor) from ``x0``: the corners move along ``basis``
+    (``(n_geom, m)``, e.g. :func:`smooth_basis`) with each amplitude within ``+-trust_mm``; with
+    ``free_tail`` the drive entries of the vector (frequency, amplitude factors) vary too, within the
+    problem's bounds, else they stay at ``x0``'s. The problem's constraints hold as in the simulator
+    search. Returns (the best feasible x inside the bounds, its objective value; ``x0``, inf if none)."""
     import nlopt
 
-    n = problem.n_geom
-    basis = smooth_basis(problem, s.smooth_modes if n_modes is None else n_modes)
-    tail = problem.x0[n:]
-    best = {"x": x0[:n].copy(), "f": math.inf}
+    n, m = problem.n_geom, basis.shape[1]
+    tail0 = np.asarray(x0[n:], dtype=float)
+    best = {"x": np.asarray(x0, dtype=float).copy(), "f": math.inf}
 
     def full(c: np.ndarray) -> np.ndarray:
-        return np.concatenate([x0[:n] + basis @ c, tail])
+        return np.concatenate([x0[:n] + basis @ c[:m], c[m:] if free_tail else tail0])
 
-    def objective(c: np.ndarray, grad: np.ndarray) -> float:
-        xt = torch.tensor(full(c), requires_grad=True)
-        design, _, _ = problem.unpack(xt)
-        total = _objective(module, problem, design.corners[None], offset)[0]
+    def f_obj(c: np.ndarray, grad: np.ndarray) -> float:
+        x = full(c)
+        xt = torch.tensor(x, requires_grad=True)
+        total = objective(xt)
         if grad.size:
             (g,) = torch.autograd.grad(total, xt)
-            grad[:] = basis.T @ g.numpy()[:n]
+            g = g.numpy()
+            grad[:m] = basis.T @ g[:n]
+            if free_tail:
+                grad[m:] = g[n:]
         value = float(total.detach())
-        x = full(c)
         inside = bool(((x >= problem.lower - 1e-12) & (x <= problem.upper + 1e-12)).all())
         if value < best["f"] and inside and problem.violation(x) <= problem.opt.constraints.tol:
-            best.update(x=x[:n].copy(), f=value)
+            best.update(x=x.copy(), f=value)
         return value
 
     def constraints(result: np.ndarray, c: np.ndarray, grad: np.ndarray) -> None:
         g, jac = problem.constraints(full(c), gradient=grad.size > 0)
         result[:] = g
         if grad.size:
-            grad[:] = jac[:, :n] @ basis
+            grad[:, :m] = jac[:, :n] @ basis
+            if free_tail:
+                grad[:, m:] = jac[:, n:]
 
-    opt = nlopt.opt(nlopt.LD_MMA, basis.shape[1])
-    trust = s.trust_mm if trust_mm is None else trust_mm
-    opt.set_lower_bounds(np.full(basis.shape[1], -trust))
-    opt.set_upper_bounds(np.full(basis.shape[1], trust))
-    opt.set_maxeval(s.surrogate_maxeval)
+    lo, hi = np.full(m, -trust_mm), np.full(m, trust_mm)
+    c0 = np.zeros(m)
+    if free_tail:
+        lo, hi, c0 = np.concatenate([lo, problem.lower[n:]]), np.concatenate([hi, problem.upper[n:]]), np.concatenate([c0, tail0])
+    opt = nlopt.opt(nlopt.LD_MMA, len(c0))
+    opt.set_lower_bounds(lo)
+    opt.set_upper_bounds(hi)
+    opt.set_maxeval(maxeval)
     opt.set_ftol_rel(1e-8)
-    opt.set_min_objective(objective)
+    opt.set_min_objective(f_obj)
     if problem.constraint_names:
         opt.add_inequality_mconstraint(constraints, [problem.opt.constraints.tol] * len(problem.constraint_names))
     try:
-        opt.optimize(np.zeros(basis.shape[1]))
+        opt.optimize(np.clip(c0, lo, hi))
     except (nlopt.RoundoffLimited, RuntimeError):
         pass  # keep the best feasible point found so far
-    return np.concatenate([best["x"], tail]), best["f"]
+    return best["x"], best["f"]
 
 
 def _refine(problem: PathProblem, x: np.ndarray, cost: float, violation: float, out: Path, maxeval: int, progress: bool):

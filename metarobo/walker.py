@@ -26,11 +26,11 @@ import torch
 
 from metarobo.config import SIMULATION_DEFAULTS, VELOCITY_DEFAULTS, SimulationSection, VelocitySection, simulation_section
 from metarobo.effects import Floor, FloorFriction, Gravity
-from metarobo.errors import ConfigError
+from metarobo.errors import ConfigError, SimulationError
 from metarobo.hardware.limits import XLA_5_55_1250, StageLimits
 from metarobo.optimize import PathProblem, problem_from_config
 from metarobo.options import Checks, SaveAt, Solver
-from metarobo.overlap import MAX_OVERLAP_MM, block_overlap
+from metarobo.overlap import MAX_OVERLAP_MM, block_overlap, overlap_penalty
 from metarobo.paths import (
     PhaseSamples,
     Target,
@@ -51,6 +51,7 @@ __all__ = [
     "floor_study",
     "forward_velocity",
     "free_scene",
+    "velocity_batch",
     "velocity_problem_from_config",
 ]
 
@@ -169,6 +170,44 @@ def velocity_problem_from_config(cfg: dict, maxeval: int | None = None) -> Veloc
     ``target`` only sets the samples per period) plus ``velocity: {n_cycles, forward}``."""
     vel = VelocitySection.of(cfg)
     return VelocityProblem(problem_from_config(cfg, maxeval), vel.n_cycles, vel.forward)
+
+
+def velocity_batch(problem: VelocityProblem, corners: torch.Tensor, frequency_hz: torch.Tensor, amplitude_mm: torch.Tensor | None = None,
+                   robust: bool = True) -> dict[str, np.ndarray]:
+    """Simulate K walker designs ``(K, n_blocks, 4, 2)`` mm at drives ``(K,)`` Hz (and mm; default
+    the problem's amplitude) in one batched run with the problem's step, horizon and precision
+    (no gradient) and return per design: ``velocity_mm_s`` (K,) the mean forward body velocity over
+    the last ``n_cycles`` periods (what the problem's cost is minus), ``overlap_mm`` (K,) the
+    penetration measure :func:`~metarobo.overlap.overlap_penalty` the cost weights by
+    ``optimizer.overlap_penalty`` (mm), ``foot_mm`` (K, 2, n, 2) the foot relative to the body at
+    the drive phases of the last two periods (mm) and ``valid`` (K,). Designs of one frequency give
+    a single run's numbers; several frequencies share the union of their output times, which on a
+    chaotic design moves the velocity (docs/walker.md). With ``robust`` a failed batch is redone
+    design by design (a failed design: NaN, valid False); else the SimulationError is raised."""
+    K, n = len(corners), problem.conditions[0].target.n_points
+    f = torch.as_tensor(frequency_hz, dtype=torch.float64).reshape(K)
+    a = problem.a0.expand(K) if amplitude_mm is None else torch.as_tensor(amplitude_mm, dtype=torch.float64).reshape(K)
+    corners = torch.as_tensor(corners, dtype=torch.float64)
+    out = {"velocity_mm_s": np.full(K, np.nan), "overlap_mm": np.full(K, np.nan), "foot_mm": np.full((K, 2, n, 2), np.nan), "valid": np.zeros(K, bool)}
+    groups = [list(range(K))]
+    while groups:
+        idx = groups.pop(0)
+        try:
+            with torch.no_grad():
+                ph = simulate_phases(problem.scene.replace(design=problem.base.with_corners(corners[idx])), f[idx], a[idx], n, problem.sim.n_periods,
+                                     **problem.sim.evaluation_args(problem.step()))
+                traj = ph.trajectory
+                body = body_state(problem.scene, ph.own_q[:, -2 * n :])[0]  # (k, 2n, 2)
+                out["velocity_mm_s"][idx] = (-problem.costs(ph)).numpy()
+                out["overlap_mm"][idx] = [float(overlap_penalty(corners[i], traj.q[j : j + 1])) for j, i in enumerate(idx)]
+                out["foot_mm"][idx] = (ph.samples[:, -2:].reshape(len(idx), 2 * n, 2).double() - body.double()).reshape(len(idx), 2, n, 2).numpy()
+                out["valid"][idx] = True
+        except SimulationError:
+            if not robust:
+                raise
+            if len(idx) > 1:
+                groups += [[i] for i in idx]
+    return out
 
 
 # ---------------------------------------------------------------------------- actuator envelope

@@ -28,6 +28,15 @@ What a sample holds (units mm, Hz, s):
 * ``signed_area_mm2`` (positive = counter-clockwise), ``size_mm`` (RMS radius about the mean) and
   ``costs_mm`` (Eq. 1 cost against each condition's target of the scene config);
 * ``valid``: False where the simulation failed (then the arrays are NaN).
+
+A ``quantity: walker_velocity`` dataset (the walker of a velocity config on the floor, designs
+drawn in the ``max_shift_mm`` box of its start design, its horizon, samples per period and
+precision) adds ``velocity_mm_s`` (mean forward body velocity over the config's
+``velocity.n_cycles`` last periods, mm/s) and ``overlap_mm`` (the penetration measure of
+``optimizer.overlap_penalty``, mm), and its ``trajectory`` / ``previous`` are the foot relative to
+the body (mm), from :func:`metarobo.walker.velocity_batch`: one frequency per batch, so a sample has
+a single run's output times and step (the batch's rounding differs, which on the floor grows to
+the noise floor that ``metarobo surrogate eval`` measures).
 """
 
 from __future__ import annotations
@@ -67,6 +76,7 @@ from metarobo.surrogate.experiment import (  # noqa: F401  (re-exported: the dat
 )
 from metarobo.surrogate.sampling import cosine_modes, draw_candidates, feasible, smooth_field  # noqa: F401  (re-exported)
 from metarobo.system import System
+from metarobo.walker import VelocityProblem, velocity_batch, velocity_problem_from_config
 
 __all__ = [
     "DatasetConfig",
@@ -100,6 +110,8 @@ _ARRAYS = ("corners", "frequency_hz", "amplitude_mm", "angle_deg", "scale_mm", "
 
 #: arrays of datasets drawn over several hinge ratios or spacings (the start family of each sample)
 _FAMILY_ARRAYS = ("hinge_ratio", "spacing_mm")
+#: arrays of a ``quantity: walker_velocity`` dataset: mean forward velocity (mm/s), overlap penetration (mm)
+WALKER_ARRAYS = ("velocity_mm_s", "overlap_mm")
 
 
 class DatasetError(ConfigError):
@@ -224,6 +236,19 @@ def sample_batch(exp: Experiment, k: int, history: np.ndarray | None = None) -> 
             out[key] += [value] * per_design
     return SampleBatch(freqs, amps, np.stack(out["corners"]), np.asarray(out["angle"]), np.asarray(out["scale"]), np.asarray(out["source"]),
                        np.asarray(out["ratio"]), np.asarray(out["spacing"]))
+
+
+def walker_problem(exp: Experiment, dt: float) -> VelocityProblem:
+    """The velocity problem of a ``walker_velocity`` dataset's scene config at the dataset's step
+    ``dt`` (s); its horizon, samples per period and precision must be the dataset's."""
+    problem = velocity_problem_from_config(exp.scene_cfg)
+    d, sim = exp.data, problem.sim
+    have = (sim.n_periods, problem.conditions[0].target.n_points, sim.dtype)
+    if have != (d.n_periods, d.n_points, d.dtype):
+        raise ConfigError(f"dataset: n_periods, n_points and dtype {(d.n_periods, d.n_points, d.dtype)} must be the velocity config's"
+                          f" simulation.n_periods, target.n_points and simulation.dtype {have} (the samples are its objective)")
+    problem.dt = dt
+    return problem
 
 
 def dataset_step(exp: Experiment) -> float:
@@ -412,8 +437,15 @@ def simulate_dataset_batch(job: _BatchJob, k: int) -> tuple[int, dict[str, np.nd
     """Draw and simulate batch ``k`` (one task of :func:`generate`): ``(k, its arrays, wall time s)``."""
     t0 = time.perf_counter()
     sb = sample_batch(job.exp, k, job.history)
-    last_two, valid = _simulate_robust(job.exp.scene, sb, job.exp, job.dt, job.compile)
-    arrays = {"corners": sb.corners.astype(np.float32), "frequency_hz": sb.frequency_hz, "amplitude_mm": sb.amplitude_mm,
+    extra: dict[str, np.ndarray] = {}
+    if job.exp.data.quantity == "walker_velocity":
+        res = velocity_batch(walker_problem(job.exp, job.dt), torch.as_tensor(sb.corners), torch.as_tensor(sb.frequency_hz),
+                             torch.as_tensor(sb.amplitude_mm))
+        last_two, valid = res["foot_mm"], res["valid"]
+        extra = {key: res[key] for key in WALKER_ARRAYS}
+    else:
+        last_two, valid = _simulate_robust(job.exp.scene, sb, job.exp, job.dt, job.compile)
+    arrays = {**extra, "corners": sb.corners.astype(np.float32), "frequency_hz": sb.frequency_hz, "amplitude_mm": sb.amplitude_mm,
               "angle_deg": sb.angle_deg, "scale_mm": sb.scale_mm, "source": sb.source, "valid": valid, **summarise(last_two, job.targets)}
     if job.exp.data.hinge_ratios is not None or job.exp.data.spacings_mm is not None:  # the family; absent in datasets of one ratio and spacing
         arrays.update(hinge_ratio=sb.hinge_ratio, spacing_mm=sb.spacing_mm)
@@ -437,7 +469,8 @@ def _load_batch(path: Path, manifest: dict, k: int) -> dict[str, np.ndarray]:
             data = {key: z[key] for key in z.files}
     except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
         raise DatasetError(f"corrupt batch file {path} ({type(exc).__name__}: {exc}); delete it and rerun generate to resimulate it") from exc
-    missing = [a for a in (*_ARRAYS, "config_hash", "batch_index") if a not in data]
+    walker = manifest.get("dataset", {}).get("quantity") == "walker_velocity"
+    missing = [a for a in (*_ARRAYS, *(WALKER_ARRAYS if walker else ()), "config_hash", "batch_index") if a not in data]
     if missing:
         raise DatasetError(f"corrupt batch file {path}: arrays {missing} are missing; delete it and rerun generate")
     if str(data["config_hash"]) != manifest["config_hash"]:
@@ -480,7 +513,7 @@ def load_dataset(root: str | Path, require_complete: bool = False) -> tuple[dict
     arrays = {a: np.concatenate([p[a] for _, p in parts]) for a in _ARRAYS}
     arrays["sample_index"] = np.concatenate([k * manifest["batch_size"] + np.arange(len(p["valid"])) for k, p in parts])
     arrays["design_index"] = arrays["sample_index"] // int(manifest.get("samples_per_design", 1))  # a design's drives stay in one split
-    for key in _FAMILY_ARRAYS:
+    for key in (*_FAMILY_ARRAYS, *WALKER_ARRAYS):
         if all(key in p for _, p in parts):
             arrays[key] = np.concatenate([p[key] for _, p in parts])
     return manifest, arrays

@@ -48,10 +48,16 @@ __all__ = [
     "export_weights",
     "is_launching_process",
     "load_surrogate",
+    "monitored_metric",
     "split_indices",
     "train",
     "trajectory_rmse_mm",
 ]
+
+
+def monitored_metric(layout: FeatureLayout) -> str:
+    """The validation metric the best checkpoint is chosen by: the path RMSE (mm), or the first named output's RMSE."""
+    return f"val_rmse_{layout.outputs[0]}" if layout.outputs else "val_rmse_mm"
 
 
 def trajectory_rmse_mm(pred: torch.Tensor, true: torch.Tensor) -> torch.Tensor:
@@ -73,11 +79,16 @@ class SurrogateModule(SurrogatePredictor, pl.LightningModule):
     # --- training
     def _step(self, batch, stage: str) -> torch.Tensor:
         corners, f, a, traj = batch
-        y = (traj / a[:, None, None]).reshape(len(traj), -1)
         out = self(corners, f, a)
-        loss = nn.functional.mse_loss(out, (y - self.y_mean) / self.y_std)
-        pred = (out * self.y_std + self.y_mean).reshape_as(traj) * a[:, None, None]
+        loss = nn.functional.mse_loss(out, (self.target(traj, a) - self.y_mean) / self.y_std)
         self.log(f"{stage}_loss", loss, prog_bar=stage != "train", on_epoch=True, on_step=False, sync_dist=True, batch_size=len(traj))
+        if self.layout.outputs:  # one RMSE per named output, in its unit (the first is the monitored one)
+            err = (out * self.y_std + self.y_mean - traj).pow(2).mean(0).sqrt()
+            for j, name in enumerate(self.layout.outputs):
+                self.log(f"{stage}_rmse_{name}", err[j], prog_bar=stage == "val" and j == 0, on_epoch=True, on_step=False, sync_dist=True,
+                         batch_size=len(traj))
+            return loss
+        pred = (out * self.y_std + self.y_mean).reshape_as(traj) * a[:, None, None]
         self.log(f"{stage}_rmse_mm", trajectory_rmse_mm(pred, traj), prog_bar=stage == "val", on_epoch=True, on_step=False, sync_dist=True,
                  batch_size=len(traj))
         return loss
@@ -113,10 +124,13 @@ def split_indices(sample_index: np.ndarray, seed: int, val_fraction: float, test
 
 class SurrogateData(pl.LightningDataModule):
     """Valid samples of one or more dataset folders of a scene as tensors (corners, f, A,
-    trajectory), split by :func:`split_indices`."""
+    trajectory), split by :func:`split_indices`; with ``outputs`` (names of dataset arrays, e.g. the
+    walker's ``velocity_mm_s``, ``overlap_mm``) the target is those scalars ``(B, n_outputs)``."""
 
-    def __init__(self, roots: list[str | Path], batch_size: int = 64, seed: int = 0, val_fraction: float = 0.1, test_fraction: float = 0.1) -> None:
+    def __init__(self, roots: list[str | Path], batch_size: int = 64, seed: int = 0, val_fraction: float = 0.1, test_fraction: float = 0.1,
+                 outputs: tuple[str, ...] = ()) -> None:
         super().__init__()
+        self.outputs = tuple(outputs)
         self.roots, self.batch_size, self.seed = [str(r) for r in roots], int(batch_size), int(seed)
         self.val_fraction, self.test_fraction = float(val_fraction), float(test_fraction)
         self.manifest: dict = {}
@@ -129,6 +143,9 @@ class SurrogateData(pl.LightningDataModule):
         manifests, arrays = load_datasets(self.roots)
         self.manifest = manifests[0]
         self.config_hashes = [m["config_hash"] for m in manifests]
+        missing = [k for k in self.outputs if k not in arrays]
+        if missing:
+            raise ConfigError(f"{self.roots}: the surrogate predicts {list(self.outputs)} but the dataset has no {missing} (another quantity?)")
         keep = arrays["valid"].astype(bool)
         self.arrays = {k: v[keep] for k, v in arrays.items()}
         if not len(self.arrays["valid"]):
@@ -142,8 +159,9 @@ class SurrogateData(pl.LightningDataModule):
     def tensors(self, split: str) -> tuple[torch.Tensor, ...]:
         idx = self.splits[split]
         a = self.arrays
+        target = np.stack([a[k][idx] for k in self.outputs], -1) if self.outputs else a["trajectory"][idx]
         return (torch.as_tensor(a["corners"][idx], dtype=torch.float32), torch.as_tensor(a["frequency_hz"][idx], dtype=torch.float32),
-                torch.as_tensor(a["amplitude_mm"][idx], dtype=torch.float32), torch.as_tensor(a["trajectory"][idx], dtype=torch.float32))
+                torch.as_tensor(a["amplitude_mm"][idx], dtype=torch.float32), torch.as_tensor(target, dtype=torch.float32))
 
     def _loader(self, split: str, shuffle: bool) -> torch.utils.data.DataLoader:
         ds = torch.utils.data.TensorDataset(*self.tensors(split))
@@ -211,9 +229,9 @@ def train(exp: Experiment, data_dirs: list[str | Path], out: str | Path, setting
 
     out = Path(out)
     pl.seed_everything(settings.seed, workers=True)
-    dm = SurrogateData(data_dirs, settings.batch_size, settings.seed, settings.val_fraction, settings.test_fraction)
-    dm.setup()
     layout = expected_layout(exp)
+    dm = SurrogateData(data_dirs, settings.batch_size, settings.seed, settings.val_fraction, settings.test_fraction, layout.outputs)
+    dm.setup()
     if dm.manifest["grid"] != [layout.n_cols, layout.n_rows] or dm.manifest["n_points"] != layout.n_points:
         raise ConfigError(f"{data_dirs}: dataset grid {dm.manifest['grid']} / {dm.manifest['n_points']} points does not match the config's"
                           f" {[layout.n_cols, layout.n_rows]} / {layout.n_points}")
@@ -225,7 +243,7 @@ def train(exp: Experiment, data_dirs: list[str | Path], out: str | Path, setting
     corners, _, amps, traj = dm.tensors("train")
     module.set_normalisation(corners, traj, amps)
     last = out / "checkpoints" / "last.ckpt"
-    ckpt = ModelCheckpoint(dirpath=out / "checkpoints", filename="best", monitor="val_rmse_mm", mode="min", save_last=True)
+    ckpt = ModelCheckpoint(dirpath=out / "checkpoints", filename="best", monitor=monitored_metric(layout), mode="min", save_last=True)
     trainer = pl.Trainer(
         max_epochs=settings.max_epochs, accelerator=accelerator, devices=devices, strategy=strategy, num_nodes=num_nodes,
         deterministic=True, default_root_dir=out, callbacks=[ckpt], enable_progress_bar=progress, log_every_n_steps=10,

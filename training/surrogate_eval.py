@@ -8,7 +8,8 @@ Speed: time per trajectory of the surrogate (single and batched) against the sim
 batched, measured here on test designs, which also re-checks the stored trajectories). Work-precision
 chart: trajectory error against a fine-step reference vs time per trajectory for the simulator's
 fixed-step solvers and for the surrogate. Figures: ``parity.png``, ``work_precision.png``,
-``error_by_distance.png``.
+``error_by_distance.png``. A walker-velocity surrogate (:func:`evaluate_walker`): velocity (mm/s) and
+overlap (mm) errors against the simulator's own noise floor (a smaller step, another batch).
 """
 
 from __future__ import annotations
@@ -33,7 +34,8 @@ from training.surrogate import (
     split_indices,
 )
 
-__all__ = ["data_error", "error_metrics", "evaluate", "nearest_distance_mm", "plot_parity", "plot_work_precision", "predict", "speed_alternating",
+__all__ = ["data_error", "error_metrics", "evaluate", "evaluate_walker", "walker_noise_floor",
+            "nearest_distance_mm", "plot_parity", "plot_work_precision", "predict", "speed_alternating",
            "work_precision"]
 
 #: fixed-step solver settings on the work-precision chart: (label, solver, cfl); the reference is verlet at cfl 0.125
@@ -344,4 +346,90 @@ def evaluate(checkpoint: str | Path, exp: Experiment, data_dirs: list[str], out:
     plot_error_by_distance(out / "error_by_distance.png", dist, np.sqrt(((pred - true) ** 2).sum(-1).mean(-1)))
     np.savez(out / "test_predictions.npz", predicted_mm=pred, simulated_mm=true, nearest_train_mm=dist, sample_index=arrays["sample_index"][te],
              part=arrays["part"][te])
+    return result
+
+
+def _outputs(module, corners: np.ndarray, f: np.ndarray, a: np.ndarray, batch: int = 4096) -> np.ndarray:
+    """Surrogate named outputs ``(B, n_outputs)`` (no gradient), in chunks of ``batch``."""
+    with torch.no_grad():
+        return np.concatenate([module.predict_outputs(*(torch.as_tensor(v[s : s + batch], dtype=torch.float32) for v in (corners, f, a))).double().numpy()
+                               for s in range(0, len(corners), batch)])
+
+
+def _scalar_errors(pred: np.ndarray, true: np.ndarray) -> dict:
+    """RMSE, MAE, R^2 and Spearman rank correlation of predicted vs true scalars ``(B,)``."""
+    err = pred - true
+    rank = lambda v: np.argsort(np.argsort(v))  # noqa: E731
+    return {"rmse": float(np.sqrt(np.mean(err**2))), "mae": float(np.mean(np.abs(err))),
+            "r2": float(1 - np.sum(err**2) / max(np.sum((true - true.mean()) ** 2), 1e-30)),
+            "spearman": float(np.corrcoef(rank(pred), rank(true))[0, 1]) if len(true) > 2 else float("nan"), "n": len(true)}
+
+
+def walker_noise_floor(exp: Experiment, corners: np.ndarray, f: np.ndarray, stored: np.ndarray, dt: float, step_factor: float = 0.8) -> dict:
+    """How reproducible the stored velocities ``(K,)`` mm/s of designs ``(K, n, 4, 2)`` at ``(K,)`` Hz
+    are: re-simulated (a) at ``step_factor`` times the dataset's step ``dt`` (s), each frequency one
+    batch, and (b) each design alone at the dataset's step (another batch composition). Returns the
+    RMS and largest differences (mm/s) to the stored values and the wall time (s)."""
+    from metarobo.walker import velocity_batch
+    from training.dataset import walker_problem
+
+    t0 = time.perf_counter()
+    fine, alone = np.full(len(f), np.nan), np.full(len(f), np.nan)
+    problem = walker_problem(exp, dt * step_factor)
+    for fk in np.unique(f):
+        sel = np.flatnonzero(f == fk)
+        fine[sel] = velocity_batch(problem, torch.as_tensor(corners[sel]), torch.as_tensor(f[sel]))["velocity_mm_s"]
+    problem = walker_problem(exp, dt)
+    for i in range(len(f)):
+        alone[i] = velocity_batch(problem, torch.as_tensor(corners[i : i + 1]), torch.as_tensor(f[i : i + 1]))["velocity_mm_s"][0]
+
+    def diff(v: np.ndarray) -> dict:
+        d = v - stored
+        d = d[np.isfinite(d)]
+        return {"rms_mm_s": float(np.sqrt(np.mean(d**2))), "max_mm_s": float(np.abs(d).max()), "n": len(d)}
+
+    return {"step_factor": step_factor, "smaller_step": diff(fine), "alone": diff(alone), "wall_s": time.perf_counter() - t0}
+
+
+def evaluate_walker(checkpoint: str | Path, exp: Experiment, data_dirs: list[str], out: Path, noise_designs: int = 32,
+                    step_factor: float = 0.8) -> dict:
+    """Held-out errors of a walker-velocity surrogate (velocity mm/s, overlap mm: RMSE, MAE, R^2,
+    rank correlation; the velocity by frequency band) against the simulator's noise floor on the
+    first ``noise_designs`` test designs (:func:`walker_noise_floor`); ``out/result.json`` and
+    ``out/parity.png``. Returns the result."""
+    module = load_surrogate(checkpoint, expected_layout(exp))
+    manifests, arrays = load_datasets(data_dirs)
+    keep = arrays["valid"].astype(bool)
+    arrays = {k: v[keep] for k, v in arrays.items()}
+    sp = module.hparams.split or {"seed": 0, "val_fraction": 0.1, "test_fraction": 0.1}
+    splits = split_indices(arrays["design_index"], sp["seed"], sp["val_fraction"], sp["test_fraction"], arrays["part"])
+    te, tr = splits["test"], splits["train"]
+    t0 = time.perf_counter()
+    pred = _outputs(module, arrays["corners"][te], arrays["frequency_hz"][te], arrays["amplitude_mm"][te])
+    predict_s = time.perf_counter() - t0
+    names = module.layout.outputs
+    true = np.stack([arrays[k][te] for k in names], -1)
+    result: dict = {"n_test": len(te), "n_train": len(tr), "surrogate_s_per_design": predict_s / max(len(te), 1)}
+    for j, name in enumerate(names):
+        result[name] = _scalar_errors(pred[:, j], true[:, j])
+        result[name]["mean_predictor_rmse"] = float(np.sqrt(np.mean((true[:, j] - arrays[name][tr].mean()) ** 2)))
+        result[name]["std"] = float(true[:, j].std())
+    f_te = arrays["frequency_hz"][te]
+    edges = np.linspace(*exp.data.frequency_hz, 5)
+    result["velocity_by_frequency"] = [{"frequency_hz": [float(lo), float(hi)], **_scalar_errors(pred[sel, 0], true[sel, 0])}
+                                       for lo, hi in zip(edges[:-1], edges[1:]) if (sel := (f_te >= lo) & (f_te <= hi)).sum() > 2]
+    k = te[:noise_designs]
+    result["noise_floor"] = walker_noise_floor(exp, arrays["corners"][k].astype(np.float64), arrays["frequency_hz"][k], arrays["velocity_mm_s"][k],
+                                               manifests[0]["dt_s"], step_factor)
+    plt = _figure()
+    fig, axes = plt.subplots(1, len(names), figsize=(4.5 * len(names), 4.2))
+    for j, (ax, name) in enumerate(zip(np.atleast_1d(axes), names)):
+        ax.scatter(true[:, j], pred[:, j], s=8, alpha=0.6)
+        lo, hi = float(min(true[:, j].min(), pred[:, j].min())), float(max(true[:, j].max(), pred[:, j].max()))
+        ax.plot([lo, hi], [lo, hi], "k--", lw=1)
+        ax.set(xlabel=f"simulated {name}", ylabel=f"surrogate {name}", title=f"held-out designs (RMSE {result[name]['rmse']:.3g})")
+    fig.tight_layout()
+    fig.savefig(out / "parity.png", dpi=120)
+    plt.close(fig)
+    write_json(out / "result.json", result)
     return result

@@ -3,7 +3,8 @@
 * ``metarobo walker-floor CONFIG --out DIR``: the walker without floor (optimisation model) and on
   the floor: foot paths, costs, global velocity, figure;
 * ``metarobo optimize-velocity CONFIG --out DIR``: MMA design optimisation for forward velocity on
-  the floor.
+  the floor (with ``--surrogate SURROGATE_CONFIG`` the surrogate-assisted search of
+  :mod:`metarobo.walker_surrogate`: screen and optimise on the surrogate, verify, refine on the simulator).
 """
 
 from __future__ import annotations
@@ -23,6 +24,9 @@ def register(sub: argparse._SubParsersAction) -> None:
               "NLopt MMA on the walker's corners (and drive frequency), objective: minus the mean forward body velocity.",
               "config", "velocity config, e.g. experiments/walker_velocity.yaml")
     v.add_argument("--maxeval", type=int, help="override optimizer.maxeval")
+    v.add_argument("--surrogate", metavar="SURROGATE_CONFIG", help="surrogate-assisted search with this walker-velocity surrogate config"
+                   " (its search: section and checkpoint), e.g. experiments/surrogate_walker_velocity.yaml; --maxeval then overrides"
+                   " search.refine_maxeval")
     v.add_argument("--quiet", action="store_true", help="no progress bar")
     v.set_defaults(func=run_velocity)
 
@@ -48,6 +52,8 @@ def run_velocity(args: argparse.Namespace) -> int:
     from metarobo.walker import run_velocity_optimisation
 
     cfg = load_checked(args.config, "optimisation")
+    if args.surrogate:
+        return _run_assisted(args, cfg)
     out = prepare_out_dir(args.out, force=args.force)
     shutil.copy(args.config, out / "config.yaml")
     result = run_velocity_optimisation(cfg, out, args.maxeval, progress=not args.quiet)
@@ -55,4 +61,30 @@ def run_velocity(args: argparse.Namespace) -> int:
     penalty = f"; overlap penalty {result['overlap_penalty_final_mm']:.3g} mm" if "overlap_penalty_final_mm" in result else ""
     print(f"forward velocity {start} -> {result['velocity_final_mm_s']:.3f} mm/s after {result['n_evaluations']} evaluations"
           f" ({result['stop_reason']}); f = {result['frequency_hz']:.3f} Hz{penalty}; outputs in {out}")
+    return 0
+
+
+def _run_assisted(args: argparse.Namespace, cfg: dict) -> int:
+    import dataclasses
+
+    import torch
+
+    from metarobo.outputs import prepare_out_dir, write_json
+    from metarobo.walker import velocity_problem_from_config
+    from metarobo.walker_surrogate import surrogate_velocity_search, walker_search_settings
+
+    exp, settings = walker_search_settings(args.surrogate)
+    if args.maxeval is not None:
+        settings = dataclasses.replace(settings, refine_maxeval=args.maxeval)
+    problem = velocity_problem_from_config(cfg)
+    out = prepare_out_dir(args.out, force=args.force)
+    shutil.copy(args.config, out / "config.yaml")
+    shutil.copy(args.surrogate, out / "surrogate_config.yaml")
+    result = surrogate_velocity_search(problem, exp, settings, out, progress=not args.quiet)
+    design, _, _ = problem.unpack(torch.as_tensor(result.pop("x_best")))
+    design.save(out / "design.npy")
+    write_json(out / "result.json", result)
+    print(f"surrogate-assisted: verified {result['velocity_verified_mm_s']:.3f} -> {result['velocity_final_mm_s']:.3f} mm/s after"
+          f" {result['n_simulator_runs']} simulator runs ({result['stop_reason']}); f = {result['frequency_hz']:.3f} Hz;"
+          f" {result['wall_s']:.1f} s; outputs in {out}")
     return 0

@@ -52,6 +52,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     e.add_argument("--speed-repeats", type=int, default=5, help="alternating simulator/surrogate timings of those designs (default %(default)s)")
     e.add_argument("--reference-periods", type=int, default=0, help="also re-simulate those designs in float64 at the scene config's step for"
                                                                     " this many periods: the dataset's own error (default 0: skip)")
+    e.add_argument("--noise-designs", type=int, default=32, help="walker-velocity surrogate: test designs re-simulated at a smaller step and"
+                                                                 " alone for the simulator's noise floor (default %(default)s)")
     e.add_argument("--force", action="store_true", help=FORCE_HELP)
     e.set_defaults(func=run_eval)
 
@@ -75,7 +77,7 @@ def run_generate(args: argparse.Namespace) -> int:
 def run_train(args: argparse.Namespace) -> int:
     from metarobo.outputs import prepare_out_dir, write_json
     from metarobo.surrogate import load_experiment
-    from training.surrogate import TrainSettings, export_weights, is_launching_process, train
+    from training.surrogate import TrainSettings, export_weights, is_launching_process, monitored_metric, train
 
     exp = load_experiment(args.config)
     settings = TrainSettings.from_dict(exp.training, max_epochs=args.max_epochs)
@@ -94,7 +96,8 @@ def run_train(args: argparse.Namespace) -> int:
         export_weights(load_surrogate(best) if best else module, out / "surrogate.ckpt")
         write_json(out / "train.json", {"epochs": trainer.current_epoch, "best_checkpoint": best, "metrics": metrics,
                                         "settings": settings.__dict__, "n_samples": module.hparams.provenance["n_samples"]})
-        print(f"trained {trainer.current_epoch} epochs; val_rmse_mm {metrics.get('val_rmse_mm', float('nan')):.4g};"
+        name = monitored_metric(module.layout)
+        print(f"trained {trainer.current_epoch} epochs; {name} {metrics.get(name, float('nan')):.4g};"
               f" weights in {out / 'surrogate.ckpt'}")
     return 0
 
@@ -102,9 +105,10 @@ def run_train(args: argparse.Namespace) -> int:
 def run_eval(args: argparse.Namespace) -> int:
     from metarobo.outputs import prepare_out_dir
     from metarobo.surrogate import load_experiment, load_surrogate
-    from training.surrogate_eval import evaluate
+    from training.surrogate_eval import evaluate, evaluate_walker
 
-    provenance = load_surrogate(args.checkpoint).hparams.provenance or {}
+    module = load_surrogate(args.checkpoint)
+    provenance = module.hparams.provenance or {}
     config = args.config or provenance.get("config")
     data = args.data or provenance.get("data_dirs")
     if not config or not data:
@@ -113,6 +117,15 @@ def run_eval(args: argparse.Namespace) -> int:
         raise ConfigError("the checkpoint does not record its config and data folder: pass --config and --data")
     exp = load_experiment(config)
     out = prepare_out_dir(args.out, force=args.force)
+    if module.layout.outputs:  # a walker-velocity surrogate: scalar errors against the noise floor
+        if args.noise_designs < 1:
+            from metarobo.errors import ConfigError
+
+            raise ConfigError("--noise-designs must be at least 1")
+        res = evaluate_walker(args.checkpoint, exp, data, out, noise_designs=args.noise_designs)
+        print(json.dumps({k: res[k] for k in ("n_test", *module.layout.outputs, "noise_floor")}))
+        print(f"outputs in {out}")
+        return 0
     if args.speed_repeats < 1 or args.reference_periods < 0 or args.reference_periods == 1 or args.sim_batch < 1:
         from metarobo.errors import ConfigError
 

@@ -10,13 +10,16 @@ import copy
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+import torch
+
 from metarobo.config import DTYPES, RotatingSquaresSection, design_type, load_checked
 from metarobo.errors import ConfigError
 from metarobo.geometry import Design, rotating_squares
 from metarobo.optimize import ConstraintSettings, _constraints_from_config
 from metarobo.scene import Scene, scene_from_config
 
-__all__ = ["DRIVES", "DTYPES", "FREQUENCY_SAMPLING", "NOT_SAMPLE_KEYS", "DatasetConfig", "Experiment", "Family", "family_bases", "load_experiment",
+__all__ = ["DRIVES", "DTYPES", "FREQUENCY_SAMPLING", "NOT_SAMPLE_KEYS", "QUANTITIES",
+           "DatasetConfig", "Experiment", "Family", "family_bases", "load_experiment",
            "portable_scene_cfg", "rotating_reference"]
 
 #: how batch k's drive frequency is drawn: iid uniform, or the base-2 van der Corput point k + 1
@@ -26,6 +29,12 @@ FREQUENCY_SAMPLING = ("uniform", "van_der_corput")
 #: amplitude from ``amplitude_mm``) or ``conditions`` (every design at every condition (f, A) of the
 #: scene config, e.g. the two fixed gaits of a multi-gait problem)
 DRIVES = ("sampled", "conditions")
+#: what a sample records: ``trajectory`` (the endeffector's last-period path, the path and
+#: multi-gait problems) or ``walker_velocity`` (the walker on the floor of a velocity config such as
+#: ``experiments/walker_velocity.yaml``: the mean forward velocity mm/s over its ``velocity.n_cycles``
+#: last periods, the overlap penetration mm of ``optimizer.overlap_penalty`` and the foot path
+#: relative to the body; the designs are offsets from the config's start design, any design type)
+QUANTITIES = ("trajectory", "walker_velocity")
 
 
 @dataclass(frozen=True)
@@ -52,7 +61,7 @@ class DatasetConfig:
     pairs, each a multiple of the number of conditions, and ``frequency_hz`` / ``amplitude_mm``
     are the feature ranges, which must hold every condition); cfl: the step is ``cfl /
     omega_max``, the largest omega_max (rad/s) of every family's design (None: the scene config's
-    ``simulation.cfl`` on its start design).
+    ``simulation.cfl`` on its start design); quantity: one of :data:`QUANTITIES`.
     """
 
     n_samples: int = 2048
@@ -76,6 +85,7 @@ class DatasetConfig:
     max_shift_mm: float | None = None
     drive: str = "sampled"
     cfl: float | None = None
+    quantity: str = "trajectory"
     constraints: ConstraintSettings = field(default_factory=ConstraintSettings)
 
     def __post_init__(self) -> None:
@@ -101,6 +111,8 @@ class DatasetConfig:
             (self.max_shift_mm is None or self.max_shift_mm > 0, f"max_shift_mm must be positive (mm) or null, got {self.max_shift_mm}"),
             (self.drive in DRIVES, f"drive must be one of {DRIVES}, got {self.drive!r}"),
             (self.cfl is None or 0 < self.cfl < 2, f"cfl must be in (0, 2) (verlet's stability limit) or null, got {self.cfl}"),
+            (self.quantity in QUANTITIES, f"quantity must be one of {QUANTITIES}, got {self.quantity!r}"),
+            (self.quantity == "trajectory" or self.drive == "sampled", "quantity 'walker_velocity' needs drive 'sampled'"),
         ]
         for ok, msg in checks:
             if not ok:
@@ -141,8 +153,9 @@ class DatasetConfig:
         for key in ("hinge_ratios", "spacings_mm", "max_shift_mm", "cfl"):  # absent when unset: old datasets keep their config hash
             if out[key] is None:
                 del out[key]
-        if out["drive"] == "sampled":
-            del out["drive"]
+        for key, default in (("drive", "sampled"), ("quantity", "trajectory")):  # likewise
+            if out[key] == default:
+                del out[key]
         return out
 
     def families(self, scene_cfg: dict) -> list[Family]:
@@ -201,9 +214,14 @@ def load_experiment(path: str | Path) -> Experiment:
     scene = scene_from_config(scene_cfg)
     data = DatasetConfig.from_dict(cfg.get("dataset", {}), base)
     design_spec = scene_cfg.get("design", {})
-    if design_type(design_spec) != "rotating_squares":
+    if data.quantity == "walker_velocity":  # the velocity search's box: offsets from the config's start design, whatever its type
+        if scene.effect("floor") is None:
+            raise ConfigError(f"{path}: dataset.quantity 'walker_velocity' needs a scene config with the walker on the floor (a 'floor' effect)")
+        reference = scene.design.to(dtype=torch.float64)
+    elif design_type(design_spec) != "rotating_squares":
         raise ConfigError(f"{path}: the surrogate needs a rotating_squares start design in the scene config (features are offsets from it)")
-    reference = rotating_reference(scene.design, RotatingSquaresSection.of(design_spec).angle_deg, scene_cfg)
+    else:
+        reference = rotating_reference(scene.design, RotatingSquaresSection.of(design_spec).angle_deg, scene_cfg)
     if data.drive == "conditions":
         _check_conditions(data, scene_cfg, path)
     return Experiment(scene_cfg, scene, data, dict(cfg.get("training", {}) or {}), reference, path)
@@ -226,8 +244,11 @@ def _check_conditions(data: DatasetConfig, scene_cfg: dict, path: Path) -> None:
                           f" and n_samples ({data.n_samples}) must be multiples of {n}")
 
 
-def family_bases(exp: Experiment) -> list[tuple[Family, Design]]:
-    """Every start family of the experiment's dataset with its design."""
+def family_bases(exp: Experiment) -> list[tuple[Family | None, Design]]:
+    """Every start family of the experiment's dataset with its design (a ``walker_velocity``
+    dataset: its one start design, family None)."""
+    if exp.data.quantity == "walker_velocity":
+        return [(None, exp.reference)]
     return [(fam, fam.design(exp.reference)) for fam in exp.data.families(exp.scene_cfg)]
 
 

@@ -14,6 +14,10 @@ at most, not the tens of mm that the spacing alone moves the far corners. Target
 response is nearly linear in A), standardised per output. The model (:class:`GridCNN`) is a small
 residual CNN over the grid followed by an MLP on the flattened grid (block positions matter: the
 clamps, drive and endeffector sit at fixed places), so it is differentiable in corners, f and A.
+Layout version 3 (:data:`WALKER_LAYOUT_VERSION`, ``outputs`` set) has the features of version 1 and
+predicts named scalars instead of a path (the walker's velocity mm/s and overlap mm,
+:data:`WALKER_OUTPUTS`), standardised per output and not divided by the amplitude
+(:meth:`SurrogatePredictor.predict_outputs`).
 
 :class:`SurrogatePredictor` holds the network, the normalisation buffers and the feature maps; it is
 shared by the inference module :class:`Surrogate` (a plain ``nn.Module``, what :func:`load_surrogate`
@@ -43,6 +47,8 @@ __all__ = [
     "LAYOUT_VERSION",
     "SCALED_GLOBALS",
     "SCALED_LAYOUT_VERSION",
+    "WALKER_LAYOUT_VERSION",
+    "WALKER_OUTPUTS",
     "FeatureLayout",
     "GridCNN",
     "HyperParameters",
@@ -60,6 +66,10 @@ SCALED_LAYOUT_VERSION = 2
 CHANNELS = tuple(f"d{xy}{c}" for c in range(4) for xy in "xy")
 GLOBALS = ("frequency_hz", "amplitude_mm")
 SCALED_GLOBALS = (*GLOBALS, "spacing_mm")
+#: the layout of a walker-velocity surrogate (``FeatureLayout.outputs`` set): scalars, not a path
+WALKER_LAYOUT_VERSION = 3
+#: what a walker-velocity surrogate predicts: mean forward velocity (mm/s) and overlap penetration (mm)
+WALKER_OUTPUTS = ("velocity_mm_s", "overlap_mm")
 
 
 class SurrogateError(ConfigError):
@@ -80,11 +90,20 @@ class FeatureLayout:
     globals_: tuple[str, ...] = GLOBALS
     version: int = LAYOUT_VERSION
     spacing_mm: tuple[float, float] | None = None
+    outputs: tuple[str, ...] = ()
+
+    @property
+    def n_outputs(self) -> int:
+        """Network outputs: ``2 n_points`` path coordinates, or one per named output."""
+        return len(self.outputs) or 2 * self.n_points
 
     @classmethod
     def of(cls, n_cols: int, n_rows: int, n_points: int, frequency_hz: tuple[float, float], amplitude_mm: tuple[float, float],
-           spacing_mm: tuple[float, float] | None = None) -> FeatureLayout:
-        """The layout of this code for these sizes and ranges: version 1, or with a spacing range the scaled version 2."""
+           spacing_mm: tuple[float, float] | None = None, outputs: tuple[str, ...] = ()) -> FeatureLayout:
+        """The layout of this code for these sizes and ranges: version 1, with a spacing range the
+        scaled version 2, with named scalar ``outputs`` version 3."""
+        if outputs:
+            return cls(n_cols, n_rows, n_points, frequency_hz, amplitude_mm, version=WALKER_LAYOUT_VERSION, outputs=tuple(outputs))
         if spacing_mm is None:
             return cls(n_cols, n_rows, n_points, frequency_hz, amplitude_mm)
         return cls(n_cols, n_rows, n_points, frequency_hz, amplitude_mm, CHANNELS, SCALED_GLOBALS, SCALED_LAYOUT_VERSION, spacing_mm)
@@ -94,13 +113,15 @@ class FeatureLayout:
                "amplitude_mm": list(self.amplitude_mm), "channels": list(self.channels), "globals": list(self.globals_), "version": self.version}
         if self.spacing_mm is not None:
             out["spacing_mm"] = list(self.spacing_mm)
+        if self.outputs:
+            out["outputs"] = list(self.outputs)
         return out
 
     @classmethod
     def from_dict(cls, d: dict) -> FeatureLayout:
         spacing = tuple(d["spacing_mm"]) if d.get("spacing_mm") is not None else None
         return cls(int(d["n_cols"]), int(d["n_rows"]), int(d["n_points"]), tuple(d["frequency_hz"]), tuple(d["amplitude_mm"]),
-                   tuple(d["channels"]), tuple(d["globals"]), int(d["version"]), spacing)
+                   tuple(d["channels"]), tuple(d["globals"]), int(d["version"]), spacing, tuple(d.get("outputs", ())))
 
     def check(self, expected: FeatureLayout, source: str) -> None:
         """Raise :class:`SurrogateError` naming every difference to ``expected``."""
@@ -109,6 +130,8 @@ class FeatureLayout:
             diffs.append(f"it was trained for a {self.n_cols} x {self.n_rows} grid, the scene is {expected.n_cols} x {expected.n_rows}")
         if self.n_points != expected.n_points:
             diffs.append(f"it predicts {self.n_points} phase samples, the scene's targets have {expected.n_points}")
+        if self.outputs != expected.outputs:
+            diffs.append(f"it predicts {list(self.outputs) or 'a path'}, this scene needs {list(expected.outputs) or 'a path'}")
         if self.version != expected.version or self.channels != expected.channels or self.globals_ != expected.globals_:
             diffs.append(f"its feature layout (version {self.version}, channels {list(self.channels)}, globals {list(self.globals_)}) is not"
                          f" this code's (version {expected.version}, channels {list(expected.channels)}, globals {list(expected.globals_)})")
@@ -120,11 +143,12 @@ class GridCNN(nn.Module):
     """Residual CNN over the block grid + MLP head.
 
     Input: grid features ``(B, 8, n_rows, n_cols)`` (standardised offsets) and globals ``(B, n_globals)``
-    (in ``[-1, 1]``); output ``(B, 2 n_points)`` standardised trajectory/amplitude.
+    (in ``[-1, 1]``); output ``(B, 2 n_points)`` standardised trajectory/amplitude (or ``(B, n_outputs)``
+    standardised scalars).
     """
 
     def __init__(self, n_cols: int, n_rows: int, n_points: int, channels: int = 48, n_conv: int = 4, head_channels: int = 16, hidden: int = 256,
-                 n_globals: int = len(GLOBALS)) -> None:
+                 n_globals: int = len(GLOBALS), n_outputs: int | None = None) -> None:
         super().__init__()
         n_in = len(CHANNELS) + n_globals
         self.stem = nn.Sequential(nn.Conv2d(n_in, channels, 3, padding=1), nn.GELU())
@@ -133,7 +157,7 @@ class GridCNN(nn.Module):
         self.head = nn.Sequential(
             nn.Linear(head_channels * n_cols * n_rows + n_globals, hidden), nn.GELU(),
             nn.Linear(hidden, hidden), nn.GELU(),
-            nn.Linear(hidden, 2 * n_points),
+            nn.Linear(hidden, 2 * n_points if n_outputs is None else n_outputs),
         )
 
     def forward(self, grid: torch.Tensor, glob: torch.Tensor) -> torch.Tensor:
@@ -164,12 +188,12 @@ class SurrogatePredictor:
         module: Any = self
         self.layout = FeatureLayout.from_dict(layout)
         L = self.layout
-        self.net = GridCNN(L.n_cols, L.n_rows, L.n_points, n_globals=len(L.globals_), **(model or {}))
+        self.net = GridCNN(L.n_cols, L.n_rows, L.n_points, n_globals=len(L.globals_), n_outputs=L.n_outputs, **(model or {}))
         module.register_buffer("reference", torch.as_tensor(np.asarray(reference_corners), dtype=torch.float32))
         module.register_buffer("x_mean", torch.zeros(len(CHANNELS)))
         module.register_buffer("x_std", torch.ones(len(CHANNELS)))
-        module.register_buffer("y_mean", torch.zeros(2 * L.n_points))
-        module.register_buffer("y_std", torch.ones(2 * L.n_points))
+        module.register_buffer("y_mean", torch.zeros(L.n_outputs))
+        module.register_buffer("y_std", torch.ones(L.n_outputs))
 
     # --- features
     def scale(self, corners: torch.Tensor) -> torch.Tensor:
@@ -214,11 +238,12 @@ class SurrogatePredictor:
         return torch.stack([f, a, 2 * (spacing - s0) / max(s1 - s0, 1e-9) - 1], -1)
 
     def set_normalisation(self, corners: torch.Tensor, trajectory: torch.Tensor, amplitude_mm: torch.Tensor) -> None:
-        """Per-channel input and per-output target statistics from training data (mm)."""
+        """Per-channel input and per-output target statistics from training data (mm; ``trajectory``
+        is the ``(B, n_outputs)`` scalars of a layout with ``outputs``)."""
         off = self.offsets(corners)
         self.x_mean.copy_(off.mean((0, 1)))
         self.x_std.copy_(off.std((0, 1)).clamp_min(1e-6))
-        y = (trajectory.to(self.reference) / amplitude_mm.to(self.reference)[:, None, None]).reshape(len(trajectory), -1)
+        y = self.target(trajectory, amplitude_mm)
         self.y_mean.copy_(y.mean(0))
         self.y_std.copy_(y.std(0).clamp_min(1e-6))
 
@@ -227,8 +252,24 @@ class SurrogatePredictor:
         scale = self.scale(corners) if self.layout.spacing_mm is not None else None  # once for both
         return self.net(self.grid_features(corners, scale), self.global_features(frequency_hz, amplitude_mm, corners, scale))
 
+    def target(self, truth: torch.Tensor, amplitude_mm: torch.Tensor) -> torch.Tensor:
+        """The unstandardised network target ``(B, n_outputs)`` of true trajectories ``(B, n, 2)`` mm
+        (divided by the amplitude) or, with ``outputs``, of true scalars ``(B, n_outputs)`` (as they are)."""
+        if self.layout.outputs:
+            return truth.to(self.reference).reshape(len(truth), -1)
+        return (truth.to(self.reference) / amplitude_mm.to(self.reference)[:, None, None]).reshape(len(truth), -1)
+
+    def predict_outputs(self, corners: torch.Tensor, frequency_hz: torch.Tensor, amplitude_mm: torch.Tensor) -> torch.Tensor:
+        """The named scalars ``(B, n_outputs)`` of a layout with ``outputs`` (for the walker: velocity
+        mm/s, overlap mm), differentiable in all inputs."""
+        if not self.layout.outputs:
+            raise SurrogateError("this surrogate predicts paths (predict_mm), not named outputs")
+        return self(corners, frequency_hz, amplitude_mm) * self.y_std + self.y_mean
+
     def predict_mm(self, corners: torch.Tensor, frequency_hz: torch.Tensor, amplitude_mm: torch.Tensor) -> torch.Tensor:
         """Trajectories ``(B, n, 2)`` mm (differentiable in all inputs)."""
+        if self.layout.outputs:
+            raise SurrogateError(f"this surrogate predicts {list(self.layout.outputs)} (predict_outputs), not paths")
         y = self(corners, frequency_hz, amplitude_mm) * self.y_std + self.y_mean
         return y.reshape(len(y), self.layout.n_points, 2) * amplitude_mm.to(y)[:, None, None]
 
@@ -259,7 +300,8 @@ def expected_layout(exp) -> FeatureLayout:
     """The feature layout a surrogate of this experiment (:class:`metarobo.surrogate.experiment.Experiment`) must have."""
     r, d = exp.reference, exp.data
     spacing = None if d.spacings_mm is None else (min(d.spacings_mm), max(d.spacings_mm))
-    return FeatureLayout.of(r.n_cols, r.n_rows, d.n_points, d.frequency_hz, d.amplitude_mm, spacing)
+    outputs = WALKER_OUTPUTS if d.quantity == "walker_velocity" else ()
+    return FeatureLayout.of(r.n_cols, r.n_rows, d.n_points, d.frequency_hz, d.amplitude_mm, spacing, outputs)
 
 
 def load_surrogate(path: str | Path, expected: FeatureLayout | None = None, map_location: str = "cpu") -> Surrogate:
