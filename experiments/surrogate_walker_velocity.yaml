@@ -39,3 +39,13 @@ training:
   n_conv: 4
   head_channels: 16
   hidden: 256
+search:                           # metarobo optimize-velocity walker_velocity.yaml --surrogate this file
+  checkpoint: ../checkpoints/surrogate_walker_velocity/surrogate.ckpt
+  n_screen: 4096                  # candidates drawn like the training designs, each at a uniform f in [10, 30] Hz
+  n_starts: 4                     # surrogate MMA starts from the best of them (and the config's start)
+  surrogate_maxeval: 60
+  trust_mm: 0.3                   # bound on each smooth-mode amplitude (mm)
+  smooth_modes: 3
+  n_verify: 5                     # surrogate optima simulated in one batch
+  refine_maxeval: 60              # simulator MMA evaluations from the best verified design
+  seed: 1

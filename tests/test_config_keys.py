@@ -57,6 +57,7 @@ TYPOS = [  # (file, kind, mutation, the key named, the suggestion)
     ("calibrate_dynamic", "calibration_dynamic", lambda c: c["synthetic"].__setitem__("fsp", 100), "'synthetic.fsp'", "fps"),
     ("calibrate_static", "calibration_static", lambda c: c["specimen"].__setitem__("n_col", 4), "'specimen.n_col'", "n_cols"),
     ("surrogate_multigait", "surrogate", lambda c: c["training"].__setitem__("max_epoch", 3), "'training.max_epoch'", "max_epochs"),
+    ("surrogate_walker_velocity", "surrogate", lambda c: c["search"].__setitem__("n_verfy", 3), "'search.n_verfy'", "n_verify"),
     ("walker_ppo", "policy", lambda c: c["env"].__setitem__("control_period", 0.02), "'env.control_period'", "control_period_s"),
     ("schedule_example", "schedule", lambda c: c["segments"][1].__setitem__("waveforme", "sine"), "'segments[1].waveforme'", "waveform"),
 ]
@@ -168,6 +169,8 @@ def test_schema_follows_the_settings_classes_of_the_readers():
 
     assert set(KINDS["surrogate"]["dataset"]) == _fields(DatasetConfig)
     assert set(KINDS["surrogate"]["training"]) == _fields(TrainSettings)
+    from metarobo.walker_surrogate import WalkerSurrogateSettings
+    assert set(KINDS["surrogate"]["search"]) == _fields(WalkerSurrogateSettings)
     assert set(KINDS["policy"]) == _fields(PolicyConfig)
     assert set(KINDS["rllib"]) == _fields(RLlibConfig)
     assert set(WALKER_ENV) - {"config", "floor", "cache_dir", "model"} == _fields(WalkerSettings)

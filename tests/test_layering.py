@@ -38,7 +38,8 @@ LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("physics", ("metarobo.effects", "metarobo.native", "metarobo.scene", "metarobo.system", "metarobo.integrate",
                  "metarobo.simulate")),
     ("studies", ("metarobo.paths", "metarobo.optimize", "metarobo.optimize_outputs", "metarobo.search", "metarobo.studies", "metarobo.walker",
-                 "metarobo.multigait", "metarobo.multigait_report", "metarobo.surrogate", "metarobo.hardware", "metarobo.calibrate", "metarobo.tracking",
+                 "metarobo.walker_surrogate", "metarobo.multigait", "metarobo.multigait_report", "metarobo.surrogate", "metarobo.hardware",
+                 "metarobo.calibrate", "metarobo.tracking",
                  "metarobo.synthetic_video", "metarobo.fabricate", "metarobo.plot", "metarobo.render", "metarobo.bench", "metarobo.simulation_outputs")),
     ("cli", CLI),
 )

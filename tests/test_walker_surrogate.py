@@ -115,3 +115,17 @@ def test_a_wrong_surrogate_config_is_one_line(configs, capsys, tmp_path):
                  "--quiet"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "max_shift_mm" in err[0]
+
+
+def test_compare_timeline_takes_the_best_feasible_single_run(tmp_path):
+    from metarobo.optimize import append_history
+    from training.walker_compare import reach_time, timeline, velocity_at
+
+    recs = [{"eval": 0, "cost_mm": -10.0, "costs_mm": [-10.0], "violation": 0.0}, {"eval": 1, "cost_mm": None, "costs_mm": None, "violation": 0.0},
+            {"eval": 2, "cost_mm": -30.0, "costs_mm": [-30.0], "violation": 0.5},  # infeasible: not counted
+            {"eval": 3, "cost_mm": -18.0, "costs_mm": [-20.0], "violation": 0.0}]  # penalised cost -18, velocity 20
+    append_history(tmp_path / "h.jsonl", recs)
+    line = timeline(tmp_path / "h.jsonl", {0: 1.0, 2: 3.0, 3: 4.0}, tol=1e-6, offset_s=0.5)
+    assert line == [(1.5, 10.0), (3.5, 10.0), (4.5, 20.0)]
+    assert velocity_at(line, 4.0) == 10.0 and np.isnan(velocity_at(line, 1.0))
+    assert reach_time(line, 15.0) == 4.5 and reach_time(line, 25.0) is None
