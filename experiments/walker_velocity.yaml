@@ -11,6 +11,10 @@
 # The history's cost_mm column is then minus the velocity in mm/s. No frequency_scan here: on the floor the
 # mean velocity over a few periods is sensitive at the level of the time discretisation (docs/walker.md), so a
 # batched scan's values are not comparable with single runs.
+# Issue 20: 'surrogate' makes that command the surrogate-assisted search (screen and optimise on the shipped
+# walker-velocity surrogate, verify 5 designs in one batch, refine with simulator MMA): 48.39 mm/s at 11.87 Hz
+# in 56-86 s, where the MMA alone (--simulator-only) now stops at 15.79 -> 15.55 mm/s (docs/surrogate.md 'Walker velocity').
+surrogate: surrogate_walker_velocity.yaml
 grid: {n_cols: 11, n_rows: 5}
 design: {type: file, path: ../envs/data/walker_path_design.npy}
 material: {stiffness: static}   # as experiments/walker.yaml

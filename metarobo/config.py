@@ -249,6 +249,7 @@ OPTIMISATION = {
     "optimizer": OPTIMIZER,
     "search": PATH_SEARCH,
     "velocity": {"n_cycles": COUNT, "forward": NUM},
+    "surrogate": TEXT,  # optimize-velocity: the walker-velocity surrogate config of its default, surrogate-assisted search
 }
 MULTIGAIT = {
     **OPTIMISATION,

@@ -24,6 +24,7 @@ def configs(tmp_path_factory) -> dict:
     scene["design"]["path"] = str(ROOT / "envs" / "data" / "walker_path_design.npy")
     scene["simulation"]["n_periods"] = 3
     scene["velocity"]["n_cycles"] = 1
+    scene["surrogate"] = "surrogate.yaml"  # optimize-velocity's default: the assisted search with this surrogate config
     (tmp / "velocity.yaml").write_text(yaml.safe_dump(scene))
     sur = yaml.safe_load((ROOT / "experiments" / "surrogate_walker_velocity.yaml").read_text())
     sur["scene_config"] = "velocity.yaml"
@@ -87,7 +88,7 @@ def test_train_eval_and_assisted_search(configs):
     assert ev["n_test"] > 0 and ev["velocity_mm_s"]["rmse"] >= 0 and ev["noise_floor"]["smaller_step"]["n"] == 2
     assert ev["noise_floor"]["alone"]["rms_mm_s"] < 1e-6 or ev["noise_floor"]["alone"]["n"] == 2  # alone: another batch composition
     out = tmp / "search"
-    assert main(["optimize-velocity", str(configs["scene"]), "--out", str(out), "--surrogate", sur, "--quiet"]) == 0
+    assert main(["optimize-velocity", str(configs["scene"]), "--out", str(out), "--quiet"]) == 0  # the config's surrogate: the default
     res = json.loads((out / "result.json").read_text())
     names = [s["stage"] for s in res["stages"]]
     assert names == ["screen", "surrogate MMA", "simulator verification", "simulator refinement"]
@@ -96,6 +97,9 @@ def test_train_eval_and_assisted_search(configs):
     assert res["velocity_verified_mm_s"] == pytest.approx(-history[0]["costs_mm"][0])
     assert res["velocity_final_mm_s"] >= res["velocity_verified_mm_s"] - 1e-9 or history[0]["overlap_penalty_mm"] > 0
     assert 10.0 <= res["frequency_hz"] <= 30.0 and (out / "design.npy").exists()
+    assert main(["optimize-velocity", str(configs["scene"]), "--out", str(tmp / "sim"), "--simulator-only", "--maxeval", "2", "--quiet"]) == 0
+    sim = json.loads((tmp / "sim" / "result.json").read_text())
+    assert "stages" not in sim and sim["n_evaluations"] == 2
 
 
 def test_a_wrong_surrogate_config_is_one_line(configs, capsys, tmp_path):

@@ -3,7 +3,8 @@
 
 ``python -m training.walker_compare --out runs/swv/compare`` runs, in alternation on the same
 machine (A B A B ...), ``metarobo optimize-velocity experiments/walker_velocity.yaml`` as configured
-(A: one MMA start on native gradients) and the surrogate-assisted search of
+(A: one MMA start on native gradients; with ``--methods`` also a multi-start MMA of the same budget)
+and the surrogate-assisted search of
 ``experiments/surrogate_walker_velocity.yaml`` (B: one simulator refinement start after screening,
 surrogate MMA and one verification batch). Each run's timeline is the best feasible single-run
 velocity (mm/s, at the lowest penalised cost so far, as ``optimize-velocity`` reports it) against
@@ -16,6 +17,7 @@ other's end (equal wall time) and the time each took to reach the other's best; 
 from __future__ import annotations
 
 import argparse
+import copy
 import json
 import time
 from pathlib import Path
@@ -23,12 +25,13 @@ from pathlib import Path
 import numpy as np
 
 from metarobo.config import load_checked
-from metarobo.optimize import load_history, optimize
+from metarobo.errors import SimulationError
+from metarobo.optimize import append_history, load_history, optimize
 from metarobo.outputs import prepare_out_dir, write_json
 from metarobo.walker import velocity_problem_from_config
 from metarobo.walker_surrogate import surrogate_velocity_search, walker_search_settings
 
-__all__ = ["main", "reach_time", "timeline", "velocity_at"]
+__all__ = ["METHODS", "main", "start_frequencies", "reach_time", "timeline", "velocity_at"]
 
 
 def timeline(history: Path, times: dict[int, float], tol: float, offset_s: float = 0.0) -> list[tuple[float, float]]:
@@ -55,7 +58,21 @@ def reach_time(line: list[tuple[float, float]], velocity: float) -> float | None
     return next((t for t, v in line if v >= velocity), None)
 
 
-def _run(kind: str, out: Path, cfg: dict, surrogate: str, sim_maxeval: int | None, refine_maxeval: int | None) -> dict:
+#: the methods: ``optimize-velocity`` as configured (one MMA start at the config's design and f),
+#: multi-start MMA (the config's start, then the start design at ``--starts - 1`` frequencies spread
+#: evenly over the bounds, each start ``maxeval / starts`` evaluations, one after the other) and the
+#: surrogate-assisted search
+METHODS = ("simulator_only", "simulator_multistart", "surrogate_assisted")
+
+
+def start_frequencies(f0: float, bounds_hz: tuple[float, float], n_starts: int) -> list[float]:
+    """The multi-start's frequencies (Hz): the config's ``f0``, then the centres of ``n_starts - 1``
+    equal bands of ``bounds_hz``."""
+    lo, hi = bounds_hz
+    return [f0] + [lo + (hi - lo) * (j + 0.5) / (n_starts - 1) for j in range(n_starts - 1)]
+
+
+def _run(kind: str, out: Path, cfg: dict, surrogate: str, sim_maxeval: int | None, refine_maxeval: int | None, n_starts: int = 5) -> dict:
     import dataclasses
 
     problem = velocity_problem_from_config(cfg, sim_maxeval)
@@ -68,6 +85,27 @@ def _run(kind: str, out: Path, cfg: dict, surrogate: str, sim_maxeval: int | Non
     if kind == "simulator_only":
         res = optimize(problem, out / "history.jsonl", progress=False, callback=stamp)
         info = {"n_evaluations": res.n_evaluations, "stop_reason": res.stop_reason, "stages": []}
+    elif kind == "simulator_multistart":
+        f0 = float(problem.f0[0])
+        budget = problem.opt.maxeval // n_starts
+        records, reasons = [], []
+        (out / "history.jsonl").write_text("")
+        for j, f in enumerate(start_frequencies(f0, (f0 * problem.lower[-1], f0 * problem.upper[-1]), n_starts)):
+            part = copy.copy(problem)
+            part.opt = dataclasses.replace(problem.opt, maxeval=budget)
+            offset = len(records)
+            x0 = problem.x0.copy()
+            x0[-1] = f / f0
+            try:
+                res = optimize(part, out / f"history_start{j}.jsonl", progress=False, x0=x0,
+                               callback=lambda i, ev, o=offset: stamp(o + i, ev))
+            except SimulationError as exc:  # the start itself fails (blocks through the contact barrier): next start
+                reasons.append(f"{f:.2f} Hz: the start failed ({exc})")
+                continue
+            records += [{**r, "eval": offset + r["eval"], "start": j} for r in res.history]
+            reasons.append(f"{f:.2f} Hz: {res.stop_reason}")
+        append_history(out / "history.jsonl", records)
+        info = {"n_evaluations": len(records), "stop_reason": "; ".join(reasons), "stages": []}
     else:
         exp, s = walker_search_settings(surrogate)
         if refine_maxeval is not None:
@@ -88,33 +126,40 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--rounds", type=int, default=2, help="A B rounds (default %(default)s)")
     ap.add_argument("--sim-maxeval", type=int, default=None, help="override optimizer.maxeval of the simulator-only run")
     ap.add_argument("--refine-maxeval", type=int, default=None, help="override search.refine_maxeval of the surrogate-assisted run")
+    ap.add_argument("--methods", default="simulator_only,surrogate_assisted", help=f"comma-separated, run in this order each round, of {METHODS}")
+    ap.add_argument("--starts", type=int, default=5, help="simulator_multistart: MMA starts (default %(default)s)")
     ap.add_argument("--offline-s", type=float, default=0.0, help="the surrogate's data generation + training wall time (s), for the amortised view")
     ap.add_argument("--force", action="store_true", help="replace an existing output folder")
     args = ap.parse_args(argv)
+    methods = args.methods.split(",")
+    if set(methods) - set(METHODS) or "surrogate_assisted" not in methods or len(methods) < 2:
+        raise SystemExit(f"--methods: the surrogate_assisted search and at least one of {METHODS[:2]}, got {args.methods!r}")
     cfg = load_checked(args.config, "optimisation")
     out = prepare_out_dir(args.out, force=args.force)
     runs, rounds = [], []
     for r in range(args.rounds):
-        pair = {}
-        for kind in ("simulator_only", "surrogate_assisted"):
+        done = {}
+        for kind in methods:
             d = out / f"round{r}_{kind}"
             d.mkdir()
-            run = _run(kind, d, cfg, args.surrogate, args.sim_maxeval, args.refine_maxeval)
+            run = _run(kind, d, cfg, args.surrogate, args.sim_maxeval, args.refine_maxeval, args.starts)
             runs.append({"round": r, **run})
-            pair[kind] = run
+            done[kind] = run
             print(f"round {r} {kind}: {run['velocity_final_mm_s']:.3f} mm/s in {run['wall_s']:.1f} s, {run['n_evaluations']} evaluations", flush=True)
-        a, b = pair["simulator_only"], pair["surrogate_assisted"]
-        equal = min(a["wall_s"], b["wall_s"])
-        b_amortised = [(t + args.offline_s, v) for t, v in b["timeline"]]
-        rounds.append({
-            "round": r, "equal_wall_s": equal,
-            "simulator_only_at_equal_mm_s": velocity_at(a["timeline"], equal), "surrogate_assisted_at_equal_mm_s": velocity_at(b["timeline"], equal),
-            "simulator_only_reaches_surrogate_best_s": reach_time(a["timeline"], b["velocity_final_mm_s"]),
-            "surrogate_assisted_reaches_simulator_best_s": reach_time(b["timeline"], a["velocity_final_mm_s"]),
-            "amortised_surrogate_reaches_simulator_best_s": reach_time(b_amortised, a["velocity_final_mm_s"]),
-            "offline_s": args.offline_s,
-        })
-        print(json.dumps(rounds[-1]), flush=True)
+        b = done["surrogate_assisted"]
+        for kind in (m for m in methods if m != "surrogate_assisted"):
+            a = done[kind]
+            equal = min(a["wall_s"], b["wall_s"])
+            b_amortised = [(t + args.offline_s, v) for t, v in b["timeline"]]
+            rounds.append({
+                "round": r, "baseline": kind, "equal_wall_s": equal,
+                "baseline_at_equal_mm_s": velocity_at(a["timeline"], equal), "surrogate_assisted_at_equal_mm_s": velocity_at(b["timeline"], equal),
+                "baseline_reaches_surrogate_best_s": reach_time(a["timeline"], b["velocity_final_mm_s"]),
+                "surrogate_assisted_reaches_baseline_best_s": reach_time(b["timeline"], a["velocity_final_mm_s"]),
+                "amortised_surrogate_reaches_baseline_best_s": reach_time(b_amortised, a["velocity_final_mm_s"]),
+                "offline_s": args.offline_s,
+            })
+            print(json.dumps(rounds[-1]), flush=True)
     write_json(out / "result.json", {"runs": runs, "rounds": rounds, "config": args.config, "surrogate": args.surrogate})
     return 0
 

@@ -3,14 +3,16 @@
 * ``metarobo walker-floor CONFIG --out DIR``: the walker without floor (optimisation model) and on
   the floor: foot paths, costs, global velocity, figure;
 * ``metarobo optimize-velocity CONFIG --out DIR``: MMA design optimisation for forward velocity on
-  the floor (with ``--surrogate SURROGATE_CONFIG`` the surrogate-assisted search of
-  :mod:`metarobo.walker_surrogate`: screen and optimise on the surrogate, verify, refine on the simulator).
+  the floor; with ``--surrogate SURROGATE_CONFIG``, or by default when the config names one
+  (``surrogate:``), the surrogate-assisted search of :mod:`metarobo.walker_surrogate` (screen and
+  optimise on the surrogate, verify, refine on the simulator); ``--simulator-only`` forces MMA alone.
 """
 
 from __future__ import annotations
 
 import argparse
 import shutil
+from pathlib import Path
 
 from metarobo.commands._args import verb_with_out
 
@@ -24,9 +26,11 @@ def register(sub: argparse._SubParsersAction) -> None:
               "NLopt MMA on the walker's corners (and drive frequency), objective: minus the mean forward body velocity.",
               "config", "velocity config, e.g. experiments/walker_velocity.yaml")
     v.add_argument("--maxeval", type=int, help="override optimizer.maxeval")
-    v.add_argument("--surrogate", metavar="SURROGATE_CONFIG", help="surrogate-assisted search with this walker-velocity surrogate config"
-                   " (its search: section and checkpoint), e.g. experiments/surrogate_walker_velocity.yaml; --maxeval then overrides"
-                   " search.refine_maxeval")
+    mode = v.add_mutually_exclusive_group()
+    mode.add_argument("--surrogate", metavar="SURROGATE_CONFIG", help="surrogate-assisted search with this walker-velocity surrogate config"
+                      " (its search: section and checkpoint), e.g. experiments/surrogate_walker_velocity.yaml (default: the velocity config's"
+                      " 'surrogate' key, if any); --maxeval then overrides search.refine_maxeval")
+    mode.add_argument("--simulator-only", action="store_true", help="simulator MMA only, even if the config names a surrogate")
     v.add_argument("--quiet", action="store_true", help="no progress bar")
     v.set_defaults(func=run_velocity)
 
@@ -52,6 +56,8 @@ def run_velocity(args: argparse.Namespace) -> int:
     from metarobo.walker import run_velocity_optimisation
 
     cfg = load_checked(args.config, "optimisation")
+    if args.surrogate is None and cfg.get("surrogate") and not args.simulator_only:  # the config's default: the assisted search
+        args.surrogate = str(Path(cfg["_base_dir"]) / cfg["surrogate"])
     if args.surrogate:
         return _run_assisted(args, cfg)
     out = prepare_out_dir(args.out, force=args.force)

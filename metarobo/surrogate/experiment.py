@@ -193,8 +193,9 @@ class Experiment:
     path: Path
 
 
-#: scene-config keys that do not change what a sample means (search settings of metarobo multigait)
-NOT_SAMPLE_KEYS = ("_base_dir", "search")
+#: scene-config keys that do not change what a sample means (search settings of metarobo multigait,
+#: the surrogate config a velocity config's ``optimize-velocity`` uses)
+NOT_SAMPLE_KEYS = ("_base_dir", "search", "surrogate")
 
 
 def portable_scene_cfg(cfg: dict) -> dict:
