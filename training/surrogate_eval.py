@@ -391,6 +391,24 @@ def walker_noise_floor(exp: Experiment, corners: np.ndarray, f: np.ndarray, stor
     return {"step_factor": step_factor, "smaller_step": diff(fine), "alone": diff(alone), "wall_s": time.perf_counter() - t0}
 
 
+def _walker_data_summary(exp: Experiment, arrays: dict[str, np.ndarray]) -> dict:
+    """What a walker-velocity dataset holds: valid share (overall, up to and above 25 Hz), velocity
+    quantiles (mm/s), share without overlap and the best sample by the search's penalised cost."""
+    from metarobo.walker import velocity_problem_from_config
+
+    ok = arrays["valid"].astype(bool)
+    v, o, f = arrays["velocity_mm_s"][ok], arrays["overlap_mm"][ok], arrays["frequency_hz"][ok]
+    weight = velocity_problem_from_config(exp.scene_cfg).opt.overlap_penalty
+    i = int(np.argmin(-v + weight * o))
+    free = o < 1e-6
+    j = int(np.argmax(np.where(free, v, -np.inf)))
+    return {"n_samples": len(ok), "valid_fraction": float(ok.mean()), "valid_fraction_up_to_25_hz": float(ok[arrays["frequency_hz"] <= 25].mean()),
+            "valid_fraction_above_25_hz": float(ok[arrays["frequency_hz"] > 25].mean()) if (arrays["frequency_hz"] > 25).any() else None,
+            "velocity_quantiles_5_50_95_mm_s": np.percentile(v, [5, 50, 95]).tolist(), "no_overlap_fraction": float(free.mean()),
+            "best_penalised": {"velocity_mm_s": float(v[i]), "overlap_mm": float(o[i]), "frequency_hz": float(f[i])},
+            "best_without_overlap": {"velocity_mm_s": float(v[j]), "frequency_hz": float(f[j])} if free.any() else None}
+
+
 def evaluate_walker(checkpoint: str | Path, exp: Experiment, data_dirs: list[str], out: Path, noise_designs: int = 32,
                     step_factor: float = 0.8) -> dict:
     """Held-out errors of a walker-velocity surrogate (velocity mm/s, overlap mm: RMSE, MAE, R^2,
@@ -400,6 +418,7 @@ def evaluate_walker(checkpoint: str | Path, exp: Experiment, data_dirs: list[str
     module = load_surrogate(checkpoint, expected_layout(exp))
     manifests, arrays = load_datasets(data_dirs)
     keep = arrays["valid"].astype(bool)
+    data = _walker_data_summary(exp, arrays)
     arrays = {k: v[keep] for k, v in arrays.items()}
     sp = module.hparams.split or {"seed": 0, "val_fraction": 0.1, "test_fraction": 0.1}
     splits = split_indices(arrays["design_index"], sp["seed"], sp["val_fraction"], sp["test_fraction"], arrays["part"])
@@ -409,7 +428,7 @@ def evaluate_walker(checkpoint: str | Path, exp: Experiment, data_dirs: list[str
     predict_s = time.perf_counter() - t0
     names = module.layout.outputs
     true = np.stack([arrays[k][te] for k in names], -1)
-    result: dict = {"n_test": len(te), "n_train": len(tr), "surrogate_s_per_design": predict_s / max(len(te), 1)}
+    result: dict = {"n_test": len(te), "n_train": len(tr), "surrogate_s_per_design": predict_s / max(len(te), 1), "data": data}
     for j, name in enumerate(names):
         result[name] = _scalar_errors(pred[:, j], true[:, j])
         result[name]["mean_predictor_rmse"] = float(np.sqrt(np.mean((true[:, j] - arrays[name][tr].mean()) ** 2)))

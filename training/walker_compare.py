@@ -12,7 +12,8 @@ the wall time since the run started (s). ``result.json`` holds every run's timel
 velocity, wall time and simulator evaluations, and per round the velocity each reached by the
 other's end (equal wall time) and the time each took to reach the other's best; with
 ``--offline-s`` (the surrogate's data generation and training, s) also the amortised comparison
-(that time added to B's)."""
+(that time added to B's), and each method's best design re-simulated at other windows and a smaller
+step (:func:`robustness`)."""
 
 from __future__ import annotations
 
@@ -23,15 +24,16 @@ import time
 from pathlib import Path
 
 import numpy as np
+import torch
 
 from metarobo.config import load_checked
 from metarobo.errors import SimulationError
-from metarobo.optimize import append_history, load_history, optimize
+from metarobo.optimize import append_history, best_record, load_history, optimize
 from metarobo.outputs import prepare_out_dir, write_json
 from metarobo.walker import velocity_problem_from_config
 from metarobo.walker_surrogate import surrogate_velocity_search, walker_search_settings
 
-__all__ = ["METHODS", "main", "start_frequencies", "reach_time", "timeline", "velocity_at"]
+__all__ = ["CHECKS", "METHODS", "check_designs", "main", "robustness", "start_frequencies", "reach_time", "timeline", "velocity_at"]
 
 
 def timeline(history: Path, times: dict[int, float], tol: float, offset_s: float = 0.0) -> list[tuple[float, float]]:
@@ -70,6 +72,37 @@ def start_frequencies(f0: float, bounds_hz: tuple[float, float], n_starts: int) 
     equal bands of ``bounds_hz``."""
     lo, hi = bounds_hz
     return [f0] + [lo + (hi - lo) * (j + 0.5) / (n_starts - 1) for j in range(n_starts - 1)]
+
+
+#: the settings a final design is re-checked at: (label, periods, periods averaged, step factor)
+CHECKS = (("periods 9-12", 12, 4, 1.0), ("periods 9-12 at 0.8 x the step", 12, 4, 0.8), ("periods 13-24", 24, 12, 1.0), ("periods 21-24", 24, 4, 1.0))
+
+
+def robustness(cfg: dict, x: np.ndarray) -> dict:
+    """Single-run velocity (mm/s) and penetration (mm) of design vector ``x`` at every setting of
+    :data:`CHECKS` (another window, a smaller step, a longer horizon; docs/walker.md), and its f (Hz)."""
+    out: dict = {}
+    for label, n_periods, n_cycles, factor in CHECKS:
+        c = copy.deepcopy(cfg)
+        c["simulation"]["n_periods"], c["velocity"]["n_cycles"] = n_periods, n_cycles
+        p = velocity_problem_from_config(c)
+        p.dt = p.step() * factor
+        ev = p.evaluate(x, gradient=False)
+        out[label] = {"velocity_mm_s": -ev.costs_mm[0], "overlap_mm": ev.overlap_penalty_mm / p.opt.overlap_penalty if p.opt.overlap_penalty else None}
+    out["frequency_hz"] = float(p.unpack(torch.as_tensor(x))[1][0])
+    return out
+
+
+def check_designs(cfg: dict, out: Path, methods: list[str]) -> dict:
+    """:func:`robustness` of each method's best design of round 0 under ``out``; also written to ``out/robustness.json``."""
+    tol = velocity_problem_from_config(cfg).opt.constraints.tol
+    checks = {}
+    for kind in methods:
+        x = np.asarray(best_record(load_history(out / f"round0_{kind}" / "history.jsonl"), tol)["x"])
+        checks[kind] = robustness(cfg, x)
+        print(kind, json.dumps(checks[kind]), flush=True)
+    write_json(out / "robustness.json", checks)
+    return checks
 
 
 def _run(kind: str, out: Path, cfg: dict, surrogate: str, sim_maxeval: int | None, refine_maxeval: int | None, n_starts: int = 5) -> dict:
@@ -129,12 +162,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--methods", default="simulator_only,surrogate_assisted", help=f"comma-separated, run in this order each round, of {METHODS}")
     ap.add_argument("--starts", type=int, default=5, help="simulator_multistart: MMA starts (default %(default)s)")
     ap.add_argument("--offline-s", type=float, default=0.0, help="the surrogate's data generation + training wall time (s), for the amortised view")
+    ap.add_argument("--check-only", action="store_true", help="only re-check the best designs of the comparison already in --out")
     ap.add_argument("--force", action="store_true", help="replace an existing output folder")
     args = ap.parse_args(argv)
     methods = args.methods.split(",")
     if set(methods) - set(METHODS) or "surrogate_assisted" not in methods or len(methods) < 2:
         raise SystemExit(f"--methods: the surrogate_assisted search and at least one of {METHODS[:2]}, got {args.methods!r}")
     cfg = load_checked(args.config, "optimisation")
+    if args.check_only:  # the designs of an earlier comparison in --out, re-checked
+        check_designs(cfg, Path(args.out), methods)
+        return 0
     out = prepare_out_dir(args.out, force=args.force)
     runs, rounds = [], []
     for r in range(args.rounds):
@@ -160,7 +197,8 @@ def main(argv: list[str] | None = None) -> int:
                 "offline_s": args.offline_s,
             })
             print(json.dumps(rounds[-1]), flush=True)
-    write_json(out / "result.json", {"runs": runs, "rounds": rounds, "config": args.config, "surrogate": args.surrogate})
+    write_json(out / "result.json", {"runs": runs, "rounds": rounds, "robustness": check_designs(cfg, out, methods),
+                                     "config": args.config, "surrogate": args.surrogate})
     return 0
 
 
