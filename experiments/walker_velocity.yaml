@@ -13,7 +13,7 @@
 # batched scan's values are not comparable with single runs.
 # Issue 20: 'surrogate' makes that command the surrogate-assisted search (screen and optimise on the shipped
 # walker-velocity surrogate, verify 5 designs in one batch, refine with simulator MMA): 48.39 mm/s at 11.87 Hz
-# in 56-86 s, where the MMA alone (--simulator-only) now stops at 15.79 -> 15.55 mm/s (docs/surrogate.md 'Walker velocity').
+# in 50-86 s, where the MMA alone (--simulator-only) now stops at 15.79 -> 15.55 mm/s (docs/surrogate.md 'Walker velocity').
 surrogate: surrogate_walker_velocity.yaml
 grid: {n_cols: 11, n_rows: 5}
 design: {type: file, path: ../envs/data/walker_path_design.npy}
