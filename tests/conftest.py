@@ -41,7 +41,7 @@ SHIPPED_KIND = {
     "calibrate_static": "calibration_static", "multigait": "multigait", "multigait_thesis": "multigait",
     "multigait_thesis_low_damping": "multigait", "multigait_thesis_low_damping_found": "multigait",
     "multigait_thesis_low_damping_weighted": "multigait", "multigait_thesis_low_damping_block_contact": "multigait",
-    "multigait_thesis_found": "multigait", "schedule_example": "schedule",
+    "multigait_thesis_found": "multigait", "multigait_thesis_block_contact": "multigait", "schedule_example": "schedule",
     "surrogate_multigait": "surrogate", "surrogate_multigait_thesis": "surrogate",
     "surrogate_walker_velocity": "surrogate", "multigait_thesis_budget": "multigait",
     "walker_ppo": "policy", "walker_ppo_stage": "policy", "walker_rllib": "rllib",
