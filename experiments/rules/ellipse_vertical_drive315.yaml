@@ -1,0 +1,51 @@
+# DRIVE-DIRECTION STUDY (session 16; a reading of the thesis, not a change of its rules): the thesis
+# drives the top-right block "with an angle of 45 degrees (to the horizontal)"; 45, 135, 225 and 315 deg
+# all fit those words, and the raised cosine's sign matters. This is experiments/ellipse_vertical.yaml
+# with the drive at 315 deg (down and to the right; the one whose scan scored best: 29.3 mm against
+# 46.3 at 45 deg, families 20-30 deg) and start families 25-35 deg x hinge ratios 0.15-0.35.
+# Measured: 24.34 mm, not periodic. docs/optimization.md ('Thesis cases').
+grid: {n_cols: 13, n_rows: 7}
+design: {type: rotating_squares, angle_deg: 15, spacing_mm: 15, hinge_ratio: 0.15}   # the search's families replace the angle
+material: {stiffness: static}          # SI Table 1 static set; areal density: the default 6.18e-9 Mg/mm^2 (PLA, 5 mm)
+effects:
+  - hinges
+  - {type: ground_damping, zeta: 0.0186}
+  - contact
+clamps: [lower_middle]
+drives:
+  - block: top_right
+    direction_deg: 315
+    signal: {type: raised_cosine, frequency_hz: 20.0, amplitude_mm: 7.5}   # thesis start; A = peak-to-peak travel
+endeffector: lower_right
+target: {type: ellipse, ra_mm: 5.0, rb_mm: 10.0, direction: ccw, n_points: 51, phase0: 0.0}
+simulation: {n_periods: 60, solver: verlet, cfl: 1.0, dtype: float64}   # score period 60: this grid's lowest mode (7 Hz) settles slowly; the limit cycle is checked in result.json's verification
+optimizer:
+  maxeval: 1100                     # MMA evaluations in all (screening, starts, refinement); the scan's batched simulations come on top
+  ftol_rel: 1.0e-6
+  xtol_rel: 1.0e-6
+  parametrisation: free_corners
+  max_shift_mm: 1.5                  # box around each start design, per corner coordinate
+  optimize_frequency: true
+  optimize_amplitude: true
+  bounds: {frequency_hz: [10.0, 25.0], amplitude_mm: [2.0, 16.0]}
+  cost: l2                           # thesis Eq. 1 (the search's last stages and its refinement use it)
+  constraints:
+    min_corner_angle_deg: 30.0
+    min_gap_angle_deg: 0.0
+    min_separation_mm: 0.0           # neighbouring blocks must not overlap at rest
+    min_edge_mm: 3.0
+    hinge_length_ratio: [0.5, 2.0]
+    actuator: false
+search:                              # global search before MMA (docs/optimization.md, 'Global search')
+  families: {angle_deg: [25, 30, 35], hinge_ratio: [0.15, 0.25, 0.35]}   # start designs: rotating squares of these angles x hinge ratios (hinge length / spacing)
+  n_frequencies: 16                  # each scored at 16 x 8 (f, A) points over the bounds, one batch per family
+  n_amplitudes: 8
+  free_phase: true                   # the target's drive phase is chosen by the search (the thesis does not state it)
+  scan_periods: 20                   # the scan and the first stage score period 20 (cheaper), the l2 stage and the refinement period 60
+  screen_starts: 16                  # short MMA runs (30 evaluations of the first stage) from 16 candidates,
+  screen_maxeval: 30                 #   the best scan point of each (family, frequency)
+  starts: 2                          # the 2 best screened go on ...
+  start_maxeval: 200                 # ... 200 evaluations each: phase-free cost (period 20), then Eq. 1 (period 60)
+  stages:
+    - {cost: phase_free, share: 0.4, n_periods: 20}
+    - {cost: l2, share: 0.6}
