@@ -38,7 +38,8 @@ optimizer:
     hinge_length_ratio: [0.5, 2.0]
     actuator: true                    # Xeryon XLA-5: peak speed pi f A <= 400 mm/s, peak acceleration 2 pi^2 f^2 A <= 840 m/s^2
 search:                              # global search before MMA (docs/optimization.md, 'Global search')
-  families: {angle_deg: [15, 20, 25, 30]}   # start designs: rotating squares of these angles
+  families: {angle_deg: [33, 35, 37], hinge_ratio: [0.3, 0.35, 0.4]}   # start designs: rotating squares of these angles x hinge ratios
+                                     # (hinge length / spacing); session 16: 9.08 -> 5.08 mm against the 15-30 deg, 0.15 families
   n_frequencies: 16                  # each scored at 16 x 8 (f, A) points over the bounds, one batch per family
   n_amplitudes: 8
   free_phase: true                   # the target's drive phase is chosen by the search (the thesis does not state it)
