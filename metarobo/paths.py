@@ -224,7 +224,7 @@ class PhaseSamples:
 
     samples: ``(B, n_kept_periods, n, 2)`` mm (the last periods of the simulation); times:
     ``(B, n_kept_periods * n)`` s; trajectory: the simulation (its output times are the union of
-    all batch elements' sample times); index: ``(B, n_kept_periods * n)`` positions of each
+    all batch elements' kept sample times, and the skipped periods' on the finest grid); index: ``(B, n_kept_periods * n)`` positions of each
     element's sample times in ``trajectory.t``.
     """
 
@@ -256,9 +256,13 @@ def simulate_phases(
 ) -> PhaseSamples:
     """Simulate ``n_periods`` drive periods and sample the endeffector at the phases ``2 pi i / n``.
 
-    ``n_keep`` (default: all) outputs and samples only the last ``n_keep`` periods, which is all a
-    cost and its periodicity need (fewer output times: cheaper, above all for batches of several
-    frequencies, whose output times are the union of all of theirs).
+    ``n_keep`` (default: all) samples only the last ``n_keep`` periods, which is all a cost and its
+    periodicity need (fewer output times: cheaper, above all for batches of several frequencies,
+    whose output times are the union of all of theirs). The periods before them are still stepped
+    on the sample grid of the batch's highest frequency, so every step is at most the one a run
+    sampling every period takes, and for one frequency the same: a study (sweep, robustness)
+    reproduces the optimiser's numbers. (One long output interval instead would take the full
+    ``cfl`` step, and a design found at the quantised step may not be stable there.)
 
     ``frequency_hz``/``amplitude_mm`` (Hz, mm) are scalars or batches ``(B,)`` (with or without a
     batch of designs in ``scene``). The output times passed to :func:`simulate` are exactly the
@@ -276,13 +280,17 @@ def simulate_phases(
     n_keep = int(n_periods) if n_keep is None else int(n_keep)
     if not 1 <= n_keep <= int(n_periods):
         raise ConfigError(f"n_keep must be in 1 .. n_periods = {n_periods}, got {n_keep}")
-    times = sample_times(f, n_points, n_periods)[..., -n_keep * int(n_points) :]  # (Bf, n_keep n)
+    every = sample_times(f, n_points, n_periods)  # (Bf, n_periods n)
+    n_skip = (int(n_periods) - n_keep) * int(n_points)
+    times = every[..., n_skip:]  # (Bf, n_keep n)
+    prefix = every[int(torch.argmax(f.detach())), :n_skip]  # the skipped periods on the finest sample grid: the steps a full run takes
+    candidates = torch.cat([times.new_zeros(1), prefix, times.reshape(-1)])
     host = times.detach().cpu().numpy()
-    union, first = np.unique(np.concatenate([[0.0], host.ravel()]), return_index=True)  # the simulation starts at the first output time
+    union, first = np.unique(candidates.detach().cpu().numpy(), return_index=True)  # the simulation starts at the first output time
     own = torch.as_tensor(np.searchsorted(union, host))  # (Bf, n_keep n): each element's own output frames
     t_out = torch.as_tensor(union)
     if times.requires_grad:  # differentiable output times: each taken from its first sample time
-        t_out = torch.cat([times.new_zeros(1), times.reshape(-1)])[torch.as_tensor(first)].to(torch.float64)
+        t_out = candidates[torch.as_tensor(first)].to(torch.float64)
     traj = simulate(with_actuation(scene, f if f.numel() > 1 else f[0], a if a.numel() > 1 else a[0]), float(union[-1]),
                     saveat=SaveAt(t_out=t_out, overlap_frames=own), **simulate_kwargs)
     B = traj.q.shape[0]

@@ -321,6 +321,22 @@ def test_batched_sweep_equals_single_runs(problem):
         assert sw.costs_mm[i, j] == pytest.approx(single, rel=1e-3, abs=1e-6)
 
 
+def test_kept_periods_are_stepped_as_a_full_run(problem):
+    """Sampling only the last periods (the studies' n_keep) steps the earlier ones on the sample grid
+    as a run sampling every period does: for one frequency the same numbers (a study reproduces the
+    optimiser's), for a batch of frequencies no step longer than the finest grid's. Session 16: with
+    one long output interval instead, a 13 x 7 design found at the quantised step diverged."""
+    sc = problem.scene
+    kw = problem.sim.evaluation_args(None)
+    full = simulate_phases(sc, 80.0, 2.0, 11, 4, **kw)
+    kept = simulate_phases(sc, 80.0, 2.0, 11, 4, n_keep=1, **kw)
+    assert torch.equal(kept.last, full.last)
+    assert kept.trajectory.t.numel() == full.trajectory.t.numel()  # 0 and every sample time: the same output intervals
+    both = simulate_phases(sc, torch.tensor([60.0, 80.0]), 2.0, 11, 4, n_keep=1, **kw)
+    steps = torch.diff(both.trajectory.t)
+    assert float(steps[: 3 * 11].max()) == pytest.approx(1.0 / (11 * 80.0), rel=1e-5)  # output intervals of the skipped periods: the 80 Hz grid
+
+
 def test_failed_elements_flags_crushed_and_non_finite_runs(problem):
     sc = problem.scene.replace(effects=(*problem.scene.effects, Contact()))
     q = torch.zeros(3, 4, sc.design.n_blocks, 3, dtype=torch.float64)
