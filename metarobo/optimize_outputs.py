@@ -185,12 +185,12 @@ def sweep_study(folder: str | Path, n: int, step: float, force: bool = False, cl
                 progress: bool = False) -> dict:
     """The f-A cost map around the optimised design of a ``metarobo optimize`` folder into
     ``FOLDER/sweep``: ``sweep.npz``, ``sweep.json`` and ``sweep.png``, made from one task file per
-    amplitude row in ``FOLDER/sweep/tasks`` (written as each row returns, in this process or on a
+    frequency column in ``FOLDER/sweep/tasks`` (written as each column returns, in this process or on a
     ``cluster``; ``resume`` reopens a stopped sweep of the same options and runs only the missing
-    rows; ``force`` moves an old ``FOLDER/sweep`` aside). Returns the summary (``sweep.json``'s
+    columns; ``force`` moves an old ``FOLDER/sweep`` aside). Returns the summary (``sweep.json``'s
     content, with ``out`` the folder)."""
     problem = optimized_problem(folder)
-    tasks = TaskFiles.open(Path(folder) / "sweep", {"study": "sweep", "n": n, "step": step, **_study_inputs(folder)}, resume, force)
+    tasks = TaskFiles.open(Path(folder) / "sweep", {"study": "sweep", "tasks": "frequency columns", "n": n, "step": step, **_study_inputs(folder)}, resume, force)
     out = tasks.out
     cond = problem.conditions[0]
     sw = fa_sweep(problem.scene, cond.target, cond.frequency_hz, cond.amplitude_mm, n=n, step=step,

@@ -140,21 +140,22 @@ def fa_sweep(
     ``n_periods`` periods of each point's own frequency. Points whose simulation fails
     (:func:`failed_elements`) get a NaN cost and periodicity.
 
-    Each amplitude's row of ``n`` frequencies is one task (one batched simulation, which runs as
-    long as the lowest frequency needs), in this process or on a ``cluster``
-    (:mod:`metarobo.cluster`); every row holds the same frequencies, so the output times and steps,
-    and with them the numbers, are those of one batch of the whole map. With ``tasks``
-    (:class:`~metarobo.shards.TaskFiles`) each row is written there as it returns and the rows
-    already there are read instead of simulated. ``progress``: a bar over the rows."""
+    Each frequency's column of ``n`` amplitudes is one task (one batched simulation), in this
+    process or on a ``cluster`` (:mod:`metarobo.cluster`); one frequency per batch, so every point
+    is simulated at the output times and steps of a single run at its (f, A), the optimiser's
+    evaluation included: the centre reproduces the optimum. (Rows of several frequencies would step
+    each element between other frequencies' sample times, up to the full ``cfl`` step, and a design
+    found at the optimiser's finer step can diverge there: session 16's horizontal ellipse.) With
+    ``tasks`` (:class:`~metarobo.shards.TaskFiles`) each column is written there as it returns and
+    the columns already there are read instead of simulated. ``progress``: a bar over the columns."""
     start = time.perf_counter()
     fs = frequency_hz * sweep_factors(n, step)
     amps = amplitude_mm * sweep_factors(n, step)
     A, F = np.meshgrid(amps, fs, indexing="ij")  # (na, nf)
     study = _Study(scene, target, n_periods, cost, cost_options, simulate_kwargs)
-    parts = run_tasks(tasks, cluster, _sweep_points, study, list(zip(F, A)), progress, "sweep rows")
-    costs, last, per = (np.concatenate([p[k] for p in parts]) for k in ("costs_mm", "paths_mm", "periodicity"))
-    shape = (n, n)
-    return SweepResult(fs, amps, costs.reshape(shape), last.reshape(*shape, -1, 2), per.reshape(shape), time.perf_counter() - start)
+    parts = run_tasks(tasks, cluster, _sweep_points, study, list(zip(F.T, A.T)), progress, "sweep columns")
+    costs, last, per = (np.stack([p[k] for p in parts], axis=1) for k in ("costs_mm", "paths_mm", "periodicity"))  # (na, nf, ...)
+    return SweepResult(fs, amps, costs, last, per, time.perf_counter() - start)
 
 
 def perturb(corners: torch.Tensor, error_factor: float, n_samples: int, seed: int = 0, mode: str = "thesis") -> torch.Tensor:

@@ -318,7 +318,7 @@ def test_batched_sweep_equals_single_runs(problem):
     for i, j in [(5, 5), (0, 10), (9, 2)]:
         ph = simulate_phases(sc, sw.frequencies_hz[j], sw.amplitudes_mm[i], 11, 2, **kw)
         single = float(l2_cost(ph.last, tgt.points))
-        assert sw.costs_mm[i, j] == pytest.approx(single, rel=1e-3, abs=1e-6)
+        assert sw.costs_mm[i, j] == pytest.approx(single, rel=1e-9, abs=1e-9)  # one frequency per batch: the single run's steps
 
 
 def test_kept_periods_are_stepped_as_a_full_run(problem):

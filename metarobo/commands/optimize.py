@@ -42,11 +42,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     add_cluster_argument(p)
     p.set_defaults(func=run_optimize)
 
-    s = subparsers.add_parser("sweep", help="f-A cost map around an optimised design (one batched simulation per amplitude)")
+    s = subparsers.add_parser("sweep", help="f-A cost map around an optimised design (one batched simulation per frequency)")
     s.add_argument("dir", help="output folder of 'metarobo optimize'")
     s.add_argument("--n", type=int, default=11, help="points per axis (default %(default)s)")
     s.add_argument("--step", type=float, default=0.1, help="step as a fraction of f_opt and A_opt (default %(default)s)")
-    _study_options(s, "DIR/sweep", "amplitude row")
+    _study_options(s, "DIR/sweep", "frequency column")
     s.set_defaults(func=run_sweep)
 
     r = subparsers.add_parser("robustness", help="cost under random manufacturing errors (thesis Eq. 4)")
