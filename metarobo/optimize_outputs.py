@@ -190,7 +190,8 @@ def sweep_study(folder: str | Path, n: int, step: float, force: bool = False, cl
     columns; ``force`` moves an old ``FOLDER/sweep`` aside). Returns the summary (``sweep.json``'s
     content, with ``out`` the folder)."""
     problem = optimized_problem(folder)
-    tasks = TaskFiles.open(Path(folder) / "sweep", {"study": "sweep", "tasks": "frequency columns", "n": n, "step": step, **_study_inputs(folder)}, resume, force)
+    identity = {"study": "sweep", "tasks": "frequency columns", "n": n, "step": step, **_study_inputs(folder)}
+    tasks = TaskFiles.open(Path(folder) / "sweep", identity, resume, force)
     out = tasks.out
     cond = problem.conditions[0]
     sw = fa_sweep(problem.scene, cond.target, cond.frequency_hz, cond.amplitude_mm, n=n, step=step,
