@@ -224,8 +224,8 @@ class PhaseSamples:
 
     samples: ``(B, n_kept_periods, n, 2)`` mm (the last periods of the simulation); times:
     ``(B, n_kept_periods * n)`` s; trajectory: the simulation (its output times are the union of
-    all batch elements' kept sample times, and the skipped periods' on the finest grid); index: ``(B, n_kept_periods * n)`` positions of each
-    element's sample times in ``trajectory.t``.
+    all batch elements' kept sample times and the skipped periods' on the finest grid); index:
+    ``(B, n_kept_periods * n)`` positions of each element's sample times in ``trajectory.t``.
     """
 
     samples: torch.Tensor
@@ -259,10 +259,12 @@ def simulate_phases(
     ``n_keep`` (default: all) samples only the last ``n_keep`` periods, which is all a cost and its
     periodicity need (fewer output times: cheaper, above all for batches of several frequencies,
     whose output times are the union of all of theirs). The periods before them are still stepped
-    on the sample grid of the batch's highest frequency, so every step is at most the one a run
-    sampling every period takes, and for one frequency the same: a study (sweep, robustness)
-    reproduces the optimiser's numbers. (One long output interval instead would take the full
-    ``cfl`` step, and a design found at the quantised step may not be stable there.)
+    on the sample grid of the batch's highest frequency: for one frequency these are the steps of
+    a run sampling every period, so a study (sweep, robustness: one frequency per batch) reproduces
+    the optimiser's numbers. With several frequencies only the fastest element's skipped periods
+    are covered; later gaps between the other elements' samples may take up to the full ``cfl``
+    step. (One long output interval would take that step, and a design found at the optimiser's
+    quantised step may not be stable there.)
 
     ``frequency_hz``/``amplitude_mm`` (Hz, mm) are scalars or batches ``(B,)`` (with or without a
     batch of designs in ``scene``). The output times passed to :func:`simulate` are exactly the
