@@ -241,6 +241,7 @@ PATH_SEARCH = {
     "families": {"angle_deg": None, "hinge_ratio": None, "spacing_mm": None}, "n_frequencies": None, "n_amplitudes": None, "free_phase": None,
     "starts": None, "margin_cells": None, "start_maxeval": None, "screen_starts": None, "screen_maxeval": None, "scan_periods": None,
     "screen_amplitude_bands": None, "scan_check_overlap": None,
+    "relax": {"bounds": {"frequency_hz": PAIR, "amplitude_mm": PAIR}, "actuator": FLAG},
     "stages": [{"cost": None, "share": None, "target_scale": None, "cost_options": ANY_KEYS, "n_periods": None, "check_overlap": None,
                 "overlap_penalty": None}],
 }

@@ -120,6 +120,45 @@ class Stage:
             raise _BadValue(at, "overlap_penalty", f"must be a weight >= 0, got {self.overlap_penalty!r}")
 
 
+_RELAX_KEYS = ("bounds", "actuator")
+_BOUND_KEYS = ("frequency_hz", "amplitude_mm")
+
+
+def _check_relax(relax: object) -> None:
+    """``search.relax``: a mapping of ``bounds`` (``frequency_hz``, ``amplitude_mm``: [low, high], both
+    above 0) and ``actuator`` (true or false)."""
+    if not isinstance(relax, dict) or not relax:
+        raise _BadValue("search", "relax", f"must be a mapping with keys {list(_RELAX_KEYS)}, or null, got {relax!r}")
+    if unknown := set(relax) - set(_RELAX_KEYS):
+        raise _BadValue("search", "relax", f"has unknown keys {sorted(unknown)}; known: {list(_RELAX_KEYS)}")
+    bounds = relax.get("bounds", {})
+    if not isinstance(bounds, dict) or set(bounds) - set(_BOUND_KEYS):
+        raise _BadValue("search", "relax.bounds", f"must be a mapping with keys among {list(_BOUND_KEYS)}, got {bounds!r}")
+    for key, pair in bounds.items():
+        ok = isinstance(pair, (list, tuple)) and len(pair) == 2 and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in pair)
+        if not (ok and 0 < pair[0] < pair[1]):
+            raise _BadValue("search", f"relax.bounds.{key}", f"must be a pair [low, high] with 0 < low < high, got {pair!r}")
+    if not isinstance(relax.get("actuator", False), bool):
+        raise _BadValue("search", "relax.actuator", f"must be true or false, got {relax['actuator']!r}")
+
+
+def relaxed_problem(problem: PathProblem, relax: dict | None) -> PathProblem:
+    """``problem`` under ``search.relax``'s wider drive bounds and actuator switch (``problem`` itself
+    when ``relax`` is None); geometry, conditions and simulation stay the same, so a design vector of
+    one is a design vector of the other."""
+    if not relax:
+        return problem
+    o, bounds = problem.opt, relax.get("bounds", {})
+
+    def pair(key: str, current: tuple[float, float] | None) -> tuple[float, float] | None:
+        return current if key not in bounds else (float(bounds[key][0]), float(bounds[key][1]))
+
+    opt = dataclasses.replace(o, frequency_bounds_hz=pair("frequency_hz", o.frequency_bounds_hz),
+                              amplitude_bounds_mm=pair("amplitude_mm", o.amplitude_bounds_mm),
+                              constraints=dataclasses.replace(o.constraints, actuator=relax.get("actuator", o.constraints.actuator)))
+    return PathProblem(problem.scene, problem.conditions, opt, problem.sim)
+
+
 @dataclass(frozen=True)
 class SearchSettings:
     """The global search (see the module docstring). ``families`` maps rotating-squares parameters
@@ -153,6 +192,12 @@ class SearchSettings:
     scan_periods: int | None = None
     #: False: scan points whose blocks overlap are scored, not skipped (see ``Stage.check_overlap``)
     scan_check_overlap: bool = True
+    #: continuation in the rules: the scan, the screening and the starts solve a relaxed problem, a
+    #: wider drive band (``bounds: {frequency_hz: [lo, hi], amplitude_mm: [lo, hi]}``) and/or the
+    #: actuator's envelope on or off (``actuator: true|false``); each start's design is then projected
+    #: into the config's bounds, and the starts' final comparison, the refinement and the result obey
+    #: the config's own rules. None: the config's rules throughout
+    relax: dict | None = None
 
     def __post_init__(self) -> None:
         at = "search"
@@ -182,6 +227,8 @@ class SearchSettings:
             raise _BadValue(at, "scan_check_overlap", f"must be true or false, got {self.scan_check_overlap!r}")
         if not isinstance(self.screen_amplitude_bands, int) or self.screen_amplitude_bands < 1:
             raise _BadValue(at, "screen_amplitude_bands", f"must be an integer of at least 1, got {self.screen_amplitude_bands!r}")
+        if self.relax is not None:
+            _check_relax(self.relax)
 
     @property
     def n_candidates(self) -> int:
@@ -280,7 +327,12 @@ class _Search:
         o = problem.opt
         if (o.optimize_frequency and o.frequency_bounds_hz is None) or (o.optimize_amplitude and o.amplitude_bounds_mm is None):
             raise ConfigError("search: set optimizer.bounds for every optimised drive parameter (frequency_hz, amplitude_mm): the scan covers them")
-        self.problem, self.settings, self.folder, self.progress, self.design_spec = problem, settings, folder, progress, design_spec
+        if settings.relax and len(problem.conditions) > 1:
+            raise ConfigError("search.relax widens the drive bounds, but a search with several conditions keeps each drive fixed: remove it")
+        #: the config's problem (the starts' final comparison, the refinement, the result) and the
+        #: problem the scan, the screening and the starts solve (the same without ``search.relax``)
+        self.final, self.problem = problem, relaxed_problem(problem, settings.relax)
+        self.settings, self.folder, self.progress, self.design_spec = settings, folder, progress, design_spec
         self.cluster = cluster
         self.target = problem.conditions[0].target
         self.multi = len(problem.conditions) > 1
@@ -309,8 +361,10 @@ class _Search:
         shifts = shift if isinstance(shift, list) else [int(shift)] * len(self.problem.conditions)
         return [dataclasses.replace(c, target=shifted_target(c.target, k, scale)) for c, k in zip(self.problem.conditions, shifts)]
 
-    def start_problem(self, start: dict, stage: Stage, shift: Shift, maxeval: int) -> PathProblem:
-        p = self.problem
+    def start_problem(self, start: dict, stage: Stage, shift: Shift, maxeval: int, final: bool = False) -> PathProblem:
+        """The MMA problem of ``start`` in ``stage``: the relaxed problem (``search.relax``), or with
+        ``final`` the config's own rules."""
+        p = self.final if final else self.problem
         design = self.family_design(start["family"])
         opt = dataclasses.replace(p.opt, cost=stage.cost, cost_options=stage.cost_options or p.opt.cost_options,
                                   maxeval=maxeval, frequency_scan=0, scan_starts=1,
@@ -481,12 +535,14 @@ class _Search:
         return chosen
 
     # --- 2. starts and 3. refinement
-    def run_stage(self, name: str, start: dict, stage: Stage, shift: Shift, maxeval: int, x0: np.ndarray | None) -> dict:
-        """One MMA stage (resumed from its history when it was interrupted); returns its state entry."""
+    def run_stage(self, name: str, start: dict, stage: Stage, shift: Shift, maxeval: int, x0: np.ndarray | None,
+                  final: bool = False) -> dict:
+        """One MMA stage (resumed from its history when it was interrupted); returns its state entry.
+        ``final``: under the config's own rules, not the relaxed ones (the refinement)."""
         done = self.state.setdefault("stages", {})
         if name in done and done[name].get("complete"):
             return done[name]
-        problem = self.start_problem(start, stage, shift, maxeval)
+        problem = self.start_problem(start, stage, shift, maxeval, final)
         hist = self.folder / f"{name}.jsonl"
         resume = bool(load_history(hist))
         try:
@@ -502,12 +558,12 @@ class _Search:
             raise KeyboardInterrupt
         return entry
 
-    def rephase(self, start: dict, x: np.ndarray | None, shift: Shift) -> Shift:
+    def rephase(self, start: dict, x: np.ndarray | None, shift: Shift, final: bool = False) -> Shift:
         """The target shift that fits the start's current best path (``free_phase``), else ``shift``
-        (with several conditions, one per condition)."""
+        (with several conditions, one per condition); ``final``: ``x`` of the config's problem."""
         if not self.settings.free_phase or x is None:
             return shift
-        problem = self.start_problem(start, Stage(check_overlap=False), shift, 1)  # the phase needs no overlap check
+        problem = self.start_problem(start, Stage(check_overlap=False), shift, 1, final)  # the phase needs no overlap check
         with torch.no_grad():
             last = problem.evaluate(x, gradient=False).phases.last.to(torch.float64)
         shifts = [best_shift(last[c], cond.target)[0] for c, cond in enumerate(self.problem.conditions)]
@@ -592,8 +648,10 @@ class _Search:
             if "failed" in entry:
                 return None
             x = np.asarray(entry["x"])
-        shift = self.rephase(start, x, shift)
-        problem = self.start_problem(start, Stage(), shift, 1)
+        stage_cost = entry["cost_mm"]
+        start, x = self.into_config_bounds(start, x)
+        shift = self.rephase(start, x, shift, final=True)
+        problem = self.start_problem(start, Stage(), shift, 1, final=True)
         try:
             with torch.no_grad():
                 ev = problem.evaluate(x, gradient=False)
@@ -601,7 +659,29 @@ class _Search:
             self.state.setdefault("final_failed", {})[str(j)] = str(exc)
             self.save()
             return None
-        return {"start": j, "x": x.tolist(), "shift": shift, "cost_mm": ev.cost_mm, "violation": problem.violation(x)}
+        return {"start": j, "x": x.tolist(), "shift": shift, "cost_mm": ev.cost_mm, "violation": problem.violation(x), "stage_cost_mm": stage_cost,
+                "final_start": start}
+
+    def into_config_bounds(self, start: dict, x: np.ndarray) -> tuple[dict, np.ndarray]:
+        """A start and its design vector ``x`` of the relaxed problem (``search.relax``) as a start of
+        the config's problem and its vector there: the drive's f and A clipped into the config's
+        bounds (a design at 25.75 Hz goes on from the band's 25 Hz), the vector rescaled to the start's
+        clipped (f, A), since the vector holds f and A relative to its start. Unchanged without ``relax``."""
+        if self.final is self.problem:
+            return start, x
+        p, o = self.problem, self.final.opt
+        _, f, a = p.unpack(torch.as_tensor(x))
+        f_band, a_band = o.frequency_bounds_hz or (-math.inf, math.inf), o.amplitude_bounds_mm or (-math.inf, math.inf)
+        moved = {**start, "frequency_hz": float(np.clip(start["frequency_hz"], *f_band)), "amplitude_mm": float(np.clip(start["amplitude_mm"], *a_band))}
+        final = self.start_problem(moved, Stage(), 0, 1, final=True)
+        y = np.array(x, dtype=float)
+        i = p.n_geom
+        if p.n_freq:
+            y[i] = float(np.clip(float(f[0]), *f_band)) / float(final.f0[0])
+            i += 1
+        if p.n_amp:
+            y[i] = float(np.clip(float(a[0]), *a_band)) / float(final.a0[0])
+        return moved, np.clip(y, final.lower, final.upper)
 
 
 def _scan_family(search: _Search, family: dict) -> list[dict]:
@@ -656,10 +736,10 @@ def run_search(problem: PathProblem, settings: SearchSettings, folder: str | Pat
                    f" overlap check)" + (", the others failed at their first evaluation" if len(ended) < len(kept) else ""))
         raise ConfigError(f"search: no start gave a valid design: of the {len(kept)} starts, {why} (see {folder}/{_STATE})")
     best = min(finals, key=lambda r: (r["violation"] > tol, r["cost_mm"]))
-    start = starts[best["start"]]
+    start = best["final_start"]  # the winning start, its drive inside the config's bounds
     used = sum(e.get("n_evaluations", 0) for e in s.state["stages"].values())
-    entry = s.run_stage("refine", start, Stage("l2"), best["shift"], max(1, problem.opt.maxeval - used), np.asarray(best["x"]))
-    final_problem = s.start_problem(start, Stage("l2"), best["shift"], problem.opt.maxeval)
+    entry = s.run_stage("refine", start, Stage("l2"), best["shift"], max(1, problem.opt.maxeval - used), np.asarray(best["x"]), final=True)
+    final_problem = s.start_problem(start, Stage("l2"), best["shift"], problem.opt.maxeval, final=True)
     records = _all_records(Path(folder), s.state["stages"])
     x_best = np.asarray(entry["x"])
     with torch.no_grad():
@@ -671,8 +751,11 @@ def run_search(problem: PathProblem, settings: SearchSettings, folder: str | Pat
         "n_scan_failed": sum(r["cost_mm"] is None for r in scan),
         "scan_best_mm": min((r["cost_shifted_mm"] for r in scan if r["cost_mm"] is not None), default=None),
         "starts": [{**st, "screen_mm": s.state["stages"].get(f"screen{j}", {}).get("cost_mm"),
-                    "result_mm": next((f["cost_mm"] for f in finals if f["start"] == j), None)} for j, st in enumerate(starts)],
-        "winner": {"start": best["start"], **start, "target_shift": best["shift"],
+                    "result_mm": next((f["cost_mm"] for f in finals if f["start"] == j), None),
+                    **({"relaxed_result_mm": next((f["stage_cost_mm"] for f in finals if f["start"] == j), None)} if settings.relax else {})}
+                   for j, st in enumerate(starts)],
+        **({"relax": settings.relax} if settings.relax else {}),
+        "winner": {"start": best["start"], **starts[best["start"]], "target_shift": best["shift"],
                    "target_phase_shift_rad": _phase_rad(best["shift"], problem.conditions[0].target.n_points)},
         "n_mma_evaluations": len(records),
         "wall_s": time.perf_counter() - t0,

@@ -16,7 +16,7 @@ from metarobo.config import load
 from metarobo.errors import ConfigError
 from metarobo.optimize import problem_from_config
 from metarobo.paths import ellipse, l2_cost
-from metarobo.search import SearchSettings, Stage, _Search, best_shift, run_search, search_from_config, shifted_target
+from metarobo.search import SearchSettings, Stage, _Search, best_shift, relaxed_problem, run_search, search_from_config, shifted_target
 from tests.test_optimize import tiny_config
 
 SEARCH = {"families": {"angle_deg": [10.0, 15.0]}, "n_frequencies": 3, "n_amplitudes": 2, "free_phase": True,
@@ -59,6 +59,12 @@ def test_settings_budgets_and_families():
     ({"scan_check_overlap": "no"}, "scan_check_overlap must be true or false"),
     ({"stages": [{"cost": "l2", "check_overlap": 0}]}, "check_overlap must be true or false"),
     ({"stages": [{"cost": "l2", "overlap_penalty": -1}]}, "overlap_penalty must be a weight >= 0"),
+    ({"relax": {"band": [10, 40]}}, "search.relax has unknown keys ['band']"),
+    ({"relax": {}}, "search.relax must be a mapping"),
+    ({"relax": {"bounds": {"frequency": [10, 40]}}}, "search.relax.bounds must be a mapping with keys among"),
+    ({"relax": {"bounds": {"frequency_hz": [40, 10]}}}, "search.relax.bounds.frequency_hz must be a pair [low, high] with 0 < low < high"),
+    ({"relax": {"bounds": {"amplitude_mm": [0, 16]}}}, "search.relax.bounds.amplitude_mm must be a pair"),
+    ({"relax": {"actuator": "yes"}}, "search.relax.actuator must be true or false"),
 ])
 def test_bad_search_sections_are_refused(spec, message):
     with pytest.raises(ConfigError, match=message.replace("[", r"\[").replace("]", r"\]")):
@@ -151,6 +157,36 @@ def test_scan_skips_points_beyond_the_actuator_limits(tmp_path):
     assert all(r["cost_mm"] is not None for r in scan if r not in beyond)
     f, a = found.problem.unpack(torch.as_tensor(found.result.x_best))[1:]
     assert math.pi * float(f[0]) * float(a[0]) <= 400.0 * (1 + 1e-6)
+
+
+def test_relaxed_search_scans_wider_and_ends_inside_the_config_rules(tmp_path):
+    """search.relax: the scan and the starts run with the wider band and the actuator envelope; each
+    start's design is projected into the config's bounds, and the refinement and the result obey the
+    config's own rules (here no envelope, f at most 80 Hz)."""
+    relax = {"bounds": {"frequency_hz": [60.0, 140.0]}, "actuator": True}
+    cfg = search_config(families={"angle_deg": [15.0]}, starts=1, relax=relax)
+    cfg["optimizer"]["bounds"]["frequency_hz"] = [60.0, 80.0]
+    cfg["optimizer"]["constraints"] = {"max_speed_mm_s": 700.0}
+    problem = problem_from_config(cfg)
+    wide = relaxed_problem(problem, relax)
+    assert wide.opt.frequency_bounds_hz == (60.0, 140.0) and wide.opt.amplitude_bounds_mm == problem.opt.amplitude_bounds_mm
+    assert wide.opt.constraints.actuator and not problem.opt.constraints.actuator and wide.size == problem.size
+    assert relaxed_problem(problem, None) is problem
+    found = run_search(problem, search_from_config(cfg["search"]), tmp_path / "s", design_spec=cfg["design"], progress=False)
+    scan = [json.loads(line) for line in (tmp_path / "s" / "scan.jsonl").read_text().splitlines()]
+    assert sorted({r["frequency_hz"] for r in scan}) == [60.0, 100.0, 140.0]  # the relaxed band's grid
+    beyond = [r for r in scan if math.pi * r["frequency_hz"] * r["amplitude_mm"] > 700.0]
+    assert beyond and all(r["cost_mm"] is None and "actuator" in r["failed"] for r in beyond)
+    assert found.summary["relax"] == relax and "relaxed_result_mm" in found.summary["starts"][0]
+    assert found.summary["winner"]["frequency_hz"] > 80.0  # a start beyond the config's band, projected into it
+    final = found.problem
+    assert final.opt.frequency_bounds_hz == (60.0, 80.0) and not final.opt.constraints.actuator
+    x = np.asarray(found.result.x_best)
+    assert np.all(x >= final.lower - 1e-12) and np.all(x <= final.upper + 1e-12)
+    f = float(final.unpack(torch.as_tensor(x))[1][0])
+    assert 60.0 <= f <= 80.0 * (1 + 1e-9)
+    with torch.no_grad():
+        assert final.evaluate(x, gradient=False).cost_mm == pytest.approx(found.result.cost_best_mm, rel=1e-9)
 
 
 def test_margin_skips_starts_next_to_failed_points(tmp_path):
