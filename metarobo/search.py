@@ -650,9 +650,9 @@ class _Search:
             x = np.asarray(entry["x"])
         stage_cost = entry["cost_mm"]
         start, x = self.into_config_bounds(start, x)
-        shift = self.rephase(start, x, shift, final=True)
-        problem = self.start_problem(start, Stage(), shift, 1, final=True)
         try:
+            shift = self.rephase(start, x, shift, final=True)
+            problem = self.start_problem(start, Stage(), shift, 1, final=True)
             with torch.no_grad():
                 ev = problem.evaluate(x, gradient=False)
         except SimulationError as exc:  # e.g. its blocks overlap, after stages without the check: it cannot win
@@ -669,7 +669,7 @@ class _Search:
         clipped (f, A), since the vector holds f and A relative to its start. Unchanged without ``relax``."""
         if self.final is self.problem:
             return start, x
-        p, o = self.problem, self.final.opt
+        p, o = self.start_problem(start, Stage(), 0, 1), self.final.opt
         _, f, a = p.unpack(torch.as_tensor(x))
         f_band, a_band = o.frequency_bounds_hz or (-math.inf, math.inf), o.amplitude_bounds_mm or (-math.inf, math.inf)
         moved = {**start, "frequency_hz": float(np.clip(start["frequency_hz"], *f_band)), "amplitude_mm": float(np.clip(start["amplitude_mm"], *a_band))}

@@ -189,6 +189,27 @@ def test_relaxed_search_scans_wider_and_ends_inside_the_config_rules(tmp_path):
         assert final.evaluate(x, gradient=False).cost_mm == pytest.approx(found.result.cost_best_mm, rel=1e-9)
 
 
+@pytest.mark.parametrize("f_start, f_design, f_expected", [(70.0, 75.0, 75.0), (70.0, 90.0, 80.0), (100.0, 90.0, 80.0), (100.0, 70.0, 70.0)])
+def test_a_relaxed_design_keeps_its_geometry_and_drive_clipped_into_the_config_bounds(tmp_path, f_start, f_design, f_expected):
+    """into_config_bounds: the same corners, f clipped into the config's band and A kept, whatever
+    the start's (f, A) the vector is relative to (the config's own start is 100 Hz here)."""
+    cfg = search_config(families={"angle_deg": [15.0]}, starts=1, relax={"bounds": {"frequency_hz": [60.0, 140.0]}})
+    cfg["optimizer"]["bounds"]["frequency_hz"] = [60.0, 80.0]
+    cfg["drives"][0]["signal"].update(frequency_hz=70.0)
+    search = _Search(problem_from_config(cfg), search_from_config(cfg["search"]), tmp_path / "p", False, cfg["design"])
+    start = {"family": {"angle_deg": 15.0}, "frequency_hz": f_start, "amplitude_mm": 2.0}
+    relaxed = search.start_problem(start, Stage(), 0, 1)
+    x = np.full(relaxed.size, 0.1)
+    x[relaxed.n_geom:] = [f_design / f_start, 1.5]
+    moved, y = search.into_config_bounds(start, x)
+    final = search.start_problem(moved, Stage(), 0, 1, final=True)
+    d0, f0, a0 = relaxed.unpack(torch.as_tensor(x))
+    d1, f1, a1 = final.unpack(torch.as_tensor(y))
+    assert torch.allclose(d0.corners, d1.corners, atol=1e-12)
+    assert float(f1[0]) == pytest.approx(f_expected) and float(a1[0]) == pytest.approx(float(a0[0])) == pytest.approx(3.0)
+    assert moved["frequency_hz"] == min(f_start, 80.0)
+
+
 def test_margin_skips_starts_next_to_failed_points(tmp_path):
     cfg = search_config(families={"angle_deg": [15.0]}, starts=3)
     problem = problem_from_config(cfg)
