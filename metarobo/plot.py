@@ -200,7 +200,8 @@ def plot_scan(path: str | Path, records: list[dict], starts: list[dict]) -> None
         ax.axis("off")
     if im is not None:
         fig.colorbar(im, ax=axes.ravel().tolist(), label="scan cost (mm)", shrink=0.8)
-    fig.suptitle("design search scan: cost per start family (red: blocks overlap/crush, start refused or beyond the actuator limits; orange: MMA starts)", fontsize=10)
+    fig.suptitle("design search scan: cost per start family (red: blocks overlap/crush, start refused or beyond the actuator limits;"
+                 " orange: MMA starts)", fontsize=10)
     fig.savefig(path, dpi=110)
     plt.close(fig)
 

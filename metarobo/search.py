@@ -643,7 +643,12 @@ class _Search:
         screened = self.state.get("stages", {}).get(f"screen{j}", {})
         x, shift = (np.asarray(screened["x"]), screened["shift"]) if "x" in screened else (None, start.get("shift", 0))
         for k, (stage, budget) in enumerate(zip(self.settings.stages, self.settings.budgets())):
-            shift = self.rephase(start, x, shift)
+            try:
+                shift = self.rephase(start, x, shift)
+            except SimulationError as exc:  # the last stage's design fails over this stage's periods (e.g. crushed after period 20)
+                self.state.setdefault("stages", {})[f"start{j}_stage{k}"] = {"complete": True, "failed": f"its start design fails: {exc}", "shift": shift}
+                self.save()
+                return None
             entry = self.run_stage(f"start{j}_stage{k}", start, stage, shift, budget, x)
             if "failed" in entry:
                 return None

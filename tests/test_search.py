@@ -272,6 +272,29 @@ def test_screening_keeps_the_best_short_runs(tmp_path):
         run_search(problem_from_config(cfg, maxeval=10), settings, tmp_path / "t", design_spec=cfg["design"], progress=False)
 
 
+def test_a_start_whose_design_fails_between_stages_is_skipped(tmp_path, monkeypatch):
+    """A stage's best design can fail over the next stage's longer run (crushed after the periods the
+    stage scored): that start ends there, recorded, and the search goes on with the others."""
+    from metarobo.errors import SimulationError
+
+    cfg = search_config(starts=2)
+    calls = {"n": 0}
+    original = _Search.rephase
+
+    def failing(self, start, x, shift, final=False):
+        if x is not None and not final and calls["n"] == 0:
+            calls["n"] += 1
+            raise SimulationError("blocks were pushed past the contact barrier")
+        return original(self, start, x, shift, final)
+
+    monkeypatch.setattr(_Search, "rephase", failing)
+    found = run_search(problem_from_config(cfg), search_from_config(cfg["search"]), tmp_path / "f", design_spec=cfg["design"], progress=False)
+    state = json.loads((tmp_path / "f" / "state.json").read_text())
+    assert "contact barrier" in state["stages"]["start0_stage1"]["failed"]
+    assert found.summary["winner"]["start"] == 1 and found.summary["starts"][0]["result_mm"] is None
+    assert np.isfinite(found.result.cost_best_mm)
+
+
 def test_no_valid_start_is_refused_naming_why(tmp_path, monkeypatch):
     """Every start ended on a design that fails the final check: one line that says so."""
     cfg = search_config(starts=2)
