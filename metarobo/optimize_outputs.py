@@ -45,11 +45,16 @@ def portable_config(cfg: dict) -> dict:
     return out
 
 
-def optimized_config(cfg: dict, f: list[float], a: list[float], target_shift: int = 0) -> dict:
+def optimized_config(cfg: dict, f: list[float], a: list[float], target_shift: int = 0, dt_s: float | None = None) -> dict:
     """A config that simulates the optimised design (``design.npy`` next to it) at the final f, A
-    (and, after a search, scores it with Eq. 1 on the target at the drive phase it chose)."""
+    (and, after a search, scores it with Eq. 1 on the target at the drive phase it chose); with
+    ``dt_s`` (s) at the step the optimisation scored it with (set once from its start design: the
+    optimised design's own stable step differs, and a design at a tolerance, e.g. blocks 0.050 mm
+    into each other, must rescore as it was scored)."""
     out = portable_config(cfg)
     out["design"] = {"type": "file", "path": "design.npy"}
+    if dt_s is not None:
+        out.setdefault("simulation", {})["dt_s"] = float(dt_s)
     if "search" in out:
         del out["search"]
         out.setdefault("optimizer", {})["cost"] = "l2"
@@ -106,7 +111,7 @@ def write_optimize_outputs(out: Path, cfg: dict, problem: PathProblem, res, sear
     design, f, a = problem.unpack(torch.as_tensor(res.x_best))
     design.save(out / "design.npy")
     fl, al = f.tolist(), a.tolist()
-    write_yaml(out / OPTIMIZED, optimized_config(cfg, fl, al, search["winner"]["target_shift"] if search else 0))
+    write_yaml(out / OPTIMIZED, optimized_config(cfg, fl, al, search["winner"]["target_shift"] if search else 0, problem.step()))
     last = final.phases.last.detach()
     summary = {
         "cost_initial_mm": res.cost_initial_mm,
@@ -163,9 +168,10 @@ def write_figures(out: Path, problem: PathProblem, design, res, final, initial) 
 
 
 def study_kwargs(problem: PathProblem) -> dict:
-    """Simulation settings of a study: the optimisation's, without torch.compile (a study is one
-    batched call, far shorter than the compile of its batch size)."""
-    return {**problem.sim.evaluation_args(None), "compile": False}
+    """Simulation settings of a study: the optimisation's (its step, which ``design_optimized.yaml``
+    pins as ``simulation.dt_s``), without torch.compile (a study is one batched call, far shorter
+    than the compile of its batch size)."""
+    return {**problem.sim.evaluation_args(problem.sim.dt_s), "compile": False}
 
 
 def optimized_problem(folder: str | Path) -> PathProblem:

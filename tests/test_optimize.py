@@ -383,6 +383,9 @@ def test_cli_end_to_end(tmp_path):
         _cli("optimize", str(cfg_path), "--out", str(out), "--maxeval", "1", "--quiet")
     assert _cli("sweep", str(out), "--n", "3") == 0
     assert (out / "sweep" / "sweep.png").exists()
+    # the map's centre is the optimised design at the optimisation's own step: its cost, to the last digits
+    sweep = json.loads((out / "sweep" / "sweep.json").read_text())
+    assert sweep["cost_at_optimum_mm"] == pytest.approx(result["cost_final_mm"], rel=1e-9)
     with pytest.raises(FileExistsError):
         _cli("sweep", str(out), "--n", "3")
     assert _cli("robustness", str(out), "--seeds", "2", "--n-errors", "2", "--max-error", "0.05", "--mode", "block") == 0

@@ -103,7 +103,9 @@ def test_search_runs_resumes_and_writes_outputs(tmp_path):
     shift = search["winner"]["target_shift"]
     assert opt_cfg["target"]["phase0"] == pytest.approx(-2 * math.pi * shift / 11)
     reread = problem_from_config({**opt_cfg, "_base_dir": str(out)})
-    assert reread.evaluate(reread.x0, gradient=False).cost_mm == pytest.approx(result["cost_final_mm"], rel=1e-6)
+    # at the step the search scored it with (pinned in the optimised config), to the last digits
+    assert opt_cfg["simulation"]["dt_s"] == result["dt_s"] and reread.step() == result["dt_s"]
+    assert reread.evaluate(reread.x0, gradient=False).cost_mm == pytest.approx(result["cost_final_mm"], rel=1e-12)
     history = [json.loads(line) for line in (out / cmd.HISTORY).read_text().splitlines()]
     assert [r["eval"] for r in history] == list(range(len(history)))
     assert history[-1]["stage"] == "refine"
