@@ -6,12 +6,12 @@
 # dynamic tuning, SI section 4), PLA blocks 5 mm thick (areal density 6.18e-9 Mg/mm^2), damping
 # ratio 1.86 %, hinge contact, f and A free inside the thesis's range (10-25 Hz, 2-16 mm).
 # Drive direction: "45 degrees (to the horizontal)" fits 45, 135, 225 and 315 deg; this config reads it
-# as 315 (down and to the right at the first stroke): with this search it ends at 13.63 mm, the 45 deg
+# as 315 (down and to the right at the first stroke): with this search it ends at 12.5-13.6 mm, the 45 deg
 # reading at 17-19 mm (experiments/rules/ellipse_vertical_drive45.yaml, docs/optimization.md).
 # The search solves a relaxed problem first (search.relax: f up to 40 Hz, A from 0.5 mm, the Xeryon
 # stage's envelope), then projects into the thesis's band and refines under these rules.
-# Session 17: C = 13.63 mm on the limit cycle at 22.55 Hz / 5.65 mm, 661 evaluations, 10.0 min; its
-# design (shipped as experiments/data/ellipse_vertical_search_found.npy) goes on to 10.27 mm in
+# Session 17: C = 12.53 mm on the limit cycle at 21.50 Hz / 5.92 mm, 739 evaluations, 14.1 min; its
+# design (shipped as experiments/data/ellipse_vertical_search_found.npy) goes on to 6.85 mm in
 # experiments/ellipse_vertical_found.yaml. Result: docs/optimization.md ('Thesis cases').
 grid: {n_cols: 13, n_rows: 7}
 design: {type: rotating_squares, angle_deg: 15, spacing_mm: 15, hinge_ratio: 0.15}   # the search's families replace the angle
@@ -33,7 +33,7 @@ optimizer:
   ftol_rel: 1.0e-6
   xtol_rel: 1.0e-6
   parametrisation: free_corners
-  max_shift_mm: 1.5                  # box around each start design, per corner coordinate
+  max_shift_mm: 3.0                  # box around each start design, per corner coordinate (3 mm: 12.53 mm against 13.63 with 1.5)
   optimize_frequency: true
   optimize_amplitude: true
   bounds: {frequency_hz: [10.0, 25.0], amplitude_mm: [2.0, 16.0]}   # the thesis's range: the refinement and the result
