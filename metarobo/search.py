@@ -548,14 +548,20 @@ class _Search:
         try:
             res = optimize(problem, hist, resume=resume, progress=self.progress, x0=x0, label=f"search: {name}")
         except SimulationError as exc:  # its first evaluation failed: the start is infeasible
-            entry = {"complete": True, "failed": str(exc), "shift": shift}
-        else:
-            entry = {"complete": not res.stop_reason.startswith("interrupted"), "x": res.x_best.tolist(), "cost_mm": res.cost_best_mm,
-                     "stop_reason": res.stop_reason, "shift": shift, "n_evaluations": res.n_evaluations, "cost": stage.cost}
+            return self.record_failed(name, str(exc), shift)
+        entry = {"complete": not res.stop_reason.startswith("interrupted"), "x": res.x_best.tolist(), "cost_mm": res.cost_best_mm,
+                 "stop_reason": res.stop_reason, "shift": shift, "n_evaluations": res.n_evaluations, "cost": stage.cost}
         done[name] = entry
         self.save()
         if not entry["complete"]:
             raise KeyboardInterrupt
+        return entry
+
+    def record_failed(self, name: str, why: str, shift: Shift) -> dict:
+        """Stage ``name`` ends its start, failed (``why``): its state entry, saved."""
+        entry = {"complete": True, "failed": why, "shift": shift}
+        self.state.setdefault("stages", {})[name] = entry
+        self.save()
         return entry
 
     def rephase(self, start: dict, x: np.ndarray | None, shift: Shift, final: bool = False) -> Shift:
@@ -643,16 +649,17 @@ class _Search:
         screened = self.state.get("stages", {}).get(f"screen{j}", {})
         x, shift = (np.asarray(screened["x"]), screened["shift"]) if "x" in screened else (None, start.get("shift", 0))
         for k, (stage, budget) in enumerate(zip(self.settings.stages, self.settings.budgets())):
-            try:
-                shift = self.rephase(start, x, shift)
-            except SimulationError as exc:  # the last stage's design fails over this stage's periods (e.g. crushed after period 20)
-                self.state.setdefault("stages", {})[f"start{j}_stage{k}"] = {"complete": True, "failed": f"its start design fails: {exc}", "shift": shift}
-                self.save()
-                return None
-            entry = self.run_stage(f"start{j}_stage{k}", start, stage, shift, budget, x)
+            name = f"start{j}_stage{k}"
+            if not self.state.get("stages", {}).get(name, {}).get("complete"):  # a finished stage keeps the phase it ran with
+                try:
+                    shift = self.rephase(start, x, shift)
+                except SimulationError as exc:  # the last stage's design fails over this stage's periods (e.g. crushed after period 20)
+                    self.record_failed(name, f"its start design fails: {exc}", shift)
+                    return None
+            entry = self.run_stage(name, start, stage, shift, budget, x)
             if "failed" in entry:
                 return None
-            x = np.asarray(entry["x"])
+            x, shift = np.asarray(entry["x"]), entry["shift"]
         stage_cost = entry["cost_mm"]
         start, x = self.into_config_bounds(start, x)
         try:
